@@ -1,0 +1,32 @@
+//! Pixel-space geometry of the sole deburring toolchain, free of any learning framework.
+//!
+//! Conventions (`DESIGN.md`, "Frames and units"): pixels are `(u, v)` with `u` to the
+//! right and `v` down, and the origin at the centre of the top-left pixel, so pixel
+//! `(x, y)` covers the square `[x - 0.5, x + 0.5) x [y - 0.5, y + 0.5)`. Because `v`
+//! points down, a polygon that runs clockwise on screen has a *positive* shoelace area.
+//! Lengths on the working plane are millimetres.
+//!
+//! The crate is used by the synthetic data generator and by the planner: masks and
+//! their rasterisation ([`raster`]), outer contours ([`contour`]), polygon measures
+//! ([`polygon`]), minimum-area rectangles ([`rect`]), similarity transforms
+//! ([`transform`]), distances to polylines ([`distance`]), thresholds ([`threshold`]) and
+//! the pinhole camera over the working plane ([`camera`]).
+
+pub mod camera;
+pub mod contour;
+pub mod distance;
+pub mod error;
+pub mod mask;
+pub mod polygon;
+pub mod raster;
+pub mod rect;
+pub mod threshold;
+pub mod transform;
+pub mod types;
+
+pub use camera::Camera;
+pub use error::GeomError;
+pub use mask::Mask;
+pub use rect::RotatedRect;
+pub use transform::Similarity;
+pub use types::{Point, Real, Vector};

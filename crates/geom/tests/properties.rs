@@ -1,0 +1,134 @@
+//! Property tests of the geometry core: rasterise-and-trace, transforms, rectangles and
+//! the camera (the foundation issue's list).
+
+use geom::camera::Camera;
+use geom::types::{Matrix4, Point3};
+use geom::{Point, Similarity, contour, distance, polygon, raster, rect};
+use proptest::prelude::*;
+
+/// A smooth star-shaped polygon: a radius made of a few low harmonics, so its features
+/// are much larger than a pixel (what a sole's outline looks like at camera scale).
+fn smooth_polygon() -> impl Strategy<Value = Vec<Point>> {
+    (
+        20.0f64..80.0,
+        prop::collection::vec((-0.12f64..0.12, 0.0f64..6.3), 1..4),
+        120.0f64..200.0,
+        120.0f64..200.0,
+        0.4f64..1.0,
+    )
+        .prop_map(|(r0, harmonics, cx, cy, squash)| {
+            (0..256)
+                .map(|i| {
+                    let t = i as f64 / 256.0 * std::f64::consts::TAU;
+                    let r = r0
+                        * (1.0
+                            + harmonics
+                                .iter()
+                                .enumerate()
+                                .map(|(k, (a, ph))| a * ((k as f64 + 2.0) * t + ph).cos())
+                                .sum::<f64>());
+                    Point::new(cx + r * t.cos(), cy + squash * r * t.sin())
+                })
+                .collect()
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// A polygon rasterised and traced back gives the same outline within a pixel.
+    #[test]
+    fn rasterise_then_trace_recovers_outline(poly in smooth_polygon()) {
+        let mask = raster::fill_polygon(&poly, 320, 320);
+        let traced = contour::outer_contour(&mask).unwrap();
+        prop_assert!(polygon::is_clockwise(&traced) || traced.len() < 3);
+        // Every traced centre lies within a pixel of the true outline. Back the other way
+        // the chain of centres cuts corners on diagonal steps, so an outline point can
+        // sit up to half a diagonal beyond a pixel from it: 1.25 px bounds that.
+        let out = traced.iter().map(|&p| distance::distance_to_polyline(p, &poly, true)).fold(0.0, f64::max);
+        let back = poly.iter().map(|&p| distance::distance_to_polyline(p, &traced, true)).fold(0.0, f64::max);
+        prop_assert!(out <= 1.0 && back <= 1.25, "traced->outline {out} px, outline->traced {back} px");
+        // Consecutive contour pixels are 8-neighbours, and the chain closes.
+        for i in 0..traced.len() {
+            let step = traced[(i + 1) % traced.len()] - traced[i];
+            prop_assert!(step.x.abs() <= 1.0 && step.y.abs() <= 1.0 && step.norm() > 0.0);
+        }
+        // Pixel count and area agree to within the boundary's width.
+        let area = polygon::area(&poly).abs();
+        let per = polygon::perimeter(&poly);
+        prop_assert!((mask.area() as f64 - area).abs() <= 0.5 * per);
+        let c_mask = mask.centroid().unwrap();
+        let c_poly = polygon::centroid(&poly).unwrap();
+        prop_assert!((c_mask - c_poly).norm() < 0.5, "{c_mask} vs {c_poly}");
+    }
+
+    /// Our tracing agrees with imageproc's (Suzuki-Abe) outer border, as a set of pixels.
+    #[test]
+    fn trace_matches_imageproc(poly in smooth_polygon()) {
+        let mask = raster::fill_polygon(&poly, 320, 320);
+        let img = image::GrayImage::from_raw(320, 320, mask.as_raw().iter().map(|&b| b * 255).collect()).unwrap();
+        let theirs = imageproc::contours::find_contours::<i32>(&img);
+        let outer: Vec<_> = theirs.iter().filter(|c| c.parent.is_none()).collect();
+        prop_assert_eq!(outer.len(), 1);
+        let mut a: Vec<(i64, i64)> = outer[0].points.iter().map(|p| (i64::from(p.x), i64::from(p.y))).collect();
+        let mut b: Vec<(i64, i64)> = contour::outer_contour(&mask).unwrap().iter().map(|p| (p.x as i64, p.y as i64)).collect();
+        a.sort_unstable();
+        a.dedup();
+        b.sort_unstable();
+        b.dedup();
+        prop_assert_eq!(a, b);
+    }
+
+    /// A similarity then its inverse is the identity; composition matches sequencing.
+    #[test]
+    fn similarity_inverse_is_identity(
+        s in 0.05f64..20.0, a in -7.0f64..7.0, tx in -500.0f64..500.0, ty in -500.0f64..500.0,
+        px in -1000.0f64..1000.0, py in -1000.0f64..1000.0,
+    ) {
+        let t = Similarity::new(s, a, tx, ty);
+        let p = Point::new(px, py);
+        let back = t.try_inverse().unwrap().apply(t.apply(p));
+        prop_assert!((back - p).norm() < 1e-9 * (1.0 + p.coords.norm()));
+        let both = t.try_inverse().unwrap().compose(&t);
+        prop_assert!((both.scale - 1.0).abs() < 1e-12 && both.translation.norm() < 1e-8 * (1.0 + t.translation.norm() / s));
+    }
+
+    /// A known rotated rectangle is recovered from points on and inside it.
+    #[test]
+    fn min_area_rect_recovers_known_rectangle(
+        cx in 0.0f64..600.0, cy in 0.0f64..400.0, l in 20.0f64..300.0, ratio in 0.1f64..0.9,
+        angle in -1.5f64..1.5, inner in prop::collection::vec((-0.49f64..0.49, -0.49f64..0.49), 0..40),
+    ) {
+        let r = rect::RotatedRect { center: Point::new(cx, cy), length: l, width: l * ratio, angle };
+        let mut pts = r.corners().to_vec();
+        let (u, v) = (r.axis(), geom::Vector::new(-r.axis().y, r.axis().x));
+        pts.extend(inner.iter().map(|&(a, b)| r.center + u * (a * l) + v * (b * l * ratio)));
+        let got = rect::min_area_rect(&pts).unwrap();
+        prop_assert!((got.center - r.center).norm() < 1e-6);
+        prop_assert!((got.length - r.length).abs() < 1e-6 && (got.width - r.width).abs() < 1e-6);
+        // Same axis up to the rectangle's 180-degree ambiguity.
+        prop_assert!(got.axis().dot(&r.axis()).abs() > 1.0 - 1e-9);
+    }
+
+    /// pixel -> base mm -> pixel round-trips, with distortion and any camera pose.
+    #[test]
+    fn pixel_mm_pixel_round_trips(
+        u in 0.0f64..640.0, v in 0.0f64..480.0,
+        k1 in -0.15f64..0.15, k2 in -0.05f64..0.05, p1 in -0.002f64..0.002, p2 in -0.002f64..0.002,
+        rx in -3.0f64..3.0, ry in -3.0f64..3.0, rz in -3.0f64..3.0, t in prop::array::uniform3(-800.0f64..800.0),
+        z in 200.0f64..900.0,
+    ) {
+        let rot = nalgebra::Rotation3::from_euler_angles(rx, ry, rz);
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(rot.matrix());
+        m[(0, 3)] = t[0];
+        m[(1, 3)] = t[1];
+        m[(2, 3)] = t[2];
+        let cam = Camera { dist: [k1, k2, p1, p2, 0.0], z_c_mm: z, t_base_cam: m, ..Camera::default() };
+        cam.validate().unwrap();
+        let px = Point::new(u, v);
+        let base: Point3 = cam.pixel_to_base(px).unwrap();
+        let back = cam.base_to_pixel(base).unwrap();
+        prop_assert!((back - px).norm() < 1e-6, "{px} -> {base} -> {back}");
+    }
+}

@@ -25,11 +25,8 @@ pub struct Coco {
 pub struct Info {
     /// What made the file.
     pub description: String,
-    /// Generator version.
+    /// Generator version (no time stamp: the same seed gives the same bytes).
     pub version: String,
-    /// Never a time stamp: the same seed gives the same bytes.
-    #[serde(default)]
-    pub year: u32,
 }
 
 /// One image.

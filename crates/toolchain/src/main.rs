@@ -1,1 +1,20 @@
-fn main() {}
+//! `toolchain`: dataset generation, training and evaluation for the sole deburring
+//! pipeline. `main` parses the command line and prints the error chain on failure.
+
+mod cli;
+mod commands;
+mod progress;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    match commands::run(args) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

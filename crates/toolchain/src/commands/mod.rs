@@ -1,0 +1,15 @@
+//! One handler a subcommand.
+
+mod gen_soles;
+mod merge_shards;
+
+use crate::cli::{Cli, Command};
+use std::process::ExitCode;
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::GenSoles(a) => gen_soles::run(a),
+        Command::MergeShards(a) => merge_shards::run(a),
+    }
+}

@@ -1,0 +1,183 @@
+//! `toolchain gen-soles` and `merge-shards` (the foundation issue): a small dataset
+//! whose COCO, masks, keypoints and truth agree, byte-identical reruns and shards, and
+//! clean refusals of bad input.
+
+use crate::util::{self, fails_with, files, ok, toolchain};
+use formats::coco::Coco;
+use formats::image::read_mask_png;
+use formats::io::read_json;
+use formats::truth::{Lighting, Truth};
+use geom::{Camera, Point, distance, polygon, raster};
+use std::path::Path;
+
+fn generate(out: &Path, n: u64, seed: u64) {
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", &n.to_string(), "--seed", &seed.to_string(), "--out"]).arg(out));
+}
+
+fn pts(v: &[[f64; 2]]) -> Vec<Point> {
+    v.iter().map(|p| Point::new(p[0], p[1])).collect()
+}
+
+#[test]
+fn dataset_masks_keypoints_and_truth_agree() {
+    let dir = util::tempdir();
+    let out = dir.path().join("soles");
+    generate(&out, 12, 5);
+    let cam = formats::camera::read_camera(&out.join("camera.json"), None).unwrap();
+    assert_eq!(cam, Camera::default());
+    for class in ["sneaker", "women", "child"] {
+        assert!(out.join(format!("templates/{class}.png")).is_file());
+    }
+    let mut scenes_with = [0, 0, 0]; // burrs, clamps, neither
+    let mut lightings_of_scene = std::collections::BTreeMap::<u64, Vec<Lighting>>::new();
+    for (split, expected) in [("train", 10), ("val", 1), ("test", 3)] {
+        let coco: Coco = read_json(&out.join(format!("annotations/{split}.json"))).unwrap();
+        assert_eq!(coco.images.len(), expected, "{split}");
+        assert_eq!(coco.annotations.len(), expected, "{split}: one annotation an image");
+        assert_eq!(coco.categories.len(), 3);
+        for (img, ann) in coco.images.iter().zip(&coco.annotations) {
+            assert_eq!(ann.image_id, img.id);
+            assert!(out.join("images").join(split).join(&img.file_name).is_file());
+            let t: Truth = read_json(&out.join(format!("truth/{split}/{:06}.json", img.id))).unwrap();
+            assert_eq!((t.image_id, t.split.as_str(), t.category_id), (img.id, split, ann.category_id));
+            lightings_of_scene.entry(t.scene).or_default().push(t.lighting);
+
+            // The COCO mask is the full mask with the clamp discs cut out.
+            let full = read_mask_png(&out.join(&t.full_mask)).unwrap();
+            let visible = formats::rle::decode(&ann.segmentation.counts, img.width, img.height).unwrap();
+            assert_eq!(ann.segmentation.size, [img.height, img.width]);
+            let mut expect = full.clone();
+            for k in &t.clamps {
+                expect.clear_disc(Point::new(k.center_px[0], k.center_px[1]), k.r_px);
+            }
+            assert!(visible.xor(&expect).area() <= 2 * t.clamps.len() as u64, "image {}", img.id);
+            assert_eq!(ann.area as u64, visible.area());
+            assert_eq!(ann.bbox, formats::coco::mask_bbox(&visible));
+            assert_eq!((t.areas.visible_px, t.areas.full_px), (visible.area(), full.area()));
+
+            // The nominal outline lies inside the full sole, clockwise, and burrs are the
+            // difference: their regions are outside the nominal sole, inside the full one.
+            let nominal = pts(&t.nominal);
+            assert!(polygon::is_clockwise(&nominal));
+            let nom_mask = raster::fill_polygon(&nominal, img.width, img.height);
+            // (The truth rounds vertices to 1e-3 px: a pixel centre on an edge may flip.)
+            assert!(nom_mask.and_not(&full).area() <= 2, "image {}: nominal outside full", img.id);
+            assert!(nom_mask.area().abs_diff(t.areas.nominal_px) <= 2);
+            let burr_px = full.and_not(&nom_mask).area();
+            assert_eq!(t.burrs.is_empty(), burr_px == 0, "image {}: {burr_px} burr pixels", img.id);
+            let mm_per_px = cam.mm_per_px();
+            for b in &t.burrs {
+                assert!((1.0..=6.0 + 1e-9).contains(&b.height_mm) && (10.0..=70.0 + 1e-9).contains(&b.length_mm));
+                let region = raster::fill_polygon(&pts(&b.region_px), img.width, img.height);
+                assert!(region.and_not(&full).area() <= 2, "burr region outside the full sole");
+                // Its path lies on the nominal outline, its mm match the camera.
+                for (p, mm) in b.path_px.iter().zip(&b.path_mm) {
+                    let p = Point::new(p[0], p[1]);
+                    assert!(distance::distance_to_polyline(p, &nominal, true) < 1e-2);
+                    let back = cam.base_to_pixel(geom::types::Point3::new(mm[0], mm[1], mm[2])).unwrap();
+                    assert!((back - p).norm() < 0.01);
+                }
+                // Its largest height shows in the mask: pixels that far from the outline.
+                let far = b.region_px.iter().map(|q| distance::distance_to_polyline(Point::new(q[0], q[1]), &nominal, true)).fold(0.0, f64::max);
+                assert!((far * mm_per_px - b.height_mm).abs() < 0.05, "burr height {} vs {}", b.height_mm, far * mm_per_px);
+            }
+            // Clamps sit on the profile, away from every burr.
+            for k in &t.clamps {
+                let c = Point::new(k.center_px[0], k.center_px[1]);
+                assert!(distance::distance_to_polyline(c, &nominal, true) <= 0.31 * k.r_px);
+                for b in &t.burrs {
+                    let d = b.path_px.iter().map(|p| (Point::new(p[0], p[1]) - c).norm()).fold(f64::MAX, f64::min);
+                    assert!(d > k.r_px, "clamp over a burr in image {}", img.id);
+                }
+            }
+            // Keypoints: the centre is the nominal centroid, the tip on the outline.
+            let c = polygon::centroid(&nominal).unwrap();
+            let [u, v, vis, tu, tv, tvis] = ann.keypoints[..] else { panic!("6 numbers") };
+            assert_eq!((vis, tvis, ann.num_keypoints), (2.0, 2.0, 2));
+            assert!((Point::new(u, v) - c).norm() < 0.05, "centre {u},{v} vs centroid {c}");
+            assert!(nom_mask.get(u.round() as i64, v.round() as i64));
+            assert!(distance::distance_to_polyline(Point::new(tu, tv), &nominal, true) < 0.05);
+            // The tip is the far end of the long axis: farther from the centre than 40 %
+            // of the sole's length.
+            let len_px = t.pose.length_mm / mm_per_px;
+            assert!((Point::new(tu, tv) - c).norm() > 0.4 * len_px);
+            let i = usize::from(!t.burrs.is_empty()) + 2 * usize::from(!t.clamps.is_empty());
+            scenes_with[[2, 0, 1, 0][i]] += 1;
+        }
+    }
+    // Every test scene exists under the three conditions; train and val once.
+    for (scene, l) in &lightings_of_scene {
+        if *scene >= 11 {
+            assert_eq!(l, &Lighting::ALL.to_vec(), "test scene {scene}");
+        } else {
+            assert_eq!(l.len(), 1);
+        }
+    }
+    assert!(scenes_with.iter().sum::<i32>() == 14);
+
+    // pycocotools reads the files and agrees with masks and truth.
+    let script = util::repo().join("scripts/check_coco.py");
+    let py = util::run(std::process::Command::new(util::python()).arg(&script).arg(&out));
+    assert!(
+        py.status.success(),
+        "pycocotools check failed (run scripts/test.sh, which installs it):\n{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+}
+
+#[test]
+fn same_seed_same_bytes_and_shards_merge_to_the_same_dataset() {
+    let dir = util::tempdir();
+    let (whole, sharded) = (dir.path().join("whole"), dir.path().join("sharded"));
+    generate(&whole, 7, 9);
+    for s in ["1/3", "0/3", "2/3"] {
+        ok(toolchain().args(["gen-soles", "--quiet", "--n", "7", "--seed", "9", "--shard", s, "--out"]).arg(&sharded));
+    }
+    // Before the merge there are no COCO files, and merge-shards writes them.
+    assert!(!sharded.join("annotations/train.json").exists());
+    ok(toolchain().arg("merge-shards").arg(&sharded));
+    let a: Vec<_> = files(&whole);
+    let b: Vec<_> = files(&sharded).into_iter().filter(|p| !p.starts_with("annotations/parts")).collect();
+    assert_eq!(a, b);
+    for f in &a {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(sharded.join(f)).unwrap(), "{} differs", f.display());
+    }
+    // A re-run into the same folder is allowed and changes nothing.
+    generate(&whole, 7, 9);
+    assert_eq!(files(&whole), a);
+    assert!(!a.iter().any(|f| f.to_string_lossy().contains(".tmp-")));
+}
+
+#[test]
+fn bad_input_is_refused_and_nothing_is_overwritten() {
+    let dir = util::tempdir();
+    let out = dir.path().join("d");
+    fails_with(toolchain().args(["gen-soles", "--n", "0", "--out"]).arg(&out), "--n must be at least 1");
+    for bad in ["2/2", "x", "1", "0/0"] {
+        fails_with(toolchain().args(["gen-soles", "--n", "4", "--shard", bad, "--out"]).arg(&out), "--shard must be I/N");
+    }
+    assert!(!out.exists(), "nothing written on bad arguments");
+
+    generate(&out, 3, 1);
+    let before = std::fs::read(out.join("dataset.json")).unwrap();
+    let img = std::fs::read(out.join("images/test/000009.png")).unwrap();
+    fails_with(toolchain().args(["gen-soles", "--n", "3", "--seed", "2", "--out"]).arg(&out), "different dataset (seed 1, 3 scenes");
+    assert_eq!(std::fs::read(out.join("dataset.json")).unwrap(), before);
+    assert_eq!(std::fs::read(out.join("images/test/000009.png")).unwrap(), img);
+
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out"]).arg(&file), "not a directory");
+    let busy = dir.path().join("busy");
+    std::fs::create_dir(&busy).unwrap();
+    std::fs::write(busy.join("notes.txt"), "mine").unwrap();
+    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out"]).arg(&busy), "holds no gen-soles dataset");
+    assert_eq!(std::fs::read_to_string(busy.join("notes.txt")).unwrap(), "mine");
+    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out", "/proc/no-such-place/d"]), "/proc/no-such-place/d");
+
+    // merge-shards names what is missing.
+    let sh = dir.path().join("sh");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "5", "--shard", "0/2", "--out"]).arg(&sh));
+    fails_with(toolchain().arg("merge-shards").arg(&sh), "shards [1] of 2");
+    fails_with(toolchain().arg("merge-shards").arg(dir.path().join("nothing")), "dataset.json");
+}

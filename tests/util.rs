@@ -1,0 +1,66 @@
+//! Helpers: running the binaries, temporary folders, reading outputs.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The `toolchain` binary cargo built for these tests.
+pub fn toolchain() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_toolchain"));
+    c.env_remove("RUST_LOG");
+    c
+}
+
+/// Runs a command and returns its output, whatever its status.
+pub fn run(cmd: &mut Command) -> Output {
+    cmd.output().expect("the binary runs")
+}
+
+/// Runs a command that must succeed.
+pub fn ok(cmd: &mut Command) -> Output {
+    let out = run(cmd);
+    assert!(out.status.success(), "{cmd:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+/// Runs a command that must fail with one clear line on stderr containing `needle`.
+pub fn fails_with(cmd: &mut Command, needle: &str) -> String {
+    let out = run(cmd);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "{cmd:?} should fail, stderr:\n{err}");
+    assert!(err.contains(needle), "{cmd:?}: stderr lacks {needle:?}:\n{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line of error expected:\n{err}");
+    err
+}
+
+/// A fresh temporary folder.
+pub fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("a temporary folder")
+}
+
+/// Every file under `root`, relative, sorted.
+pub fn files(root: &Path) -> Vec<PathBuf> {
+    fn walk(dir: &Path, root: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("readable folder") {
+            let p = e.expect("entry").path();
+            if p.is_dir() {
+                walk(&p, root, out);
+            } else {
+                out.push(p.strip_prefix(root).expect("under root").to_path_buf());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(root, root, &mut out);
+    out.sort();
+    out
+}
+
+/// The Python with pycocotools (`scripts/test.sh` makes it), else `python3`.
+pub fn python() -> String {
+    std::env::var("SOLE_TEST_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}

@@ -11,7 +11,9 @@ use geom::{Camera, Point, distance, polygon, raster};
 use std::path::Path;
 
 fn generate(out: &Path, n: u64, seed: u64) {
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", &n.to_string(), "--seed", &seed.to_string(), "--out"]).arg(out));
+    ok(toolchain()
+        .args(["gen-soles", "--quiet", "--n", &n.to_string(), "--seed", &seed.to_string(), "--out"])
+        .arg(out));
 }
 
 fn pts(v: &[[f64; 2]]) -> Vec<Point> {
@@ -78,8 +80,17 @@ fn dataset_masks_keypoints_and_truth_agree() {
                     assert!((back - p).norm() < 0.01);
                 }
                 // Its largest height shows in the mask: pixels that far from the outline.
-                let far = b.region_px.iter().map(|q| distance::distance_to_polyline(Point::new(q[0], q[1]), &nominal, true)).fold(0.0, f64::max);
-                assert!((far * mm_per_px - b.height_mm).abs() < 0.05, "burr height {} vs {}", b.height_mm, far * mm_per_px);
+                let far = b
+                    .region_px
+                    .iter()
+                    .map(|q| distance::distance_to_polyline(Point::new(q[0], q[1]), &nominal, true))
+                    .fold(0.0, f64::max);
+                assert!(
+                    (far * mm_per_px - b.height_mm).abs() < 0.05,
+                    "burr height {} vs {}",
+                    b.height_mm,
+                    far * mm_per_px
+                );
             }
             // Clamps sit on the profile, away from every burr.
             for k in &t.clamps {
@@ -140,7 +151,11 @@ fn same_seed_same_bytes_and_shards_merge_to_the_same_dataset() {
     let b: Vec<_> = files(&sharded).into_iter().filter(|p| !p.starts_with("annotations/parts")).collect();
     assert_eq!(a, b);
     for f in &a {
-        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(sharded.join(f)).unwrap(), "{} differs", f.display());
+        assert!(
+            std::fs::read(whole.join(f)).unwrap() == std::fs::read(sharded.join(f)).unwrap(),
+            "{} differs",
+            f.display()
+        );
     }
     // A re-run into the same folder is allowed and changes nothing.
     generate(&whole, 7, 9);
@@ -154,14 +169,20 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     let out = dir.path().join("d");
     fails_with(toolchain().args(["gen-soles", "--n", "0", "--out"]).arg(&out), "--n must be at least 1");
     for bad in ["2/2", "x", "1", "0/0"] {
-        fails_with(toolchain().args(["gen-soles", "--n", "4", "--shard", bad, "--out"]).arg(&out), "--shard must be I/N");
+        fails_with(
+            toolchain().args(["gen-soles", "--n", "4", "--shard", bad, "--out"]).arg(&out),
+            "--shard must be I/N",
+        );
     }
     assert!(!out.exists(), "nothing written on bad arguments");
 
     generate(&out, 3, 1);
     let before = std::fs::read(out.join("dataset.json")).unwrap();
     let img = std::fs::read(out.join("images/test/000009.png")).unwrap();
-    fails_with(toolchain().args(["gen-soles", "--n", "3", "--seed", "2", "--out"]).arg(&out), "different dataset (seed 1, 3 scenes");
+    fails_with(
+        toolchain().args(["gen-soles", "--n", "3", "--seed", "2", "--out"]).arg(&out),
+        "different dataset (seed 1, 3 scenes",
+    );
     assert_eq!(std::fs::read(out.join("dataset.json")).unwrap(), before);
     assert_eq!(std::fs::read(out.join("images/test/000009.png")).unwrap(), img);
 

@@ -62,7 +62,9 @@ impl CameraFile {
             return Err(bad("K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]".into()));
         }
         let t_base_cam = match (&self.t_base_cam, &self.t_flange_cam, flange_pose) {
-            (Some(_), Some(_), _) => return Err(bad("give either T_base_cam or T_flange_cam, not both".into())),
+            (Some(_), Some(_), _) => {
+                return Err(bad("give either T_base_cam or T_flange_cam, not both".into()));
+            }
             (Some(t), None, _) => to_matrix(t),
             (None, Some(t), Some(flange)) => flange * to_matrix(t),
             (None, Some(_), None) => {

@@ -104,11 +104,16 @@ pub fn read_mask_png(path: &Path) -> Result<Mask, FormatError> {
     let img = read_png(path)?;
     let grey: Vec<u8> = match img.channels {
         Channels::Grey => img.data,
-        Channels::Rgb => img.data.chunks_exact(3).map(|p| if p[0] == p[1] && p[1] == p[2] { p[0] } else { 1 }).collect(),
+        Channels::Rgb => {
+            img.data.chunks_exact(3).map(|p| if p[0] == p[1] && p[1] == p[2] { p[0] } else { 1 }).collect()
+        }
     };
     if let Some(i) = grey.iter().position(|&g| g != 0 && g != 255) {
         let (x, y) = (i % img.width as usize, i / img.width as usize);
-        return Err(FormatError::invalid(path, format!("not a binary mask: pixel ({x}, {y}) is {}, not 0 or 255", grey[i])));
+        return Err(FormatError::invalid(
+            path,
+            format!("not a binary mask: pixel ({x}, {y}) is {}, not 0 or 255", grey[i]),
+        ));
     }
     Mask::from_raw(img.width, img.height, grey).map_err(|e| FormatError::invalid(path, e.to_string()))
 }

@@ -44,7 +44,17 @@ impl Default for Camera {
             0.0,  0.0, -1.0, 400.0,
             0.0,  0.0,  0.0,   1.0,
         );
-        Self { width: 640, height: 480, fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0, dist: [0.0; 5], z_c_mm: 400.0, t_base_cam: t }
+        Self {
+            width: 640,
+            height: 480,
+            fx: 615.0,
+            fy: 615.0,
+            cx: 320.0,
+            cy: 240.0,
+            dist: [0.0; 5],
+            z_c_mm: 400.0,
+            t_base_cam: t,
+        }
     }
 }
 
@@ -55,10 +65,12 @@ impl Camera {
         if self.width == 0 || self.height == 0 {
             return bad(format!("image size {}x{}", self.width, self.height));
         }
-        if !(self.fx > 0.0 && self.fy > 0.0) {
+        if self.fx.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+            || self.fy.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+        {
             return bad(format!("focal lengths must be positive (fx {}, fy {})", self.fx, self.fy));
         }
-        if !(self.z_c_mm > 0.0) {
+        if self.z_c_mm.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return bad(format!("z_c_mm must be positive, got {}", self.z_c_mm));
         }
         if self.dist.iter().chain(self.t_base_cam.iter()).any(|v| !v.is_finite()) {
@@ -85,7 +97,10 @@ impl Camera {
         let [k1, k2, p1, p2, k3] = self.dist;
         let r2 = x * x + y * y;
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x), y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+        (
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+        )
     }
 
     /// Camera-frame point to pixel (with distortion). `None` behind the camera.
@@ -157,9 +172,8 @@ mod tests {
 
     #[test]
     fn invalid_cameras_are_refused() {
-        let mut c = Camera::default();
-        c.fx = 0.0;
-        assert!(c.validate().is_err());
+        assert!(Camera { fx: 0.0, ..Camera::default() }.validate().is_err());
+        assert!(Camera { z_c_mm: f64::NAN, ..Camera::default() }.validate().is_err());
         let mut c = Camera::default();
         c.t_base_cam[(0, 0)] = 2.0;
         assert!(c.validate().is_err());

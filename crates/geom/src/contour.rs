@@ -53,9 +53,13 @@ pub fn trace_from(mask: &Mask, start: (i64, i64)) -> Vec<[i64; 2]> {
     }
 }
 
+/// One 8-connected component: its pixel count and its first pixel in raster order
+/// (top-most, then left-most).
+pub type Component = (u64, (i64, i64));
+
 /// 8-connected component labels (0 background, 1.. in raster order of first pixel) and
 /// each component's size and first pixel.
-pub fn components(mask: &Mask) -> (Vec<u32>, Vec<(u64, (i64, i64))>) {
+pub fn components(mask: &Mask) -> (Vec<u32>, Vec<Component>) {
     let (w, h) = (mask.width() as i64, mask.height() as i64);
     let mut labels = vec![0u32; (w * h) as usize];
     let mut info = Vec::new();

@@ -38,9 +38,7 @@ pub fn distance_to_polyline(p: Point, line: &[Point], closed: bool) -> f64 {
 /// Symmetric Hausdorff distance between the vertex sets of `a` and the polyline `b`
 /// (and back), both treated as closed when `closed`.
 pub fn hausdorff(a: &[Point], b: &[Point], closed: bool) -> f64 {
-    let one = |x: &[Point], y: &[Point]| {
-        x.iter().map(|&p| distance_to_polyline(p, y, closed)).fold(0.0f64, f64::max)
-    };
+    let one = |x: &[Point], y: &[Point]| x.iter().map(|&p| distance_to_polyline(p, y, closed)).fold(0.0f64, f64::max);
     one(a, b).max(one(b, a))
 }
 

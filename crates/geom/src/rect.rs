@@ -74,7 +74,9 @@ pub fn min_area_rect(points: &[Point]) -> Result<RotatedRect, GeomError> {
     let hull = convex_hull(points);
     match hull.len() {
         0 => return Err(GeomError::TooFewVertices(0)),
-        1 => return Ok(RotatedRect { center: hull[0], length: 0.0, width: 0.0, angle: 0.0 }),
+        1 => {
+            return Ok(RotatedRect { center: hull[0], length: 0.0, width: 0.0, angle: 0.0 });
+        }
         _ => {}
     }
     let n = hull.len();

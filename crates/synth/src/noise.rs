@@ -23,7 +23,8 @@ const OFFSET: f32 = (SIZE * 64) as f32;
 impl Lattice {
     /// A lattice from a seed.
     pub fn new(seed: u64) -> Self {
-        let values = (0..SIZE * SIZE).map(|i| (mix64(seed ^ mix64(i as u64)) >> 40) as f32 / (1u64 << 24) as f32).collect();
+        let values =
+            (0..SIZE * SIZE).map(|i| (mix64(seed ^ mix64(i as u64)) >> 40) as f32 / (1u64 << 24) as f32).collect();
         Self { values }
     }
 

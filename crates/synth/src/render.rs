@@ -6,6 +6,9 @@
 //! units (about 0-255 at standard exposure), [`expose`] applies one condition's
 //! exposure, the lens blur and the sensor noise and quantises to 8-bit RGB.
 
+// Pixel loops index the three channels of interleaved buffers side by side.
+#![allow(clippy::needless_range_loop)]
+
 use crate::noise::{self, Lattice};
 use crate::scene::SceneGeometry;
 use formats::truth::Lighting;
@@ -71,38 +74,47 @@ pub struct Look {
 }
 
 const SOLE_COLOURS: [[f32; 3]; 7] = [
-    [34.0, 33.0, 35.0],  // black rubber
-    [62.0, 60.0, 62.0],  // dark grey
-    [78.0, 52.0, 34.0],  // brown
-    [34.0, 40.0, 70.0],  // navy
-    [40.0, 62.0, 44.0],  // dark green
-    [88.0, 34.0, 32.0],  // oxblood
-    [92.0, 80.0, 62.0],  // tan gum
+    [34.0, 33.0, 35.0], // black rubber
+    [62.0, 60.0, 62.0], // dark grey
+    [78.0, 52.0, 34.0], // brown
+    [34.0, 40.0, 70.0], // navy
+    [40.0, 62.0, 44.0], // dark green
+    [88.0, 34.0, 32.0], // oxblood
+    [92.0, 80.0, 62.0], // tan gum
 ];
 
 impl Look {
     /// Samples a look for `geom` on a random background.
     pub fn sample(rng: &mut ChaCha8Rng, geom: &SceneGeometry, width: u32, height: u32) -> Self {
-        let background = [Background::Wood, Background::Metal, Background::Fabric, Background::Bench][rng.random_range(0..4)];
+        let background =
+            [Background::Wood, Background::Metal, Background::Fabric, Background::Bench][rng.random_range(0..4)];
         Self::sample_on(rng, geom, width, height, background)
     }
 
     /// Samples a look on a given background (white for templates: even light, no
     /// shadow, standard exposure).
-    pub fn sample_on(rng: &mut ChaCha8Rng, geom: &SceneGeometry, width: u32, height: u32, background: Background) -> Self {
+    pub fn sample_on(
+        rng: &mut ChaCha8Rng,
+        geom: &SceneGeometry,
+        width: u32,
+        height: u32,
+        background: Background,
+    ) -> Self {
         let jitter = |rng: &mut ChaCha8Rng, c: [f32; 3], j: f32| c.map(|v| v * rng.random_range(1.0 - j..1.0 + j));
         let bg_colour = match background {
             Background::Wood => jitter(rng, [226.0, 190.0, 142.0], 0.05),
             Background::Metal => jitter(rng, [196.0, 200.0, 204.0], 0.05),
             Background::Fabric => {
-                let base = [[206.0, 198.0, 182.0], [184.0, 198.0, 214.0], [200.0, 200.0, 196.0]][rng.random_range(0..3)];
+                let base =
+                    [[206.0, 198.0, 182.0], [184.0, 198.0, 214.0], [200.0, 200.0, 196.0]][rng.random_range(0..3)];
                 jitter(rng, base, 0.04)
             }
             Background::Bench => jitter(rng, [180.0, 192.0, 182.0], 0.05),
             Background::White => jitter(rng, [244.0, 243.0, 240.0], 0.01),
         };
         let white = background == Background::White;
-        let clutter = if background == Background::Bench { sample_clutter(rng, geom, width, height) } else { Vec::new() };
+        let clutter =
+            if background == Background::Bench { sample_clutter(rng, geom, width, height) } else { Vec::new() };
         let base = SOLE_COLOURS[rng.random_range(0..SOLE_COLOURS.len())];
         let sole_colour = jitter(rng, base, 0.12);
         let tread = [Tread::Grooves, Tread::Studs, Tread::Zigzag][rng.random_range(0..3)];
@@ -152,7 +164,8 @@ fn sample_clutter(rng: &mut ChaCha8Rng, geom: &SceneGeometry, width: u32, height
                 continue;
             }
             let a = rng.random_range(0.0..std::f64::consts::PI);
-            let (u, v) = (geom::Vector::new(a.cos(), a.sin()) * (len / 2.0), geom::Vector::new(-a.sin(), a.cos()) * (wid / 2.0));
+            let (u, v) =
+                (geom::Vector::new(a.cos(), a.sin()) * (len / 2.0), geom::Vector::new(-a.sin(), a.cos()) * (wid / 2.0));
             let poly = vec![c - u - v, c + u - v, c + u + v, c - u + v];
             let grey = rng.random_range(40.0..235.0);
             let tint: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.8..1.2));
@@ -232,7 +245,9 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
                     let ring = (std::f32::consts::TAU * b / look.grain_period + warp).sin();
                     0.9 + 0.06 * ring + 0.08 * (lat.sample(a / 40.0, b / 1.5) - 0.5)
                 }
-                Background::Metal => 0.95 + 0.1 * (lat.sample(a / 80.0, b / 0.8) - 0.5) + 0.08 * (lat.fbm2(xf / 60.0, yf / 60.0) - 0.5),
+                Background::Metal => {
+                    0.95 + 0.1 * (lat.sample(a / 80.0, b / 0.8) - 0.5) + 0.08 * (lat.fbm2(xf / 60.0, yf / 60.0) - 0.5)
+                }
                 Background::Fabric => {
                     let p = look.grain_period / 4.0;
                     let weave = (std::f32::consts::TAU * a / p).sin() * (std::f32::consts::TAU * b / p).sin();
@@ -261,7 +276,8 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
         let pad = 3.0 * look.shadow_blur as f64 + f64::from(ox.abs().max(oy.abs())) + 4.0;
         let clamp_pad = geom.clamps.iter().map(|k| k.r_px).fold(0.0, f64::max);
         let (wx0, wy0) = ((b[0] - pad - clamp_pad).max(0.0) as usize, (b[1] - pad - clamp_pad).max(0.0) as usize);
-        let (wx1, wy1) = (((b[2] + pad + clamp_pad).ceil() as usize).min(w), ((b[3] + pad + clamp_pad).ceil() as usize).min(h));
+        let (wx1, wy1) =
+            (((b[2] + pad + clamp_pad).ceil() as usize).min(w), ((b[3] + pad + clamp_pad).ceil() as usize).min(h));
         let (ww, wh) = (wx1.saturating_sub(wx0), wy1.saturating_sub(wy0));
         let mut shadow = vec![0f32; ww * wh];
         for y in 0..wh {
@@ -436,7 +452,8 @@ pub fn expose(rad: &Radiance, look: &Look, lighting: Lighting, noise_seed: u64) 
     for y in 0..h {
         let (up, mid, down) = (y.saturating_sub(1) * stride, y * stride, (y + 1).min(h - 1) * stride);
         for x in 0..w {
-            let hash = [noise::mix64(noise_seed ^ ((y * w + x) as u64)), noise::mix64(!noise_seed ^ ((y * w + x) as u64))];
+            let hash =
+                [noise::mix64(noise_seed ^ ((y * w + x) as u64)), noise::mix64(!noise_seed ^ ((y * w + x) as u64))];
             for c in 0..3 {
                 let i = x * 3 + c;
                 let v = (horiz[up + i] + 2.0 * horiz[mid + i] + horiz[down + i]) / 16.0;

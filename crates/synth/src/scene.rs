@@ -150,9 +150,9 @@ pub fn sample(rng: &mut ChaCha8Rng, soles: &[CanonicalSole], cam: &Camera) -> Sc
             let c = rng.random_range(0..n);
             let clear = ((r + 6.0) / VERTEX_SPACING_MM) as usize;
             let ok_burrs = intervals.iter().all(|&(s, cnt, _)| arc_gap(c, 1, s, cnt, n) >= clear);
-            let ok_clamps = clamp_mm.iter().all(|&(o, ro, _, _)| {
-                arc_gap(c, 1, o, 1, n) as f64 * VERTEX_SPACING_MM >= r + ro + 10.0
-            });
+            let ok_clamps = clamp_mm
+                .iter()
+                .all(|&(o, ro, _, _)| arc_gap(c, 1, o, 1, n) as f64 * VERTEX_SPACING_MM >= r + ro + 10.0);
             if ok_burrs && ok_clamps {
                 clamp_mm.push((c, r, offset, slot));
                 break;
@@ -239,8 +239,9 @@ fn arc_gap(a: usize, na: usize, b: usize, nb: usize, n: usize) -> usize {
 /// Height above the nominal outline along a burr, mm: tapered ends, an irregular
 /// body, its maximum exactly `height`.
 fn burr_profile(rng: &mut ChaCha8Rng, count: usize, height: f64) -> Vec<f64> {
-    let waves: Vec<(f64, f64, f64)> =
-        (0..3).map(|_| (rng.random_range(1.5..6.0), rng.random_range(0.0..std::f64::consts::TAU), rng.random_range(0.3..1.0))).collect();
+    let waves: Vec<(f64, f64, f64)> = (0..3)
+        .map(|_| (rng.random_range(1.5..6.0), rng.random_range(0.0..std::f64::consts::TAU), rng.random_range(0.3..1.0)))
+        .collect();
     let jag: Vec<f64> = (0..count).map(|_| rng.random_range(-0.08..0.08)).collect();
     let power = rng.random_range(0.4..0.9);
     let norm: f64 = waves.iter().map(|w| w.2).sum();
@@ -248,7 +249,8 @@ fn burr_profile(rng: &mut ChaCha8Rng, count: usize, height: f64) -> Vec<f64> {
         .map(|j| {
             let u = j as f64 / (count - 1).max(1) as f64;
             let env = (std::f64::consts::PI * u).sin().max(0.0).powf(power);
-            let wave: f64 = waves.iter().map(|&(f, ph, a)| a * (std::f64::consts::TAU * f * u + ph).sin()).sum::<f64>() / norm;
+            let wave: f64 =
+                waves.iter().map(|&(f, ph, a)| a * (std::f64::consts::TAU * f * u + ph).sin()).sum::<f64>() / norm;
             let irregular = 0.65 + 0.35 * (0.5 + 0.5 * wave) + jag[j];
             env * irregular.max(0.0)
         })
@@ -257,27 +259,16 @@ fn burr_profile(rng: &mut ChaCha8Rng, count: usize, height: f64) -> Vec<f64> {
     raw.iter().map(|r| if max > 0.0 { r / max * height } else { 0.0 }).collect()
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn arc_gap_on_a_ring() {
-        assert_eq!(arc_gap(0, 10, 20, 5, 100), 10);
-        assert_eq!(arc_gap(20, 5, 0, 10, 100), 10);
-        assert_eq!(arc_gap(95, 10, 20, 5, 100), 15);
-        assert_eq!(arc_gap(0, 10, 5, 5, 100), 0);
-        assert_eq!(arc_gap(5, 5, 0, 10, 100), 0);
-    }
-}
-
 /// The geometry of a class's template photograph: the nominal right sole at size
 /// scale 1, toe to the right, its centroid at the image centre, no burr, no clamp.
 pub fn template_geometry(soles: &[CanonicalSole], class_index: usize, cam: &Camera) -> SceneGeometry {
     let canon = &soles[class_index];
     let px_per_mm = cam.fx / cam.z_c_mm;
     // The plane point under the image centre.
-    let centre = Vector::new((f64::from(cam.width - 1) / 2.0 - cam.cx) / px_per_mm, (f64::from(cam.height - 1) / 2.0 - cam.cy) / px_per_mm);
+    let centre = Vector::new(
+        (f64::from(cam.width - 1) / 2.0 - cam.cx) / px_per_mm,
+        (f64::from(cam.height - 1) / 2.0 - cam.cy) / px_per_mm,
+    );
     let place = geom::Similarity { scale: 1.0, angle: 0.0, translation: centre };
     let to_px = |p: Point| cam.plane_mm_to_pixel(place.apply(p));
     let nominal_px: Vec<Point> = canon.outline.iter().map(|&p| to_px(p)).collect();
@@ -294,5 +285,19 @@ pub fn template_geometry(soles: &[CanonicalSole], class_index: usize, cam: &Came
         clamps: Vec::new(),
         center_px: to_px(Point::origin()),
         tip_px: to_px(canon.tip),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arc_gap_on_a_ring() {
+        assert_eq!(arc_gap(0, 10, 20, 5, 100), 10);
+        assert_eq!(arc_gap(20, 5, 0, 10, 100), 10);
+        assert_eq!(arc_gap(95, 10, 20, 5, 100), 15);
+        assert_eq!(arc_gap(0, 10, 5, 5, 100), 0);
+        assert_eq!(arc_gap(5, 5, 0, 10, 100), 0);
     }
 }

@@ -7,11 +7,11 @@
 //! images, one per condition. Image ids are `3 * scene + k + 1`, `k` the condition's
 //! index for test scenes and 0 otherwise; files are named by id.
 
+use crate::SynthError;
 use crate::classes::{self, CanonicalSole};
 use crate::noise::mix64;
 use crate::render::{self, Background, Look};
 use crate::scene::{self, SceneGeometry};
-use crate::SynthError;
 use formats::coco::{self, Annotation, Category, Coco, ImageEntry, Info, Rle};
 use formats::image::{Channels, write_mask_png, write_png};
 use formats::io::{create_dir_all, read_json, write_json, write_json_compact};
@@ -208,7 +208,13 @@ pub fn render_scene(cfg: &GenSoles, soles: &[CanonicalSole], i: u64) -> Rendered
         Lighting::ALL.to_vec()
     } else {
         let r: f64 = rng.random();
-        vec![if r < 0.5 { Lighting::Standard } else if r < 0.75 { Lighting::Brighter } else { Lighting::Darker }]
+        vec![if r < 0.5 {
+            Lighting::Standard
+        } else if r < 0.75 {
+            Lighting::Brighter
+        } else {
+            Lighting::Darker
+        }]
     };
     let rad = render::radiance(&geometry, &look, cam.width, cam.height);
     let images = lightings
@@ -309,7 +315,11 @@ pub fn coco_of(s: &RenderedScene, img: &RenderedImage, cam: &Camera) -> (ImageEn
 }
 
 /// Writes one scene's files: image, full mask and truth for each of its images.
-fn write_scene(out: &Path, cfg: &GenSoles, s: &RenderedScene) -> Result<Vec<(usize, ImageEntry, Annotation)>, SynthError> {
+fn write_scene(
+    out: &Path,
+    cfg: &GenSoles,
+    s: &RenderedScene,
+) -> Result<Vec<(usize, ImageEntry, Annotation)>, SynthError> {
     let cam = &cfg.camera;
     let mut entries = Vec::with_capacity(s.images.len());
     for img in &s.images {
@@ -331,7 +341,10 @@ fn coco_file(seed: u64, split: &str, mut images: Vec<ImageEntry>, mut annotation
     images.sort_unstable_by_key(|e| e.id);
     annotations.sort_unstable_by_key(|a| a.id);
     Coco {
-        info: Info { description: format!("toolchain gen-soles, seed {seed}, split {split}"), version: FORMAT_VERSION.to_string() },
+        info: Info {
+            description: format!("toolchain gen-soles, seed {seed}, split {split}"),
+            version: FORMAT_VERSION.to_string(),
+        },
         licenses: Vec::new(),
         images,
         annotations,
@@ -369,12 +382,20 @@ fn prepare_output(out: &Path, cfg: &GenSoles) -> Result<(), SynthError> {
                         found: format!("seed {}, {} scenes, format {}", m.seed, m.n_scenes, m.format_version),
                     });
                 }
-                Err(_) => return Err(SynthError::DifferentDataset { path: out.into(), found: "an unreadable dataset.json".into() }),
+                Err(_) => {
+                    return Err(SynthError::DifferentDataset {
+                        path: out.into(),
+                        found: "an unreadable dataset.json".into(),
+                    });
+                }
             }
         } else {
             let mut entries = std::fs::read_dir(out).map_err(|e| formats::FormatError::io(out, e))?;
             if entries.next().is_some() {
-                return Err(SynthError::BadOutput { path: out.into(), msg: "is not empty and holds no gen-soles dataset".into() });
+                return Err(SynthError::BadOutput {
+                    path: out.into(),
+                    msg: "is not empty and holds no gen-soles dataset".into(),
+                });
             }
         }
     }
@@ -411,7 +432,12 @@ pub fn render_template(cfg: &GenSoles, soles: &[CanonicalSole], class_index: usi
 
 /// Generates the dataset (or one shard of it) into `out`. `progress` is called once per
 /// finished scene, from worker threads.
-pub fn generate(out: &Path, cfg: &GenSoles, shard: Option<Shard>, progress: &(dyn Fn() + Sync)) -> Result<Summary, SynthError> {
+pub fn generate(
+    out: &Path,
+    cfg: &GenSoles,
+    shard: Option<Shard>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Summary, SynthError> {
     if cfg.n == 0 {
         return Err(SynthError::InvalidArgument("--n must be at least 1".into()));
     }
@@ -422,7 +448,13 @@ pub fn generate(out: &Path, cfg: &GenSoles, shard: Option<Shard>, progress: &(dy
     let soles = canonical_soles();
     for (c, class) in classes::classes().iter().enumerate() {
         let rgb = render_template(cfg, &soles, c);
-        write_png(&out.join(format!("templates/{}.png", class.name)), cfg.camera.width, cfg.camera.height, Channels::Rgb, &rgb)?;
+        write_png(
+            &out.join(format!("templates/{}.png", class.name)),
+            cfg.camera.width,
+            cfg.camera.height,
+            Channels::Rgb,
+            &rgb,
+        )?;
     }
     let indices: Vec<u64> = match shard {
         None => (0..cfg.n).collect(),
@@ -445,11 +477,17 @@ pub fn generate(out: &Path, cfg: &GenSoles, shard: Option<Shard>, progress: &(dy
     }
     for (split, (imgs, anns)) in SPLITS.iter().zip(by_split) {
         match shard {
-            None => write_json_compact(&out.join(format!("annotations/{split}.json")), &coco_file(cfg.seed, split, imgs, anns))?,
+            None => write_json_compact(
+                &out.join(format!("annotations/{split}.json")),
+                &coco_file(cfg.seed, split, imgs, anns),
+            )?,
             Some(s) => {
                 create_dir_all(&out.join("annotations/parts"))?;
                 let part = CocoPart { shard: [s.index, s.count], images: imgs, annotations: anns };
-                write_json_compact(&out.join(format!("annotations/parts/{split}.{}-of-{}.json", s.index, s.count)), &part)?;
+                write_json_compact(
+                    &out.join(format!("annotations/parts/{split}.{}-of-{}.json", s.index, s.count)),
+                    &part,
+                )?;
             }
         }
     }
@@ -468,7 +506,9 @@ pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
     for entry in listing {
         let path = entry.map_err(|e| formats::FormatError::io(&parts_dir, e))?.path();
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_owned();
-        let Some(stem) = name.strip_suffix(".json") else { continue };
+        let Some(stem) = name.strip_suffix(".json") else {
+            continue;
+        };
         let parsed = stem.split_once('.').and_then(|(split, rest)| {
             let (i, n) = rest.split_once("-of-")?;
             Some((split.to_owned(), i.parse().ok()?, n.parse().ok()?))
@@ -480,7 +520,9 @@ pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
     }
     let counts: std::collections::BTreeSet<u64> = found.iter().map(|f| f.2).collect();
     let n = match counts.len() {
-        0 => return Err(err("no shard parts in annotations/parts: run gen-soles with --shard first".into())),
+        0 => {
+            return Err(err("no shard parts in annotations/parts: run gen-soles with --shard first".into()));
+        }
         1 => *counts.iter().next().unwrap_or(&1),
         _ => return Err(err(format!("parts from different shard counts {counts:?}"))),
     };
@@ -506,7 +548,10 @@ pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
             return Err(err(format!("{split}: the parts hold {} images, the manifest says {expected}", imgs.len())));
         }
         total += imgs.len() as u64;
-        write_json_compact(&dir.join(format!("annotations/{split}.json")), &coco_file(manifest.seed, split, imgs, anns))?;
+        write_json_compact(
+            &dir.join(format!("annotations/{split}.json")),
+            &coco_file(manifest.seed, split, imgs, anns),
+        )?;
     }
     Ok(Summary { scenes: manifest.n_scenes, images: total })
 }

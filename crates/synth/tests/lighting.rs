@@ -12,7 +12,7 @@ fn largest_component(m: &Mask) -> Mask {
     let Some(best) = info.iter().enumerate().max_by_key(|(_, c)| c.0).map(|(i, _)| i as u32 + 1) else {
         return m.clone();
     };
-    Mask::from_raw(m.width(), m.height(), labels.iter().map(|&l| u8::from(l == best)).collect()).unwrap()
+    Mask::from_raw(m.width(), m.height(), labels.iter().map(|&l| u8::from(l == best)).collect()).expect("same size")
 }
 
 #[test]

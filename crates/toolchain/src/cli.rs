@@ -25,7 +25,7 @@ pub enum Command {
 /// Options common to long-running commands.
 #[derive(Debug, Args)]
 pub struct Common {
-    /// No progress bar.
+    /// No progress bar and no summary line.
     #[arg(long, short)]
     pub quiet: bool,
 }

@@ -29,8 +29,16 @@ pub fn run(a: GenSolesArgs) -> anyhow::Result<ExitCode> {
     let secs = start.elapsed().as_secs_f64();
     let what = match shard {
         None => String::new(),
-        Some(s) => format!(" (shard {}/{}; run `toolchain merge-shards {}` once all shards are done)", s.index, s.count, a.out.display()),
+        Some(s) => format!(
+            " (shard {}/{}; run `toolchain merge-shards {}` once all shards are done)",
+            s.index,
+            s.count,
+            a.out.display()
+        ),
     };
+    if a.common.quiet {
+        return Ok(ExitCode::SUCCESS);
+    }
     eprintln!(
         "wrote {} scenes, {} images to {} in {:.1} s ({:.1} scenes/s){what}",
         summary.scenes,

@@ -1,0 +1,38 @@
+//! The bundled sample under `datasets/samples/sole/` is gen-soles output, byte for
+//! byte: this regenerates it and compares. After a deliberate change to the generator,
+//! rewrite it with `REGENERATE=1 scripts/test.sh samples`.
+
+use crate::util::{self, ok, toolchain};
+
+/// The sample: test scene 9 of `gen-soles --n 10 --seed 8` (image 28, standard light):
+/// a left sneaker with three burrs and two clamps.
+const SEED: &str = "8";
+const N: &str = "10";
+const FILES: [(&str, &str); 7] = [
+    ("images/test/000028.png", "scene.png"),
+    ("masks/test/000028_full.png", "scene_full.png"),
+    ("truth/test/000028.json", "scene.truth.json"),
+    ("camera.json", "camera.json"),
+    ("templates/sneaker.png", "templates/sneaker.png"),
+    ("templates/women.png", "templates/women.png"),
+    ("templates/child.png", "templates/child.png"),
+];
+
+#[test]
+fn bundled_sample_is_reproducible() {
+    let dir = util::tempdir();
+    let out = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", N, "--seed", SEED, "--out"]).arg(&out));
+    let sample = util::repo().join("datasets/samples/sole");
+    for (from, to) in FILES {
+        let fresh = std::fs::read(out.join(from)).unwrap();
+        let path = sample.join(to);
+        if std::env::var_os("REGENERATE").is_some() {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, &fresh).unwrap();
+            continue;
+        }
+        let kept = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(kept == fresh, "{} is no longer what gen-soles writes (REGENERATE=1 rewrites it)", path.display());
+    }
+}

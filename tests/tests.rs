@@ -1,5 +1,9 @@
 //! End-to-end tests over the `toolchain` binary, on small generated data.
 
+// Helpers outside #[test] functions panic on failure too: that is how a test fails.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod gen_occlusions;
 mod gen_soles;
 mod samples;
 mod util;

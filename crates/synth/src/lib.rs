@@ -9,6 +9,7 @@
 pub mod classes;
 pub mod error;
 pub mod noise;
+pub mod occlusions;
 pub mod render;
 pub mod scene;
 pub mod soles;

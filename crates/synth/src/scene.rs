@@ -91,53 +91,10 @@ pub fn sample(rng: &mut ChaCha8Rng, soles: &[CanonicalSole], cam: &Camera) -> Sc
     let class_index = rng.random_range(0..soles.len());
     let size_scale = SIZE_SCALES[rng.random_range(0..SIZE_SCALES.len())];
     let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
-    let canon = &soles[class_index];
-
-    // Sized and, for a left sole, mirrored, kept clockwise on screen.
-    let mut nominal: Vec<Point> = canon.outline.iter().map(|p| Point::from(p.coords * size_scale)).collect();
-    let mut tip = Point::from(canon.tip.coords * size_scale);
-    if side == Side::Left {
-        geom::transform::mirror_y(&mut nominal);
-        nominal.reverse();
-        tip.y = -tip.y;
-    }
-    let normals = classes::normals(&nominal);
+    let SoleOutline { nominal, full, normals, tip, burrs: intervals } =
+        sample_outline(rng, &soles[class_index], size_scale, side);
     let n = nominal.len();
-    let half_len = polygon::bounds(&nominal).map_or(100.0, |b| (b[2] - b[0]) / 2.0);
-
-    // Burrs: none in a fifth of the scenes, else one to four, on the lateral edges
-    // (the sides of the profile, not the toe and heel caps).
-    let lateral: Vec<bool> = (0..n).map(|i| normals[i].x.abs() < 0.7 && nominal[i].x.abs() < 0.85 * half_len).collect();
-    let n_burrs = if rng.random_bool(0.2) { 0 } else { rng.random_range(1..=4usize) };
-    let gap = (8.0 / VERTEX_SPACING_MM) as usize;
-    let mut intervals: Vec<(usize, usize, f64)> = Vec::new();
-    for _ in 0..n_burrs {
-        let length = rng.random_range(BURR_LENGTH_MM.0..=BURR_LENGTH_MM.1);
-        let height = rng.random_range(BURR_HEIGHT_MM.0..=BURR_HEIGHT_MM.1);
-        let count = (length / VERTEX_SPACING_MM).round() as usize + 1;
-        for _ in 0..100 {
-            let start = rng.random_range(0..n);
-            let ok_side = (0..count).all(|j| lateral[(start + j) % n]);
-            let ok_gap = intervals.iter().all(|&(s, c, _)| arc_gap(start, count, s, c, n) >= gap);
-            if ok_side && ok_gap {
-                intervals.push((start, count, height));
-                break;
-            }
-        }
-    }
-    intervals.sort_unstable_by_key(|b| b.0);
-
-    // The outline with burrs: nominal vertices pushed out along their normals.
-    let mut full = nominal.clone();
-    let mut heights_mm = Vec::with_capacity(intervals.len());
-    for &(start, count, height) in &intervals {
-        let profile = burr_profile(rng, count, height);
-        for (j, h) in profile.iter().enumerate() {
-            let i = (start + j) % n;
-            full[i] = nominal[i] + normals[i] * *h;
-        }
-        heights_mm.push(profile.iter().cloned().fold(0.0, f64::max));
-    }
+    let heights_mm: Vec<f64> = intervals.iter().map(|b| b.2).collect();
 
     // Clamps over burr-free parts of the profile: half the scenes none, else 1-3.
     let n_clamps = if rng.random_bool(0.5) { 0 } else { rng.random_range(1..=3usize) };
@@ -223,6 +180,72 @@ pub fn sample(rng: &mut ChaCha8Rng, soles: &[CanonicalSole], cam: &Camera) -> Sc
         center_px: to_px(Point::origin()),
         tip_px: to_px(tip),
     }
+}
+
+/// A sole's outline in its sized, mirrored canonical frame (mm), with burrs.
+#[derive(Debug, Clone)]
+pub struct SoleOutline {
+    /// Nominal outline, clockwise on screen.
+    pub nominal: Vec<Point>,
+    /// The outline with burrs: nominal vertices pushed out along their normals.
+    pub full: Vec<Point>,
+    /// Outward unit normals of the nominal outline.
+    pub normals: Vec<Vector>,
+    /// KP2.
+    pub tip: Point,
+    /// Burrs as (first vertex, vertex count, largest height in mm), by first vertex.
+    pub burrs: Vec<(usize, usize, f64)>,
+}
+
+/// Samples the burrs of a sole of one class, size and side (none in a fifth of the
+/// draws, else one to four, on the lateral edges: the sides of the profile, not the toe
+/// and heel caps).
+pub fn sample_outline(rng: &mut ChaCha8Rng, canon: &CanonicalSole, size_scale: f64, side: Side) -> SoleOutline {
+    // Sized and, for a left sole, mirrored, kept clockwise on screen.
+    let mut nominal: Vec<Point> = canon.outline.iter().map(|p| Point::from(p.coords * size_scale)).collect();
+    let mut tip = Point::from(canon.tip.coords * size_scale);
+    if side == Side::Left {
+        geom::transform::mirror_y(&mut nominal);
+        nominal.reverse();
+        tip.y = -tip.y;
+    }
+    let normals = classes::normals(&nominal);
+    let n = nominal.len();
+    let half_len = polygon::bounds(&nominal).map_or(100.0, |b| (b[2] - b[0]) / 2.0);
+
+    // Burrs: none in a fifth of the scenes, else one to four, on the lateral edges
+    // (the sides of the profile, not the toe and heel caps).
+    let lateral: Vec<bool> = (0..n).map(|i| normals[i].x.abs() < 0.7 && nominal[i].x.abs() < 0.85 * half_len).collect();
+    let n_burrs = if rng.random_bool(0.2) { 0 } else { rng.random_range(1..=4usize) };
+    let gap = (8.0 / VERTEX_SPACING_MM) as usize;
+    let mut intervals: Vec<(usize, usize, f64)> = Vec::new();
+    for _ in 0..n_burrs {
+        let length = rng.random_range(BURR_LENGTH_MM.0..=BURR_LENGTH_MM.1);
+        let height = rng.random_range(BURR_HEIGHT_MM.0..=BURR_HEIGHT_MM.1);
+        let count = (length / VERTEX_SPACING_MM).round() as usize + 1;
+        for _ in 0..100 {
+            let start = rng.random_range(0..n);
+            let ok_side = (0..count).all(|j| lateral[(start + j) % n]);
+            let ok_gap = intervals.iter().all(|&(s, c, _)| arc_gap(start, count, s, c, n) >= gap);
+            if ok_side && ok_gap {
+                intervals.push((start, count, height));
+                break;
+            }
+        }
+    }
+    intervals.sort_unstable_by_key(|b| b.0);
+
+    // The outline with burrs: nominal vertices pushed out along their normals.
+    let mut full = nominal.clone();
+    for burr in &mut intervals {
+        let profile = burr_profile(rng, burr.1, burr.2);
+        for (j, h) in profile.iter().enumerate() {
+            let i = (burr.0 + j) % n;
+            full[i] = nominal[i] + normals[i] * *h;
+        }
+        burr.2 = profile.iter().cloned().fold(0.0, f64::max);
+    }
+    SoleOutline { nominal, full, normals, tip, burrs: intervals }
 }
 
 /// Vertices between two intervals `[a, a + na)` and `[b, b + nb)` on a ring of `n`

@@ -18,7 +18,11 @@ pub enum Command {
     /// Procedural top-view sole scenes with burrs, clamps and three lighting
     /// conditions, with COCO annotations, full masks, truth and templates.
     GenSoles(GenSolesArgs),
-    /// Writes the COCO files of a dataset generated in shards (`gen-soles --shard`).
+    /// The paper's Pix2Pix training pairs: sole masks with random white discs on their
+    /// contour (occluded input A left, truth B right, pix2pix `aligned` layout).
+    GenOcclusions(GenOcclusionsArgs),
+    /// Finishes a dataset generated in shards (`--shard I/N`): the COCO files of
+    /// gen-soles, `pairs.jsonl` of gen-occlusions.
     MergeShards(MergeShardsArgs),
 }
 
@@ -48,6 +52,46 @@ pub struct GenSolesArgs {
     /// A camera.json (fixed camera) to use instead of the default RealSense one.
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    #[command(flatten)]
+    pub common: Common,
+}
+
+/// `gen-occlusions`.
+#[derive(Debug, Args)]
+pub struct GenOcclusionsArgs {
+    /// Output folder: new, empty, or holding this same dataset.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Base sole masks drawn from the procedural generator (ignored with --masks).
+    #[arg(long, default_value_t = 10)]
+    pub n_masks: usize,
+    /// Ground truths (random rotation and translation) per base mask.
+    #[arg(long, default_value_t = 25)]
+    pub n_gt: usize,
+    /// Occluded images per ground truth.
+    #[arg(long, default_value_t = 40)]
+    pub per_gt: usize,
+    /// Side S of the square masks; pairs are 2S x S.
+    #[arg(long, default_value_t = 256)]
+    pub size: u32,
+    /// Disc radius range in pixels at S = 256 (scaled with --size).
+    #[arg(long, default_value = "10..30", value_name = "MIN..MAX")]
+    pub radius: String,
+    /// Discs per occluded image.
+    #[arg(long, default_value = "1..4", value_name = "MIN..MAX")]
+    pub discs: String,
+    /// Share of the pairs in val (exactly round(val-frac x total), seeded shuffle).
+    #[arg(long, default_value_t = 0.2)]
+    pub val_frac: f64,
+    /// Base masks from binary PNGs (sole 255 on 0), e.g. gen-soles' masks/<split>/.
+    #[arg(long)]
+    pub masks: Option<PathBuf>,
+    /// Seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Write only shard I of N (I from 0); then run merge-shards.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
     #[command(flatten)]
     pub common: Common,
 }

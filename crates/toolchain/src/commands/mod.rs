@@ -1,5 +1,6 @@
 //! One handler a subcommand.
 
+mod gen_occlusions;
 mod gen_soles;
 mod merge_shards;
 
@@ -10,6 +11,7 @@ use std::process::ExitCode;
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::GenSoles(a) => gen_soles::run(a),
+        Command::GenOcclusions(a) => gen_occlusions::run(a),
         Command::MergeShards(a) => merge_shards::run(a),
     }
 }

@@ -105,6 +105,15 @@ pub fn outer_contour(mask: &Mask) -> Result<Vec<Point>, GeomError> {
     Ok(to_points(&trace_from(mask, best)))
 }
 
+/// Outer contour of the component holding the mask's first foreground pixel in raster
+/// order: for a mask known to hold one component (a cleaned sole), the same as
+/// [`outer_contour`] without labelling the image.
+pub fn outer_contour_first(mask: &Mask) -> Result<Vec<Point>, GeomError> {
+    let w = mask.width() as usize;
+    let i = mask.as_raw().iter().position(|&v| v != 0).ok_or(GeomError::EmptyMask)?;
+    Ok(to_points(&trace_from(mask, ((i % w) as i64, (i / w) as i64))))
+}
+
 /// Outer contours of every 8-connected component, in raster order of their first pixel.
 pub fn outer_contours(mask: &Mask) -> Vec<Vec<Point>> {
     let (_, info) = components(mask);

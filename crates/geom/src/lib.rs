@@ -17,6 +17,7 @@ pub mod contour;
 pub mod distance;
 pub mod error;
 pub mod mask;
+pub mod morph;
 pub mod polygon;
 pub mod raster;
 pub mod rect;

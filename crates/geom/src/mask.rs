@@ -99,15 +99,22 @@ impl Mask {
     /// Bounding box of the foreground as `[x_min, y_min, x_max, y_max]`, inclusive.
     pub fn bounds(&self) -> Option<[u32; 4]> {
         let w = self.width as usize;
-        let mut b: Option<[u32; 4]> = None;
-        for (i, _) in self.data.iter().enumerate().filter(|(_, v)| **v != 0) {
-            let (x, y) = ((i % w) as u32, (i / w) as u32);
-            b = Some(match b {
-                None => [x, y, x, y],
-                Some([x0, y0, x1, y1]) => [x0.min(x), y0.min(y), x1.max(x), y1.max(y)],
-            });
+        if w == 0 {
+            return None;
         }
-        b
+        let rows: Vec<&[u8]> = self.data.chunks_exact(w).collect();
+        let y0 = rows.iter().position(|r| r.iter().any(|&v| v != 0))?;
+        let y1 = rows.iter().rposition(|r| r.iter().any(|&v| v != 0))?;
+        let (mut x0, mut x1) = (w, 0);
+        for r in &rows[y0..=y1] {
+            if let Some(a) = r[..x0.min(w)].iter().position(|&v| v != 0) {
+                x0 = a;
+            }
+            if let Some(b) = r[x1..].iter().rposition(|&v| v != 0) {
+                x1 = x1.max(x1 + b);
+            }
+        }
+        Some([x0 as u32, y0 as u32, x1 as u32, y1 as u32])
     }
 
     fn zip_with(&self, other: &Mask, f: impl Fn(u8, u8) -> u8) -> Mask {

@@ -10,9 +10,11 @@
 use crate::{Mask, Point};
 
 /// Crossings of the polygon's edges with horizontal lines `y = y0 + k * dy`, as
-/// `(k, x)` pairs, for `k` in `0..rows`. Rows are half-open: an edge from `ya` to `yb`
-/// crosses the lines with `min(ya, yb) <= y < max(ya, yb)`.
-fn crossings(poly: &[Point], y0: f64, dy: f64, rows: usize, out: &mut Vec<(u32, f64)>) {
+/// `(k, x)` pairs sorted by line then `x`, for `k` in `0..rows`, into `out`. Rows are
+/// half-open: an edge from `ya` to `yb` crosses the lines with
+/// `min(ya, yb) <= y < max(ya, yb)`. Consecutive pairs of a line bound the inside
+/// (even-odd); pixel `x` of line `k` is inside when `x_a <= x < x_b`.
+pub fn crossings(poly: &[Point], y0: f64, dy: f64, rows: usize, out: &mut Vec<(u32, f64)>) {
     out.clear();
     let n = poly.len();
     if n < 3 || rows == 0 {

@@ -1,0 +1,31 @@
+//! The planner's error type.
+
+use thiserror::Error;
+
+/// Why a plan cannot be made from an input.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PlanError {
+    /// Segmentation found no sole-sized region.
+    #[error("no sole found in the image (largest region {0} px)")]
+    NoSole(u64),
+    /// Two or more sole-sized regions.
+    #[error("{0} separate soles found; the planner takes one sole a photo")]
+    SeveralSoles(usize),
+    /// The sole touches the image border, so part of it is missing.
+    #[error("the sole touches the image border: part of it is outside the photo")]
+    CutByBorder,
+    /// A template photo gave no usable outline.
+    #[error("template {class:?}: {msg}")]
+    BadTemplate {
+        /// The class.
+        class: String,
+        /// What is wrong.
+        msg: String,
+    },
+    /// No template to match against.
+    #[error("no templates to match against")]
+    NoTemplates,
+    /// A geometric step failed on degenerate input.
+    #[error("geometry: {0}")]
+    Geometry(#[from] geom::GeomError),
+}

@@ -1,0 +1,367 @@
+//! Burr identification by P.O.A. maximisation (Alg. 1, eq. (2)-(4)).
+//!
+//! The template's outline is placed on the sole's mask A_burr as
+//! `p -> c + s R(theta) (p - c_nom)`, rotating and scaling about the centre `c_nom` of its
+//! minimum-area rectangle. Line 1 aligns the rectangles (eq. 3); the search then walks
+//! rotation and translation to maximise P.O.A. at a fixed scale, with steps from a
+//! lookup table on the current P.O.A. (eq. 4), and lowers the scale from the largest
+//! downwards (steps again from the table) until P.O.A. > 1 - eps (lines 6-7). Both
+//! readings of the rectangle's direction (heel and toe swapped) and both feet (the
+//! mirrored template) are tried, for every template: the best by IoU after a short
+//! search wins, so the 180-degree ambiguity is resolved by the data, not guessed.
+
+use crate::PlanError;
+use crate::poa::{Overlap, Score, Scratch};
+use crate::template::Template;
+use geom::{Mask, Point, Vector, contour, rect};
+
+/// A placement of the template.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Pixels per template unit (the template's bounding box has longest side 1).
+    pub scale: f64,
+    /// Rotation, radians, clockwise on screen.
+    pub angle: f64,
+    /// Where the template's rectangle centre lands, pixels.
+    pub center: Point,
+}
+
+/// Settings of the search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchConfig {
+    /// Stop when P.O.A. > 1 - eps. Pixelation keeps P.O.A. near 0.996 at the true pose,
+    /// so eps below 0.005 never stops at the right scale.
+    pub eps: f64,
+    /// Hypotheses kept for the full search after screening (at least the best and its
+    /// other foot).
+    pub finalists: usize,
+}
+
+impl Default for MatchConfig {
+    fn default() -> Self {
+        Self { eps: 0.006, finalists: 3 }
+    }
+}
+
+/// The result of the match.
+#[derive(Debug, Clone)]
+pub struct Match {
+    /// Index of the template that matched.
+    pub template: usize,
+    /// Whether its mirror image matched (the other foot).
+    pub mirrored: bool,
+    /// The pose found.
+    pub pose: Pose,
+    /// Its P.O.A. and overlap.
+    pub score: Score,
+    /// The placed outline C_nom, pixels, clockwise on screen.
+    pub outline: Vec<Point>,
+    /// Overlap evaluations spent.
+    pub evaluations: usize,
+}
+
+/// Step sizes for a P.O.A. (eq. 4): relative scale, rotation (radians), translation
+/// (pixels). Coarse while the overlap is poor, pixel-level once it is high.
+pub fn lut(poa: f64) -> (f64, f64, f64) {
+    if poa < 0.90 {
+        (0.04, 3f64.to_radians(), 6.0)
+    } else if poa < 0.96 {
+        (0.015, 1f64.to_radians(), 2.0)
+    } else if poa < 0.985 {
+        (0.005, 0.4f64.to_radians(), 1.0)
+    } else {
+        (0.0015, 0.15f64.to_radians(), 0.5)
+    }
+}
+
+/// Smallest translation step before a local search gives up while the scale is still
+/// coming down, and in the final refinement, pixels.
+const COARSE_STEP_PX: f64 = 0.5;
+const FINE_STEP_PX: f64 = 0.12;
+
+struct Searcher<'a> {
+    overlap: &'a Overlap,
+    outline: &'a [Point],
+    pivot: Point,
+    placed: Vec<Point>,
+    buf: Scratch,
+    evaluations: usize,
+}
+
+impl Searcher<'_> {
+    fn place(&mut self, p: &Pose) {
+        let (s, c) = p.angle.sin_cos();
+        let (a, b) = (p.scale * c, p.scale * s);
+        self.placed.clear();
+        self.placed.extend(self.outline.iter().map(|q| {
+            let (x, y) = (q.x - self.pivot.x, q.y - self.pivot.y);
+            Point::new(p.center.x + a * x - b * y, p.center.y + b * x + a * y)
+        }));
+    }
+
+    fn score(&mut self, p: &Pose) -> Score {
+        self.place(p);
+        self.evaluations += 1;
+        self.overlap.score(&self.placed, &mut self.buf)
+    }
+
+    /// Walks rotation and translation at the pose's scale to a local P.O.A. maximum.
+    fn local(&mut self, start: Pose, budget: usize, min_step: f64) -> (Pose, Score) {
+        let mut pose = start;
+        let mut best = self.score(&pose);
+        let (_, mut da, mut dt) = lut(best.poa());
+        let mut spent = 1;
+        while spent < budget {
+            let moves =
+                [(da, 0.0, 0.0), (-da, 0.0, 0.0), (0.0, dt, 0.0), (0.0, -dt, 0.0), (0.0, 0.0, dt), (0.0, 0.0, -dt)];
+            let mut improved = None;
+            for (a, x, y) in moves {
+                let cand = Pose { angle: pose.angle + a, center: pose.center + Vector::new(x, y), ..pose };
+                let s = self.score(&cand);
+                spent += 1;
+                if s.poa() > improved.map_or(best.poa(), |(_, b): (Pose, Score)| b.poa()) + 1e-12 {
+                    improved = Some((cand, s));
+                }
+            }
+            match improved {
+                Some((p, s)) => {
+                    pose = p;
+                    best = s;
+                    let (_, a, t) = lut(best.poa());
+                    da = da.min(a);
+                    dt = dt.min(t);
+                }
+                None => {
+                    da /= 2.0;
+                    dt /= 2.0;
+                    if dt < min_step {
+                        break;
+                    }
+                }
+            }
+        }
+        (pose, best)
+    }
+
+    /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps.
+    /// Gives up (returning what it has) once the IoU falls below `abort_below`: a
+    /// wrong hypothesis only shrinks towards the floor.
+    fn descend(&mut self, start: Pose, eps: f64, abort_below: f64) -> (Pose, Score) {
+        let floor = start.scale * 0.7;
+        let (mut pose, mut s) = self.local(start, 200, COARSE_STEP_PX);
+        while s.poa() <= 1.0 - eps && pose.scale > floor {
+            if s.iou() < abort_below {
+                return (pose, s);
+            }
+            let (ds, _, _) = lut(s.poa());
+            let next = Pose { scale: pose.scale * (1.0 - ds), ..pose };
+            (pose, s) = self.local(next, 200, COARSE_STEP_PX);
+        }
+        // Pixel-level refinement at the scale found.
+        self.local(pose, 200, FINE_STEP_PX)
+    }
+}
+
+/// The templates with their mirror images, prepared once.
+#[derive(Debug, Clone)]
+pub struct Library {
+    /// The templates, as photographed.
+    pub templates: Vec<Template>,
+    /// Their mirror images (the other foot), index for index.
+    pub mirrored: Vec<Template>,
+}
+
+impl Library {
+    /// Prepares the templates.
+    pub fn new(templates: Vec<Template>) -> Self {
+        let mirrored = templates.iter().map(Template::mirrored).collect();
+        Self { templates, mirrored }
+    }
+
+    /// Template `i`, mirrored or not.
+    pub fn get(&self, i: usize, mirrored: bool) -> &Template {
+        if mirrored { &self.mirrored[i] } else { &self.templates[i] }
+    }
+}
+
+/// Matches the templates (and their mirror images) to the sole's mask, which must be
+/// one cleaned component (`segment::clean_up`), and returns the best placement by IoU.
+pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Result<Match, PlanError> {
+    if library.templates.is_empty() {
+        return Err(PlanError::NoTemplates);
+    }
+    // The mask is one cleaned component (segment::clean_up), so its first pixel's
+    // contour is its outer contour.
+    let c_burr = contour::outer_contour_first(mask)?;
+    let bb_burr = rect::min_area_rect(&c_burr)?; // Alg. 1, line 1: BB_burr
+    let overlap = Overlap::new(mask);
+    // Screening runs at half resolution: a quarter of the pixels, half the rows.
+    let half = Overlap::new(&downsample(mask));
+    // The search runs on an outline with a vertex about every 3 pixels at the sole's
+    // scale (a chord error of a few hundredths of a pixel on a smooth sole).
+    let decimate = |t: &Template, px: f64| {
+        let per_px = bb_burr.length / t.rect.length * geom::polygon::perimeter(&t.outline);
+        let n = (per_px / px).round().max(16.0) as usize;
+        geom::polygon::resample_closed(&t.outline, n).unwrap_or(t.outline.clone())
+    };
+    // Per variant: the template, a coarse outline for screening (a vertex every 6 px,
+    // in half-resolution pixels) and a finer one for the search (every 3 px).
+    let variants: Vec<(usize, bool, &Template, Vec<Point>, Vec<Point>)> = (0..library.templates.len())
+        .flat_map(|i| [(i, false), (i, true)])
+        .map(|(i, m)| {
+            let t = library.get(i, m);
+            (i, m, t, decimate(t, 6.0), decimate(t, 3.0))
+        })
+        .collect();
+    let mut evaluations = 0;
+    // Screening: eq. (3) for both readings of each rectangle, a short search on the
+    // coarse outline, ranked by IoU; the three best search on a while longer.
+    let mut ranked: Vec<(f64, usize, Pose)> = Vec::new();
+    for (v, (_, _, t, coarse, _)) in variants.iter().enumerate() {
+        for flip in [0.0, std::f64::consts::PI] {
+            let scale = bb_burr.length / t.rect.length;
+            let pose =
+                Pose { scale: scale * 0.985, angle: bb_burr.angle - t.rect.angle + flip, center: bb_burr.center };
+            let mut s = Searcher {
+                overlap: &half,
+                outline: coarse,
+                pivot: t.rect.center,
+                placed: Vec::new(),
+                buf: Scratch::default(),
+                evaluations: 0,
+            };
+            let (p, score) = s.local(to_half(pose), 13, COARSE_STEP_PX);
+            evaluations += s.evaluations;
+            ranked.push((score.iou(), v, p));
+        }
+    }
+    ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for r in ranked.iter_mut().take(3) {
+        let (_, _, t, coarse, _) = &variants[r.1];
+        let mut s = Searcher {
+            overlap: &half,
+            outline: coarse,
+            pivot: t.rect.center,
+            placed: Vec::new(),
+            buf: Scratch::default(),
+            evaluations: 0,
+        };
+        let (p, score) = s.local(r.2, 30, COARSE_STEP_PX);
+        evaluations += s.evaluations;
+        *r = (score.iou(), r.1, p);
+    }
+    ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut best: Option<Match> = None;
+    // Finalists: the best hypothesis, the best one of the same template for the other
+    // foot (left and right differ only in the arch, which a short search can miss), and
+    // any other within 0.01 IoU of the best, up to `finalists` in all.
+    let mut finalists: Vec<(usize, Pose)> = Vec::new();
+    if let Some(&(top, v0, p0)) = ranked.first() {
+        finalists.push((v0, p0));
+        let twin = ranked.iter().find(|r| variants[r.1].0 == variants[v0].0 && variants[r.1].1 != variants[v0].1);
+        if let Some(&(_, v, p)) = twin {
+            finalists.push((v, p));
+        }
+        for &(iou, v, p) in &ranked[1..] {
+            if finalists.len() >= cfg.finalists.max(2) || iou < top - 0.01 {
+                break;
+            }
+            if !finalists.iter().any(|f| f.0 == v) {
+                finalists.push((v, p));
+            }
+        }
+    }
+    // Order the finalists by a short full-resolution search, so the likely winner
+    // descends first and sets the bar that aborts the others.
+    let mut starts: Vec<(f64, usize, Pose)> = finalists
+        .into_iter()
+        .map(|(v, pose)| {
+            let (_, _, t, _, fine) = &variants[v];
+            let pose = from_half(pose);
+            let start = Pose { scale: pose.scale / 0.985 * 1.03, ..pose };
+            let mut s = Searcher {
+                overlap: &overlap,
+                outline: fine,
+                pivot: t.rect.center,
+                placed: Vec::new(),
+                buf: Scratch::default(),
+                evaluations: 0,
+            };
+            let (p, score) = s.local(start, 25, COARSE_STEP_PX);
+            evaluations += s.evaluations;
+            (score.iou(), v, p)
+        })
+        .collect();
+    starts.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for (_, v, start) in starts {
+        let (template, mirrored, t, _, fine) = &variants[v];
+        let mut s = Searcher {
+            overlap: &overlap,
+            outline: fine,
+            pivot: t.rect.center,
+            placed: Vec::new(),
+            buf: Scratch::default(),
+            evaluations: 0,
+        };
+        let abort = best.as_ref().map_or(0.0, |b| b.score.iou() - 0.03);
+        let (p, score) = s.descend(start, cfg.eps, abort);
+        evaluations += s.evaluations;
+        if best.as_ref().is_none_or(|b| score.iou() > b.score.iou()) {
+            // The placed outline at full resolution.
+            let mut f = Searcher {
+                overlap: &overlap,
+                outline: &t.outline,
+                pivot: t.rect.center,
+                placed: Vec::new(),
+                buf: Scratch::default(),
+                evaluations: 0,
+            };
+            f.place(&p);
+            best = Some(Match {
+                template: *template,
+                mirrored: *mirrored,
+                pose: p,
+                score,
+                outline: f.placed,
+                evaluations: 0,
+            });
+        }
+    }
+    let mut m = best.ok_or(PlanError::NoTemplates)?;
+    m.evaluations = evaluations;
+    Ok(m)
+}
+
+/// Half-resolution pixel `(x, y)` covers full-resolution pixels `2x, 2x + 1` (and the
+/// same rows): centre `2x + 0.5`.
+fn to_half(p: Pose) -> Pose {
+    Pose {
+        scale: p.scale / 2.0,
+        angle: p.angle,
+        center: Point::new((p.center.x - 0.5) / 2.0, (p.center.y - 0.5) / 2.0),
+    }
+}
+
+fn from_half(p: Pose) -> Pose {
+    Pose { scale: p.scale * 2.0, angle: p.angle, center: Point::new(p.center.x * 2.0 + 0.5, p.center.y * 2.0 + 0.5) }
+}
+
+/// 2x2 blocks to one pixel, on when at least two of the four are.
+fn downsample(m: &Mask) -> Mask {
+    let (w, h) = (m.width().div_ceil(2), m.height().div_ceil(2));
+    let mut out = Mask::new(w, h);
+    let Some([x0, y0, x1, y1]) = m.bounds() else { return out };
+    for y in y0 / 2..=y1 / 2 {
+        for x in x0 / 2..=x1 / 2 {
+            let (fx, fy) = (i64::from(2 * x), i64::from(2 * y));
+            let n = u8::from(m.get(fx, fy))
+                + u8::from(m.get(fx + 1, fy))
+                + u8::from(m.get(fx, fy + 1))
+                + u8::from(m.get(fx + 1, fy + 1));
+            if n >= 2 {
+                out.set(x, y, true);
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,203 @@
+//! The whole planner on one image: segment, match, burrs, paths, frames (Fig. 1).
+
+use crate::PlanError;
+use crate::burrs::{BurrConfig, FoundBurr, find_burrs};
+use crate::matching::{Library, Match, MatchConfig, match_templates};
+use crate::nurbs::Curve;
+use crate::path::{self, Order};
+use crate::segment::Segmenter;
+use crate::template::{Template, single_sole};
+use geom::{Camera, Mask, Point, polygon, rect};
+use nalgebra::{Matrix3, Vector3};
+use std::time::Instant;
+
+/// Everything the planner needs besides the image.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    /// Sole templates to match, with their mirror images.
+    pub library: Library,
+    /// The camera that took the photo.
+    pub camera: Camera,
+    /// Classic segmentation.
+    pub segmenter: Segmenter,
+    /// Alg. 1 settings.
+    pub matching: MatchConfig,
+    /// Burr filter.
+    pub burrs: BurrConfig,
+    /// Waypoint spacing along the NURBS, mm.
+    pub step_mm: f64,
+    /// Waypoint order.
+    pub order: Order,
+    /// Nominal spacing of the points the NURBS interpolates, pixels.
+    pub fit_spacing_px: f64,
+    /// R': the tool's orientation in the local frame `[t, n, z']` (eq. 7).
+    pub tool_rotation: Matrix3<f64>,
+}
+
+impl Planner {
+    /// A planner with the defaults: Otsu, contour order, 1 mm waypoints, and a tool
+    /// turned half a turn about `t` (its z axis pointing down into the plane, x along the
+    /// cut) until a learned R' replaces it.
+    pub fn new(templates: Vec<Template>, camera: Camera) -> Self {
+        Self {
+            library: Library::new(templates),
+            camera,
+            segmenter: Segmenter::Otsu,
+            matching: MatchConfig::default(),
+            burrs: BurrConfig::default(),
+            step_mm: 1.0,
+            order: Order::Contour,
+            fit_spacing_px: 3.0,
+            tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+        }
+    }
+}
+
+/// One waypoint of a burr's path.
+#[derive(Debug, Clone)]
+pub struct Waypoint {
+    /// In the image, pixels.
+    pub px: Point,
+    /// In the robot base frame, mm.
+    pub p_mm: Vector3<f64>,
+    /// The local frame `[t, n, z']` (columns).
+    pub frame: Matrix3<f64>,
+    /// The tool's orientation `R_TCP = R_burr R'`.
+    pub rotation: Matrix3<f64>,
+}
+
+/// One burr with its path.
+#[derive(Debug, Clone)]
+pub struct PlannedBurr {
+    /// Index in clockwise order round the sole.
+    pub id: usize,
+    /// The burr's region A_j.
+    pub found: FoundBurr,
+    /// The nominal outline under it, clockwise, pixels.
+    pub path_px: Vec<Point>,
+    /// Waypoints in execution order.
+    pub waypoints: Vec<Waypoint>,
+}
+
+/// Wall times of the stages, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    /// Segmentation and clean-up.
+    pub segment: f64,
+    /// Profile reconstruction (none in the classic pipeline).
+    pub reconstruct: f64,
+    /// The template match, choosing the class included.
+    pub match_: f64,
+    /// Burrs, NURBS, order and frames.
+    pub path: f64,
+    /// From the decoded image to the finished plan.
+    pub total: f64,
+}
+
+/// A finished plan.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The sole's mask A_burr.
+    pub mask: Mask,
+    /// The template match.
+    pub matched: Match,
+    /// The class of the matched template.
+    pub class: String,
+    /// KP1 and KP2 of the matched template, pixels.
+    pub center_px: Point,
+    /// KP2.
+    pub tip_px: Point,
+    /// The rasterised fitted template A_nom.
+    pub nominal: Mask,
+    /// Burrs in clockwise order.
+    pub burrs: Vec<PlannedBurr>,
+    /// Stage times.
+    pub timings: Timings,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Planner {
+    /// Plans from a grey image.
+    pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
+        let t0 = Instant::now();
+        let mask = single_sole(&self.segmenter.raw(grey, width, height))?;
+        let segment = ms(t0);
+        let mut plan = self.plan_mask(mask)?;
+        plan.timings.segment = segment;
+        plan.timings.total = ms(t0);
+        Ok(plan)
+    }
+
+    /// Plans from the sole's mask (segmented by any means).
+    pub fn plan_mask(&self, mask: Mask) -> Result<Plan, PlanError> {
+        let t0 = Instant::now();
+        let matched = match_templates(&mask, &self.library, &self.matching)?;
+        let t_match = ms(t0);
+        let t1 = Instant::now();
+        let tpl = self.library.get(matched.template, matched.mirrored);
+        let place = |p: Point| {
+            let pose = &matched.pose;
+            let (s, c) = pose.angle.sin_cos();
+            let (x, y) = (p.x - tpl.rect.center.x, p.y - tpl.rect.center.y);
+            Point::new(pose.center.x + pose.scale * (c * x - s * y), pose.center.y + pose.scale * (s * x + c * y))
+        };
+        let (center_px, tip_px) = (place(tpl.centroid), place(tpl.tip));
+        // About one outline vertex a pixel.
+        let per = polygon::perimeter(&matched.outline).round().max(8.0) as usize;
+        let outline = polygon::resample_closed(&matched.outline, per)?;
+        let (found, nominal) = find_burrs(&mask, &outline, &self.burrs);
+        let cam = &self.camera;
+        let kp1 = cam.pixel_to_base(center_px)?.coords;
+        let up = -cam.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned();
+        let bb = rect::min_area_rect(&geom::contour::outer_contour(&mask)?)?;
+        let mut burrs = Vec::with_capacity(found.len());
+        for (id, f) in found.into_iter().enumerate() {
+            let path_px: Vec<Point> = f.under.iter().map(|&i| outline[i]).collect();
+            let stride = (self.fit_spacing_px.max(1.0)).round() as usize;
+            let mut fit: Vec<Point> = path_px.iter().step_by(stride).copied().collect();
+            if let (Some(last), Some(end)) = (fit.last().copied(), path_px.last().copied())
+                && last != end
+            {
+                fit.push(end);
+            }
+            let pts_mm = fit.iter().map(|&p| cam.pixel_to_base(p).map(|b| b.coords)).collect::<Result<Vec<_>, _>>()?;
+            let samples = match Curve::interpolate(&pts_mm, 2) {
+                Some(c) => c.sample(self.step_mm),
+                None => pts_mm.iter().map(|p| (*p, Vector3::zeros())).collect(),
+            };
+            let order: Vec<usize> = match self.order {
+                Order::Contour => (0..samples.len()).collect(),
+                Order::Alg2 => {
+                    let px: Vec<Point> =
+                        f.pixels.iter().map(|&(x, y)| Point::new(f64::from(x), f64::from(y))).collect();
+                    let pts: Vec<Vector3<f64>> = samples.iter().map(|s| s.0).collect();
+                    path::alg2_permutation(&pts, &bb, &px)
+                }
+            };
+            let waypoints = order
+                .iter()
+                .map(|&k| {
+                    let (p, t) = samples[k];
+                    let frame = path::frame(&p, &t, &kp1, &up);
+                    let px = cam.base_to_pixel(geom::types::Point3::from(p)).unwrap_or(Point::origin());
+                    Waypoint { px, p_mm: p, frame, rotation: frame * self.tool_rotation }
+                })
+                .collect();
+            burrs.push(PlannedBurr { id, found: f, path_px, waypoints });
+        }
+        let path = ms(t1);
+        Ok(Plan {
+            mask,
+            class: tpl.class.clone(),
+            matched,
+            center_px,
+            tip_px,
+            nominal,
+            burrs,
+            timings: Timings { segment: 0.0, reconstruct: 0.0, match_: t_match, path, total: ms(t0) },
+        })
+    }
+}

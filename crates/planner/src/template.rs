@@ -1,0 +1,127 @@
+//! Sole templates (eq. 1): the deburred sole of each class, photographed once on a
+//! white background, thresholded, its contour normalised so that the bounding box's
+//! longest side is 1 and its centre is the origin.
+
+use crate::PlanError;
+use crate::segment::{self, Segmenter};
+use geom::{Mask, Point, RotatedRect, contour, polygon, rect};
+
+/// One sole type.
+#[derive(Debug, Clone)]
+pub struct Template {
+    /// Class name.
+    pub class: String,
+    /// Normalised outline, clockwise on screen, about a vertex per 1/1000 of the length.
+    pub outline: Vec<Point>,
+    /// Its minimum-area rectangle (BB_nom).
+    pub rect: RotatedRect,
+    /// KP1: the outline's area centroid.
+    pub centroid: Point,
+    /// KP2: where the long axis leaves the outline at the toe (templates are
+    /// photographed toe to the right, +x).
+    pub tip: Point,
+}
+
+/// The minimum sole size in a photo, pixels.
+pub const MIN_SOLE_PX: u64 = 1500;
+
+/// Checks a segmented photo: exactly one sole, inside the frame. Returns the cleaned
+/// mask of that sole.
+pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
+    let closed = geom::morph::close_square(raw, 1);
+    let (_, comps) = contour::components(&closed);
+    let largest = comps.iter().map(|c| c.0).max().unwrap_or(0);
+    if largest < MIN_SOLE_PX {
+        return Err(PlanError::NoSole(largest));
+    }
+    // A second region of more than a quarter of the largest is another sole.
+    let big = comps.iter().filter(|c| c.0 * 4 > largest).count();
+    if big > 1 {
+        return Err(PlanError::SeveralSoles(big));
+    }
+    let sole = segment::clean_up(raw);
+    if let Some([x0, y0, x1, y1]) = sole.bounds()
+        && (x0 == 0 || y0 == 0 || x1 + 1 == sole.width() || y1 + 1 == sole.height())
+    {
+        return Err(PlanError::CutByBorder);
+    }
+    Ok(sole)
+}
+
+/// The outline of a mask as a smooth polygon on the pixel boundary: the traced centres
+/// pushed out by half a pixel (where the true edge lies) and smoothed over 5 vertices,
+/// resampled at about one pixel.
+pub fn mask_outline(mask: &Mask) -> Result<Vec<Point>, PlanError> {
+    let c = contour::outer_contour(mask)?;
+    if c.len() < 8 {
+        return Err(PlanError::NoSole(mask.area()));
+    }
+    let n = c.len();
+    let smooth: Vec<Point> = (0..n)
+        .map(|i| {
+            let s = (0..5).map(|k| c[(i + n + k - 2) % n].coords).sum::<geom::Vector>() / 5.0;
+            Point::from(s)
+        })
+        .collect();
+    let normals = polygon::vertex_normals(&smooth);
+    let pushed: Vec<Point> = smooth.iter().zip(&normals).map(|(p, nv)| p + nv * 0.5).collect();
+    let per = polygon::perimeter(&pushed).round().max(8.0) as usize;
+    Ok(polygon::resample_closed(&pushed, per)?)
+}
+
+impl Template {
+    /// A template from a grey photo of a deburred sole on white (global Otsu threshold).
+    pub fn from_grey(class: &str, grey: &[u8], width: u32, height: u32) -> Result<Self, PlanError> {
+        let bad = |msg: String| PlanError::BadTemplate { class: class.into(), msg };
+        let raw = Segmenter::Otsu.raw(grey, width, height);
+        let sole = single_sole(&raw).map_err(|e| bad(e.to_string()))?;
+        let outline = mask_outline(&sole).map_err(|e| bad(e.to_string()))?;
+        Self::from_outline(class, &outline)
+    }
+
+    /// A template from an outline in any units: normalised per eq. (1).
+    pub fn from_outline(class: &str, outline: &[Point]) -> Result<Self, PlanError> {
+        let b = polygon::bounds(outline).ok_or(PlanError::NoTemplates)?;
+        let (cx, cy) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+        let k = 1.0 / (b[2] - b[0]).max(b[3] - b[1]).max(1e-12);
+        let mut pts: Vec<Point> = outline.iter().map(|p| Point::new((p.x - cx) * k, (p.y - cy) * k)).collect();
+        if !polygon::is_clockwise(&pts) {
+            pts.reverse();
+        }
+        let rect = rect::min_area_rect(&pts)?;
+        let centroid = polygon::centroid(&pts)?;
+        let axis = if rect.axis().x >= 0.0 { rect.axis() } else { -rect.axis() };
+        let tip = ray_exit(&pts, centroid, axis);
+        Ok(Self { class: class.into(), outline: pts, rect, centroid, tip })
+    }
+
+    /// The mirror image (`y -> -y`, the other foot), still clockwise.
+    pub fn mirrored(&self) -> Self {
+        let mut pts: Vec<Point> = self.outline.iter().map(|p| Point::new(p.x, -p.y)).collect();
+        pts.reverse();
+        let rect = rect::min_area_rect(&pts).unwrap_or(self.rect);
+        let flip = |p: Point| Point::new(p.x, -p.y);
+        Self { class: self.class.clone(), outline: pts, rect, centroid: flip(self.centroid), tip: flip(self.tip) }
+    }
+}
+
+/// The farthest point where the ray from `from` along `dir` crosses the closed outline.
+pub fn ray_exit(outline: &[Point], from: Point, dir: geom::Vector) -> Point {
+    let n = outline.len();
+    let mut best = (0.0, from);
+    for i in 0..n {
+        let (a, b) = (outline[i], outline[(i + 1) % n]);
+        let e = b - a;
+        let denom = dir.perp(&e);
+        if denom.abs() < 1e-15 {
+            continue;
+        }
+        let w = a - from;
+        let t = w.perp(&e) / denom; // along the ray
+        let s = w.perp(&dir) / denom; // along the edge
+        if t > best.0 && (0.0..=1.0).contains(&s) {
+            best = (t, from + dir * t);
+        }
+    }
+    best.1
+}

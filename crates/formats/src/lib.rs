@@ -8,6 +8,7 @@ pub mod coco;
 pub mod error;
 pub mod image;
 pub mod io;
+pub mod plan;
 pub mod rle;
 pub mod truth;
 

@@ -167,3 +167,176 @@ mod tests {
         assert_eq!(l.area(), 49);
     }
 }
+
+/// Squared Euclidean distance from every pixel to the nearest foreground pixel
+/// (Felzenszwalb and Huttenlocher's exact transform; `f64::INFINITY` for an empty mask).
+pub fn distance_sq_to_foreground(m: &Mask) -> Vec<f64> {
+    let (w, h) = (m.width() as usize, m.height() as usize);
+    let inf = 1e20;
+    let mut d: Vec<f64> = m.as_raw().iter().map(|&v| if v != 0 { 0.0 } else { inf }).collect();
+    let n = w.max(h);
+    let (mut f, mut out, mut v, mut z) = (vec![0.0; n], vec![0.0; n], vec![0usize; n], vec![0.0; n + 1]);
+    let mut pass = |len: usize, get: &dyn Fn(usize) -> usize, d: &mut Vec<f64>| {
+        for q in 0..len {
+            f[q] = d[get(q)];
+        }
+        edt_1d(&f[..len], &mut out[..len], &mut v, &mut z);
+        for q in 0..len {
+            d[get(q)] = out[q];
+        }
+    };
+    for x in 0..w {
+        pass(h, &|q| q * w + x, &mut d);
+    }
+    for y in 0..h {
+        pass(w, &|q| y * w + q, &mut d);
+    }
+    if m.area() == 0 {
+        d.fill(f64::INFINITY);
+    }
+    d
+}
+
+fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        loop {
+            let p = v[k];
+            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+            if s <= z[k] && k > 0 {
+                k -= 1;
+                continue;
+            }
+            if s <= z[k] {
+                // k == 0: replace the first parabola.
+                v[0] = q;
+                z[0] = f64::NEG_INFINITY;
+                z[1] = f64::INFINITY;
+                break;
+            }
+            k += 1;
+            v[k] = q;
+            z[k] = s;
+            z[k + 1] = f64::INFINITY;
+            break;
+        }
+    }
+    k = 0;
+    for (q, dq) in d.iter_mut().enumerate() {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        *dq = (q as f64 - p as f64).powi(2) + f[p];
+    }
+}
+
+/// Dilation by a disc of radius `r`: pixels within `r` of the foreground.
+pub fn dilate_disc(m: &Mask, r: f64) -> Mask {
+    let d = distance_sq_to_foreground(m);
+    let data = d.iter().map(|&v| u8::from(v <= r * r)).collect();
+    Mask::from_raw(m.width(), m.height(), data).unwrap_or_else(|_| m.clone())
+}
+
+/// Erosion by a disc of radius `r`: pixels farther than `r` from the background
+/// (outside the image counts as background).
+pub fn erode_disc(m: &Mask, r: f64) -> Mask {
+    let (w, h) = (m.width(), m.height());
+    // Pad by one pixel of background so the border erodes.
+    let mut padded = Mask::new(w + 2, h + 2);
+    for y in 0..h {
+        for x in 0..w {
+            if !m.get(i64::from(x), i64::from(y)) {
+                padded.set(x + 1, y + 1, true);
+            }
+        }
+    }
+    for x in 0..w + 2 {
+        padded.set(x, 0, true);
+        padded.set(x, h + 1, true);
+    }
+    for y in 0..h + 2 {
+        padded.set(0, y, true);
+        padded.set(w + 1, y, true);
+    }
+    let d = distance_sq_to_foreground(&padded);
+    let mut out = Mask::new(w, h);
+    for y in 0..h {
+        for x in 0..w {
+            if d[((y + 1) * (w + 2) + x + 1) as usize] > r * r {
+                out.set(x, y, true);
+            }
+        }
+    }
+    out
+}
+
+/// Closing by a disc of radius `r`: fills notches and gaps narrower than the disc (a
+/// clamp's bite in a sole's outline) and leaves convex parts and gentle concavities.
+pub fn close_disc(m: &Mask, r: f64) -> Mask {
+    // Work in a frame padded by the radius, so the dilation is not clipped by the image
+    // border and the erosion does not eat in from it.
+    let pad = r.ceil().max(0.0) as u32 + 1;
+    let (w, h) = (m.width(), m.height());
+    let mut big = Mask::new(w + 2 * pad, h + 2 * pad);
+    for y in 0..h {
+        for x in 0..w {
+            if m.get(i64::from(x), i64::from(y)) {
+                big.set(x + pad, y + pad, true);
+            }
+        }
+    }
+    let closed = erode_disc(&dilate_disc(&big, r), r);
+    let mut out = Mask::new(w, h);
+    for y in 0..h {
+        for x in 0..w {
+            if closed.get(i64::from(x + pad), i64::from(y + pad)) {
+                out.set(x, y, true);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod disc_tests {
+    use super::*;
+
+    #[test]
+    fn edt_matches_brute_force() {
+        let mut m = Mask::new(23, 17);
+        for (x, y) in [(3, 4), (15, 2), (20, 16), (8, 12)] {
+            m.set(x, y, true);
+        }
+        let d = distance_sq_to_foreground(&m);
+        for y in 0..17i64 {
+            for x in 0..23i64 {
+                let brute = [(3, 4), (15, 2), (20, 16), (8, 12)]
+                    .iter()
+                    .map(|&(a, b): &(i64, i64)| ((x - a).pow(2) + (y - b).pow(2)) as f64)
+                    .fold(f64::MAX, f64::min);
+                assert_eq!(d[(y * 23 + x) as usize], brute, "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn closing_fills_a_bite() {
+        let mut m = Mask::new(60, 60);
+        m.fill_disc(crate::Point::new(30.0, 30.0), 20.0);
+        let mut bitten = m.clone();
+        bitten.clear_disc(crate::Point::new(30.0, 10.0), 6.0);
+        // A disc of radius R dips r^2 / 2R into a notch of half-width r: the bite of 57
+        // pixels shrinks to a shallow dent, and nothing outside the sole is added.
+        let bite = m.xor(&bitten).area();
+        let closed = close_disc(&bitten, 8.0);
+        assert!(closed.xor(&m).area() * 2 < bite, "{} of {bite}", closed.xor(&m).area());
+        assert_eq!(closed.and_not(&m).area(), 0);
+        let wide = close_disc(&bitten, 24.0).xor(&m).area();
+        assert!(wide * 4 < bite, "{wide} of {bite}");
+    }
+}

@@ -25,6 +25,9 @@ pub enum PlanError {
     /// No template to match against.
     #[error("no templates to match against")]
     NoTemplates,
+    /// A file could not be read (the message names it).
+    #[error("{0}")]
+    File(String),
     /// A geometric step failed on degenerate input.
     #[error("geometry: {0}")]
     Geometry(#[from] geom::GeomError),

@@ -32,14 +32,14 @@ pub struct MatchConfig {
     /// Stop when P.O.A. > 1 - eps. Pixelation keeps P.O.A. near 0.996 at the true pose,
     /// so eps below 0.005 never stops at the right scale.
     pub eps: f64,
-    /// Hypotheses kept for the full search after screening (at least the best and its
-    /// other foot).
+    /// Hypotheses of other templates kept for the full search when they screen within
+    /// 0.01 IoU of the best (all four readings of the best template always are).
     pub finalists: usize,
 }
 
 impl Default for MatchConfig {
     fn default() -> Self {
-        Self { eps: 0.006, finalists: 3 }
+        Self { eps: 0.006, finalists: 2 }
     }
 }
 
@@ -144,13 +144,14 @@ impl Searcher<'_> {
     }
 
     /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps.
-    /// Gives up (returning what it has) once the IoU falls below `abort_below`: a
-    /// wrong hypothesis only shrinks towards the floor.
-    fn descend(&mut self, start: Pose, eps: f64, abort_below: f64) -> (Pose, Score) {
+    /// Gives up (returning what it has) once the IoU is below `abort.0` at a scale below
+    /// `abort.1`: past the scale where the best so far stopped, a wrong hypothesis only
+    /// shrinks towards the floor.
+    fn descend(&mut self, start: Pose, eps: f64, abort: (f64, f64)) -> (Pose, Score) {
         let floor = start.scale * 0.7;
         let (mut pose, mut s) = self.local(start, 200, COARSE_STEP_PX);
         while s.poa() <= 1.0 - eps && pose.scale > floor {
-            if s.iou() < abort_below {
+            if s.iou() < abort.0 && pose.scale < abort.1 {
                 return (pose, s);
             }
             let (ds, _, _) = lut(s.poa());
@@ -252,24 +253,16 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
     }
     ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut best: Option<Match> = None;
-    // Finalists: the best hypothesis, the best one of the same template for the other
-    // foot (left and right differ only in the arch, which a short search can miss), and
-    // any other within 0.01 IoU of the best, up to `finalists` in all.
+    // Finalists: every reading of the best template (both feet, both directions of
+    // the rectangle: the confusions a short search can leave, since left and right
+    // differ only in the arch and heel and toe only in width), and any other
+    // hypothesis within 0.01 IoU of the best, up to `finalists` more.
     let mut finalists: Vec<(usize, Pose)> = Vec::new();
-    if let Some(&(top, v0, p0)) = ranked.first() {
-        finalists.push((v0, p0));
-        let twin = ranked.iter().find(|r| variants[r.1].0 == variants[v0].0 && variants[r.1].1 != variants[v0].1);
-        if let Some(&(_, v, p)) = twin {
-            finalists.push((v, p));
-        }
-        for &(iou, v, p) in &ranked[1..] {
-            if finalists.len() >= cfg.finalists.max(2) || iou < top - 0.01 {
-                break;
-            }
-            if !finalists.iter().any(|f| f.0 == v) {
-                finalists.push((v, p));
-            }
-        }
+    if let Some(&(top, v0, _)) = ranked.first() {
+        let best_template = variants[v0].0;
+        finalists.extend(ranked.iter().filter(|r| variants[r.1].0 == best_template).map(|r| (r.1, r.2)));
+        let others = ranked.iter().filter(|r| variants[r.1].0 != best_template && r.0 >= top - 0.01);
+        finalists.extend(others.take(cfg.finalists).map(|r| (r.1, r.2)));
     }
     // Order the finalists by a short full-resolution search, so the likely winner
     // descends first and sets the bar that aborts the others.
@@ -303,7 +296,9 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
             buf: Scratch::default(),
             evaluations: 0,
         };
-        let abort = best.as_ref().map_or(0.0, |b| b.score.iou() - 0.03);
+        // Sole lengths in pixels are comparable across templates (all are normalised to
+        // a unit bounding box).
+        let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou() - 0.02, b.pose.scale * 0.97));
         let (p, score) = s.descend(start, cfg.eps, abort);
         evaluations += s.evaluations;
         if best.as_ref().is_none_or(|b| score.iou() > b.score.iou()) {

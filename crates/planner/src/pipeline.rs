@@ -11,6 +11,23 @@ use geom::{Camera, Mask, Point, polygon, rect};
 use nalgebra::{Matrix3, Vector3};
 use std::time::Instant;
 
+/// How occluded parts of the profile (clamp rings and screws) are restored before the
+/// match.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Reconstruct {
+    /// Not at all.
+    None,
+    /// A morphological closing with a disc of this radius, pixels: fills a clamp's bite
+    /// (leaving a dent of about r^2 / 2R for a bite of half-width r) and leaves convex
+    /// parts and gentle concavities as they are. The classic stand-in for Pix2Pix.
+    Closing(f64),
+}
+
+/// Default radius of the closing, mm on the working plane: about three clamp radii
+/// (measured on gen-soles scenes with clamps: template IoU median 0.995 against 0.993
+/// at 30 mm, 0.977 at 20 mm and 0.869 without reconstruction).
+pub const CLOSING_RADIUS_MM: f64 = 25.0;
+
 /// Everything the planner needs besides the image.
 #[derive(Debug, Clone)]
 pub struct Planner {
@@ -20,6 +37,8 @@ pub struct Planner {
     pub camera: Camera,
     /// Classic segmentation.
     pub segmenter: Segmenter,
+    /// Occluded-profile reconstruction.
+    pub reconstruct: Reconstruct,
     /// Alg. 1 settings.
     pub matching: MatchConfig,
     /// Burr filter.
@@ -39,10 +58,12 @@ impl Planner {
     /// turned half a turn about `t` (its z axis pointing down into the plane, x along the
     /// cut) until a learned R' replaces it.
     pub fn new(templates: Vec<Template>, camera: Camera) -> Self {
+        let closing_px = CLOSING_RADIUS_MM * camera.fx / camera.z_c_mm;
         Self {
             library: Library::new(templates),
             camera,
             segmenter: Segmenter::Otsu,
+            reconstruct: Reconstruct::Closing(closing_px),
             matching: MatchConfig::default(),
             burrs: BurrConfig::default(),
             step_mm: 1.0,
@@ -125,10 +146,22 @@ impl Planner {
         let t0 = Instant::now();
         let mask = single_sole(&self.segmenter.raw(grey, width, height))?;
         let segment = ms(t0);
+        let t1 = Instant::now();
+        let mask = self.reconstruct(mask);
+        let reconstruct = ms(t1);
         let mut plan = self.plan_mask(mask)?;
         plan.timings.segment = segment;
+        plan.timings.reconstruct = reconstruct;
         plan.timings.total = ms(t0);
         Ok(plan)
+    }
+
+    /// Restores the occluded profile as configured.
+    pub fn reconstruct(&self, mask: Mask) -> Mask {
+        match self.reconstruct {
+            Reconstruct::None => mask,
+            Reconstruct::Closing(r) => geom::morph::close_disc(&mask, r),
+        }
     }
 
     /// Plans from the sole's mask (segmented by any means).
@@ -199,5 +232,66 @@ impl Planner {
             burrs,
             timings: Timings { segment: 0.0, reconstruct: 0.0, match_: t_match, path, total: ms(t0) },
         })
+    }
+}
+
+fn r(v: f64, d: i32) -> f64 {
+    let k = 10f64.powi(d);
+    (v * k).round() / k
+}
+
+impl Plan {
+    /// The plan as `plan.json` holds it (`load` is the caller's to fill).
+    pub fn to_file(&self, image: &str, library: &Library) -> formats::plan::PlanFile {
+        use formats::plan::{BurrPlan, PlanFile, Sole, TemplatePose, Timings as T, WaypointPlan};
+        let tpl = library.get(self.matched.template, self.matched.mirrored);
+        let p = &self.matched.pose;
+        let (s, c) = p.angle.sin_cos();
+        let (x, y) = (-tpl.rect.center.x, -tpl.rect.center.y);
+        let origin = Point::new(p.center.x + p.scale * (c * x - s * y), p.center.y + p.scale * (s * x + c * y));
+        PlanFile {
+            version: 1,
+            image: image.to_owned(),
+            sole: Sole {
+                class: self.class.clone(),
+                score: r(self.matched.score.iou(), 5),
+                center_px: [r(self.center_px.x, 3), r(self.center_px.y, 3)],
+                tip_px: [r(self.tip_px.x, 3), r(self.tip_px.y, 3)],
+                mirrored: self.matched.mirrored,
+            },
+            poa: r(self.matched.score.poa(), 5),
+            template: TemplatePose {
+                scale: r(p.scale, 4),
+                rotation_deg: r(p.angle.to_degrees().rem_euclid(360.0), 4),
+                dx_px: r(origin.x, 3),
+                dy_px: r(origin.y, 3),
+            },
+            burrs: self
+                .burrs
+                .iter()
+                .map(|b| BurrPlan {
+                    id: b.id,
+                    area_px: b.found.pixels.len() as u64,
+                    height_px: r(b.found.height_px, 3),
+                    waypoints: b
+                        .waypoints
+                        .iter()
+                        .map(|w| WaypointPlan {
+                            px: [r(w.px.x, 3), r(w.px.y, 3)],
+                            p_mm: [r(w.p_mm.x, 4), r(w.p_mm.y, 4), r(w.p_mm.z, 4)],
+                            q_wxyz: path::quaternion_wxyz(&w.rotation).map(|q| r(q, 7)),
+                        })
+                        .collect(),
+                })
+                .collect(),
+            timings_ms: T {
+                load: 0.0,
+                segment: r(self.timings.segment, 3),
+                reconstruct: r(self.timings.reconstruct, 3),
+                match_: r(self.timings.match_, 3),
+                path: r(self.timings.path, 3),
+                total: r(self.timings.total, 3),
+            },
+        }
     }
 }

@@ -125,3 +125,35 @@ pub fn ray_exit(outline: &[Point], from: Point, dir: geom::Vector) -> Point {
     }
     best.1
 }
+
+/// The grey image of a decoded PNG (BT.601 luma for RGB).
+pub fn grey_of(img: &formats::image::Image8) -> Vec<u8> {
+    match img.channels {
+        formats::image::Channels::Grey => img.data.clone(),
+        formats::image::Channels::Rgb => geom::threshold::rgb_to_grey(&img.data),
+    }
+}
+
+/// A template from a PNG photo; errors name the file.
+pub fn from_png(class: &str, path: &std::path::Path) -> Result<Template, PlanError> {
+    let img = formats::image::read_png(path).map_err(|e| PlanError::File(e.to_string()))?;
+    Template::from_grey(class, &grey_of(&img), img.width, img.height)
+        .map_err(|e| PlanError::File(format!("{}: {e}", path.display())))
+}
+
+/// Every `<class>.png` in `dir`, sorted by class name.
+pub fn load_dir(dir: &std::path::Path) -> Result<Vec<Template>, PlanError> {
+    let listing = std::fs::read_dir(dir).map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
+    let mut paths: Vec<std::path::PathBuf> = listing
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        return Err(PlanError::File(format!("{}: no <class>.png templates", dir.display())));
+    }
+    paths
+        .iter()
+        .map(|p| from_png(&p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), p))
+        .collect()
+}

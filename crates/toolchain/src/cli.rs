@@ -21,6 +21,11 @@ pub enum Command {
     /// The paper's Pix2Pix training pairs: sole masks with random white discs on their
     /// contour (occluded input A left, truth B right, pix2pix `aligned` layout).
     GenOcclusions(GenOcclusionsArgs),
+    /// Scores the planner on a gen-soles split against its truth.
+    Eval(EvalArgs),
+    /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
+    /// the class's template.
+    AddTemplate(AddTemplateArgs),
     /// Finishes a dataset generated in shards (`--shard I/N`): the COCO files of
     /// gen-soles, `pairs.jsonl` of gen-occlusions.
     MergeShards(MergeShardsArgs),
@@ -101,4 +106,53 @@ pub struct GenOcclusionsArgs {
 pub struct MergeShardsArgs {
     /// The dataset folder the shards wrote into.
     pub dir: PathBuf,
+}
+
+/// `eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// segm-iou (Table II), burrs (precision, recall, pixel IoU) or path-error (Table III).
+    #[arg(long)]
+    pub metric: String,
+    /// A gen-soles dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The split: the images annotations/<split>.json lists.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// otsu, adaptive or simple.
+    #[arg(long, default_value = "otsu")]
+    pub segmenter: String,
+    /// closing or none.
+    #[arg(long, default_value = "closing")]
+    pub reconstruct: String,
+    /// contour or alg2.
+    #[arg(long, default_value = "contour")]
+    pub order: String,
+    /// Templates (default: the dataset's templates/).
+    #[arg(long)]
+    pub templates: Option<PathBuf>,
+    /// Only images under this lighting: standard, brighter or darker.
+    #[arg(long)]
+    pub lighting: Option<String>,
+    /// Only scenes with or without clamps: with, without.
+    #[arg(long)]
+    pub clamps: Option<String>,
+    /// Also write {"metric", "value", "n", "by"} here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `add-template`.
+#[derive(Debug, Args)]
+pub struct AddTemplateArgs {
+    /// The photo: one deburred sole on a white background, toe to the right (PNG).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// The class name (the template is stored as <class>.png).
+    #[arg(long)]
+    pub class: String,
+    /// The templates folder (plan --templates DIR).
+    #[arg(long)]
+    pub templates: PathBuf,
 }

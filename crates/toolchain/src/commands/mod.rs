@@ -1,5 +1,7 @@
 //! One handler a subcommand.
 
+mod add_template;
+mod eval;
 mod gen_occlusions;
 mod gen_soles;
 mod merge_shards;
@@ -12,6 +14,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::GenSoles(a) => gen_soles::run(a),
         Command::GenOcclusions(a) => gen_occlusions::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),
     }
 }

@@ -1,0 +1,302 @@
+//! `toolchain eval`: the planner measured against the truth of a gen-soles split.
+//!
+//! - `segm-iou` (Table II): IoU of the segmentation (before reconstruction) with the
+//!   visible COCO mask, per lighting condition.
+//! - `burrs`: a predicted burr counts when its region overlaps a true burr with IoU >=
+//!   0.3 (one to one, best IoU first); `value` is the recall for burrs at least 2 mm
+//!   high (a prediction matched to a lower burr is neither right nor wrong there), `by`
+//!   the same for all burrs, and the pixel IoU of the burr masks.
+//! - `path-error` (Table III): for every matched burr, the mean distance in mm from the
+//!   planned waypoints to the true path (the nominal outline under the burr, base frame).
+
+use formats::coco::Coco;
+use formats::io::read_json;
+use formats::truth::Truth;
+use geom::{Mask, Point, distance, raster};
+use planner::pipeline::{Plan, Planner};
+use planner::template::single_sole;
+use rayon::prelude::*;
+use serde::Serialize;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+
+/// What stops an evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// A dataset file is missing or malformed.
+    #[error(transparent)]
+    Format(#[from] formats::FormatError),
+    /// The selection is empty or an argument is wrong.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Which images of the split to score.
+#[derive(Debug, Clone, Default)]
+pub struct Selection {
+    /// Only this lighting condition.
+    pub lighting: Option<formats::truth::Lighting>,
+    /// Only scenes with (`Some(true)`) or without (`Some(false)`) clamps.
+    pub clamps: Option<bool>,
+}
+
+/// One image of the split with its truth.
+struct Item {
+    truth: Truth,
+    visible: Mask,
+    path: PathBuf,
+}
+
+fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>, EvalError> {
+    let coco: Coco = read_json(&dir.join(format!("annotations/{split}.json")))?;
+    let mut items = Vec::new();
+    for (img, ann) in coco.images.iter().zip(&coco.annotations) {
+        let tp = dir.join(format!("truth/{split}/{:06}.json", img.id));
+        let truth: Truth = read_json(&tp)?;
+        if sel.lighting.is_some_and(|l| l != truth.lighting) || sel.clamps.is_some_and(|c| c == truth.clamps.is_empty())
+        {
+            continue;
+        }
+        let visible = formats::rle::decode(&ann.segmentation.counts, img.width, img.height).ok_or_else(|| {
+            formats::FormatError::invalid(
+                dir.join(format!("annotations/{split}.json")),
+                format!("annotation {}: bad RLE", ann.id),
+            )
+        })?;
+        items.push(Item { path: dir.join("images").join(split).join(&img.file_name), truth, visible });
+    }
+    if items.is_empty() {
+        return Err(EvalError::Invalid(format!("{}: no {split} image matches the selection", dir.display())));
+    }
+    Ok(items)
+}
+
+fn grey(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
+    let img = formats::image::read_png(path)?;
+    Ok((planner::template::grey_of(&img), img.width, img.height))
+}
+
+/// `{"metric", "value", "n", "by"}` and extra top-level keys.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The metric.
+    pub metric: String,
+    /// Its value.
+    pub value: f64,
+    /// Images scored.
+    pub n: usize,
+    /// Breakdown.
+    pub by: Value,
+    /// Extra top-level keys (`precision`, `recall`, `pixel_iou` for burrs).
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, Value>,
+}
+
+/// Table II: segmentation IoU per lighting condition.
+pub fn segm_iou(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
+    let items = load(dir, split, sel)?;
+    let scores: Vec<(formats::truth::Lighting, f64)> = items
+        .par_iter()
+        .map(|it| {
+            let (g, w, h) = grey(&it.path)?;
+            let raw = planner.segmenter.raw(&g, w, h);
+            // The clean-up the planner applies; a failed photo scores its raw mask.
+            let mask = single_sole(&raw).unwrap_or_else(|_| planner::segment::clean_up(&raw));
+            Ok((it.truth.lighting, mask.iou(&it.visible)))
+        })
+        .collect::<Result<_, EvalError>>()?;
+    let mean = |f: &dyn Fn(&formats::truth::Lighting) -> bool| {
+        let v: Vec<f64> = scores.iter().filter(|s| f(&s.0)).map(|s| s.1).collect();
+        if v.is_empty() { Value::Null } else { json!(v.iter().sum::<f64>() / v.len() as f64) }
+    };
+    let mut by = serde_json::Map::new();
+    for l in formats::truth::Lighting::ALL {
+        by.insert(l.name().into(), mean(&|x| *x == l));
+    }
+    let value = scores.iter().map(|s| s.1).sum::<f64>() / scores.len() as f64;
+    Ok(Report { metric: "segm-iou".into(), value, n: scores.len(), by: Value::Object(by), extra: Default::default() })
+}
+
+/// Per-image outcome of the planner against the truth.
+struct Scored {
+    /// (truth height mm, matched prediction index) per true burr.
+    truth: Vec<(f64, Option<usize>)>,
+    /// Matched truth height per prediction.
+    preds: Vec<Option<f64>>,
+    inter: u64,
+    union: u64,
+    template_iou: f64,
+    /// Per matched burr: (truth height, mean waypoint distance mm, symmetric mm).
+    paths: Vec<(f64, f64, f64)>,
+    scene: u64,
+    failed: bool,
+}
+
+fn score(it: &Item, plan: Option<&Plan>) -> Scored {
+    let (w, h) = (it.visible.width(), it.visible.height());
+    let truth_masks: Vec<Mask> = it
+        .truth
+        .burrs
+        .iter()
+        .map(|b| raster::fill_polygon(&b.region_px.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h))
+        .collect();
+    let mut all_truth = Mask::new(w, h);
+    for m in &truth_masks {
+        all_truth = all_truth.or(m);
+    }
+    let Some(plan) = plan else {
+        return Scored {
+            truth: it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect(),
+            preds: Vec::new(),
+            inter: 0,
+            union: all_truth.area(),
+            template_iou: 0.0,
+            paths: Vec::new(),
+            scene: it.truth.scene,
+            failed: true,
+        };
+    };
+    let pred_masks: Vec<Mask> = plan
+        .burrs
+        .iter()
+        .map(|b| {
+            let mut m = Mask::new(w, h);
+            for &(x, y) in &b.found.pixels {
+                m.set(x, y, true);
+            }
+            m
+        })
+        .collect();
+    let mut all_pred = Mask::new(w, h);
+    for m in &pred_masks {
+        all_pred = all_pred.or(m);
+    }
+    // One-to-one matching, best IoU first.
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, t) in truth_masks.iter().enumerate() {
+        for (j, p) in pred_masks.iter().enumerate() {
+            let iou = t.iou(p);
+            if iou >= 0.3 {
+                pairs.push((iou, i, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut truth: Vec<(f64, Option<usize>)> = it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect();
+    let mut preds: Vec<Option<f64>> = vec![None; pred_masks.len()];
+    let mut paths = Vec::new();
+    for (_, i, j) in pairs {
+        if truth[i].1.is_some() || preds[j].is_some() {
+            continue;
+        }
+        truth[i].1 = Some(j);
+        preds[j] = Some(it.truth.burrs[i].height_mm);
+        let true_path: Vec<Point> = it.truth.burrs[i].path_mm.iter().map(|p| Point::new(p[0], p[1])).collect();
+        let planned: Vec<Point> = plan.burrs[j].waypoints.iter().map(|w| Point::new(w.p_mm.x, w.p_mm.y)).collect();
+        let fwd = planned.iter().map(|&p| distance::distance_to_polyline(p, &true_path, false)).sum::<f64>()
+            / planned.len().max(1) as f64;
+        let back = true_path.iter().map(|&p| distance::distance_to_polyline(p, &planned, false)).sum::<f64>()
+            / true_path.len().max(1) as f64;
+        paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0));
+    }
+    let nominal =
+        raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
+    Scored {
+        truth,
+        preds,
+        inter: all_pred.and(&all_truth).area(),
+        union: all_pred.or(&all_truth).area(),
+        template_iou: plan.nominal.iou(&nominal),
+        paths,
+        scene: it.truth.scene,
+        failed: false,
+    }
+}
+
+fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<(Vec<Scored>, usize), EvalError> {
+    let items = load(dir, split, sel)?;
+    let scored: Vec<Scored> = items
+        .par_iter()
+        .map(|it| {
+            let (g, w, h) = grey(&it.path)?;
+            let plan = planner.plan_grey(&g, w, h).ok();
+            Ok(score(it, plan.as_ref()))
+        })
+        .collect::<Result<_, EvalError>>()?;
+    let n = scored.len();
+    Ok((scored, n))
+}
+
+fn pr(scored: &[Scored], min_h: f64) -> (f64, f64) {
+    let (mut tp_t, mut n_t, mut tp_p, mut n_p) = (0usize, 0usize, 0usize, 0usize);
+    for s in scored {
+        for &(h, m) in &s.truth {
+            if h >= min_h {
+                n_t += 1;
+                tp_t += usize::from(m.is_some());
+            }
+        }
+        for p in &s.preds {
+            match p {
+                Some(h) if *h < min_h => {} // matched a lower burr: ignored at this height
+                Some(_) => {
+                    tp_p += 1;
+                    n_p += 1;
+                }
+                None => n_p += 1,
+            }
+        }
+    }
+    let ratio = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
+    (ratio(tp_p, n_p), ratio(tp_t, n_t))
+}
+
+/// Burr precision, recall and pixel IoU.
+pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
+    let (scored, n) = run_planner(dir, split, sel, planner)?;
+    let (precision, recall) = pr(&scored, 2.0);
+    let (p_all, r_all) = pr(&scored, 0.0);
+    let (inter, union): (u64, u64) = scored.iter().fold((0, 0), |a, s| (a.0 + s.inter, a.1 + s.union));
+    let pixel_iou = if union == 0 { 1.0 } else { inter as f64 / union as f64 };
+    let template_iou: Vec<f64> = scored.iter().filter(|s| !s.failed).map(|s| s.template_iou).collect();
+    let mut extra = serde_json::Map::new();
+    extra.insert("precision".into(), json!(precision));
+    extra.insert("recall".into(), json!(recall));
+    extra.insert("pixel_iou".into(), json!(pixel_iou));
+    let by = json!({
+        "min_height_mm": 2.0,
+        "all": {"precision": p_all, "recall": r_all, "pixel_iou": pixel_iou},
+        "true_burrs_2mm": scored.iter().map(|s| s.truth.iter().filter(|t| t.0 >= 2.0).count()).sum::<usize>(),
+        "true_burrs": scored.iter().map(|s| s.truth.len()).sum::<usize>(),
+        "predicted": scored.iter().map(|s| s.preds.len()).sum::<usize>(),
+        "template_iou_mean": template_iou.iter().sum::<f64>() / template_iou.len().max(1) as f64,
+        "template_iou_min": template_iou.iter().cloned().fold(1.0, f64::min),
+        "failed_images": scored.iter().filter(|s| s.failed).count(),
+    });
+    Ok(Report { metric: "burrs".into(), value: recall, n, by, extra })
+}
+
+/// Table III: mean distance between planned and true paths over matched burrs, mm.
+pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
+    let (scored, n) = run_planner(dir, split, sel, planner)?;
+    let all: Vec<(u64, f64, f64, f64)> =
+        scored.iter().flat_map(|s| s.paths.iter().map(move |&(h, f, sym)| (s.scene, h, f, sym))).collect();
+    if all.is_empty() {
+        return Err(EvalError::Invalid("no planned burr matched a true one: no path to compare".into()));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let value = mean(&all.iter().map(|a| a.2).collect::<Vec<_>>());
+    let mut per_scene = serde_json::Map::new();
+    for s in &scored {
+        if !s.paths.is_empty() {
+            per_scene.insert(s.scene.to_string(), json!(mean(&s.paths.iter().map(|p| p.1).collect::<Vec<_>>())));
+        }
+    }
+    let by = json!({
+        "per_burr": all.iter().map(|a| json!({"scene": a.0, "height_mm": a.1, "mm": a.2})).collect::<Vec<_>>(),
+        "per_scene": per_scene,
+        "symmetric_mm": mean(&all.iter().map(|a| a.3).collect::<Vec<_>>()),
+        "matched_burrs": all.len(),
+    });
+    Ok(Report { metric: "path-error".into(), value, n, by, extra: Default::default() })
+}

@@ -1,0 +1,129 @@
+//! The plan `plan` writes (`DESIGN.md`, "plan JSON"), and its CSV and ROS forms.
+
+use serde::{Deserialize, Serialize};
+use std::fmt::Write;
+
+/// A whole plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanFile {
+    /// Format version, 1.
+    pub version: u32,
+    /// The input image.
+    pub image: String,
+    /// The sole found.
+    pub sole: Sole,
+    /// P.O.A. of the fitted template.
+    pub poa: f64,
+    /// The fitted template's placement.
+    pub template: TemplatePose,
+    /// Burrs in clockwise order round the sole.
+    pub burrs: Vec<BurrPlan>,
+    /// Stage wall times, ms.
+    pub timings_ms: Timings,
+}
+
+/// The sole: class, match score, keypoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sole {
+    /// Class of the matched template.
+    pub class: String,
+    /// IoU of the fitted template with the sole's mask.
+    pub score: f64,
+    /// KP1, pixels.
+    pub center_px: [f64; 2],
+    /// KP2, pixels.
+    pub tip_px: [f64; 2],
+    /// Whether the template's mirror image matched (the other foot).
+    pub mirrored: bool,
+}
+
+/// Placement of the normalised template: `p_px = scale R(rotation) p + (dx, dy)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TemplatePose {
+    /// Pixels per template unit (the template's bounding box has longest side 1).
+    pub scale: f64,
+    /// Rotation, degrees, clockwise on screen.
+    pub rotation_deg: f64,
+    /// Where the template's origin (its bounding-box centre) lands, pixels.
+    pub dx_px: f64,
+    /// See `dx_px`.
+    pub dy_px: f64,
+}
+
+/// One burr and its waypoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BurrPlan {
+    /// Index in clockwise order.
+    pub id: usize,
+    /// Pixels of the burr region.
+    pub area_px: u64,
+    /// Largest height above the fitted outline, pixels.
+    pub height_px: f64,
+    /// Waypoints in execution order.
+    pub waypoints: Vec<WaypointPlan>,
+}
+
+/// One tool pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WaypointPlan {
+    /// In the image, pixels.
+    pub px: [f64; 2],
+    /// Position in the robot base frame, mm.
+    pub p_mm: [f64; 3],
+    /// Orientation in the robot base frame, `[w, x, y, z]`.
+    pub q_wxyz: [f64; 4],
+}
+
+/// Stage wall times, ms.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Loading templates and models (not in `total`).
+    pub load: f64,
+    /// Segmentation and clean-up.
+    pub segment: f64,
+    /// Profile reconstruction.
+    pub reconstruct: f64,
+    /// The template match, choosing the class included.
+    #[serde(rename = "match")]
+    pub match_: f64,
+    /// Burrs, NURBS, order and frames.
+    pub path: f64,
+    /// From the decoded image to the finished plan.
+    pub total: f64,
+}
+
+impl PlanFile {
+    /// One row a waypoint: `burr,index,u,v,x_mm,y_mm,z_mm,qw,qx,qy,qz`.
+    pub fn to_csv(&self) -> String {
+        let mut s = String::from("burr,index,u,v,x_mm,y_mm,z_mm,qw,qx,qy,qz\n");
+        for b in &self.burrs {
+            for (i, w) in b.waypoints.iter().enumerate() {
+                let [u, v] = w.px;
+                let [x, y, z] = w.p_mm;
+                let [qw, qx, qy, qz] = w.q_wxyz;
+                let _ = writeln!(s, "{},{i},{u:.3},{v:.3},{x:.4},{y:.4},{z:.4},{qw:.6},{qx:.6},{qy:.6},{qz:.6}", b.id);
+            }
+        }
+        s
+    }
+
+    /// A `geometry_msgs/PoseArray` in metres, frame `base_link`, every waypoint of every
+    /// burr in order, as `ros2 topic pub /path geometry_msgs/msg/PoseArray "$(cat F)"`
+    /// takes it.
+    pub fn to_ros_yaml(&self) -> String {
+        let mut s = String::from("header:\n  frame_id: base_link\nposes:\n");
+        let n: usize = self.burrs.iter().map(|b| b.waypoints.len()).sum();
+        if n == 0 {
+            return "header:\n  frame_id: base_link\nposes: []\n".into();
+        }
+        for b in &self.burrs {
+            for w in &b.waypoints {
+                let [x, y, z] = w.p_mm.map(|v| v / 1000.0);
+                let [qw, qx, qy, qz] = w.q_wxyz;
+                let _ = writeln!(s, "- position: {{x: {x:.6}, y: {y:.6}, z: {z:.6}}}");
+                let _ = writeln!(s, "  orientation: {{x: {qx:.6}, y: {qy:.6}, z: {qz:.6}, w: {qw:.6}}}");
+            }
+        }
+        s
+    }
+}

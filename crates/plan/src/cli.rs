@@ -1,0 +1,89 @@
+//! The command line.
+
+use clap::{Parser, ValueEnum};
+use std::path::PathBuf;
+
+/// Plans the deburring path of the sole in one top-view photo: ordered 6D tool poses in
+/// the robot base frame.
+#[derive(Debug, Parser)]
+#[command(name = "plan", version, about)]
+pub struct Cli {
+    /// The photo (PNG or JPEG), top view of one sole on the working plane.
+    #[arg(long, required_unless_present = "demo")]
+    pub image: Option<PathBuf>,
+    /// Plan the bundled sample scene; writes plan.json and overlay.png here.
+    #[arg(long, conflicts_with = "image")]
+    pub demo: bool,
+    /// Classic segmentation (until a learned segmenter is bundled).
+    #[arg(long, value_enum, default_value_t = SegmenterArg::Otsu)]
+    pub segmenter: SegmenterArg,
+    /// Restore the profile hidden by clamps before the match: a morphological closing
+    /// (the classic stand-in until Pix2Pix is bundled) or none.
+    #[arg(long, value_enum, default_value_t = ReconstructArg::Closing)]
+    pub reconstruct: ReconstructArg,
+    /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
+    #[arg(long)]
+    pub templates: Option<PathBuf>,
+    /// camera.json (default: the bundled camera gen-soles uses).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Write the plan here (default: standard output).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Json)]
+    pub format: Format,
+    /// Draw the mask, the fitted template, the burrs, the path and some frames here.
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
+    /// Waypoint order: along the contour (default) or the paper's Alg. 2.
+    #[arg(long, value_enum, default_value_t = OrderArg::Contour)]
+    pub order: OrderArg,
+    /// Waypoint spacing along the path, mm.
+    #[arg(long, default_value_t = 1.0)]
+    pub step_mm: f64,
+    /// JSON with "R": the tool's 3x3 rotation R' in the local frame [t, n, z'] (default:
+    /// half a turn about t, so the tool's z points down into the plane).
+    #[arg(long)]
+    pub orientation: Option<PathBuf>,
+}
+
+/// `--segmenter`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SegmenterArg {
+    /// Otsu's global threshold.
+    Otsu,
+    /// Local mean threshold.
+    Adaptive,
+    /// Fixed grey level 127.
+    Simple,
+}
+
+/// `--format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// plan.json as DESIGN.md gives it.
+    Json,
+    /// One row a waypoint.
+    Csv,
+    /// A geometry_msgs/PoseArray in metres, frame base_link.
+    RosYaml,
+}
+
+/// `--order`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum OrderArg {
+    /// Clockwise along the fitted contour.
+    Contour,
+    /// Alg. 2 of the paper.
+    Alg2,
+}
+
+/// `--reconstruct`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ReconstructArg {
+    /// Closing with a disc of 40 mm.
+    Closing,
+    /// No reconstruction.
+    None,
+}

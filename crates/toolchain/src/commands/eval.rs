@@ -1,0 +1,73 @@
+//! `toolchain eval`.
+
+use crate::cli::EvalArgs;
+use anyhow::{Context, bail};
+use formats::truth::Lighting;
+use planner::path::Order;
+use planner::pipeline::{Planner, Reconstruct};
+use planner::segment::Segmenter;
+use std::process::ExitCode;
+
+/// Runs one metric, prints a table, writes `--json`.
+pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let segmenter = Segmenter::from_name(&a.segmenter)
+        .with_context(|| format!("--segmenter must be otsu, adaptive or simple, got {:?}", a.segmenter))?;
+    let tdir = a.templates.clone().unwrap_or_else(|| a.data.join("templates"));
+    let templates =
+        planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?;
+    let camera = formats::camera::read_camera(&a.data.join("camera.json"), None)?;
+    let mut planner = Planner::new(templates, camera);
+    planner.segmenter = segmenter;
+    planner.reconstruct = match a.reconstruct.as_str() {
+        "closing" => planner.reconstruct,
+        "none" => Reconstruct::None,
+        other => bail!("--reconstruct must be closing or none, got {other:?}"),
+    };
+    planner.order = match a.order.as_str() {
+        "contour" => Order::Contour,
+        "alg2" => Order::Alg2,
+        other => bail!("--order must be contour or alg2, got {other:?}"),
+    };
+    let lighting = match a.lighting.as_deref() {
+        None => None,
+        Some(l) => Some(
+            Lighting::ALL
+                .into_iter()
+                .find(|x| x.name() == l)
+                .with_context(|| format!("--lighting must be standard, brighter or darker, got {l:?}"))?,
+        ),
+    };
+    let clamps = match a.clamps.as_deref() {
+        None => None,
+        Some("with") => Some(true),
+        Some("without") => Some(false),
+        Some(o) => bail!("--clamps must be with or without, got {o:?}"),
+    };
+    let sel = eval::Selection { lighting, clamps };
+    let ctx = || format!("evaluating {} on {} ({})", a.metric, a.data.display(), a.split);
+    let report = match a.metric.as_str() {
+        "segm-iou" => eval::segm_iou(&a.data, &a.split, &sel, &planner),
+        "burrs" => eval::burrs(&a.data, &a.split, &sel, &planner),
+        "path-error" => eval::path_error(&a.data, &a.split, &sel, &planner),
+        other => bail!(
+            "--metric must be segm-iou, burrs or path-error (the learned models' metrics come with them), got {other:?}"
+        ),
+    }
+    .with_context(ctx)?;
+    println!("{:<12} {:>10} {:>6}", "metric", "value", "n");
+    println!("{:<12} {:>10.4} {:>6}", report.metric, report.value, report.n);
+    for (k, v) in &report.extra {
+        println!("  {k:<24} {v}");
+    }
+    if let Some(by) = report.by.as_object() {
+        for (k, v) in by {
+            if !matches!(v, serde_json::Value::Array(_)) && !(k == "per_scene") {
+                println!("  {k:<24} {v}");
+            }
+        }
+    }
+    if let Some(p) = &a.json {
+        formats::io::write_json(p, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}

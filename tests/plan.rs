@@ -1,1 +1,187 @@
+//! End-to-end tests of the `plan` binary (issue 4) on generated scenes: the plan agrees
+//! with the truth, every output format is well formed, and bad input fails clearly.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use formats::image::{Channels, write_png};
+use formats::plan::PlanFile;
+use formats::truth::Lighting;
+use geom::{Camera, Point, distance};
+use std::path::Path;
+use std::process::Command;
+use synth::soles::{GenSoles, canonical_soles, render_scene, truth_of};
+
+fn plan() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_plan"))
+}
+
+fn run_ok(c: &mut Command) -> String {
+    let out = c.output().unwrap();
+    assert!(out.status.success(), "{c:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn fails_with(c: &mut Command, needle: &str) {
+    let out = c.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{c:?} should fail");
+    assert!(err.contains(needle), "{c:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+}
+
+#[test]
+fn demo_writes_plan_json_and_overlay() {
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(plan().arg("--demo").current_dir(dir.path()));
+    let p: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    assert_eq!(
+        (p.version, p.sole.class.as_str(), p.sole.mirrored),
+        (1, "sneaker", true),
+        "the sample is a left sneaker"
+    );
+    assert!(!p.burrs.is_empty());
+    for b in &p.burrs {
+        for w in &b.waypoints {
+            let n: f64 = w.q_wxyz.iter().map(|q| q * q).sum();
+            assert!((n - 1.0).abs() < 1e-5);
+            assert!(w.p_mm[2].abs() < 1e-6, "waypoints on the plane z = 0");
+        }
+    }
+    assert!(p.timings_ms.total > 0.0 && p.timings_ms.total >= p.timings_ms.match_);
+    let img = formats::image::read_png(&dir.path().join("overlay.png")).unwrap();
+    assert_eq!((img.width, img.height, img.channels), (640, 480, Channels::Rgb));
+}
+
+/// Writes the standard-light image of scene `i` and returns its truth.
+fn scene(dir: &Path, cfg: &GenSoles, i: u64) -> (std::path::PathBuf, formats::truth::Truth) {
+    let s = render_scene(cfg, &canonical_soles(), i);
+    let img = s.images.iter().find(|im| im.lighting == Lighting::Standard).unwrap_or(&s.images[0]);
+    let path = dir.join(format!("{i}.png"));
+    write_png(&path, 640, 480, Channels::Rgb, &img.rgb).unwrap();
+    (path, truth_of(cfg, &s, img).unwrap())
+}
+
+#[test]
+fn plans_agree_with_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let (mut checked, mut found, mut wanted) = (0, 0, 0);
+    let mut errors = Vec::new();
+    let mut i = 0;
+    while checked < 12 {
+        i += 1;
+        let (path, truth) = scene(dir.path(), &cfg, i);
+        if !truth.clamps.is_empty() || truth.lighting != Lighting::Standard {
+            continue;
+        }
+        checked += 1;
+        let p: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+        assert_eq!(p.sole.class, truth.class, "scene {i}");
+        assert_eq!(p.sole.mirrored, truth.side == formats::truth::Side::Left, "scene {i}");
+        let c = Point::new(truth.keypoints.center_px[0], truth.keypoints.center_px[1]);
+        assert!((Point::new(p.sole.center_px[0], p.sole.center_px[1]) - c).norm() < 6.0, "scene {i}: KP1");
+        // Every planned burr of 2 mm or more whose path lies along a true one: count and
+        // measure the distance of its waypoints to the true path.
+        for t in truth.burrs.iter().filter(|b| b.height_mm >= 2.0) {
+            wanted += 1;
+            let true_path: Vec<Point> = t.path_mm.iter().map(|q| Point::new(q[0], q[1])).collect();
+            let best = p
+                .burrs
+                .iter()
+                .map(|b| {
+                    let d: Vec<f64> = b
+                        .waypoints
+                        .iter()
+                        .map(|w| distance::distance_to_polyline(Point::new(w.p_mm[0], w.p_mm[1]), &true_path, false))
+                        .collect();
+                    d.iter().sum::<f64>() / d.len().max(1) as f64
+                })
+                .fold(f64::MAX, f64::min);
+            if best < 4.16 {
+                found += 1;
+                errors.push(best);
+            }
+        }
+    }
+    // Measured on these scenes with Otsu (see the README): most burrs of 2 mm and more
+    // are found, and their paths are well inside the paper's 4.16 mm.
+    assert!(found * 10 >= wanted * 6, "{found} of {wanted} burrs found");
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    assert!(mean < 2.0, "mean path error {mean} mm");
+}
+
+#[test]
+fn formats_and_empty_plans() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    // A scene without burrs and clamps gives an empty plan, not an error.
+    let mut i = 0;
+    let (path, _) = loop {
+        i += 1;
+        let (path, t) = scene(dir.path(), &cfg, i);
+        if t.burrs.is_empty() && t.clamps.is_empty() {
+            break (path, t);
+        }
+    };
+    let p: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+    assert!(p.burrs.is_empty(), "{} burrs on a clean sole", p.burrs.len());
+
+    // A scene with burrs.
+    let (path, _) =
+        (1..).map(|i| scene(dir.path(), &cfg, i)).find(|(_, t)| t.burrs.len() >= 2 && t.clamps.is_empty()).unwrap();
+    let json: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+    let n: usize = json.burrs.iter().map(|b| b.waypoints.len()).sum();
+    let csv = run_ok(plan().arg("--image").arg(&path).args(["--format", "csv"]));
+    assert_eq!(csv.lines().next(), Some("burr,index,u,v,x_mm,y_mm,z_mm,qw,qx,qy,qz"));
+    assert_eq!(csv.lines().count(), n + 1);
+    let out = dir.path().join("poses.yaml");
+    run_ok(plan().arg("--image").arg(&path).args(["--format", "ros-yaml", "--out"]).arg(&out));
+    let yaml = std::fs::read_to_string(&out).unwrap();
+    assert!(yaml.starts_with("header:\n  frame_id: base_link\nposes:"));
+    assert_eq!(yaml.matches("- position:").count(), n);
+    assert!(n > 0 || yaml.ends_with("poses: []\n"));
+    if let Some(w) = json.burrs.first().and_then(|b| b.waypoints.first()) {
+        // Metres in ROS.
+        assert!(yaml.contains(&format!("x: {:.6}", w.p_mm[0] / 1000.0)));
+    }
+}
+
+#[test]
+fn bad_input_fails_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let blank = dir.path().join("blank.png");
+    write_png(&blank, 640, 480, Channels::Rgb, &vec![200u8; 640 * 480 * 3]).unwrap();
+    fails_with(plan().arg("--image").arg(&blank), "no sole found");
+    // Two soles: the left and right halves of two scenes side by side would cut them;
+    // instead draw two dark ellipses.
+    let mut two = vec![210u8; 640 * 480 * 3];
+    for (cx, cy) in [(170.0, 240.0), (470.0, 240.0)] {
+        for y in 0..480 {
+            for x in 0..640 {
+                let (dx, dy) = ((x as f64 - cx) / 120.0, (y as f64 - cy) / 50.0);
+                if dx * dx + dy * dy <= 1.0 {
+                    two[(y * 640 + x) * 3..(y * 640 + x) * 3 + 3].fill(40);
+                }
+            }
+        }
+    }
+    let p2 = dir.path().join("two.png");
+    write_png(&p2, 640, 480, Channels::Rgb, &two).unwrap();
+    fails_with(plan().arg("--image").arg(&p2), "2 separate soles");
+    let mut cut = vec![210u8; 640 * 480 * 3];
+    for y in 100..300 {
+        for x in 0..300 {
+            cut[(y * 640 + x) * 3..(y * 640 + x) * 3 + 3].fill(40);
+        }
+    }
+    let p3 = dir.path().join("cut.png");
+    write_png(&p3, 640, 480, Channels::Rgb, &cut).unwrap();
+    fails_with(plan().arg("--image").arg(&p3), "touches the image border");
+    let junk = dir.path().join("junk.png");
+    std::fs::write(&junk, "not an image").unwrap();
+    fails_with(plan().arg("--image").arg(&junk), "junk.png: not a readable PNG or JPEG");
+    fails_with(plan().arg("--image").arg(dir.path().join("missing.png")), "missing.png");
+    let small = dir.path().join("small.png");
+    write_png(&small, 64, 48, Channels::Rgb, &vec![0u8; 64 * 48 * 3]).unwrap();
+    fails_with(plan().arg("--image").arg(&small), "is 64x48 but the camera is 640x480");
+}

@@ -34,6 +34,9 @@ pub enum EvalError {
 /// Which images of the split to score.
 #[derive(Debug, Clone, Default)]
 pub struct Selection {
+    /// Plan from the true visible mask (COCO) instead of segmenting the image: the
+    /// planner's accuracy with a perfect segmenter.
+    pub oracle_mask: bool,
     /// Only this lighting condition.
     pub lighting: Option<formats::truth::Lighting>,
     /// Only scenes with (`Some(true)`) or without (`Some(false)`) clamps.
@@ -126,8 +129,9 @@ struct Scored {
     inter: u64,
     union: u64,
     template_iou: f64,
-    /// Per matched burr: (truth height, mean waypoint distance mm, symmetric mm).
-    paths: Vec<(f64, f64, f64)>,
+    /// Per matched burr: (truth height, mean waypoint distance mm, symmetric mm, share
+    /// of waypoint steps that advance along the true, clockwise path).
+    paths: Vec<(f64, f64, f64, f64)>,
     scene: u64,
     failed: bool,
 }
@@ -197,7 +201,17 @@ fn score(it: &Item, plan: Option<&Plan>) -> Scored {
             / planned.len().max(1) as f64;
         let back = true_path.iter().map(|&p| distance::distance_to_polyline(p, &planned, false)).sum::<f64>()
             / true_path.len().max(1) as f64;
-        paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0));
+        // Order: how many steps advance along the true path (clockwise by construction).
+        let (arcs, _) = geom::polygon::arc_lengths(&true_path);
+        let pos: Vec<f64> = planned
+            .iter()
+            .filter_map(|&p| distance::point_polyline(p, &true_path, false))
+            .map(|(_, seg, t)| arcs[seg] + t * (true_path[(seg + 1).min(true_path.len() - 1)] - true_path[seg]).norm())
+            .collect();
+        let steps = pos.windows(2).filter(|w| (w[1] - w[0]).abs() > 1e-9).count();
+        let forward = pos.windows(2).filter(|w| w[1] - w[0] > 1e-9).count();
+        let share = if steps == 0 { 1.0 } else { forward as f64 / steps as f64 };
+        paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share));
     }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
@@ -218,8 +232,12 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
     let scored: Vec<Scored> = items
         .par_iter()
         .map(|it| {
-            let (g, w, h) = grey(&it.path)?;
-            let plan = planner.plan_grey(&g, w, h).ok();
+            let plan = if sel.oracle_mask {
+                planner.plan_mask(planner.reconstruct(it.visible.clone())).ok()
+            } else {
+                let (g, w, h) = grey(&it.path)?;
+                planner.plan_grey(&g, w, h).ok()
+            };
             Ok(score(it, plan.as_ref()))
         })
         .collect::<Result<_, EvalError>>()?;
@@ -279,8 +297,8 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
 /// Table III: mean distance between planned and true paths over matched burrs, mm.
 pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
     let (scored, n) = run_planner(dir, split, sel, planner)?;
-    let all: Vec<(u64, f64, f64, f64)> =
-        scored.iter().flat_map(|s| s.paths.iter().map(move |&(h, f, sym)| (s.scene, h, f, sym))).collect();
+    let all: Vec<(u64, f64, f64, f64, f64)> =
+        scored.iter().flat_map(|s| s.paths.iter().map(move |&(h, f, sym, o)| (s.scene, h, f, sym, o))).collect();
     if all.is_empty() {
         return Err(EvalError::Invalid("no planned burr matched a true one: no path to compare".into()));
     }
@@ -296,6 +314,8 @@ pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -
         "per_burr": all.iter().map(|a| json!({"scene": a.0, "height_mm": a.1, "mm": a.2})).collect::<Vec<_>>(),
         "per_scene": per_scene,
         "symmetric_mm": mean(&all.iter().map(|a| a.3).collect::<Vec<_>>()),
+        "clockwise_steps": mean(&all.iter().map(|a| a.4).collect::<Vec<_>>()),
+        "clockwise_burrs": all.iter().filter(|a| a.4 >= 0.9).count() as f64 / all.len() as f64,
         "matched_burrs": all.len(),
     });
     Ok(Report { metric: "path-error".into(), value, n, by, extra: Default::default() })

@@ -278,24 +278,33 @@ pub fn erode_disc(m: &Mask, r: f64) -> Mask {
 /// Closing by a disc of radius `r`: fills notches and gaps narrower than the disc (a
 /// clamp's bite in a sole's outline) and leaves convex parts and gentle concavities.
 pub fn close_disc(m: &Mask, r: f64) -> Mask {
-    // Work in a frame padded by the radius, so the dilation is not clipped by the image
-    // border and the erosion does not eat in from it.
+    // Work in a window around the foreground padded by the radius, so the dilation is
+    // not clipped by the image border, the erosion does not eat in from it, and no time
+    // goes on empty background.
+    let Some([bx0, by0, bx1, by1]) = m.bounds() else { return m.clone() };
     let pad = r.ceil().max(0.0) as u32 + 1;
-    let (w, h) = (m.width(), m.height());
-    let mut big = Mask::new(w + 2 * pad, h + 2 * pad);
-    for y in 0..h {
-        for x in 0..w {
+    let (ww, wh) = (bx1 - bx0 + 1 + 2 * pad, by1 - by0 + 1 + 2 * pad);
+    let mut win = Mask::new(ww, wh);
+    for y in by0..=by1 {
+        for x in bx0..=bx1 {
             if m.get(i64::from(x), i64::from(y)) {
-                big.set(x + pad, y + pad, true);
+                win.set(x - bx0 + pad, y - by0 + pad, true);
             }
         }
     }
-    let closed = erode_disc(&dilate_disc(&big, r), r);
-    let mut out = Mask::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            if closed.get(i64::from(x + pad), i64::from(y + pad)) {
-                out.set(x, y, true);
+    let closed = erode_disc(&dilate_disc(&win, r), r);
+    let mut out = Mask::new(m.width(), m.height());
+    for wy in 0..wh {
+        for wx in 0..ww {
+            let (x, y) =
+                (i64::from(wx) + i64::from(bx0) - i64::from(pad), i64::from(wy) + i64::from(by0) - i64::from(pad));
+            if x >= 0
+                && y >= 0
+                && x < i64::from(m.width())
+                && y < i64::from(m.height())
+                && closed.get(i64::from(wx), i64::from(wy))
+            {
+                out.set(x as u32, y as u32, true);
             }
         }
     }

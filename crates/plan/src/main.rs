@@ -93,7 +93,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         OrderArg::Contour => Order::Contour,
         OrderArg::Alg2 => Order::Alg2,
     };
-    if !(cli.step_mm > 0.0) {
+    if cli.step_mm.is_nan() || cli.step_mm <= 0.0 {
         bail!("--step-mm must be positive, got {}", cli.step_mm);
     }
     planner.step_mm = cli.step_mm;

@@ -63,12 +63,16 @@ pub struct Match {
 /// Step sizes for a P.O.A. (eq. 4): relative scale, rotation (radians), translation
 /// (pixels). Coarse while the overlap is poor, pixel-level once it is high.
 pub fn lut(poa: f64) -> (f64, f64, f64) {
+    // The scale steps follow P.O.A. ~ (s_fit / s)^2 for an oversized template: about
+    // half the deficit, so the descent neither crawls nor jumps far past the fit.
     if poa < 0.90 {
-        (0.04, 3f64.to_radians(), 6.0)
+        (0.05, 3f64.to_radians(), 6.0)
     } else if poa < 0.96 {
-        (0.015, 1f64.to_radians(), 2.0)
+        (0.02, 1f64.to_radians(), 2.0)
     } else if poa < 0.985 {
-        (0.005, 0.4f64.to_radians(), 1.0)
+        (0.008, 0.4f64.to_radians(), 1.0)
+    } else if poa < 0.99 {
+        (0.003, 0.2f64.to_radians(), 0.5)
     } else {
         (0.0015, 0.15f64.to_radians(), 0.5)
     }
@@ -144,24 +148,29 @@ impl Searcher<'_> {
     }
 
     /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps.
-    /// Gives up (returning what it has) once the IoU is below `abort.0` at a scale below
-    /// `abort.1`: past the scale where the best so far stopped, a wrong hypothesis only
-    /// shrinks towards the floor.
-    fn descend(&mut self, start: Pose, eps: f64, abort: (f64, f64)) -> (Pose, Score) {
+    /// Gives up (returning what it has) once the IoU is 0.05 below `best.0`, or 0.02
+    /// below it at a scale under `best.1`: past the scale where the best so far
+    /// stopped, a wrong hypothesis only shrinks towards the floor.
+    fn descend(&mut self, start: Pose, eps: f64, best: (f64, f64)) -> (Pose, Score) {
         let floor = start.scale * 0.7;
         let (mut pose, mut s) = self.local(start, 200, COARSE_STEP_PX);
         while s.poa() <= 1.0 - eps && pose.scale > floor {
-            if s.iou() < abort.0 && pose.scale < abort.1 {
+            if s.iou() < best.0 - 0.05 || (s.iou() < best.0 - 0.02 && pose.scale < best.1 * 0.97) {
                 return (pose, s);
             }
             let (ds, _, _) = lut(s.poa());
             let next = Pose { scale: pose.scale * (1.0 - ds), ..pose };
-            (pose, s) = self.local(next, 200, COARSE_STEP_PX);
+            // Between scale steps a short walk suffices: the pose moves little.
+            (pose, s) = self.local(next, 24, COARSE_STEP_PX);
         }
         // Pixel-level refinement at the scale found.
         self.local(pose, 200, FINE_STEP_PX)
     }
 }
+
+/// A reading of a template for one search: index, mirrored, the template, its coarse
+/// (screening) and fine (search) outlines.
+type Variant<'a> = (usize, bool, &'a Template, Vec<Point>, Vec<Point>);
 
 /// The templates with their mirror images, prepared once.
 #[derive(Debug, Clone)]
@@ -207,7 +216,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
     };
     // Per variant: the template, a coarse outline for screening (a vertex every 6 px,
     // in half-resolution pixels) and a finer one for the search (every 3 px).
-    let variants: Vec<(usize, bool, &Template, Vec<Point>, Vec<Point>)> = (0..library.templates.len())
+    let variants: Vec<Variant> = (0..library.templates.len())
         .flat_map(|i| [(i, false), (i, true)])
         .map(|(i, m)| {
             let t = library.get(i, m);
@@ -298,7 +307,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
         };
         // Sole lengths in pixels are comparable across templates (all are normalised to
         // a unit bounding box).
-        let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou() - 0.02, b.pose.scale * 0.97));
+        let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou(), b.pose.scale));
         let (p, score) = s.descend(start, cfg.eps, abort);
         evaluations += s.evaluations;
         if best.as_ref().is_none_or(|b| score.iou() > b.score.iou()) {

@@ -158,6 +158,7 @@ impl Curve {
     }
 }
 
+#[allow(clippy::needless_range_loop)] // row operations read one row while writing another
 fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<Vector3<f64>>) -> Option<Vec<Vector3<f64>>> {
     let n = a.len();
     for col in 0..n {

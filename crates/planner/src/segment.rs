@@ -42,7 +42,9 @@ impl Segmenter {
             Self::Adaptive { block, c } => adaptive_dark(grey, width, height, block, c),
         };
         let mut m = Mask::from_raw(width, height, dark).unwrap_or_else(|_| Mask::new(width, height));
-        if border_share(&m) > 0.5 {
+        // The fixed level stays the paper's naive baseline: dark is the sole, whatever
+        // the light does to the plane.
+        if !matches!(self, Self::Simple(_)) && border_share(&m) > 0.5 {
             // The dark class is the background: the sole is the light one.
             let inv: Vec<u8> = match *self {
                 Self::Adaptive { block, c } => {
@@ -130,7 +132,9 @@ mod tests {
         }
         let light_on_dark: Vec<u8> = dark_on_light.iter().map(|g| 255 - g).collect();
         for s in [Segmenter::Simple(127), Segmenter::Otsu, Segmenter::Adaptive { block: 31, c: 5.0 }] {
-            for img in [&dark_on_light, &light_on_dark] {
+            let images: &[&Vec<u8>] =
+                if s == Segmenter::Simple(127) { &[&dark_on_light] } else { &[&dark_on_light, &light_on_dark] };
+            for img in images {
                 let m = s.segment(img, w, h);
                 assert_eq!(m.bounds(), Some([10, 10, 29, 19]), "{s:?}");
             }

@@ -3,7 +3,7 @@
 //! longest side is 1 and its centre is the origin.
 
 use crate::PlanError;
-use crate::segment::{self, Segmenter};
+use crate::segment::Segmenter;
 use geom::{Mask, Point, RotatedRect, contour, polygon, rect};
 
 /// One sole type.
@@ -28,9 +28,12 @@ pub const MIN_SOLE_PX: u64 = 1500;
 /// Checks a segmented photo: exactly one sole, inside the frame. Returns the cleaned
 /// mask of that sole.
 pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
+    // The clean-up of segment::clean_up, done once: closing, components, the largest
+    // kept, holes filled.
     let closed = geom::morph::close_square(raw, 1);
-    let (_, comps) = contour::components(&closed);
-    let largest = comps.iter().map(|c| c.0).max().unwrap_or(0);
+    let (labels, comps) = contour::components(&closed);
+    let (best, largest) =
+        comps.iter().enumerate().max_by_key(|(_, c)| c.0).map_or((0, 0), |(i, c)| (i as u32 + 1, c.0));
     if largest < MIN_SOLE_PX {
         return Err(PlanError::NoSole(largest));
     }
@@ -39,8 +42,12 @@ pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
     if big > 1 {
         return Err(PlanError::SeveralSoles(big));
     }
-    let sole = segment::clean_up(raw);
-    if let Some([x0, y0, x1, y1]) = sole.bounds()
+    let data = labels.iter().map(|&l| u8::from(l == best)).collect();
+    let sole = geom::morph::fill_holes(&Mask::from_raw(raw.width(), raw.height(), data)?);
+    // The closing erodes a border-touching edge by a pixel: look at the raw pixels next
+    // to the sole instead.
+    let near = geom::morph::dilate_square(&sole, 2).and(raw);
+    if let Some([x0, y0, x1, y1]) = near.bounds()
         && (x0 == 0 || y0 == 0 || x1 + 1 == sole.width() || y1 + 1 == sole.height())
     {
         return Err(PlanError::CutByBorder);

@@ -2,7 +2,9 @@
 //! and burrs added is recovered; the path runs clockwise with orthonormal right-handed
 //! frames; the NURBS passes through its points.
 
-use geom::{Camera, Point, Vector, polygon, raster};
+#![allow(clippy::unwrap_used)]
+
+use geom::{Camera, Point, polygon, raster};
 use planner::burrs::{BurrConfig, find_burrs};
 use planner::matching::{Library, MatchConfig, match_templates};
 use planner::pipeline::{Planner, Reconstruct};
@@ -58,8 +60,6 @@ proptest! {
         // Template units to pixels: a sole about 300-420 px long, kept inside the image.
         let s = 380.0 * scale;
         let centre = Point::new(320.0 + dx, 240.0 + dy);
-        let rot = Vector::new(angle.cos(), angle.sin());
-        let _ = rot;
         // Keep bumps apart so that each is one region.
         let mut bumps = bumps;
         bumps.sort_by(|a, b| a.0.total_cmp(&b.0));

@@ -120,7 +120,8 @@ pub struct EvalArgs {
     /// The split: the images annotations/<split>.json lists.
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// otsu, adaptive or simple.
+    /// otsu, adaptive or simple; truth plans from the true visible masks (a perfect
+    /// segmenter: the planner's own accuracy).
     #[arg(long, default_value = "otsu")]
     pub segmenter: String,
     /// closing or none.

@@ -10,8 +10,13 @@ use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
-    let segmenter = Segmenter::from_name(&a.segmenter)
-        .with_context(|| format!("--segmenter must be otsu, adaptive or simple, got {:?}", a.segmenter))?;
+    let oracle_mask = a.segmenter == "truth";
+    let segmenter = if oracle_mask {
+        Segmenter::Otsu
+    } else {
+        Segmenter::from_name(&a.segmenter)
+            .with_context(|| format!("--segmenter must be otsu, adaptive, simple or truth, got {:?}", a.segmenter))?
+    };
     let tdir = a.templates.clone().unwrap_or_else(|| a.data.join("templates"));
     let templates =
         planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?;
@@ -43,7 +48,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         Some("without") => Some(false),
         Some(o) => bail!("--clamps must be with or without, got {o:?}"),
     };
-    let sel = eval::Selection { lighting, clamps };
+    let sel = eval::Selection { oracle_mask, lighting, clamps };
     let ctx = || format!("evaluating {} on {} ({})", a.metric, a.data.display(), a.split);
     let report = match a.metric.as_str() {
         "segm-iou" => eval::segm_iou(&a.data, &a.split, &sel, &planner),
@@ -61,7 +66,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(by) = report.by.as_object() {
         for (k, v) in by {
-            if !matches!(v, serde_json::Value::Array(_)) && !(k == "per_scene") {
+            if !matches!(v, serde_json::Value::Array(_)) && k != "per_scene" {
                 println!("  {k:<24} {v}");
             }
         }

@@ -1,0 +1,79 @@
+//! `toolchain eval` and `toolchain add-template` (issue 4) on a small generated set.
+
+use crate::util::{self, fails_with, ok, toolchain};
+use serde_json::Value;
+
+#[test]
+fn eval_writes_the_design_keys() {
+    let dir = util::tempdir();
+    let data = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "30", "--seed", "3", "--out"]).arg(&data));
+    for metric in ["segm-iou", "burrs", "path-error"] {
+        let json = dir.path().join(format!("{metric}.json"));
+        ok(toolchain().args(["eval", "--metric", metric, "--data"]).arg(&data).arg("--json").arg(&json));
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(v["metric"], metric);
+        assert_eq!(v["n"], 9, "3 test scenes, three lighting conditions each");
+        let value = v["value"].as_f64().unwrap();
+        match metric {
+            "segm-iou" => {
+                assert!((0.9..=1.0).contains(&value), "{value}");
+                for l in ["standard", "brighter", "darker"] {
+                    assert!(v["by"][l].as_f64().unwrap() > 0.9);
+                }
+            }
+            "burrs" => {
+                for k in ["precision", "recall", "pixel_iou"] {
+                    assert!((0.0..=1.0).contains(&v[k].as_f64().unwrap()), "{k}");
+                }
+                assert_eq!(v["recall"], v["value"]);
+            }
+            _ => assert!(value > 0.0 && value < 10.0, "{value} mm"),
+        }
+    }
+    // The simple threshold breaks under the modified light, as in Table II.
+    let json = dir.path().join("simple.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-iou", "--segmenter", "simple", "--data"])
+        .arg(&data)
+        .arg("--json")
+        .arg(&json));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["by"]["brighter"].as_f64().unwrap() < 0.5);
+    fails_with(toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&data), "--metric must be");
+    fails_with(toolchain().args(["eval", "--metric", "burrs", "--lighting", "dim", "--data"]).arg(&data), "--lighting");
+    fails_with(toolchain().args(["eval", "--metric", "burrs", "--data"]).arg(dir.path().join("none")), "templates");
+}
+
+#[test]
+fn add_template_checks_the_photo() {
+    let dir = util::tempdir();
+    let data = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "3", "--out"]).arg(&data));
+    let tdir = dir.path().join("templates");
+    ok(toolchain()
+        .args(["add-template", "--class", "clog", "--templates"])
+        .arg(&tdir)
+        .arg("--image")
+        .arg(data.join("templates/child.png")));
+    assert!(tdir.join("clog.png").is_file());
+    fails_with(
+        toolchain()
+            .args(["add-template", "--class", "clog", "--templates"])
+            .arg(&tdir)
+            .arg("--image")
+            .arg(data.join("templates/women.png")),
+        "already exists",
+    );
+    let blank = dir.path().join("blank.png");
+    formats::image::write_png(&blank, 64, 48, formats::image::Channels::Grey, &[250u8; 64 * 48]).unwrap();
+    fails_with(
+        toolchain().args(["add-template", "--class", "x", "--templates"]).arg(&tdir).arg("--image").arg(&blank),
+        "no sole found",
+    );
+    fails_with(
+        toolchain().args(["add-template", "--class", "a/b", "--templates"]).arg(&tdir).arg("--image").arg(&blank),
+        "--class",
+    );
+    assert!(!tdir.join("x.png").exists());
+}

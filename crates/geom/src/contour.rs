@@ -60,35 +60,78 @@ pub type Component = (u64, (i64, i64));
 /// 8-connected component labels (0 background, 1.. in raster order of first pixel) and
 /// each component's size and first pixel.
 pub fn components(mask: &Mask) -> (Vec<u32>, Vec<Component>) {
-    let (w, h) = (mask.width() as i64, mask.height() as i64);
-    let mut labels = vec![0u32; (w * h) as usize];
-    let mut info = Vec::new();
-    let mut stack = Vec::new();
+    label_runs(mask, true, true)
+}
+
+/// Connected components by runs and union-find: `on` picks the pixel value labelled
+/// (foreground or background), `eight` the connectivity. Labels from 1 in raster order
+/// of each component's first pixel; 0 for pixels of the other value.
+pub fn label_runs(mask: &Mask, on: bool, eight: bool) -> (Vec<u32>, Vec<Component>) {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let data = mask.as_raw();
+    let want = u8::from(on);
+    // Runs (y, x0, x1) in raster order, with the first run of each row.
+    let mut runs: Vec<(u32, u32, u32)> = Vec::new();
+    let mut row_start = Vec::with_capacity(h + 1);
     for y in 0..h {
-        for x in 0..w {
-            let i = (y * w + x) as usize;
-            if labels[i] != 0 || !mask.get(x, y) {
-                continue;
-            }
-            let id = info.len() as u32 + 1;
-            labels[i] = id;
-            stack.push((x, y));
-            let mut size = 0u64;
-            while let Some((cx, cy)) = stack.pop() {
-                size += 1;
-                for (dx, dy) in DIRS {
-                    let (nx, ny) = (cx + dx, cy + dy);
-                    if mask.get(nx, ny) {
-                        let j = (ny * w + nx) as usize;
-                        if labels[j] == 0 {
-                            labels[j] = id;
-                            stack.push((nx, ny));
-                        }
-                    }
+        row_start.push(runs.len());
+        let row = &data[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if (row[x] != 0) as u8 == want {
+                let x0 = x;
+                while x < w && (row[x] != 0) as u8 == want {
+                    x += 1;
                 }
+                runs.push((y as u32, x0 as u32, x as u32 - 1));
+            } else {
+                x += 1;
             }
-            info.push((size, (x, y)));
         }
+    }
+    row_start.push(runs.len());
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
+    fn find(p: &mut [u32], mut i: u32) -> u32 {
+        while p[i as usize] != i {
+            p[i as usize] = p[p[i as usize] as usize];
+            i = p[i as usize];
+        }
+        i
+    }
+    let reach = i64::from(eight);
+    for y in 1..h {
+        let (mut j, prev_end) = (row_start[y - 1], row_start[y]);
+        for i in row_start[y]..row_start[y + 1] {
+            let (_, x0, x1) = runs[i];
+            // Skip previous-row runs that end too far left.
+            while j < prev_end && i64::from(runs[j].2) < i64::from(x0) - reach {
+                j += 1;
+            }
+            let mut k = j;
+            while k < prev_end && i64::from(runs[k].1) <= i64::from(x1) + reach {
+                let (a, b) = (find(&mut parent, i as u32), find(&mut parent, k as u32));
+                if a != b {
+                    // The earlier run stays the root, so roots come in raster order.
+                    let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+                    parent[hi as usize] = lo;
+                }
+                k += 1;
+            }
+        }
+    }
+    let mut labels = vec![0u32; w * h];
+    let mut id_of = vec![0u32; runs.len()];
+    let mut info: Vec<Component> = Vec::new();
+    for i in 0..runs.len() {
+        let r = find(&mut parent, i as u32) as usize;
+        if r == i {
+            info.push((0, (i64::from(runs[i].1), i64::from(runs[i].0))));
+            id_of[i] = info.len() as u32;
+        }
+        let id = id_of[r];
+        let (y, x0, x1) = runs[i];
+        info[id as usize - 1].0 += u64::from(x1 - x0 + 1);
+        labels[y as usize * w + x0 as usize..=y as usize * w + x1 as usize].fill(id);
     }
     (labels, info)
 }

@@ -79,39 +79,22 @@ fn morph_square(m: &Mask, r: u32, dilate: bool) -> Mask {
 /// foreground.
 pub fn fill_holes(m: &Mask) -> Mask {
     let (w, h) = (m.width() as usize, m.height() as usize);
-    let src = m.as_raw();
-    let mut outside = vec![false; w * h];
-    let mut stack = Vec::new();
-    let seed = |x: usize, y: usize, outside: &mut Vec<bool>, stack: &mut Vec<(usize, usize)>| {
-        let i = y * w + x;
-        if src[i] == 0 && !outside[i] {
-            outside[i] = true;
-            stack.push((x, y));
-        }
-    };
+    if w == 0 || h == 0 {
+        return m.clone();
+    }
+    let (labels, comps) = contour::label_runs(m, false, false);
+    // Background components that reach the border are outside; the rest are holes.
+    let mut outside = vec![false; comps.len() + 1];
+    let mut mark = |i: usize| outside[labels[i] as usize] = true;
     for x in 0..w {
-        seed(x, 0, &mut outside, &mut stack);
-        seed(x, h.saturating_sub(1), &mut outside, &mut stack);
+        mark(x);
+        mark((h - 1) * w + x);
     }
     for y in 0..h {
-        seed(0, y, &mut outside, &mut stack);
-        seed(w.saturating_sub(1), y, &mut outside, &mut stack);
+        mark(y * w);
+        mark(y * w + w - 1);
     }
-    while let Some((x, y)) = stack.pop() {
-        if x > 0 {
-            seed(x - 1, y, &mut outside, &mut stack);
-        }
-        if x + 1 < w {
-            seed(x + 1, y, &mut outside, &mut stack);
-        }
-        if y > 0 {
-            seed(x, y - 1, &mut outside, &mut stack);
-        }
-        if y + 1 < h {
-            seed(x, y + 1, &mut outside, &mut stack);
-        }
-    }
-    let data = outside.iter().map(|&o| u8::from(!o)).collect();
+    let data = labels.iter().map(|&l| u8::from(l == 0 || !outside[l as usize])).collect();
     Mask::from_raw(m.width(), m.height(), data).unwrap_or_else(|_| m.clone())
 }
 

@@ -79,6 +79,62 @@ proptest! {
         prop_assert_eq!(a, b);
     }
 
+    /// Run-based labelling agrees with a plain flood fill (8-connected foreground,
+    /// 4-connected background), and hole filling leaves no enclosed background.
+    #[test]
+    fn labelling_matches_flood_fill(bits in prop::collection::vec(prop::bool::weighted(0.45), 24 * 18)) {
+        let m = geom::Mask::from_raw(24, 18, bits.iter().map(|&b| u8::from(b)).collect()).unwrap();
+        for (on, eight) in [(true, true), (false, false)] {
+            let (labels, comps) = contour::label_runs(&m, on, eight);
+            // Reference: flood fill in raster order.
+            let mut reference = vec![0u32; 24 * 18];
+            let mut sizes = Vec::new();
+            for start in 0..24 * 18 {
+                if m.as_raw()[start] != u8::from(on) || reference[start] != 0 {
+                    continue;
+                }
+                sizes.push(0u64);
+                let id = sizes.len() as u32;
+                let mut stack = vec![start];
+                reference[start] = id;
+                while let Some(i) = stack.pop() {
+                    *sizes.last_mut().unwrap() += 1;
+                    let (x, y) = ((i % 24) as i64, (i / 24) as i64);
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            if (dx == 0 && dy == 0) || (!eight && dx != 0 && dy != 0) {
+                                continue;
+                            }
+                            let (nx, ny) = (x + dx, y + dy);
+                            if nx < 0 || ny < 0 || nx >= 24 || ny >= 18 {
+                                continue;
+                            }
+                            let j = (ny * 24 + nx) as usize;
+                            if m.as_raw()[j] == u8::from(on) && reference[j] == 0 {
+                                reference[j] = id;
+                                stack.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+            prop_assert_eq!(&labels, &reference);
+            prop_assert_eq!(comps.iter().map(|c| c.0).collect::<Vec<_>>(), sizes);
+        }
+        let filled = geom::morph::fill_holes(&m);
+        let (bg, comps) = contour::label_runs(&filled, false, false);
+        prop_assert_eq!(filled.and(&m), m.clone());
+        // Every background component left reaches the border.
+        let mut on_border = vec![false; comps.len() + 1];
+        for (i, &l) in bg.iter().enumerate() {
+            let (x, y) = (i % 24, i / 24);
+            if x == 0 || y == 0 || x == 23 || y == 17 {
+                on_border[l as usize] = true;
+            }
+        }
+        prop_assert!(on_border[1..].iter().all(|&b| b));
+    }
+
     /// A similarity then its inverse is the identity; composition matches sequencing.
     #[test]
     fn similarity_inverse_is_identity(

@@ -44,12 +44,20 @@ pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
     }
     let data = labels.iter().map(|&l| u8::from(l == best)).collect();
     let sole = geom::morph::fill_holes(&Mask::from_raw(raw.width(), raw.height(), data)?);
-    // The closing erodes a border-touching edge by a pixel: look at the raw pixels next
-    // to the sole instead.
-    let near = geom::morph::dilate_square(&sole, 2).and(raw);
-    if let Some([x0, y0, x1, y1]) = near.bounds()
-        && (x0 == 0 || y0 == 0 || x1 + 1 == sole.width() || y1 + 1 == sole.height())
-    {
+    // The closing erodes a border-touching edge by a pixel: a sole that comes within two
+    // pixels of an edge is cut when the raw mask reaches that edge next to it.
+    let Some([x0, y0, x1, y1]) = sole.bounds() else { return Err(PlanError::NoSole(0)) };
+    let (w, h) = (sole.width(), sole.height());
+    let edge = |xs: std::ops::RangeInclusive<u32>, ys: std::ops::RangeInclusive<u32>| {
+        ys.clone().any(|y| xs.clone().any(|x| raw.get(i64::from(x), i64::from(y))))
+    };
+    let (xa, xb) = (x0.saturating_sub(2), (x1 + 2).min(w - 1));
+    let (ya, yb) = (y0.saturating_sub(2), (y1 + 2).min(h - 1));
+    let cut = (x0 <= 2 && edge(0..=0, ya..=yb))
+        || (y0 <= 2 && edge(xa..=xb, 0..=0))
+        || (x1 + 3 >= w && edge(w - 1..=w - 1, ya..=yb))
+        || (y1 + 3 >= h && edge(xa..=xb, h - 1..=h - 1));
+    if cut {
         return Err(PlanError::CutByBorder);
     }
     Ok(sole)

@@ -39,6 +39,10 @@ pub struct Cli {
     /// Waypoint order: along the contour (default) or the paper's Alg. 2.
     #[arg(long, value_enum, default_value_t = OrderArg::Contour)]
     pub order: OrderArg,
+    /// Least height of a burr above the fitted outline, pixels (smaller bumps are
+    /// segmentation noise at the default).
+    #[arg(long, default_value_t = 2.0)]
+    pub min_burr_px: f64,
     /// Waypoint spacing along the path, mm.
     #[arg(long, default_value_t = 1.0)]
     pub step_mm: f64,

@@ -97,6 +97,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         bail!("--step-mm must be positive, got {}", cli.step_mm);
     }
     planner.step_mm = cli.step_mm;
+    if cli.min_burr_px.is_nan() || cli.min_burr_px <= 0.0 {
+        bail!("--min-burr-px must be positive, got {}", cli.min_burr_px);
+    }
+    planner.burrs.min_height_px = cli.min_burr_px;
+    planner.burrs.low_px = planner.burrs.low_px.min(cli.min_burr_px / 2.0);
     if let Some(p) = &cli.orientation {
         planner.tool_rotation = read_orientation(p)?;
     }

@@ -28,7 +28,7 @@ pub struct BurrConfig {
 
 impl Default for BurrConfig {
     fn default() -> Self {
-        Self { min_height_px: 2.5, low_px: 1.25, min_area_px: 30, max_height_px: 25.0 }
+        Self { min_height_px: 2.0, low_px: 1.0, min_area_px: 30, max_height_px: 25.0 }
     }
 }
 

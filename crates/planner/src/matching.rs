@@ -148,14 +148,17 @@ impl Searcher<'_> {
     }
 
     /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps.
-    /// Gives up (returning what it has) once the IoU is 0.05 below `best.0`, or 0.02
-    /// below it at a scale under `best.1`: past the scale where the best so far
-    /// stopped, a wrong hypothesis only shrinks towards the floor.
+    /// Gives up (returning what it has) once, near the scale `best.1` where the best so
+    /// far stopped, the IoU is 0.05 below `best.0`, or 0.02 below it past that scale:
+    /// a wrong hypothesis only shrinks towards the floor.
     fn descend(&mut self, start: Pose, eps: f64, best: (f64, f64)) -> (Pose, Score) {
         let floor = start.scale * 0.7;
         let (mut pose, mut s) = self.local(start, 200, COARSE_STEP_PX);
         while s.poa() <= 1.0 - eps && pose.scale > floor {
-            if s.iou() < best.0 - 0.05 || (s.iou() < best.0 - 0.02 && pose.scale < best.1 * 0.97) {
+            // Compare only near the best one's scale: an oversized start always scores low.
+            if (s.iou() < best.0 - 0.05 && pose.scale < best.1 * 1.01)
+                || (s.iou() < best.0 - 0.02 && pose.scale < best.1 * 0.97)
+            {
                 return (pose, s);
             }
             let (ds, _, _) = lut(s.poa());
@@ -295,6 +298,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
         })
         .collect();
     starts.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut best_fit = 0.0;
     for (_, v, start) in starts {
         let (template, mirrored, t, _, fine) = &variants[v];
         let mut s = Searcher {
@@ -310,17 +314,24 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
         let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou(), b.pose.scale));
         let (p, score) = s.descend(start, cfg.eps, abort);
         evaluations += s.evaluations;
-        if best.as_ref().is_none_or(|b| score.iou() > b.score.iou()) {
-            // The placed outline at full resolution.
-            let mut f = Searcher {
-                overlap: &overlap,
-                outline: &t.outline,
-                pivot: t.rect.center,
-                placed: Vec::new(),
-                buf: Scratch::default(),
-                evaluations: 0,
-            };
-            f.place(&p);
+        // The placed outline at full resolution.
+        let mut f = Searcher {
+            overlap: &overlap,
+            outline: &t.outline,
+            pivot: t.rect.center,
+            placed: Vec::new(),
+            buf: Scratch::default(),
+            evaluations: 0,
+        };
+        f.place(&p);
+        let fit = hug(mask, &f.placed);
+        // IoU decides; within 0.01 IoU (left and right soles, a large burr tipping the
+        // balance) the outline that hugs the mask's edge over more of its length wins.
+        let better = best.as_ref().is_none_or(|b| {
+            if (score.iou() - b.score.iou()).abs() < 0.01 { fit > best_fit } else { score.iou() > b.score.iou() }
+        });
+        if better {
+            best_fit = fit;
             best = Some(Match {
                 template: *template,
                 mirrored: *mirrored,
@@ -368,4 +379,13 @@ fn downsample(m: &Mask) -> Mask {
         }
     }
     out
+}
+
+/// Share of the placed outline's vertices where the mask's edge lies within a pixel:
+/// inside a pixel in is sole, a pixel out is not.
+fn hug(mask: &Mask, outline: &[Point]) -> f64 {
+    let normals = geom::polygon::vertex_normals(outline);
+    let on = |q: Point| mask.get(q.x.round() as i64, q.y.round() as i64);
+    let n = outline.iter().zip(&normals).filter(|(v, nv)| on(*v - *nv * 1.0) && !on(*v + *nv * 1.0)).count();
+    n as f64 / outline.len().max(1) as f64
 }

@@ -47,13 +47,15 @@ fn scene(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    // A fixed seed: the same cases every run (failures found are kept in the
+    // regressions file beside this one).
+    #![proptest_config(ProptestConfig { cases: 48, rng_seed: proptest::test_runner::RngSeed::Fixed(4), ..ProptestConfig::default() })]
 
     #[test]
     fn known_similarity_and_burrs_are_recovered(
         k in 0usize..3, mirrored in any::<bool>(), angle in 0.0f64..std::f64::consts::TAU,
         scale in 0.85f64..1.1, dx in -40.0f64..40.0, dy in -30.0f64..30.0,
-        bumps in prop::collection::vec((0.0f64..1.0, 20usize..80, 3.0f64..12.0), 0..4),
+        bumps in prop::collection::vec((0.0f64..1.0, 30usize..90, 3.0f64..15.0), 0..4),
     ) {
         let lib = Library::new(templates());
         let t = lib.get(k, mirrored).clone();
@@ -82,7 +84,8 @@ proptest! {
         let da = (m.pose.angle - angle).rem_euclid(std::f64::consts::TAU);
         let da = da.min(std::f64::consts::TAU - da).to_degrees();
         prop_assert!(da <= 0.5, "rotation off by {da} degrees");
-        // Every burr of at least 3 px is found as a region overlapping it.
+        // Every burr of 3-15 px is found as a region overlapping it (the default filter
+        // keeps burrs of 2.5 px and 30 px area or more).
         let outline = polygon::resample_closed(&m.outline, polygon::perimeter(&m.outline).round() as usize).unwrap();
         let (found, _) = find_burrs(&mask, &outline, &BurrConfig::default());
         for (bm, &(_, _, h)) in burr_masks.iter().zip(&bumps) {

@@ -130,6 +130,9 @@ pub struct EvalArgs {
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,
+    /// Least height of a burr above the fitted outline, pixels.
+    #[arg(long, default_value_t = 2.0)]
+    pub min_burr_px: f64,
     /// Templates (default: the dataset's templates/).
     #[arg(long)]
     pub templates: Option<PathBuf>,

@@ -23,6 +23,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let camera = formats::camera::read_camera(&a.data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
     planner.segmenter = segmenter;
+    if a.min_burr_px.is_nan() || a.min_burr_px <= 0.0 {
+        bail!("--min-burr-px must be positive, got {}", a.min_burr_px);
+    }
+    planner.burrs.min_height_px = a.min_burr_px;
+    planner.burrs.low_px = planner.burrs.low_px.min(a.min_burr_px / 2.0);
     planner.reconstruct = match a.reconstruct.as_str() {
         "closing" => planner.reconstruct,
         "none" => Reconstruct::None,

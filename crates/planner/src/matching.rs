@@ -92,7 +92,11 @@ struct Searcher<'a> {
     evaluations: usize,
 }
 
-impl Searcher<'_> {
+impl<'a> Searcher<'a> {
+    fn new(overlap: &'a Overlap, outline: &'a [Point], pivot: Point) -> Self {
+        Self { overlap, outline, pivot, placed: Vec::new(), buf: Scratch::default(), evaluations: 0 }
+    }
+
     fn place(&mut self, p: &Pose) {
         let (s, c) = p.angle.sin_cos();
         let (a, b) = (p.scale * c, p.scale * s);
@@ -235,14 +239,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
             let scale = bb_burr.length / t.rect.length;
             let pose =
                 Pose { scale: scale * 0.985, angle: bb_burr.angle - t.rect.angle + flip, center: bb_burr.center };
-            let mut s = Searcher {
-                overlap: &half,
-                outline: coarse,
-                pivot: t.rect.center,
-                placed: Vec::new(),
-                buf: Scratch::default(),
-                evaluations: 0,
-            };
+            let mut s = Searcher::new(&half, coarse, t.rect.center);
             let (p, score) = s.local(to_half(pose), 13, COARSE_STEP_PX);
             evaluations += s.evaluations;
             ranked.push((score.iou(), v, p));
@@ -251,14 +248,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
     ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
     for r in ranked.iter_mut().take(3) {
         let (_, _, t, coarse, _) = &variants[r.1];
-        let mut s = Searcher {
-            overlap: &half,
-            outline: coarse,
-            pivot: t.rect.center,
-            placed: Vec::new(),
-            buf: Scratch::default(),
-            evaluations: 0,
-        };
+        let mut s = Searcher::new(&half, coarse, t.rect.center);
         let (p, score) = s.local(r.2, 30, COARSE_STEP_PX);
         evaluations += s.evaluations;
         *r = (score.iou(), r.1, p);
@@ -284,14 +274,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
             let (_, _, t, _, fine) = &variants[v];
             let pose = from_half(pose);
             let start = Pose { scale: pose.scale / 0.985 * 1.03, ..pose };
-            let mut s = Searcher {
-                overlap: &overlap,
-                outline: fine,
-                pivot: t.rect.center,
-                placed: Vec::new(),
-                buf: Scratch::default(),
-                evaluations: 0,
-            };
+            let mut s = Searcher::new(&overlap, fine, t.rect.center);
             let (p, score) = s.local(start, 25, COARSE_STEP_PX);
             evaluations += s.evaluations;
             (score.iou(), v, p)
@@ -301,28 +284,14 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
     let mut best_fit = 0.0;
     for (_, v, start) in starts {
         let (template, mirrored, t, _, fine) = &variants[v];
-        let mut s = Searcher {
-            overlap: &overlap,
-            outline: fine,
-            pivot: t.rect.center,
-            placed: Vec::new(),
-            buf: Scratch::default(),
-            evaluations: 0,
-        };
+        let mut s = Searcher::new(&overlap, fine, t.rect.center);
         // Sole lengths in pixels are comparable across templates (all are normalised to
         // a unit bounding box).
         let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou(), b.pose.scale));
         let (p, score) = s.descend(start, cfg.eps, abort);
         evaluations += s.evaluations;
         // The placed outline at full resolution.
-        let mut f = Searcher {
-            overlap: &overlap,
-            outline: &t.outline,
-            pivot: t.rect.center,
-            placed: Vec::new(),
-            buf: Scratch::default(),
-            evaluations: 0,
-        };
+        let mut f = Searcher::new(&overlap, &t.outline, t.rect.center);
         f.place(&p);
         let fit = hug(mask, &f.placed);
         // IoU decides; within 0.01 IoU (left and right soles, a large burr tipping the

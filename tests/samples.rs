@@ -36,3 +36,28 @@ fn bundled_sample_is_reproducible() {
         assert!(kept == fresh, "{} is no longer what gen-soles writes (REGENERATE=1 rewrites it)", path.display());
     }
 }
+
+/// The bundled tool model and `tool.json` under `datasets/tool/` are render-tool's
+/// output, byte for byte (rewrite with `REGENERATE=1`).
+#[test]
+fn bundled_tool_model_is_reproducible() {
+    let dir = util::tempdir();
+    let out = dir.path().join("bop");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "1", "--size", "64x48", "--out"]).arg(&out));
+    let bundle = util::repo().join("datasets/tool");
+    for (from, to) in [
+        ("models/obj_000001.ply", "obj_000001.ply"),
+        ("models/models_info.json", "models_info.json"),
+        ("tool.json", "tool.json"),
+    ] {
+        let fresh = std::fs::read(out.join(from)).unwrap();
+        let path = bundle.join(to);
+        if std::env::var_os("REGENERATE").is_some() {
+            std::fs::create_dir_all(&bundle).unwrap();
+            std::fs::write(&path, &fresh).unwrap();
+            continue;
+        }
+        let kept = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(kept == fresh, "{} is no longer what render-tool writes (REGENERATE=1 rewrites it)", path.display());
+    }
+}

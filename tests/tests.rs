@@ -6,5 +6,6 @@
 mod eval;
 mod gen_occlusions;
 mod gen_soles;
+mod render_tool;
 mod samples;
 mod util;

@@ -320,3 +320,170 @@ pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -
     });
     Ok(Report { metric: "path-error".into(), value, n, by, extra: Default::default() })
 }
+
+/// ADD and ADD-S of a pose against the truth over the model's vertices (mm): the mean
+/// distance between corresponding points, and the mean distance from each estimated
+/// point to the nearest true one.
+pub fn add_errors(
+    vertices: &[nalgebra::Vector3<f64>],
+    truth: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
+    est: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
+) -> (f64, f64) {
+    let gt: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| truth.0 * v + truth.1).collect();
+    let es: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| est.0 * v + est.1).collect();
+    let n = vertices.len().max(1) as f64;
+    let add = gt.iter().zip(&es).map(|(a, b)| (a - b).norm()).sum::<f64>() / n;
+    let adds =
+        es.iter().map(|e| gt.iter().map(|g| (e - g).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / n;
+    (add, adds)
+}
+
+/// ADD, ADD-S (mm), rotation error (degrees) and translation error (mm) of one pose.
+type PoseErrors = (f64, f64, f64, f64);
+
+/// `eval --metric add-s`: every ground-truth instance of the BOP split is a target; the
+/// best-scored prediction for its (scene, image, object) is scored, a missing one fails.
+/// `value` is the ADD-S recall at 10 % of the diameter over every model vertex (the
+/// paper's ADD(-S) for this tool); `by` has the ADD recall and mean errors.
+pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError> {
+    use nalgebra::{Matrix3, Vector3};
+    let mesh = formats::bop::read_ply(&dir.join("models/obj_000001.ply"))?;
+    let infos: std::collections::BTreeMap<String, formats::bop::ModelInfo> =
+        read_json(&dir.join("models/models_info.json"))?;
+    let diameter = infos.get("1").map(|i| i.diameter).ok_or_else(|| {
+        EvalError::Format(formats::FormatError::invalid(dir.join("models/models_info.json"), "no entry for object 1"))
+    })?;
+    let vertices: Vec<Vector3<f64>> =
+        mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
+    let preds: Vec<formats::bop::PoseResult> = read_json(poses)?;
+    let part = dir.join(split);
+    let mut scenes: Vec<PathBuf> = std::fs::read_dir(&part)
+        .map_err(|e| formats::FormatError::io(&part, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("scene_gt.json").is_file())
+        .collect();
+    scenes.sort();
+    let mut targets = Vec::new();
+    for s in &scenes {
+        let scene_id: u32 = s.file_name().and_then(|n| n.to_str()).and_then(|n| n.parse().ok()).unwrap_or(0);
+        let gt: formats::bop::SceneGt = read_json(&s.join("scene_gt.json"))?;
+        for (im, list) in gt {
+            for g in list {
+                targets.push((scene_id, im.parse::<u32>().unwrap_or(0), g));
+            }
+        }
+    }
+    if targets.is_empty() {
+        return Err(EvalError::Invalid(format!("{}: no ground truth in {split}", dir.display())));
+    }
+    let mat = |r: &[f64; 9]| Matrix3::from_row_slice(r);
+    let scored: Vec<Option<PoseErrors>> = targets
+        .par_iter()
+        .map(|(scene, im, g)| {
+            let p = preds
+                .iter()
+                .filter(|p| p.scene_id == *scene && p.im_id == *im && p.obj_id == g.obj_id)
+                .max_by(|a, b| a.score.total_cmp(&b.score))?;
+            let (rg, tg) = (mat(&g.cam_r_m2c), Vector3::from(g.cam_t_m2c));
+            let (re, te) = (mat(&p.r), Vector3::from(p.t));
+            let (add, adds) = add_errors(&vertices, (&rg, &tg), (&re, &te));
+            let cos = (((rg.transpose() * re).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+            Some((add, adds, cos.acos().to_degrees(), (tg - te).norm()))
+        })
+        .collect();
+    let n = scored.len();
+    let hit = |k: usize| {
+        scored.iter().filter(|s| s.is_some_and(|v| [v.0, v.1][k] < 0.1 * diameter)).count() as f64 / n as f64
+    };
+    let found: Vec<PoseErrors> = scored.iter().flatten().copied().collect();
+    let mean = |f: &dyn Fn(&PoseErrors) -> f64| {
+        if found.is_empty() { Value::Null } else { json!(found.iter().map(f).sum::<f64>() / found.len() as f64) }
+    };
+    let by = json!({
+        "add": hit(0),
+        "diameter_mm": diameter,
+        "threshold_mm": 0.1 * diameter,
+        "mean_add_mm": mean(&|v| v.0),
+        "mean_adds_mm": mean(&|v| v.1),
+        "rotation_error_deg": mean(&|v| v.2),
+        "translation_error_mm": mean(&|v| v.3),
+        "missing": n - found.len(),
+    });
+    Ok(Report { metric: "add-s".into(), value: hit(1), n, by, extra: Default::default() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    fn tool() -> (Vec<Vector3<f64>>, f64) {
+        let mesh = synth_free_tool();
+        let d = mesh.iter().flat_map(|a| mesh.iter().map(move |b| (a - b).norm())).fold(0.0, f64::max);
+        (mesh, d)
+    }
+
+    /// A tool-like point set: a ring-symmetric handle along z and an asymmetric hook.
+    fn synth_free_tool() -> Vec<Vector3<f64>> {
+        let mut v = Vec::new();
+        for k in 0..12 {
+            for j in 0..16 {
+                let a = std::f64::consts::TAU * j as f64 / 16.0;
+                v.push(Vector3::new(12.0 * a.cos(), 12.0 * a.sin(), k as f64 * 9.0));
+            }
+        }
+        for s in 0..20 {
+            let a = std::f64::consts::PI * s as f64 / 20.0;
+            v.push(Vector3::new(6.0 - 6.0 * a.cos(), 0.0, 140.0 + 6.0 * a.sin()));
+        }
+        v
+    }
+
+    #[test]
+    fn translations_pass_and_fail_at_the_threshold() {
+        let (v, d) = tool();
+        let (r, t) = (Matrix3::identity(), Vector3::new(0.0, 0.0, 400.0));
+        for (frac, pass) in [(0.05, true), (0.15, false)] {
+            let te = t + Vector3::new(frac * d, 0.0, 0.0);
+            let (add, adds) = add_errors(&v, (&r, &t), (&r, &te));
+            assert_eq!(add < 0.1 * d, pass, "{frac}: ADD {add}");
+            assert!(adds <= add + 1e-9);
+        }
+    }
+
+    #[test]
+    fn adds_is_the_nearest_neighbour_and_never_above_add() {
+        let (v, _) = tool();
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..20 {
+            let r1 = *Rotation3::from_euler_angles(rnd() * 6.0, rnd() * 6.0, rnd() * 6.0).matrix();
+            let r2 = *Rotation3::from_euler_angles(rnd() * 6.0, rnd() * 6.0, rnd() * 6.0).matrix();
+            let (t1, t2) =
+                (Vector3::new(rnd() * 50.0, rnd() * 50.0, 400.0), Vector3::new(rnd() * 50.0, rnd() * 50.0, 420.0));
+            let (add, adds) = add_errors(&v, (&r1, &t1), (&r2, &t2));
+            assert!(adds <= add + 1e-9);
+            let brute: f64 = v
+                .iter()
+                .map(|p| {
+                    let e = r2 * p + t2;
+                    v.iter().map(|q| (e - (r1 * q + t1)).norm()).fold(f64::MAX, f64::min)
+                })
+                .sum::<f64>()
+                / v.len() as f64;
+            assert!((adds - brute).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_roll_about_the_handle_hurts_add_far_more() {
+        let (v, _) = tool();
+        let (r, t) = (Matrix3::identity(), Vector3::new(0.0, 0.0, 400.0));
+        let roll = *Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI).matrix();
+        let (add, adds) = add_errors(&v, (&r, &t), (&roll, &t));
+        assert!(add > 5.0 * adds, "ADD {add} vs ADD-S {adds}");
+    }
+}

@@ -59,6 +59,39 @@ pub fn encode_png(width: u32, height: u32, channels: Channels, data: &[u8]) -> V
     out
 }
 
+/// Encodes a 16-bit grey image (BOP depth) as PNG bytes with `Compression::Fast`.
+pub fn encode_png16(width: u32, height: u32, data: &[u16]) -> Vec<u8> {
+    assert_eq!(data.len(), width as usize * height as usize, "buffer size");
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    let mut out = Vec::with_capacity(bytes.len() / 4);
+    {
+        let mut enc = png::Encoder::new(&mut out, width, height);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        enc.set_compression(png::Compression::Fast);
+        let mut w = enc.write_header().expect("PNG header into memory");
+        w.write_image_data(&bytes).expect("PNG data into memory");
+        w.finish().expect("PNG end into memory");
+    }
+    out
+}
+
+/// Reads a 16-bit grey PNG (BOP depth).
+pub fn read_png16(path: &Path) -> Result<(u32, u32, Vec<u16>), FormatError> {
+    let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    let err = |m: String| FormatError::Png { path: path.into(), msg: m };
+    let dec = png::Decoder::new(std::io::Cursor::new(&bytes[..]));
+    let mut reader = dec.read_info().map_err(|e| err(e.to_string()))?;
+    let size = reader.output_buffer_size().ok_or_else(|| err("image too large".into()))?;
+    let mut buf = vec![0; size];
+    let info = reader.next_frame(&mut buf).map_err(|e| err(e.to_string()))?;
+    if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Sixteen {
+        return Err(err(format!("expected 16-bit grey, got {:?} {:?}", info.color_type, info.bit_depth)));
+    }
+    let data = buf[..info.buffer_size()].chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]])).collect();
+    Ok((info.width, info.height, data))
+}
+
 /// Writes an 8-bit image as PNG, atomically.
 pub fn write_png(path: &Path, width: u32, height: u32, channels: Channels, data: &[u8]) -> Result<(), FormatError> {
     crate::io::write_atomic(path, &encode_png(width, height, channels, data))

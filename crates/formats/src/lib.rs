@@ -3,6 +3,7 @@
 //! `camera.json` ([`camera`]), COCO with compressed RLE ([`coco`], [`rle`]) and the
 //! per-image truth of `gen-soles` ([`truth`]).
 
+pub mod bop;
 pub mod camera;
 pub mod coco;
 pub mod error;

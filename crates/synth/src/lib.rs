@@ -11,7 +11,9 @@ pub mod error;
 pub mod noise;
 pub mod occlusions;
 pub mod render;
+pub mod render_tool;
 pub mod scene;
 pub mod soles;
+pub mod tool;
 
 pub use error::SynthError;

@@ -21,6 +21,8 @@ pub enum Command {
     /// The paper's Pix2Pix training pairs: sole masks with random white discs on their
     /// contour (occluded input A left, truth B right, pix2pix `aligned` layout).
     GenOcclusions(GenOcclusionsArgs),
+    /// BlenderProc-style renders of the hand deburring tool in BOP format.
+    RenderTool(RenderToolArgs),
     /// Scores the planner on a gen-soles split against its truth.
     Eval(EvalArgs),
     /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
@@ -111,9 +113,14 @@ pub struct MergeShardsArgs {
 /// `eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// segm-iou (Table II), burrs (precision, recall, pixel IoU) or path-error (Table III).
+    /// segm-iou (Table II), burrs (precision, recall, pixel IoU), path-error (Table III),
+    /// or add-s (pose results on a render-tool BOP dataset).
     #[arg(long)]
     pub metric: String,
+    /// Pose results to score with add-s: a JSON list of {scene_id, im_id, obj_id, score,
+    /// R (9, row-major), t (mm)}.
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
     /// A gen-soles dataset.
     #[arg(long)]
     pub data: PathBuf,
@@ -159,4 +166,26 @@ pub struct AddTemplateArgs {
     /// The templates folder (plan --templates DIR).
     #[arg(long)]
     pub templates: PathBuf,
+}
+
+/// `render-tool`.
+#[derive(Debug, Args)]
+pub struct RenderToolArgs {
+    /// Output folder: new, empty, or holding this same dataset.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames in all, split 80/10/10 into train_pbr, val and test.
+    #[arg(long, default_value_t = 10000)]
+    pub n: u64,
+    /// Seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Image size WxH (the camera's intrinsics scale with it).
+    #[arg(long, default_value = "640x480")]
+    pub size: String,
+    /// Write only shard I of N (whole scene folders).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    #[command(flatten)]
+    pub common: Common,
 }

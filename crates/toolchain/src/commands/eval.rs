@@ -10,6 +10,13 @@ use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    if a.metric == "add-s" {
+        let poses = a.poses.as_ref().context("--metric add-s needs --poses PRED.json")?;
+        let report = eval::add_s(&a.data, &a.split, poses).with_context(|| {
+            format!("evaluating add-s of {} on {} ({})", poses.display(), a.data.display(), a.split)
+        })?;
+        return print(&a, &report);
+    }
     let oracle_mask = a.segmenter == "truth";
     let segmenter = if oracle_mask {
         Segmenter::Otsu
@@ -64,6 +71,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         ),
     }
     .with_context(ctx)?;
+    print(&a, &report)
+}
+
+fn print(a: &EvalArgs, report: &eval::Report) -> anyhow::Result<ExitCode> {
     println!("{:<12} {:>10} {:>6}", "metric", "value", "n");
     println!("{:<12} {:>10.4} {:>6}", report.metric, report.value, report.n);
     for (k, v) in &report.extra {

@@ -5,6 +5,7 @@ mod eval;
 mod gen_occlusions;
 mod gen_soles;
 mod merge_shards;
+mod render_tool;
 
 use crate::cli::{Cli, Command};
 use std::process::ExitCode;
@@ -14,6 +15,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::GenSoles(a) => gen_soles::run(a),
         Command::GenOcclusions(a) => gen_occlusions::run(a),
+        Command::RenderTool(a) => render_tool::run(a),
         Command::Eval(a) => eval::run(a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),

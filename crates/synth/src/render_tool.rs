@@ -1,0 +1,503 @@
+//! `toolchain render-tool`: BlenderProc-style renders of the hand deburring tool in BOP
+//! format (Sec. V-1 and VI-B-1 of the paper), rasterised on the CPU.
+//!
+//! Each frame: the tool at a known pose 250-600 mm in front of a pinhole camera, drawn
+//! with a z-buffer (perspective-correct depth and normals at pixel centres), shaded by a
+//! point light (ambient, Lambert diffuse, Blinn-Phong specular) with surface roughness
+//! (normals perturbed per pixel) and per-part material colours; a background from a pool
+//! of our own sole scenes (random flips and shifts); a hand-like blob holding the handle
+//! in some frames; blur and sensor noise. Frame `k` is a pure function of `(seed, k)`.
+//! Frames are split 80/10/10 into `train_pbr`, `val`, `test` in index order, 1000 a
+//! scene folder; `--shard I/N` takes whole scenes (scene `s` of the run when
+//! `s % N == I`), so the per-scene JSON files are written by one shard only.
+
+use crate::SynthError;
+use crate::noise::{self, mix64};
+use crate::soles::{GenSoles, Shard, canonical_soles, render_scene};
+use crate::tool::{Part, ToolModel, model_info, tool_model};
+use formats::bop::{self, BopCamera, GtInfo, GtPose, SceneCamera, SceneCameras, SceneGt, SceneGtInfo};
+use formats::image::{Channels, encode_png, encode_png16};
+use formats::io::{create_dir_all, read_json, write_atomic, write_json};
+use geom::{Camera, Mask};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Frames a scene folder holds.
+pub const FRAMES_PER_SCENE: u64 = 1000;
+/// The three parts, in frame order.
+pub const PARTS: [&str; 3] = ["train_pbr", "val", "test"];
+
+/// What to render.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderTool {
+    /// Frames in all.
+    pub n: u64,
+    /// Seed.
+    pub seed: u64,
+    /// The camera (intrinsics and image size).
+    pub camera: BopCamera,
+}
+
+impl RenderTool {
+    /// The default camera of the toolchain (gen-soles' RealSense), at `width x height`.
+    pub fn camera_for(width: u32, height: u32) -> BopCamera {
+        let c = Camera::default();
+        let (sx, sy) = (f64::from(width) / f64::from(c.width), f64::from(height) / f64::from(c.height));
+        BopCamera { cx: c.cx * sx, cy: c.cy * sy, fx: c.fx * sx, fy: c.fy * sy, width, height, depth_scale: 1.0 }
+    }
+
+    /// Frames per part: `[train, val, test]`.
+    pub fn split(&self) -> [u64; 3] {
+        let tenth = (self.n as f64 / 10.0).round() as u64;
+        let k = if self.n >= 3 { tenth.max(1) } else { 0 };
+        [self.n - 2 * k, k, k]
+    }
+
+    /// Part, scene and image of frame `k`.
+    pub fn place(&self, k: u64) -> (usize, u64, u64) {
+        let [tr, va, _] = self.split();
+        let (part, local) = if k < tr {
+            (0, k)
+        } else if k < tr + va {
+            (1, k - tr)
+        } else {
+            (2, k - tr - va)
+        };
+        (part, local / FRAMES_PER_SCENE, local % FRAMES_PER_SCENE)
+    }
+}
+
+/// One rendered frame with its truth.
+pub struct Frame {
+    /// RGB, row-major.
+    pub rgb: Vec<u8>,
+    /// The full silhouette.
+    pub mask: Mask,
+    /// Its visible part.
+    pub visib: Mask,
+    /// Depth of the visible surface, mm (0 on the background).
+    pub depth: Vec<u16>,
+    /// Model to camera rotation.
+    pub r: Matrix3<f64>,
+    /// Model to camera translation, mm.
+    pub t: Vector3<f64>,
+}
+
+/// Backgrounds: sole scenes rendered once per run.
+pub struct Pool {
+    images: Vec<Vec<u8>>,
+}
+
+/// Renders the background pool (16 sole scenes at the frame size).
+pub fn pool(cfg: &RenderTool) -> Pool {
+    let cam = Camera {
+        width: cfg.camera.width,
+        height: cfg.camera.height,
+        fx: cfg.camera.fx,
+        fy: cfg.camera.fy,
+        cx: cfg.camera.cx,
+        cy: cfg.camera.cy,
+        ..Camera::default()
+    };
+    let soles = GenSoles { n: 16, seed: mix64(cfg.seed ^ 0x544F_4F4C), camera: cam };
+    let shapes = canonical_soles();
+    let images =
+        (0..16u64).into_par_iter().map(|i| render_scene(&soles, &shapes, i).images.swap_remove(0).rgb).collect();
+    Pool { images }
+}
+
+/// A rotation taking the model's `z` axis to `dir`, then rolled by `roll` about it.
+fn aim(dir: Vector3<f64>, roll: f64) -> Matrix3<f64> {
+    let z = dir.normalize();
+    let helper = if z.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let x0 = (helper - z * helper.dot(&z)).normalize();
+    let y0 = z.cross(&x0);
+    let (s, c) = roll.sin_cos();
+    let x = x0 * c + y0 * s;
+    let y = z.cross(&x);
+    Matrix3::from_columns(&[x, y, z])
+}
+
+/// Renders frame `k`.
+pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) -> Frame {
+    let cam = &cfg.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(mix64(cfg.seed ^ 0x544F_4F4C));
+    rng.set_stream(k);
+    // Pose: a hand's orientations mostly, a fifth uniformly random.
+    let r = if rng.random_bool(0.2) {
+        let q = nalgebra::Quaternion::new(
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+        );
+        *UnitQuaternion::from_quaternion(if q.norm() > 1e-6 { q } else { nalgebra::Quaternion::identity() })
+            .to_rotation_matrix()
+            .matrix()
+    } else {
+        let (e, a) = (rng.random_range(-1.05..1.05f64), rng.random_range(0.0..std::f64::consts::TAU));
+        let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
+        aim(dir, rng.random_range(0.0..std::f64::consts::TAU))
+    };
+    let z = rng.random_range(250.0..600.0);
+    // Where the tool's middle lands: inside the image, or partly out of it sometimes.
+    let out = if rng.random_bool(0.15) { 0.2 } else { -0.1 };
+    let u = rng.random_range(-out..1.0 + out) * f64::from(cam.width);
+    let v = rng.random_range(-out..1.0 + out) * f64::from(cam.height);
+    let mid = Vector3::new(0.0, 0.0, 75.0);
+    let t = Vector3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z) - r * mid;
+
+    // Rasterise: depth, normal and part at every pixel centre the tool covers.
+    let mut zbuf = vec![f32::INFINITY; w * h];
+    let mut nbuf = vec![[0f32; 3]; w * h];
+    let mut pbuf = vec![0u8; w * h];
+    let verts: Vec<Vector3<f64>> = model
+        .mesh
+        .vertices
+        .iter()
+        .map(|p| r * Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) + t)
+        .collect();
+    let norms: Vec<Vector3<f64>> = model
+        .mesh
+        .normals
+        .iter()
+        .map(|p| r * Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+        .collect();
+    let proj: Vec<(f64, f64)> =
+        verts.iter().map(|p| (cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy)).collect();
+    for (f, part) in model.mesh.faces.iter().zip(&model.parts) {
+        let [a, b, c] = f.map(|i| i as usize);
+        if verts[a].z < 10.0 || verts[b].z < 10.0 || verts[c].z < 10.0 {
+            continue;
+        }
+        let (pa, pb, pc) = (proj[a], proj[b], proj[c]);
+        let area = (pb.0 - pa.0) * (pc.1 - pa.1) - (pb.1 - pa.1) * (pc.0 - pa.0);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let x0 = pa.0.min(pb.0).min(pc.0).ceil().max(0.0) as usize;
+        let x1 = (pa.0.max(pb.0).max(pc.0).floor()).min(w as f64 - 1.0);
+        let y0 = pa.1.min(pb.1).min(pc.1).ceil().max(0.0) as usize;
+        let y1 = (pa.1.max(pb.1).max(pc.1).floor()).min(h as f64 - 1.0);
+        if x1 < 0.0 || y1 < 0.0 {
+            continue;
+        }
+        let (iz_a, iz_b, iz_c) = (1.0 / verts[a].z, 1.0 / verts[b].z, 1.0 / verts[c].z);
+        for y in y0..=y1 as usize {
+            for x in x0..=x1 as usize {
+                let (px, py) = (x as f64, y as f64);
+                let w0 = ((pb.0 - px) * (pc.1 - py) - (pb.1 - py) * (pc.0 - px)) / area;
+                let w1 = ((pc.0 - px) * (pa.1 - py) - (pc.1 - py) * (pa.0 - px)) / area;
+                let w2 = 1.0 - w0 - w1;
+                if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                    continue;
+                }
+                // Perspective-correct: 1/z is linear in screen space.
+                let iz = w0 * iz_a + w1 * iz_b + w2 * iz_c;
+                let depth = 1.0 / iz;
+                let i = y * w + x;
+                if (depth as f32) < zbuf[i] {
+                    zbuf[i] = depth as f32;
+                    let nrm = (norms[a] * (w0 * iz_a) + norms[b] * (w1 * iz_b) + norms[c] * (w2 * iz_c)) * depth;
+                    nbuf[i] = [nrm.x as f32, nrm.y as f32, nrm.z as f32];
+                    pbuf[i] = match part {
+                        Part::Handle => 1,
+                        Part::Shaft => 2,
+                        Part::Blade => 3,
+                    };
+                }
+            }
+        }
+    }
+
+    // Background: a pooled sole scene, flipped and shifted.
+    let bg = &pool.images[rng.random_range(0..pool.images.len())];
+    let (fx, fy) = (rng.random_bool(0.5), rng.random_bool(0.5));
+    let (sx, sy) = (rng.random_range(0..w), rng.random_range(0..h));
+    let mut img = vec![0f32; w * h * 3];
+    for y in 0..h {
+        let by = (if fy { h - 1 - y } else { y } + sy) % h;
+        for x in 0..w {
+            let bx = (if fx { w - 1 - x } else { x } + sx) % w;
+            for c in 0..3 {
+                img[(y * w + x) * 3 + c] = f32::from(bg[(by * w + bx) * 3 + c]);
+            }
+        }
+    }
+    // Materials and light.
+    let handle =
+        [[180.0, 30.0, 30.0], [40.0, 40.0, 45.0], [220.0, 170.0, 30.0], [30.0, 90.0, 170.0]][rng.random_range(0..4)];
+    let jitter = rng.random_range(0.85..1.15f32);
+    let albedo = [handle.map(|c: f32| c * jitter), [150.0, 150.0, 155.0], [205.0, 208.0, 215.0]];
+    let shininess = [12.0f32, 40.0, 80.0];
+    let spec = [0.25f32, 0.6, 0.9];
+    let light =
+        Vector3::new(rng.random_range(-400.0..400.0), rng.random_range(-400.0..400.0), rng.random_range(-100.0..300.0))
+            + t;
+    let (ambient, gain) = (rng.random_range(0.25..0.45f32), rng.random_range(0.8..1.2f32));
+    let roughness = rng.random_range(0.02..0.15f32);
+    let rough_seed: u64 = rng.random();
+    let mut mask = Mask::new(cam.width, cam.height);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if pbuf[i] == 0 {
+                continue;
+            }
+            mask.set(x as u32, y as u32, true);
+            let p = Vector3::new((x as f64 - cam.cx) / cam.fx, (y as f64 - cam.cy) / cam.fy, 1.0) * f64::from(zbuf[i]);
+            let [nx, ny, nz] = nbuf[i];
+            let jit = |s: u64| noise::triangular(mix64(rough_seed ^ (i as u64 * 3 + s))) * roughness;
+            let mut nv = Vector3::new(nx + jit(0), ny + jit(1), nz + jit(2)).normalize();
+            let view = (-p).normalize().cast::<f32>();
+            if nv.dot(&view) < 0.0 {
+                nv = -nv;
+            }
+            let l = (light - p).normalize().cast::<f32>();
+            let hv = (l + view).normalize();
+            let m = (pbuf[i] - 1) as usize;
+            let diffuse = nv.dot(&l).max(0.0);
+            let specular = spec[m] * nv.dot(&hv).max(0.0).powf(shininess[m]) * 255.0;
+            for c in 0..3 {
+                img[i * 3 + c] = gain * (albedo[m][c] * (ambient + (1.0 - ambient) * diffuse) + specular);
+            }
+        }
+    }
+    // A hand-like blob holding the handle, in front of it, in some frames.
+    let mut visib = mask.clone();
+    let mut depth: Vec<u16> =
+        zbuf.iter().map(|&d| if d.is_finite() { d.round().clamp(0.0, 65535.0) as u16 } else { 0 }).collect();
+    if rng.random_bool(0.3) {
+        let grip = r * Vector3::new(0.0, 0.0, rng.random_range(25.0..75.0)) + t;
+        if grip.z > 60.0 {
+            let (gu, gv) = (cam.fx * grip.x / grip.z + cam.cx, cam.fy * grip.y / grip.z + cam.cy);
+            let scale = 400.0 / grip.z;
+            let (ra, rb, ang) = (
+                rng.random_range(30.0..50.0) * scale,
+                rng.random_range(18.0..30.0) * scale,
+                rng.random_range(0.0..std::f64::consts::PI),
+            );
+            let skin =
+                [rng.random_range(170.0..230.0f32), rng.random_range(120.0..170.0), rng.random_range(100.0..140.0)];
+            let hand_depth = (grip.z - 35.0).max(20.0);
+            let (sa, ca) = ang.sin_cos();
+            for y in 0..h {
+                for x in 0..w {
+                    let (dx, dy) = (x as f64 - gu, y as f64 - gv);
+                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
+                    let d2 = e1 * e1 + e2 * e2;
+                    if d2 > 1.0 {
+                        continue;
+                    }
+                    let i = y * w + x;
+                    let shade = 0.75 + 0.25 * (1.0 - d2 as f32);
+                    for c in 0..3 {
+                        img[i * 3 + c] = skin[c] * shade;
+                    }
+                    visib.set(x as u32, y as u32, false);
+                    depth[i] = hand_depth.round() as u16;
+                }
+            }
+        }
+    }
+    // Lens blur (binomial 3x3) and sensor noise.
+    let noise_sigma = rng.random_range(1.5..4.0f32);
+    let noise_seed = mix64(cfg.seed ^ mix64(k ^ 0x5EED));
+    let mut rgb = vec![0u8; w * h * 3];
+    for y in 0..h {
+        let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        for x in 0..w {
+            let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let hash = noise::mix64(noise_seed ^ (y * w + x) as u64);
+            for c in 0..3 {
+                let at = |xx: usize, yy: usize| img[(yy * w + xx) * 3 + c];
+                let v = (at(xm, ym)
+                    + 2.0 * at(x, ym)
+                    + at(xp, ym)
+                    + 2.0 * (at(xm, y) + 2.0 * at(x, y) + at(xp, y))
+                    + at(xm, yp)
+                    + 2.0 * at(x, yp)
+                    + at(xp, yp))
+                    / 16.0;
+                let v = v + noise_sigma * noise::triangular(hash >> (20 * c));
+                rgb[(y * w + x) * 3 + c] = (v.clamp(0.0, 255.0) + 0.5) as u8;
+            }
+        }
+    }
+    Frame { rgb, mask, visib, depth, r, t }
+}
+
+/// `render_tool.json`: what the folder holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderManifest {
+    /// Always `toolchain render-tool`.
+    pub generator: String,
+    /// Format version, 1.
+    pub format_version: u32,
+    /// The settings.
+    pub config: RenderTool,
+    /// Frames per part.
+    pub frames: [u64; 3],
+}
+
+fn bbox(m: &Mask) -> [i64; 4] {
+    m.bounds().map_or([-1, -1, -1, -1], |[x0, y0, x1, y1]| {
+        [i64::from(x0), i64::from(y0), i64::from(x1 - x0 + 1), i64::from(y1 - y0 + 1)]
+    })
+}
+
+/// Renders the dataset (or a shard of its scenes) into `out`; `progress` is called once
+/// per frame written.
+pub fn generate(
+    out: &Path,
+    cfg: &RenderTool,
+    shard: Option<Shard>,
+    progress: &(dyn Fn() + Sync),
+) -> Result<u64, SynthError> {
+    if cfg.n == 0 {
+        return Err(SynthError::InvalidArgument("--n must be at least 1".into()));
+    }
+    if cfg.camera.width < 16 || cfg.camera.height < 16 {
+        return Err(SynthError::InvalidArgument(format!(
+            "--size must be at least 16x16, got {}x{}",
+            cfg.camera.width, cfg.camera.height
+        )));
+    }
+    let manifest = RenderManifest {
+        generator: "toolchain render-tool".into(),
+        format_version: 1,
+        config: cfg.clone(),
+        frames: cfg.split(),
+    };
+    let mpath = out.join("render_tool.json");
+    if out.exists() {
+        if !out.is_dir() {
+            return Err(SynthError::BadOutput { path: out.into(), msg: "exists and is not a directory".into() });
+        }
+        if mpath.exists() {
+            match read_json::<RenderManifest>(&mpath) {
+                Ok(m) if m == manifest => {}
+                Ok(m) => {
+                    return Err(SynthError::DifferentDataset {
+                        path: out.into(),
+                        found: format!("seed {}, {} frames", m.config.seed, m.config.n),
+                    });
+                }
+                Err(_) => {
+                    return Err(SynthError::DifferentDataset {
+                        path: out.into(),
+                        found: "an unreadable render_tool.json".into(),
+                    });
+                }
+            }
+        } else if std::fs::read_dir(out).map_err(|e| formats::FormatError::io(out, e))?.next().is_some() {
+            return Err(SynthError::BadOutput {
+                path: out.into(),
+                msg: "is not empty and holds no render-tool dataset".into(),
+            });
+        }
+    }
+    create_dir_all(&out.join("models"))?;
+    write_json(&mpath, &manifest)?;
+    write_json(&out.join("camera.json"), &cfg.camera)?;
+    let model = tool_model();
+    write_atomic(&out.join("models/obj_000001.ply"), &bop::encode_ply(&model.mesh))?;
+    let info = model_info(&model.mesh);
+    write_json(&out.join("models/models_info.json"), &std::collections::BTreeMap::from([("1", &info)]))?;
+    write_json(&out.join("tool.json"), &tool_json(&model))?;
+
+    // Whole scenes, in frame order; a shard takes every N-th.
+    let mut scenes: Vec<(usize, u64, Vec<u64>)> = Vec::new();
+    for k in 0..cfg.n {
+        let (part, scene, _) = cfg.place(k);
+        match scenes.last_mut() {
+            Some(s) if s.0 == part && s.1 == scene => s.2.push(k),
+            _ => scenes.push((part, scene, vec![k])),
+        }
+    }
+    let pool = pool(cfg);
+    let cam_k = [cfg.camera.fx, 0.0, cfg.camera.cx, 0.0, cfg.camera.fy, cfg.camera.cy, 0.0, 0.0, 1.0];
+    let mut written = 0;
+    for (index, (part, scene, frames)) in scenes.iter().enumerate() {
+        if shard.is_some_and(|s| index as u64 % s.count != s.index) {
+            continue;
+        }
+        let dir = out.join(PARTS[*part]).join(format!("{scene:06}"));
+        for sub in ["rgb", "mask", "mask_visib", "depth"] {
+            create_dir_all(&dir.join(sub))?;
+        }
+        let results: Vec<(u64, GtPose, GtInfo)> = frames
+            .par_iter()
+            .map(|&k| {
+                let (_, _, im) = cfg.place(k);
+                let f = render_frame(cfg, &model, &pool, k);
+                let (w, h) = (cfg.camera.width, cfg.camera.height);
+                write_atomic(&dir.join(format!("rgb/{im:06}.png")), &encode_png(w, h, Channels::Rgb, &f.rgb))?;
+                formats::image::write_mask_png(&dir.join(format!("mask/{im:06}_000000.png")), &f.mask)?;
+                formats::image::write_mask_png(&dir.join(format!("mask_visib/{im:06}_000000.png")), &f.visib)?;
+                write_atomic(&dir.join(format!("depth/{im:06}.png")), &encode_png16(w, h, &f.depth))?;
+                let pose = GtPose {
+                    cam_r_m2c: std::array::from_fn(|i| f.r[(i / 3, i % 3)]),
+                    cam_t_m2c: [f.t.x, f.t.y, f.t.z],
+                    obj_id: 1,
+                };
+                let (all, vis) = (f.mask.area(), f.visib.area());
+                let info = GtInfo {
+                    bbox_obj: bbox(&f.mask),
+                    bbox_visib: bbox(&f.visib),
+                    px_count_all: all,
+                    px_count_valid: all,
+                    px_count_visib: vis,
+                    visib_fract: if all == 0 { 0.0 } else { vis as f64 / all as f64 },
+                };
+                progress();
+                Ok((im, pose, info))
+            })
+            .collect::<Result<_, SynthError>>()?;
+        let mut gt = SceneGt::new();
+        let mut cams = SceneCameras::new();
+        let mut infos = SceneGtInfo::new();
+        for (im, pose, info) in results {
+            gt.insert(im.to_string(), vec![pose]);
+            cams.insert(im.to_string(), SceneCamera { cam_k, depth_scale: 1.0 });
+            infos.insert(im.to_string(), vec![info]);
+        }
+        write_json(&dir.join("scene_gt.json"), &gt)?;
+        write_json(&dir.join("scene_camera.json"), &cams)?;
+        write_json(&dir.join("scene_gt_info.json"), &infos)?;
+        written += frames.len() as u64;
+    }
+    Ok(written)
+}
+
+/// `tool.json`: the TCP (the blade's tip) in the model frame and `T_flange_tcp` for the
+/// 3D-printed holder, which puts the handle's end 30 mm along the flange's z with the
+/// tool's axes parallel to the flange's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ToolFile {
+    /// TCP to flange, mm.
+    #[serde(rename = "T_flange_tcp")]
+    pub t_flange_tcp: [[f64; 4]; 4],
+    /// The TCP in the model frame, mm.
+    pub tcp_in_model_mm: [f64; 3],
+}
+
+/// The tool file of a model.
+pub fn tool_json(model: &ToolModel) -> ToolFile {
+    let [x, y, z] = model.tcp;
+    let r = |v: f64| (v * 1e4).round() / 1e4;
+    ToolFile {
+        t_flange_tcp: [
+            [1.0, 0.0, 0.0, r(x)],
+            [0.0, 1.0, 0.0, r(y)],
+            [0.0, 0.0, 1.0, r(z + 30.0)],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
+        tcp_in_model_mm: [r(x), r(y), r(z)],
+    }
+}

@@ -1,0 +1,154 @@
+//! `toolchain render-tool` (issue 7): masks, depth and pose agree; the BOP layout reads
+//! back with a small reader; output is deterministic and shardable; bad arguments fail.
+
+use crate::util::{self, fails_with, files, ok, toolchain};
+use formats::bop::{BopCamera, ModelInfo, SceneCameras, SceneGt, SceneGtInfo, read_ply};
+use formats::image::{read_mask_png, read_png16};
+use formats::io::read_json;
+use nalgebra::{Matrix3, Vector3};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Nearest hit of the ray through pixel (u, v) with the posed mesh: camera-frame z.
+fn ray_z(cam: &BopCamera, tris: &[[Vector3<f64>; 3]], u: f64, v: f64) -> Option<f64> {
+    let d = Vector3::new((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0);
+    let mut best: Option<f64> = None;
+    for [a, b, c] in tris {
+        // Moller-Trumbore.
+        let (e1, e2) = (b - a, c - a);
+        let p = d.cross(&e2);
+        let det = e1.dot(&p);
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let s = -a;
+        let bu = s.dot(&p) / det;
+        let q = s.cross(&e1);
+        let bv = d.dot(&q) / det;
+        let t = e2.dot(&q) / det;
+        if bu >= -1e-9 && bv >= -1e-9 && bu + bv <= 1.0 + 1e-9 && t > 0.0 && best.is_none_or(|z| t < z) {
+            best = Some(t); // d.z = 1, so t is the camera-frame z
+        }
+    }
+    best
+}
+
+fn check_dataset(dir: &Path, frames: [usize; 3]) {
+    let cam: BopCamera = read_json(&dir.join("camera.json")).unwrap();
+    let mesh = read_ply(&dir.join("models/obj_000001.ply")).unwrap();
+    let info: BTreeMap<String, ModelInfo> = read_json(&dir.join("models/models_info.json")).unwrap();
+    let verts: Vec<Vector3<f64>> =
+        mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
+    let diameter = verts.iter().flat_map(|a| verts.iter().map(move |b| (a - b).norm())).fold(0.0, f64::max);
+    assert!((info["1"].diameter - diameter).abs() < 1e-6);
+    let tool: serde_json::Value = read_json(&dir.join("tool.json")).unwrap();
+    assert_eq!(tool["T_flange_tcp"][3], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
+    for (part, want) in ["train_pbr", "val", "test"].iter().zip(frames) {
+        let scene = dir.join(part).join("000000");
+        let gt: SceneGt = read_json(&scene.join("scene_gt.json")).unwrap();
+        let cams: SceneCameras = read_json(&scene.join("scene_camera.json")).unwrap();
+        let infos: SceneGtInfo = read_json(&scene.join("scene_gt_info.json")).unwrap();
+        assert_eq!((gt.len(), cams.len(), infos.len()), (want, want, want), "{part}");
+        for (im, poses) in &gt {
+            let im: u32 = im.parse().unwrap();
+            let p = &poses[0];
+            assert_eq!(p.obj_id, 1);
+            assert_eq!(cams[&im.to_string()].cam_k, [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]);
+            let r = Matrix3::from_row_slice(&p.cam_r_m2c);
+            assert!(
+                (r.transpose() * r - Matrix3::identity()).abs().max() < 1e-9 && (r.determinant() - 1.0).abs() < 1e-9
+            );
+            let t = Vector3::from(p.cam_t_m2c);
+            let mask = read_mask_png(&scene.join(format!("mask/{im:06}_000000.png"))).unwrap();
+            let visib = read_mask_png(&scene.join(format!("mask_visib/{im:06}_000000.png"))).unwrap();
+            let (w, h, depth) = read_png16(&scene.join(format!("depth/{im:06}.png"))).unwrap();
+            assert_eq!((w, h), (cam.width, cam.height));
+            assert_eq!(visib.and_not(&mask).area(), 0, "visible part outside the silhouette");
+            let gi = &infos[&im.to_string()][0];
+            assert_eq!((gi.px_count_all, gi.px_count_visib), (mask.area(), visib.area()));
+            // Every model vertex projects onto the silhouette (within a pixel).
+            let posed: Vec<Vector3<f64>> = verts.iter().map(|v| r * v + t).collect();
+            for q in &posed {
+                let (u, v) = (cam.fx * q.x / q.z + cam.cx, cam.fy * q.y / q.z + cam.cy);
+                if u < 1.0 || v < 1.0 || u > f64::from(w) - 2.0 || v > f64::from(h) - 2.0 {
+                    continue;
+                }
+                let near = (-1..=1).any(|dy| (-1..=1).any(|dx| mask.get(u.round() as i64 + dx, v.round() as i64 + dy)));
+                assert!(near, "{part} {im}: vertex projects to ({u:.1}, {v:.1}) off the mask");
+            }
+            // The depth at visible pixels is the camera-frame z of the surface there, by
+            // ray casting against the posed mesh (an independent computation).
+            let tris: Vec<[Vector3<f64>; 3]> = mesh.faces.iter().map(|f| f.map(|i| posed[i as usize])).collect();
+            let pixels: Vec<(u32, u32)> = (0..h)
+                .flat_map(|y| (0..w).map(move |x| (x, y)))
+                .filter(|&(x, y)| visib.get(i64::from(x), i64::from(y)))
+                .collect();
+            for &(x, y) in pixels.iter().step_by((pixels.len() / 25).max(1)) {
+                let z = ray_z(&cam, &tris, f64::from(x), f64::from(y)).expect("a visible pixel's ray hits the tool");
+                let d = f64::from(depth[(y * w + x) as usize]);
+                assert!((d - z).abs() <= 1.0, "{part} {im} ({x}, {y}): depth {d} vs surface z {z:.2}");
+            }
+        }
+    }
+}
+
+#[test]
+fn frames_masks_depth_and_poses_agree() {
+    let dir = util::tempdir();
+    let out = dir.path().join("bop");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--out"]).arg(&out));
+    check_dataset(&out, [10, 1, 1]);
+    // Same seed, same bytes; two shards of scene folders make the same dataset.
+    let (again, sh) = (dir.path().join("again"), dir.path().join("sh"));
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--out"]).arg(&again));
+    for s in ["1/2", "0/2"] {
+        ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--shard", s, "--out"]).arg(&sh));
+    }
+    let a = files(&out);
+    for other in [&again, &sh] {
+        assert_eq!(files(other), a);
+        for f in &a {
+            assert!(std::fs::read(out.join(f)).unwrap() == std::fs::read(other.join(f)).unwrap(), "{}", f.display());
+        }
+    }
+    // add-s on the true poses is perfect; on poses shifted by 20 % of the diameter it fails.
+    let mut preds = Vec::new();
+    let mut shifted = Vec::new();
+    let gt: SceneGt = read_json(&out.join("test/000000/scene_gt.json")).unwrap();
+    for (im, poses) in &gt {
+        let p = &poses[0];
+        let entry = |dx: f64| serde_json::json!({"scene_id": 0, "im_id": im.parse::<u32>().unwrap(), "obj_id": 1, "score": 1.0, "R": p.cam_r_m2c, "t": [p.cam_t_m2c[0] + dx, p.cam_t_m2c[1], p.cam_t_m2c[2]]});
+        preds.push(entry(0.0));
+        shifted.push(entry(0.2 * 152.6));
+    }
+    for (list, want) in [(preds, 1.0), (shifted, 0.0)] {
+        let pf = dir.path().join("pred.json");
+        std::fs::write(&pf, serde_json::to_string(&list).unwrap()).unwrap();
+        let jf = dir.path().join("adds.json");
+        ok(toolchain()
+            .args(["eval", "--metric", "add-s", "--data"])
+            .arg(&out)
+            .arg("--poses")
+            .arg(&pf)
+            .arg("--json")
+            .arg(&jf));
+        let v: serde_json::Value = read_json(&jf).unwrap();
+        assert_eq!((v["metric"].as_str(), v["value"].as_f64(), v["n"].as_u64()), (Some("add-s"), Some(want), Some(1)));
+    }
+}
+
+#[test]
+fn render_tool_refuses_bad_arguments() {
+    let dir = util::tempdir();
+    let out = dir.path().join("bop");
+    fails_with(toolchain().args(["render-tool", "--n", "0", "--out"]).arg(&out), "--n must be at least 1");
+    fails_with(toolchain().args(["render-tool", "--size", "big", "--out"]).arg(&out), "--size must be WxH");
+    fails_with(toolchain().args(["render-tool", "--size", "8x8", "--n", "3", "--out"]).arg(&out), "at least 16x16");
+    fails_with(toolchain().args(["render-tool", "--shard", "3/2", "--out"]).arg(&out), "--shard");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "3", "--size", "64x48", "--out"]).arg(&out));
+    fails_with(
+        toolchain().args(["render-tool", "--n", "4", "--size", "64x48", "--out"]).arg(&out),
+        "different dataset",
+    );
+    fails_with(toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&out), "--poses");
+}

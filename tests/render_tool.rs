@@ -151,4 +151,17 @@ fn render_tool_refuses_bad_arguments() {
         "different dataset",
     );
     fails_with(toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&out), "--poses");
+    fails_with(
+        toolchain().args(["render-tool", "--camera", "/no/such/camera.json", "--out"]).arg(dir.path().join("c")),
+        "/no/such/camera.json",
+    );
+    // A camera.json of our own sets the intrinsics and the size.
+    let cam_file = dir.path().join("camera.json");
+    let small =
+        geom::Camera { width: 80, height: 60, fx: 77.0, fy: 77.0, cx: 40.0, cy: 30.0, ..geom::Camera::default() };
+    formats::camera::write_camera(&cam_file, &small).unwrap();
+    let c = dir.path().join("c");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "3", "--camera"]).arg(&cam_file).arg("--out").arg(&c));
+    let bc: BopCamera = read_json(&c.join("camera.json")).unwrap();
+    assert_eq!((bc.width, bc.height, bc.fx, bc.cx), (80, 60, 77.0, 40.0));
 }

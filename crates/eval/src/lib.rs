@@ -417,26 +417,12 @@ mod tests {
     use super::*;
     use nalgebra::{Matrix3, Rotation3, Vector3};
 
+    /// The real tool model's vertices and diameter.
     fn tool() -> (Vec<Vector3<f64>>, f64) {
-        let mesh = synth_free_tool();
-        let d = mesh.iter().flat_map(|a| mesh.iter().map(move |b| (a - b).norm())).fold(0.0, f64::max);
-        (mesh, d)
-    }
-
-    /// A tool-like point set: a ring-symmetric handle along z and an asymmetric hook.
-    fn synth_free_tool() -> Vec<Vector3<f64>> {
-        let mut v = Vec::new();
-        for k in 0..12 {
-            for j in 0..16 {
-                let a = std::f64::consts::TAU * j as f64 / 16.0;
-                v.push(Vector3::new(12.0 * a.cos(), 12.0 * a.sin(), k as f64 * 9.0));
-            }
-        }
-        for s in 0..20 {
-            let a = std::f64::consts::PI * s as f64 / 20.0;
-            v.push(Vector3::new(6.0 - 6.0 * a.cos(), 0.0, 140.0 + 6.0 * a.sin()));
-        }
-        v
+        let t = synth::tool::tool_model();
+        let v: Vec<Vector3<f64>> =
+            t.mesh.vertices.iter().map(|p| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))).collect();
+        (v, synth::tool::model_info(&t.mesh).diameter)
     }
 
     #[test]

@@ -5,8 +5,9 @@
 //! with a z-buffer (perspective-correct depth and normals at pixel centres), shaded by a
 //! point light (ambient, Lambert diffuse, Blinn-Phong specular) with surface roughness
 //! (normals perturbed per pixel) and per-part material colours; a background from a pool
-//! of our own sole scenes (random flips and shifts); a hand-like blob holding the handle
-//! in some frames; blur and sensor noise. Frame `k` is a pure function of `(seed, k)`.
+//! of our own sole scenes (random flips and shifts); occluders in front of the tool in
+//! some frames (a hand-like blob holding the handle, the edge of a sole); blur and
+//! sensor noise. Frame `k` is a pure function of `(seed, k)`.
 //! Frames are split 80/10/10 into `train_pbr`, `val`, `test` in index order, 1000 a
 //! scene folder; `--shard I/N` takes whole scenes (scene `s` of the run when
 //! `s % N == I`), so the per-scene JSON files are written by one shard only.
@@ -302,6 +303,33 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
                     visib.set(x as u32, y as u32, false);
                     depth[i] = hand_depth.round() as u16;
                 }
+            }
+        }
+    }
+    // The edge of a sole in front of the tool, in some frames: a dark rubber band whose
+    // curved border crosses near the tool's middle.
+    if rng.random_bool(0.1) {
+        let mid_c = r * mid + t;
+        let (mu, mv) = (cam.fx * mid_c.x / mid_c.z + cam.cx, cam.fy * mid_c.y / mid_c.z + cam.cy);
+        let a = rng.random_range(0.0..std::f64::consts::TAU);
+        let radius = rng.random_range(300.0..700.0);
+        let reach = rng.random_range(10.0..60.0);
+        // A big disc whose rim passes `reach` pixels past the middle.
+        let (ox, oy) = (mu + a.cos() * (radius - reach), mv + a.sin() * (radius - reach));
+        let rubber = rng.random_range(25.0..70.0f32);
+        let sole_depth = (mid_c.z - rng.random_range(30.0..80.0)).max(20.0);
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - ox, y as f64 - oy);
+                if dx * dx + dy * dy > radius * radius {
+                    continue;
+                }
+                let i = y * w + x;
+                for c in 0..3 {
+                    img[i * 3 + c] = rubber * (0.9 + 0.1 * c as f32);
+                }
+                visib.set(x as u32, y as u32, false);
+                depth[i] = sole_depth.round() as u16;
             }
         }
     }

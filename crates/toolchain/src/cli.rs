@@ -183,6 +183,10 @@ pub struct RenderToolArgs {
     /// Image size WxH (the camera's intrinsics scale with it).
     #[arg(long, default_value = "640x480")]
     pub size: String,
+    /// A camera.json whose intrinsics and size to use (instead of the default camera and
+    /// --size).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
     /// Write only shard I of N (whole scene folders).
     #[arg(long, value_name = "I/N")]
     pub shard: Option<String>,

@@ -17,7 +17,22 @@ pub fn run(a: RenderToolArgs) -> anyhow::Result<ExitCode> {
     if a.n == 0 {
         bail!("--n must be at least 1");
     }
-    let cfg = RenderTool { n: a.n, seed: a.seed, camera: RenderTool::camera_for(w, h) };
+    let camera = match &a.camera {
+        Some(p) => {
+            let c = formats::camera::read_camera(p, None).context("reading --camera")?;
+            formats::bop::BopCamera {
+                cx: c.cx,
+                cy: c.cy,
+                fx: c.fx,
+                fy: c.fy,
+                width: c.width,
+                height: c.height,
+                depth_scale: 1.0,
+            }
+        }
+        None => RenderTool::camera_for(w, h),
+    };
+    let cfg = RenderTool { n: a.n, seed: a.seed, camera };
     let bar = progress::bar(a.n, "render-tool", a.common.quiet);
     let start = std::time::Instant::now();
     let n = render_tool::generate(&a.out, &cfg, shard, &|| bar.inc(1))

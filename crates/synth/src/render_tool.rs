@@ -5,7 +5,8 @@
 //! with a z-buffer (perspective-correct depth and normals at pixel centres), shaded by a
 //! point light (ambient, Lambert diffuse, Blinn-Phong specular) with surface roughness
 //! (normals perturbed per pixel) and per-part material colours; a background from a pool
-//! of our own sole scenes (random flips and shifts); occluders in front of the tool in
+//! of our own sole scenes (random flips and shifts) with hand-like skin blobs in some
+//! frames; occluders in front of the tool in
 //! some frames (a hand-like blob holding the handle, the edge of a sole); blur and
 //! sensor noise. Frame `k` is a pure function of `(seed, k)`.
 //! Frames are split 80/10/10 into `train_pbr`, `val`, `test` in index order, 1000 a
@@ -227,6 +228,34 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
             let bx = (if fx { w - 1 - x } else { x } + sx) % w;
             for c in 0..3 {
                 img[(y * w + x) * 3 + c] = f32::from(bg[(by * w + bx) * 3 + c]);
+            }
+        }
+    }
+    // Hand-like textures in the background of some frames: skin-coloured blobs with a
+    // little shading (the paper's backgrounds show soles and hands).
+    if rng.random_bool(0.25) {
+        for _ in 0..rng.random_range(1..3) {
+            let (bu, bv) = (rng.random_range(0.0..w as f64), rng.random_range(0.0..h as f64));
+            let (ra, rb, ang) = (
+                rng.random_range(40.0..120.0),
+                rng.random_range(25.0..60.0),
+                rng.random_range(0.0..std::f64::consts::PI),
+            );
+            let skin =
+                [rng.random_range(160.0..235.0f32), rng.random_range(110.0..175.0), rng.random_range(90.0..145.0)];
+            let (sa, ca) = ang.sin_cos();
+            for y in 0..h {
+                for x in 0..w {
+                    let (dx, dy) = (x as f64 - bu, y as f64 - bv);
+                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
+                    let d2 = e1 * e1 + e2 * e2;
+                    if d2 <= 1.0 {
+                        let shade = 0.7 + 0.3 * (1.0 - d2 as f32);
+                        for c in 0..3 {
+                            img[(y * w + x) * 3 + c] = skin[c] * shade;
+                        }
+                    }
+                }
             }
         }
     }

@@ -124,6 +124,17 @@ fn aim(dir: Vector3<f64>, roll: f64) -> Matrix3<f64> {
     Matrix3::from_columns(&[x, y, z])
 }
 
+/// A skin colour: red dominant, green and blue in the proportions of human skin.
+fn skin_tone(rng: &mut ChaCha8Rng) -> [f32; 3] {
+    let r = rng.random_range(150.0..235.0f32);
+    [r, r * rng.random_range(0.68..0.80), r * rng.random_range(0.52..0.66)]
+}
+
+/// The pixel range `[lo, hi)` within `centre +- radius`, clipped to `0..n`.
+fn span(centre: f64, radius: f64, n: usize) -> (usize, usize) {
+    ((centre - radius).floor().max(0.0) as usize, ((centre + radius).ceil() + 1.0).clamp(0.0, n as f64) as usize)
+}
+
 /// Renders frame `k`.
 pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) -> Frame {
     let cam = &cfg.camera;
@@ -241,11 +252,11 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
                 rng.random_range(25.0..60.0),
                 rng.random_range(0.0..std::f64::consts::PI),
             );
-            let skin =
-                [rng.random_range(160.0..235.0f32), rng.random_range(110.0..175.0), rng.random_range(90.0..145.0)];
+            let skin = skin_tone(&mut rng);
             let (sa, ca) = ang.sin_cos();
-            for y in 0..h {
-                for x in 0..w {
+            let ((x0, x1), (y0, y1)) = (span(bu, ra, w), span(bv, ra, h));
+            for y in y0..y1 {
+                for x in x0..x1 {
                     let (dx, dy) = (x as f64 - bu, y as f64 - bv);
                     let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
                     let d2 = e1 * e1 + e2 * e2;
@@ -312,12 +323,12 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
                 rng.random_range(18.0..30.0) * scale,
                 rng.random_range(0.0..std::f64::consts::PI),
             );
-            let skin =
-                [rng.random_range(170.0..230.0f32), rng.random_range(120.0..170.0), rng.random_range(100.0..140.0)];
+            let skin = skin_tone(&mut rng);
             let hand_depth = (grip.z - 35.0).max(20.0);
             let (sa, ca) = ang.sin_cos();
-            for y in 0..h {
-                for x in 0..w {
+            let ((x0, x1), (y0, y1)) = (span(gu, ra, w), span(gv, ra, h));
+            for y in y0..y1 {
+                for x in x0..x1 {
                     let (dx, dy) = (x as f64 - gu, y as f64 - gv);
                     let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
                     let d2 = e1 * e1 + e2 * e2;

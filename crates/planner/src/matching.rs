@@ -11,7 +11,7 @@
 //! search wins, so the 180-degree ambiguity is resolved by the data, not guessed.
 
 use crate::PlanError;
-use crate::poa::{Overlap, Score, Scratch};
+use crate::poa::{Overlap, Score};
 use crate::template::Template;
 use geom::{Mask, Point, Vector, contour, rect};
 
@@ -88,13 +88,12 @@ struct Searcher<'a> {
     outline: &'a [Point],
     pivot: Point,
     placed: Vec<Point>,
-    buf: Scratch,
     evaluations: usize,
 }
 
 impl<'a> Searcher<'a> {
     fn new(overlap: &'a Overlap, outline: &'a [Point], pivot: Point) -> Self {
-        Self { overlap, outline, pivot, placed: Vec::new(), buf: Scratch::default(), evaluations: 0 }
+        Self { overlap, outline, pivot, placed: Vec::new(), evaluations: 0 }
     }
 
     fn place(&mut self, p: &Pose) {
@@ -110,7 +109,7 @@ impl<'a> Searcher<'a> {
     fn score(&mut self, p: &Pose) -> Score {
         self.place(p);
         self.evaluations += 1;
-        self.overlap.score(&self.placed, &mut self.buf)
+        self.overlap.score(&self.placed)
     }
 
     /// Walks rotation and translation at the pose's scale to a local P.O.A. maximum.

@@ -47,65 +47,6 @@ fn ceil(x: f64) -> f64 {
     if t < x { t + 1.0 } else { t }
 }
 
-/// Scratch space for [`Overlap::score`]: crossings bucketed by row (a counting sort, so
-/// no comparison sort over all of them), reused across calls.
-#[derive(Debug, Default)]
-pub struct Scratch {
-    raw: Vec<(u32, f64)>,
-    counts: Vec<u32>,
-    next: Vec<u32>,
-    sorted: Vec<(u32, f64)>,
-}
-
-impl Scratch {
-    /// The same crossings as `geom::raster::crossings` (unit rows from `y0`), sorted.
-    fn crossings(&mut self, poly: &[Point], y0: f64, rows: usize) {
-        self.raw.clear();
-        let n = poly.len();
-        for i in 0..n {
-            let (a, b) = (poly[i], poly[(i + 1) % n]);
-            if a.y == b.y {
-                continue;
-            }
-            let (lo, hi) = if a.y < b.y { (a, b) } else { (b, a) };
-            let k0 = ceil(lo.y - y0).max(0.0);
-            let k1 = (ceil(hi.y - y0) - 1.0).min(rows as f64 - 1.0);
-            if k0 > k1 {
-                continue;
-            }
-            let slope = (hi.x - lo.x) / (hi.y - lo.y);
-            for k in k0 as u32..=k1 as u32 {
-                self.raw.push((k, lo.x + (y0 + f64::from(k) - lo.y) * slope));
-            }
-        }
-        self.counts.clear();
-        self.counts.resize(rows + 1, 0);
-        for &(k, _) in &self.raw {
-            self.counts[k as usize + 1] += 1;
-        }
-        for k in 0..rows {
-            self.counts[k + 1] += self.counts[k];
-        }
-        self.sorted.clear();
-        self.sorted.resize(self.raw.len(), (0, 0.0));
-        self.next.clear();
-        self.next.extend_from_slice(&self.counts);
-        for &(k, x) in &self.raw {
-            let slot = &mut self.next[k as usize];
-            self.sorted[*slot as usize] = (k, x);
-            *slot += 1;
-        }
-        for k in 0..rows {
-            let row = &mut self.sorted[self.counts[k] as usize..self.counts[k + 1] as usize];
-            if row.len() > 2 {
-                row.sort_unstable_by(|p, q| p.1.total_cmp(&q.1));
-            } else if row.len() == 2 && row[0].1 > row[1].1 {
-                row.swap(0, 1);
-            }
-        }
-    }
-}
-
 impl Overlap {
     /// Prepares `mask` (A_burr).
     pub fn new(mask: &Mask) -> Self {
@@ -126,36 +67,42 @@ impl Overlap {
         Self { bbox: [i64::from(x0), i64::from(y0), i64::from(x1), i64::from(y1)], prefix, area }
     }
 
-    /// Scores a polygon in pixel coordinates; `buf` is scratch space reused across calls.
-    pub fn score(&self, poly: &[Point], buf: &mut Scratch) -> Score {
-        let Some(b) = geom::polygon::bounds(poly) else {
-            return Score { inter: 0, nom: 0, burr: self.area };
-        };
-        let y0 = ceil(b[1]);
-        let rows = (ceil(b[3]) - y0).max(0.0) as usize;
-        buf.crossings(poly, y0, rows);
-        let buf = &buf.sorted;
+    /// Scores a simple polygon in pixel coordinates (any orientation).
+    ///
+    /// No crossings are sorted: on every row the inside spans are `[x_in, x_out)`, and for
+    /// a simple polygon the edges that enter run the opposite way (up or down) to those
+    /// that leave, so a row's pixels are `sum(sign * ceil(x))` and its overlap with the
+    /// mask `sum(sign * P(ceil(x)))`, `P(X)` the mask pixels left of `X`, over all
+    /// crossings, `sign` the edge's vertical direction. The sums come out as plus or minus
+    /// the true values, whichever way the polygon runs.
+    pub fn score(&self, poly: &[Point]) -> Score {
         let [bx0, by0, bx1, by1] = self.bbox;
         let bw = (bx1 - bx0 + 2) as usize;
-        let (mut inter, mut nom) = (0u64, 0u64);
-        for pair in buf.chunks_exact(2) {
-            let ((k, xa), (_, xb)) = (pair[0], pair[1]);
-            let (x0, x1) = (ceil(xa) as i64, ceil(xb) as i64 - 1);
-            if x1 < x0 {
+        let (mut inter, mut nom) = (0i64, 0i64);
+        let n = poly.len();
+        for i in 0..n {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            if a.y == b.y {
                 continue;
             }
-            nom += (x1 - x0 + 1) as u64;
-            let row = y0 as i64 + i64::from(k);
-            if row < by0 || row > by1 {
+            let (lo, hi, sign) = if a.y < b.y { (a, b, 1i64) } else { (b, a, -1i64) };
+            let (r0, r1) = (ceil(lo.y) as i64, ceil(hi.y) as i64 - 1);
+            if r1 < r0 {
                 continue;
             }
-            let (c0, c1) = (x0.max(bx0) - bx0, x1.min(bx1) - bx0);
-            if c1 >= c0 {
-                let base = (row - by0) as usize * bw;
-                inter += u64::from(self.prefix[base + c1 as usize + 1] - self.prefix[base + c0 as usize]);
+            let slope = (hi.x - lo.x) / (hi.y - lo.y);
+            let mut x = lo.x + (r0 as f64 - lo.y) * slope;
+            for row in r0..=r1 {
+                let cx = ceil(x) as i64;
+                nom += sign * cx;
+                if row >= by0 && row <= by1 {
+                    let c = (cx - bx0).clamp(0, bw as i64 - 1) as usize;
+                    inter += sign * i64::from(self.prefix[(row - by0) as usize * bw + c]);
+                }
+                x += slope;
             }
         }
-        Score { inter, nom, burr: self.area }
+        Score { inter: inter.unsigned_abs(), nom: nom.unsigned_abs(), burr: self.area }
     }
 }
 
@@ -173,12 +120,15 @@ mod tests {
             }
         }
         let o = Overlap::new(&mask);
-        let s = o.score(&poly, &mut Scratch::default());
+        let s = o.score(&poly);
         let drawn = geom::raster::fill_polygon(&poly, 32, 32);
         assert_eq!(s.inter, drawn.and(&mask).area());
         // The polygon reaches outside the image: its full area counts.
         assert!(s.nom > drawn.area());
         let inside = [Point::new(2.0, 2.0), Point::new(20.0, 2.0), Point::new(20.0, 20.0), Point::new(2.0, 20.0)];
-        assert_eq!(o.score(&inside, &mut Scratch::default()).nom, geom::raster::fill_polygon(&inside, 32, 32).area());
+        assert_eq!(o.score(&inside).nom, geom::raster::fill_polygon(&inside, 32, 32).area());
+        let mut rev = inside;
+        rev.reverse();
+        assert_eq!(o.score(&rev), o.score(&inside));
     }
 }

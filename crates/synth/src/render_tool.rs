@@ -165,6 +165,74 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
     let mid = Vector3::new(0.0, 0.0, 75.0);
     let t = Vector3::new((u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z) - r * mid;
 
+    // Background: a pooled sole scene, flipped and shifted.
+    let bg = &pool.images[rng.random_range(0..pool.images.len())];
+    let (fx, fy) = (rng.random_bool(0.5), rng.random_bool(0.5));
+    let (sx, sy) = (rng.random_range(0..w), rng.random_range(0..h));
+    let mut img = vec![0f32; w * h * 3];
+    for y in 0..h {
+        let by = (if fy { h - 1 - y } else { y } + sy) % h;
+        for x in 0..w {
+            let bx = (if fx { w - 1 - x } else { x } + sx) % w;
+            for c in 0..3 {
+                img[(y * w + x) * 3 + c] = f32::from(bg[(by * w + bx) * 3 + c]);
+            }
+        }
+    }
+    // Hand-like textures in the background of some frames: skin-coloured blobs with a
+    // little shading (the paper's backgrounds show soles and hands).
+    if rng.random_bool(0.25) {
+        for _ in 0..rng.random_range(1..3) {
+            let (bu, bv) = (rng.random_range(0.0..w as f64), rng.random_range(0.0..h as f64));
+            let (ra, rb, ang) = (
+                rng.random_range(40.0..120.0),
+                rng.random_range(25.0..60.0),
+                rng.random_range(0.0..std::f64::consts::PI),
+            );
+            let skin = skin_tone(&mut rng);
+            let (sa, ca) = ang.sin_cos();
+            let ((x0, x1), (y0, y1)) = (span(bu, ra, w), span(bv, ra, h));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let (dx, dy) = (x as f64 - bu, y as f64 - bv);
+                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
+                    let d2 = e1 * e1 + e2 * e2;
+                    if d2 <= 1.0 {
+                        let shade = 0.7 + 0.3 * (1.0 - d2 as f32);
+                        for c in 0..3 {
+                            img[(y * w + x) * 3 + c] = skin[c] * shade;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let noise_seed = mix64(cfg.seed ^ mix64(k ^ 0x5EED));
+    compose(cam, model, (r, t), img, &mut rng, Occluders { hand: 0.3, sole_edge: 0.1 }, noise_seed)
+}
+
+/// How often each occluder appears in front of the tool.
+#[derive(Debug, Clone, Copy)]
+pub struct Occluders {
+    /// Probability of a hand-like blob on the handle.
+    pub hand: f64,
+    /// Probability of a sole's edge.
+    pub sole_edge: f64,
+}
+
+/// Draws the tool at pose `(r, t)` (model to camera, mm) over a background (RGB `f32`,
+/// display units), adds occluders, blur and noise: the frame with its masks and depth.
+pub fn compose(
+    cam: &BopCamera,
+    model: &ToolModel,
+    (r, t): (Matrix3<f64>, Vector3<f64>),
+    mut img: Vec<f32>,
+    rng: &mut ChaCha8Rng,
+    occluders: Occluders,
+    noise_seed: u64,
+) -> Frame {
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mid = Vector3::new(0.0, 0.0, 75.0);
     // Rasterise: depth, normal and part at every pixel centre the tool covers.
     let mut zbuf = vec![f32::INFINITY; w * h];
     let mut nbuf = vec![[0f32; 3]; w * h];
@@ -228,48 +296,6 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
         }
     }
 
-    // Background: a pooled sole scene, flipped and shifted.
-    let bg = &pool.images[rng.random_range(0..pool.images.len())];
-    let (fx, fy) = (rng.random_bool(0.5), rng.random_bool(0.5));
-    let (sx, sy) = (rng.random_range(0..w), rng.random_range(0..h));
-    let mut img = vec![0f32; w * h * 3];
-    for y in 0..h {
-        let by = (if fy { h - 1 - y } else { y } + sy) % h;
-        for x in 0..w {
-            let bx = (if fx { w - 1 - x } else { x } + sx) % w;
-            for c in 0..3 {
-                img[(y * w + x) * 3 + c] = f32::from(bg[(by * w + bx) * 3 + c]);
-            }
-        }
-    }
-    // Hand-like textures in the background of some frames: skin-coloured blobs with a
-    // little shading (the paper's backgrounds show soles and hands).
-    if rng.random_bool(0.25) {
-        for _ in 0..rng.random_range(1..3) {
-            let (bu, bv) = (rng.random_range(0.0..w as f64), rng.random_range(0.0..h as f64));
-            let (ra, rb, ang) = (
-                rng.random_range(40.0..120.0),
-                rng.random_range(25.0..60.0),
-                rng.random_range(0.0..std::f64::consts::PI),
-            );
-            let skin = skin_tone(&mut rng);
-            let (sa, ca) = ang.sin_cos();
-            let ((x0, x1), (y0, y1)) = (span(bu, ra, w), span(bv, ra, h));
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let (dx, dy) = (x as f64 - bu, y as f64 - bv);
-                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
-                    let d2 = e1 * e1 + e2 * e2;
-                    if d2 <= 1.0 {
-                        let shade = 0.7 + 0.3 * (1.0 - d2 as f32);
-                        for c in 0..3 {
-                            img[(y * w + x) * 3 + c] = skin[c] * shade;
-                        }
-                    }
-                }
-            }
-        }
-    }
     // Materials and light.
     let handle =
         [[180.0, 30.0, 30.0], [40.0, 40.0, 45.0], [220.0, 170.0, 30.0], [30.0, 90.0, 170.0]][rng.random_range(0..4)];
@@ -313,7 +339,7 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
     let mut visib = mask.clone();
     let mut depth: Vec<u16> =
         zbuf.iter().map(|&d| if d.is_finite() { d.round().clamp(0.0, 65535.0) as u16 } else { 0 }).collect();
-    if rng.random_bool(0.3) {
+    if rng.random_bool(occluders.hand) {
         let grip = r * Vector3::new(0.0, 0.0, rng.random_range(25.0..75.0)) + t;
         if grip.z > 60.0 {
             let (gu, gv) = (cam.fx * grip.x / grip.z + cam.cx, cam.fy * grip.y / grip.z + cam.cy);
@@ -323,7 +349,7 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
                 rng.random_range(18.0..30.0) * scale,
                 rng.random_range(0.0..std::f64::consts::PI),
             );
-            let skin = skin_tone(&mut rng);
+            let skin = skin_tone(rng);
             let hand_depth = (grip.z - 35.0).max(20.0);
             let (sa, ca) = ang.sin_cos();
             let ((x0, x1), (y0, y1)) = (span(gu, ra, w), span(gv, ra, h));
@@ -348,7 +374,7 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
     }
     // The edge of a sole in front of the tool, in some frames: a dark rubber band whose
     // curved border crosses near the tool's middle.
-    if rng.random_bool(0.1) {
+    if rng.random_bool(occluders.sole_edge) {
         let mid_c = r * mid + t;
         let (mu, mv) = (cam.fx * mid_c.x / mid_c.z + cam.cx, cam.fy * mid_c.y / mid_c.z + cam.cy);
         let a = rng.random_range(0.0..std::f64::consts::TAU);
@@ -375,7 +401,6 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
     }
     // Lens blur (binomial 3x3) and sensor noise.
     let noise_sigma = rng.random_range(1.5..4.0f32);
-    let noise_seed = mix64(cfg.seed ^ mix64(k ^ 0x5EED));
     let mut rgb = vec![0u8; w * h * 3];
     for y in 0..h {
         let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));

@@ -16,6 +16,7 @@ pub mod camera;
 pub mod contour;
 pub mod distance;
 pub mod error;
+pub mod frames;
 pub mod mask;
 pub mod morph;
 pub mod polygon;

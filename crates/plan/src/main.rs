@@ -2,7 +2,6 @@
 //! (the paper's vision module with the classic segmentation until a learned one is
 //! bundled). `main` parses the command line and prints the error chain on failure.
 
-mod bundled;
 mod cli;
 mod overlay;
 
@@ -13,7 +12,7 @@ use nalgebra::Matrix3;
 use planner::path::Order;
 use planner::pipeline::Planner;
 use planner::segment::Segmenter;
-use planner::template::{self, Template};
+use planner::template;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -26,16 +25,6 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-fn bundled_templates() -> anyhow::Result<Vec<Template>> {
-    bundled::TEMPLATES
-        .iter()
-        .map(|(class, bytes)| {
-            let img = formats::image::decode_png(Path::new(class), bytes)?;
-            Ok(Template::from_grey(class, &template::grey_of(&img), img.width, img.height)?)
-        })
-        .collect()
 }
 
 /// R' from `{"R": [[...], [...], [...]]}`, checked to be a rotation.
@@ -58,7 +47,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let (name, bytes, out, overlay) = if cli.demo {
         (
             "datasets/samples/sole/scene.png".to_owned(),
-            bundled::DEMO_SCENE.to_vec(),
+            planner::bundled::DEMO_SCENE.to_vec(),
             Some(PathBuf::from("plan.json")),
             Some(PathBuf::from("overlay.png")),
         )
@@ -71,7 +60,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let (w, h) = img.dimensions();
     let templates = match &cli.templates {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display()))?,
-        None => bundled_templates().context("loading the bundled templates")?,
+        None => planner::bundled::templates().context("loading the bundled templates")?,
     };
     let camera = match &cli.camera {
         Some(p) => formats::camera::read_camera(p, None)?,

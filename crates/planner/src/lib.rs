@@ -7,8 +7,10 @@
 //! the local frames) and [`pipeline`], which runs them in order. No learning framework,
 //! no autodiff.
 
+pub mod bundled;
 pub mod burrs;
 pub mod error;
+pub mod lfd;
 pub mod matching;
 pub mod nurbs;
 pub mod path;

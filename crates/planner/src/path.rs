@@ -1,7 +1,7 @@
 //! Waypoint order and local frames (Sec. IV-4, Alg. 2, Fig. 4b).
 
 use geom::{Point, RotatedRect};
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
 /// How the waypoints of a burr are ordered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,31 +81,7 @@ pub fn alg2_permutation(pts_mm: &[Vector3<f64>], bb: &RotatedRect, burr_px: &[Po
     idx
 }
 
-/// The local frame `[t, n, z']` (columns) at a waypoint: `z'` the working plane's up
-/// direction, `n` in the plane pointing away from KP1, `t = n x z'`, which runs
-/// clockwise as seen from above. Orthonormal and right-handed (`t x n = z'`).
-pub fn frame(p: &Vector3<f64>, tangent: &Vector3<f64>, kp1: &Vector3<f64>, up: &Vector3<f64>) -> Matrix3<f64> {
-    let z = up.normalize();
-    // The outward normal: perpendicular to the tangent in the plane, away from KP1.
-    let t_plane = tangent - z * tangent.dot(&z);
-    let mut n = z.cross(&t_plane);
-    if n.norm() < 1e-12 {
-        n = p - kp1 - z * (p - kp1).dot(&z);
-    }
-    let mut n = n.normalize();
-    if n.dot(&(p - kp1)) < 0.0 {
-        n = -n;
-    }
-    let t = n.cross(&z);
-    Matrix3::from_columns(&[t, n, z])
-}
-
-/// `[w, x, y, z]` of a rotation matrix.
-pub fn quaternion_wxyz(r: &Matrix3<f64>) -> [f64; 4] {
-    let q = UnitQuaternion::from_matrix(r);
-    let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
-    [q.w, q.i, q.j, q.k]
-}
+pub use geom::frames::{frame, quaternion_wxyz};
 
 #[cfg(test)]
 mod tests {

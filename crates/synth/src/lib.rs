@@ -7,6 +7,7 @@
 //! gen-soles`, [`soles`]). Item *i* of a dataset is a pure function of `(seed, i)`.
 
 pub mod classes;
+pub mod demos;
 pub mod error;
 pub mod noise;
 pub mod occlusions;

@@ -23,6 +23,11 @@ pub enum Command {
     GenOcclusions(GenOcclusionsArgs),
     /// BlenderProc-style renders of the hand deburring tool in BOP format.
     RenderTool(RenderToolArgs),
+    /// Synthetic expert demonstrations: the tool moving along a burr with a hidden true
+    /// orientation.
+    GenDemos(GenDemosArgs),
+    /// Learns the tool orientation R' from demonstrations (eq. 6 and a quaternion mean).
+    LearnOrientation(LearnOrientationArgs),
     /// Scores the planner on a gen-soles split against its truth.
     Eval(EvalArgs),
     /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
@@ -117,13 +122,19 @@ pub struct EvalArgs {
     /// or add-s (pose results on a render-tool BOP dataset).
     #[arg(long)]
     pub metric: String,
+    /// Demonstrations (gen-demos) to score a learned orientation against (orientation).
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    /// The learned orientation to score (orientation).
+    #[arg(long)]
+    pub orientation: Option<PathBuf>,
     /// Pose results to score with add-s: a JSON list of {scene_id, im_id, obj_id, score,
     /// R (9, row-major), t (mm)}.
     #[arg(long)]
     pub poses: Option<PathBuf>,
-    /// A gen-soles dataset.
+    /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]
-    pub data: PathBuf,
+    pub data: Option<PathBuf>,
     /// The split: the images annotations/<split>.json lists.
     #[arg(long, default_value = "test")]
     pub split: String,
@@ -192,4 +203,41 @@ pub struct RenderToolArgs {
     pub shard: Option<String>,
     #[command(flatten)]
     pub common: Common,
+}
+
+/// `gen-demos`.
+#[derive(Debug, Args)]
+pub struct GenDemosArgs {
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Videos (one burr path each).
+    #[arg(long, default_value_t = 3)]
+    pub videos: u32,
+    /// Frames a video.
+    #[arg(long, default_value_t = 116)]
+    pub frames: u32,
+    /// Seed: the hidden orientation and everything else flow from it.
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub common: Common,
+}
+
+/// `learn-orientation`.
+#[derive(Debug, Args)]
+pub struct LearnOrientationArgs {
+    /// Demonstrations (gen-demos layout).
+    #[arg(long)]
+    pub demos: PathBuf,
+    /// Tool poses: `truth` (the demonstrations' true poses) or a pose-results JSON
+    /// (scene_id = video index, im_id = frame). The pose model comes with its issue.
+    #[arg(long)]
+    pub poses: String,
+    /// Where to write R'.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames whose TCP is farther than this from every waypoint are rejected, mm.
+    #[arg(long, default_value_t = 15.0)]
+    pub max_dist_mm: f64,
 }

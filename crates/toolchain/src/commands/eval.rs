@@ -10,11 +10,33 @@ use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    if a.metric == "orientation" {
+        let demos = a.demos.as_ref().context("--metric orientation needs --demos DIR")?;
+        let learned = a.orientation.as_ref().context("--metric orientation needs --orientation F")?;
+        let m: synth::demos::DemosFile = formats::io::read_json(&demos.join("demos.json"))?;
+        #[derive(serde::Deserialize)]
+        struct Learned {
+            #[serde(rename = "R")]
+            r: [[f64; 3]; 3],
+            frames_used: Option<usize>,
+        }
+        let l: Learned = formats::io::read_json(learned)?;
+        let to = |r: [[f64; 3]; 3]| nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
+        let angle = geom::frames::angle_between_deg(&to(l.r), &to(m.r_prime_true));
+        let report = eval::Report {
+            metric: "orientation".into(),
+            value: angle,
+            n: l.frames_used.unwrap_or(0),
+            by: serde_json::json!({"videos": m.videos.len(), "learned": learned.display().to_string()}),
+            extra: Default::default(),
+        };
+        return print(&a, &report);
+    }
+    let data = a.data.clone().with_context(|| format!("--metric {} needs --data DIR", a.metric))?;
     if a.metric == "add-s" {
         let poses = a.poses.as_ref().context("--metric add-s needs --poses PRED.json")?;
-        let report = eval::add_s(&a.data, &a.split, poses).with_context(|| {
-            format!("evaluating add-s of {} on {} ({})", poses.display(), a.data.display(), a.split)
-        })?;
+        let report = eval::add_s(&data, &a.split, poses)
+            .with_context(|| format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split))?;
         return print(&a, &report);
     }
     let oracle_mask = a.segmenter == "truth";
@@ -24,10 +46,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         Segmenter::from_name(&a.segmenter)
             .with_context(|| format!("--segmenter must be otsu, adaptive, simple or truth, got {:?}", a.segmenter))?
     };
-    let tdir = a.templates.clone().unwrap_or_else(|| a.data.join("templates"));
+    let tdir = a.templates.clone().unwrap_or_else(|| data.join("templates"));
     let templates =
         planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?;
-    let camera = formats::camera::read_camera(&a.data.join("camera.json"), None)?;
+    let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
     planner.segmenter = segmenter;
     if a.min_burr_px.is_nan() || a.min_burr_px <= 0.0 {
@@ -61,11 +83,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         Some(o) => bail!("--clamps must be with or without, got {o:?}"),
     };
     let sel = eval::Selection { oracle_mask, lighting, clamps };
-    let ctx = || format!("evaluating {} on {} ({})", a.metric, a.data.display(), a.split);
+    let ctx = || format!("evaluating {} on {} ({})", a.metric, data.display(), a.split);
     let report = match a.metric.as_str() {
-        "segm-iou" => eval::segm_iou(&a.data, &a.split, &sel, &planner),
-        "burrs" => eval::burrs(&a.data, &a.split, &sel, &planner),
-        "path-error" => eval::path_error(&a.data, &a.split, &sel, &planner),
+        "segm-iou" => eval::segm_iou(&data, &a.split, &sel, &planner),
+        "burrs" => eval::burrs(&data, &a.split, &sel, &planner),
+        "path-error" => eval::path_error(&data, &a.split, &sel, &planner),
         other => bail!(
             "--metric must be segm-iou, burrs or path-error (the learned models' metrics come with them), got {other:?}"
         ),

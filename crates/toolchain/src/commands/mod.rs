@@ -2,8 +2,10 @@
 
 mod add_template;
 mod eval;
+mod gen_demos;
 mod gen_occlusions;
 mod gen_soles;
+mod learn_orientation;
 mod merge_shards;
 mod render_tool;
 
@@ -16,6 +18,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::GenSoles(a) => gen_soles::run(a),
         Command::GenOcclusions(a) => gen_occlusions::run(a),
         Command::RenderTool(a) => render_tool::run(a),
+        Command::GenDemos(a) => gen_demos::run(a),
+        Command::LearnOrientation(a) => learn_orientation::run(a),
         Command::Eval(a) => eval::run(a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),

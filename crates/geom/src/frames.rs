@@ -1,0 +1,97 @@
+//! Local frames on the working plane and rotation averages (Sec. IV-4, V-2, eq. 6-7).
+
+use nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3};
+
+/// The local frame `[t, n, z']` (columns) at a waypoint: `z'` the working plane's up
+/// direction, `n` in the plane pointing away from KP1, `t = n x z'`, which runs
+/// clockwise as seen from above. Orthonormal and right-handed (`t x n = z'`).
+pub fn frame(p: &Vector3<f64>, tangent: &Vector3<f64>, kp1: &Vector3<f64>, up: &Vector3<f64>) -> Matrix3<f64> {
+    let z = up.normalize();
+    // The outward normal: perpendicular to the tangent in the plane, away from KP1.
+    let t_plane = tangent - z * tangent.dot(&z);
+    let mut n = z.cross(&t_plane);
+    if n.norm() < 1e-12 {
+        n = p - kp1 - z * (p - kp1).dot(&z);
+    }
+    let mut n = n.normalize();
+    if n.dot(&(p - kp1)) < 0.0 {
+        n = -n;
+    }
+    let t = n.cross(&z);
+    Matrix3::from_columns(&[t, n, z])
+}
+
+/// `[w, x, y, z]` of a rotation matrix.
+pub fn quaternion_wxyz(r: &Matrix3<f64>) -> [f64; 4] {
+    let q = UnitQuaternion::from_matrix(r);
+    let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
+    [q.w, q.i, q.j, q.k]
+}
+
+/// The angle of the rotation taking `a` to `b`, degrees.
+pub fn angle_between_deg(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    (((a.transpose() * b).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The mean of rotations given as quaternions `[w, x, y, z]` by Markley's method: the
+/// eigenvector of the largest eigenvalue of `sum q q^T`, so `q` and `-q` count the same.
+/// Returns the mean (with `w >= 0`) and the root-mean-square angle of the inputs from it,
+/// degrees. `None` for no input.
+pub fn mean_rotation(quats: &[[f64; 4]]) -> Option<([f64; 4], f64)> {
+    if quats.is_empty() {
+        return None;
+    }
+    let mut m = Matrix4::zeros();
+    for q in quats {
+        let v = nalgebra::Vector4::from(*q).normalize();
+        m += v * v.transpose();
+    }
+    let eig = m.symmetric_eigen();
+    let (i, _) = eig.eigenvalues.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let v = eig.eigenvectors.column(i).into_owned();
+    let v = if v[0] < 0.0 { -v } else { v };
+    let mean = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[0], v[1], v[2], v[3]));
+    let rms = (quats
+        .iter()
+        .map(|q| {
+            let u = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+            u.angle_to(&mean).to_degrees().powi(2)
+        })
+        .sum::<f64>()
+        / quats.len() as f64)
+        .sqrt();
+    Some(([mean.w, mean.i, mean.j, mean.k], rms))
+}
+
+/// A rotation from `[w, x, y, z]`.
+pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
+    *UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().matrix()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    #[test]
+    fn mean_is_sign_invariant_and_exact_on_a_closed_form_case() {
+        // Rotations of +-a about z average to the identity; of a and b to (a + b) / 2.
+        let q = |r: Rotation3<f64>| quaternion_wxyz(r.matrix());
+        let (a, b) =
+            (Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3), Rotation3::from_axis_angle(&Vector3::z_axis(), 0.7));
+        let (m, _) = mean_rotation(&[q(a), q(b)]).unwrap();
+        let want = quaternion_wxyz(Rotation3::from_axis_angle(&Vector3::z_axis(), 0.5).matrix());
+        assert!(m.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-12), "{m:?}");
+        let mut flipped = q(b);
+        flipped.iter_mut().for_each(|v| *v = -*v);
+        let (m2, _) = mean_rotation(&[q(a), flipped]).unwrap();
+        assert!(m.iter().zip(m2).all(|(x, y)| (x - y).abs() < 1e-12));
+        let (id, spread) = mean_rotation(&[
+            q(Rotation3::from_axis_angle(&Vector3::x_axis(), 0.2)),
+            q(Rotation3::from_axis_angle(&Vector3::x_axis(), -0.2)),
+        ])
+        .unwrap();
+        assert!((id[0] - 1.0).abs() < 1e-12 && (spread - 0.2f64.to_degrees()).abs() < 1e-9);
+        assert!(mean_rotation(&[]).is_none());
+    }
+}

@@ -1,0 +1,76 @@
+//! `toolchain learn-orientation`: eq. (6) on every demonstration frame, then Markley's
+//! quaternion mean.
+
+use crate::cli::LearnOrientationArgs;
+use anyhow::{Context, bail};
+use nalgebra::{Matrix3, Vector3};
+use planner::pipeline::Planner;
+use serde_json::json;
+use std::process::ExitCode;
+use synth::demos::{DemoTruth, DemosFile};
+
+/// R' with the frames used, rejected, and the spread.
+pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
+    let manifest: DemosFile = formats::io::read_json(&a.demos.join("demos.json"))?;
+    let camera = formats::camera::read_camera(&a.demos.join("camera.json"), None)?;
+    let results: Option<Vec<formats::bop::PoseResult>> = match a.poses.as_str() {
+        "truth" => None,
+        path => Some(formats::io::read_json(std::path::Path::new(path))?),
+    };
+    let tool: serde_json::Value = serde_json::from_str(include_str!("../../../../datasets/tool/tool.json"))?;
+    let tcp = Vector3::new(
+        tool["tcp_in_model_mm"][0].as_f64().unwrap_or(0.0),
+        tool["tcp_in_model_mm"][1].as_f64().unwrap_or(0.0),
+        tool["tcp_in_model_mm"][2].as_f64().unwrap_or(0.0),
+    );
+    let planner = Planner::new(planner::bundled::templates()?, camera.clone());
+    let (mut quats, mut rejected) = (Vec::new(), 0);
+    for (v, name) in manifest.videos.iter().enumerate() {
+        let dir = a.demos.join(name);
+        let img = formats::image::read_png(&dir.join("sole.png"))?;
+        let plan = planner
+            .plan_grey(&planner::template::grey_of(&img), img.width, img.height)
+            .with_context(|| format!("planning {}", dir.join("sole.png").display()))?;
+        let truth: DemoTruth = formats::io::read_json(&dir.join("truth.json"))?;
+        let poses: Vec<(Matrix3<f64>, Vector3<f64>)> = match &results {
+            None => truth
+                .frames
+                .iter()
+                .map(|f| (Matrix3::from_row_slice(&f.cam_r_m2c), Vector3::from(f.cam_t_m2c)))
+                .collect(),
+            Some(list) => (0..truth.frames.len())
+                .filter_map(|f| {
+                    let p = list
+                        .iter()
+                        .filter(|p| p.scene_id as usize == v && p.im_id as usize == f)
+                        .max_by(|x, y| x.score.total_cmp(&y.score))?;
+                    Some((Matrix3::from_row_slice(&p.r), Vector3::from(p.t)))
+                })
+                .collect(),
+        };
+        rejected += truth.frames.len() - poses.len();
+        let (q, r) = planner::lfd::local_orientations(&plan, &poses, &camera, &tcp, a.max_dist_mm);
+        quats.extend(q);
+        rejected += r;
+    }
+    let Some((q, spread)) = geom::frames::mean_rotation(&quats) else {
+        bail!("no demonstration frame could be used ({rejected} rejected)");
+    };
+    let r = geom::frames::rotation_of(q);
+    let out = json!({
+        "R": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
+        "q_wxyz": q,
+        "frames_used": quats.len(),
+        "frames_rejected": rejected,
+        "spread_deg": spread,
+        "poses": a.poses,
+        "frame": "local [t, n, z'] of the nearest waypoint; R_TCP = R_burr R' (eq. 7)",
+    });
+    formats::io::write_json(&a.out, &out)?;
+    eprintln!(
+        "learned R' from {} frames ({rejected} rejected), spread {spread:.2} degrees: {}",
+        quats.len(),
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

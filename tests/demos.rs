@@ -1,0 +1,50 @@
+//! `gen-demos`, `learn-orientation` and `eval --metric orientation` (issue 9, without the
+//! pose model yet): learned from the true poses, R' comes back within half a degree.
+
+use crate::util::{self, fails_with, ok, toolchain};
+use serde_json::Value;
+
+#[test]
+fn orientation_is_learned_back_from_true_poses() {
+    let dir = util::tempdir();
+    let demos = dir.path().join("demos");
+    ok(toolchain()
+        .args(["gen-demos", "--quiet", "--videos", "2", "--frames", "12", "--seed", "3", "--out"])
+        .arg(&demos));
+    for v in ["video_00", "video_01"] {
+        assert!(demos.join(v).join("sole.png").is_file() && demos.join(v).join("frames/000011.png").is_file());
+    }
+    let learned = dir.path().join("orientation.json");
+    ok(toolchain().args(["learn-orientation", "--poses", "truth", "--demos"]).arg(&demos).arg("--out").arg(&learned));
+    let l: Value = formats::io::read_json(&learned).unwrap();
+    assert_eq!(l["frames_used"], 24);
+    let json = dir.path().join("eval.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "orientation", "--demos"])
+        .arg(&demos)
+        .arg("--orientation")
+        .arg(&learned)
+        .arg("--json")
+        .arg(&json));
+    let e: Value = formats::io::read_json(&json).unwrap();
+    assert!(e["value"].as_f64().unwrap() < 0.5, "{e}");
+    // Poses from a results file: the truth rewritten as BOP results gives the same R'.
+    let mut results = Vec::new();
+    for (v, name) in ["video_00", "video_01"].iter().enumerate() {
+        let t: Value = formats::io::read_json(&demos.join(name).join("truth.json")).unwrap();
+        for (f, fr) in t["frames"].as_array().unwrap().iter().enumerate() {
+            results.push(serde_json::json!({"scene_id": v, "im_id": f, "obj_id": 1, "score": 1.0, "R": fr["cam_R_m2c"], "t": fr["cam_t_m2c"]}));
+        }
+    }
+    let pf = dir.path().join("poses.json");
+    std::fs::write(&pf, serde_json::to_string(&results).unwrap()).unwrap();
+    let again = dir.path().join("again.json");
+    ok(toolchain().args(["learn-orientation", "--demos"]).arg(&demos).arg("--poses").arg(&pf).arg("--out").arg(&again));
+    let a: Value = formats::io::read_json(&again).unwrap();
+    assert_eq!(a["R"], l["R"]);
+    fails_with(toolchain().args(["eval", "--metric", "orientation", "--demos"]).arg(&demos), "--orientation");
+    fails_with(
+        toolchain().args(["gen-demos", "--frames", "1", "--out"]).arg(dir.path().join("x")),
+        "--frames at least 2",
+    );
+}

@@ -185,3 +185,26 @@ fn bad_input_fails_clearly() {
     write_png(&small, 64, 48, Channels::Rgb, &vec![0u8; 64 * 48 * 3]).unwrap();
     fails_with(plan().arg("--image").arg(&small), "is 64x48 but the camera is 640x480");
 }
+
+#[test]
+fn a_learned_orientation_is_imposed() {
+    // Eq. (7): R_TCP = R_burr R'. With R' = identity the tool frame is the local frame;
+    // the default turns it half a turn about t.
+    let dir = tempfile::tempdir().unwrap();
+    run_ok(plan().arg("--demo").current_dir(dir.path()));
+    let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    std::fs::create_dir(dir.path().join("checkpoints")).unwrap();
+    std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
+        .unwrap();
+    run_ok(plan().arg("--demo").current_dir(dir.path()));
+    let learned: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    let (a, b) = (&default.burrs[0].waypoints[0], &learned.burrs[0].waypoints[0]);
+    assert_eq!(a.p_mm, b.p_mm);
+    // q_default = q_burr * q(pi about x): the w of one is minus the x of the other, etc.
+    let (qa, qb) = (a.q_wxyz, b.q_wxyz);
+    let dot: f64 = qa.iter().zip(&qb).map(|(x, y)| x * y).sum();
+    assert!(dot.abs() < 1e-6, "half a turn apart: {qa:?} {qb:?}");
+    std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
+        .unwrap();
+    fails_with(plan().arg("--demo").current_dir(dir.path()), "not a rotation matrix");
+}

@@ -91,8 +91,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     planner.burrs.min_height_px = cli.min_burr_px;
     planner.burrs.low_px = planner.burrs.low_px.min(cli.min_burr_px / 2.0);
-    if let Some(p) = &cli.orientation {
-        planner.tool_rotation = read_orientation(p)?;
+    // R' (eq. 7): --orientation, else a learned checkpoints/orientation.json, else the
+    // fixed default.
+    let learned = Path::new("checkpoints/orientation.json");
+    match &cli.orientation {
+        Some(p) => planner.tool_rotation = read_orientation(p)?,
+        None if learned.is_file() => planner.tool_rotation = read_orientation(learned)?,
+        None => {}
     }
     let load = t_load.elapsed().as_secs_f64() * 1e3;
 

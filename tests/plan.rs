@@ -208,3 +208,46 @@ fn a_learned_orientation_is_imposed() {
         .unwrap();
     fails_with(plan().arg("--demo").current_dir(dir.path()), "not a rotation matrix");
 }
+
+#[test]
+fn flange_camera_and_flange_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let (path, _) =
+        (1..).map(|i| scene(dir.path(), &cfg, i)).find(|(_, t)| t.burrs.len() >= 2 && t.clamps.is_empty()).unwrap();
+    let fixed: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+    // A camera on the flange: T_base_cam = T_base_flange T_flange_cam.
+    let pose = nalgebra::Matrix4::new_translation(&nalgebra::Vector3::new(300.0, -50.0, 420.0))
+        * nalgebra::Rotation3::from_euler_angles(0.0, 0.0, 0.5).to_homogeneous();
+    let flange_cam = pose.try_inverse().unwrap() * Camera::default().t_base_cam;
+    let mut cam_file = formats::camera::CameraFile::from_camera(&Camera::default());
+    cam_file.t_base_cam = None;
+    cam_file.t_flange_cam = Some(std::array::from_fn(|r| std::array::from_fn(|c| flange_cam[(r, c)])));
+    let cam_path = dir.path().join("camera.json");
+    formats::io::write_json(&cam_path, &cam_file).unwrap();
+    let pose_path = dir.path().join("flange.json");
+    let t: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| pose[(r, c)]));
+    formats::io::write_json(&pose_path, &serde_json::json!({ "T": t })).unwrap();
+    fails_with(plan().arg("--image").arg(&path).arg("--camera").arg(&cam_path), "flange pose");
+    let moving: PlanFile = serde_json::from_str(&run_ok(
+        plan().arg("--image").arg(&path).arg("--camera").arg(&cam_path).arg("--flange-pose").arg(&pose_path),
+    ))
+    .unwrap();
+    let (a, b) = (&fixed.burrs[0].waypoints, &moving.burrs[0].waypoints);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        for k in 0..3 {
+            assert!((x.p_mm[k] - y.p_mm[k]).abs() < 1e-3);
+        }
+    }
+    // Flange poses: each flange sits |t_flange_tcp| from its TCP.
+    let flange: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path).arg("--flange"))).unwrap();
+    let tool: serde_json::Value = serde_json::from_str(planner::bundled::TOOL_JSON).unwrap();
+    let off: f64 = (0..3).map(|k| tool["T_flange_tcp"][k][3].as_f64().unwrap().powi(2)).sum::<f64>().sqrt();
+    for (tcp, fl) in fixed.burrs.iter().flat_map(|b| &b.waypoints).zip(flange.burrs.iter().flat_map(|b| &b.waypoints)) {
+        let d: f64 = (0..3).map(|k| (tcp.p_mm[k] - fl.p_mm[k]).powi(2)).sum::<f64>().sqrt();
+        assert!((d - off).abs() < 1e-3, "{d} vs {off}");
+        // The default tool orientation points the tool's z down: the flange is above.
+        assert!(fl.p_mm[2] > tcp.p_mm[2] + 100.0, "{:?} {:?}", fl, tcp);
+    }
+}

@@ -23,7 +23,9 @@ pub fn frame(p: &Vector3<f64>, tangent: &Vector3<f64>, kp1: &Vector3<f64>, up: &
 
 /// `[w, x, y, z]` of a rotation matrix.
 pub fn quaternion_wxyz(r: &Matrix3<f64>) -> [f64; 4] {
-    let q = UnitQuaternion::from_matrix(r);
+    // The closed form (Shepperd's method): nalgebra's from_matrix iterates from the
+    // identity and stalls on half turns, which the default R' makes common.
+    let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r));
     let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
     [q.w, q.i, q.j, q.k]
 }
@@ -72,6 +74,17 @@ pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
+
+    #[test]
+    fn half_turns_convert_exactly() {
+        for r in [
+            Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+            Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, -1.0)),
+        ] {
+            let back = rotation_of(quaternion_wxyz(&r));
+            assert!((back - r).abs().max() < 1e-12, "{back}");
+        }
+    }
 
     #[test]
     fn mean_is_sign_invariant_and_exact_on_a_closed_form_case() {

@@ -27,6 +27,17 @@ pub struct Cli {
     /// camera.json (default: the bundled camera gen-soles uses).
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    /// The flange's pose in the base frame when the photo was taken (JSON
+    /// `{"T": [[4x4]]}`, mm), for a camera.json that gives T_flange_cam.
+    #[arg(long)]
+    pub flange_pose: Option<PathBuf>,
+    /// Give the waypoints as flange poses (T_base_flange = T_base_tcp T_flange_tcp^-1)
+    /// instead of TCP poses.
+    #[arg(long)]
+    pub flange: bool,
+    /// tool.json with T_flange_tcp (default: the bundled tool's).
+    #[arg(long)]
+    pub tool: Option<PathBuf>,
     /// Write the plan here (default: standard output).
     #[arg(long)]
     pub out: Option<PathBuf>,

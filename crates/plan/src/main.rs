@@ -8,7 +8,7 @@ mod overlay;
 use anyhow::{Context, bail};
 use clap::Parser;
 use cli::{Cli, Format, OrderArg, ReconstructArg, SegmenterArg};
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Matrix4};
 use planner::path::Order;
 use planner::pipeline::Planner;
 use planner::segment::Segmenter;
@@ -25,6 +25,58 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// A rigid transform from `{"T": [[4x4]]}` (mm), checked.
+fn read_matrix4(path: &Path) -> anyhow::Result<Matrix4<f64>> {
+    #[derive(serde::Deserialize)]
+    struct File {
+        #[serde(rename = "T")]
+        t: [[f64; 4]; 4],
+    }
+    let f: File = formats::io::read_json(path)?;
+    rigid(Matrix4::from_fn(|i, j| f.t[i][j])).with_context(|| format!("{}: \"T\"", path.display()))
+}
+
+fn rigid(m: Matrix4<f64>) -> anyhow::Result<Matrix4<f64>> {
+    let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+    if (r.transpose() * r - Matrix3::identity()).abs().max() > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
+        bail!("not a rigid transform: its rotation is not orthonormal with determinant 1");
+    }
+    if (m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]) != (0.0, 0.0, 0.0, 1.0) {
+        bail!("not a rigid transform: the last row must be [0, 0, 0, 1]");
+    }
+    Ok(m)
+}
+
+/// Rewrites every waypoint as the flange's pose: T_base_flange = T_base_tcp T_flange_tcp^-1.
+fn to_flange_poses(file: &mut formats::plan::PlanFile, tool: Option<&Path>) -> anyhow::Result<()> {
+    #[derive(serde::Deserialize)]
+    struct Tool {
+        #[serde(rename = "T_flange_tcp")]
+        t: [[f64; 4]; 4],
+    }
+    let t: Tool = match tool {
+        Some(p) => formats::io::read_json(p)?,
+        None => serde_json::from_str(planner::bundled::TOOL_JSON)?,
+    };
+    let flange_tcp = rigid(Matrix4::from_fn(|i, j| t.t[i][j])).context("T_flange_tcp")?;
+    let tcp_flange = flange_tcp.try_inverse().context("T_flange_tcp is not invertible")?;
+    for w in file.burrs.iter_mut().flat_map(|b| b.waypoints.iter_mut()) {
+        let [qw, qx, qy, qz] = w.q_wxyz;
+        let rot = geom::frames::rotation_of([qw, qx, qy, qz]);
+        let mut base_tcp = Matrix4::identity();
+        base_tcp.fixed_view_mut::<3, 3>(0, 0).copy_from(&rot);
+        base_tcp[(0, 3)] = w.p_mm[0];
+        base_tcp[(1, 3)] = w.p_mm[1];
+        base_tcp[(2, 3)] = w.p_mm[2];
+        let base_flange = base_tcp * tcp_flange;
+        let r = base_flange.fixed_view::<3, 3>(0, 0).into_owned();
+        let round = |v: f64, d: i32| (v * 10f64.powi(d)).round() / 10f64.powi(d);
+        w.p_mm = [round(base_flange[(0, 3)], 4), round(base_flange[(1, 3)], 4), round(base_flange[(2, 3)], 4)];
+        w.q_wxyz = geom::frames::quaternion_wxyz(&r).map(|q| round(q, 7));
+    }
+    Ok(())
 }
 
 /// R' from `{"R": [[...], [...], [...]]}`, checked to be a rotation.
@@ -62,8 +114,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display()))?,
         None => planner::bundled::templates().context("loading the bundled templates")?,
     };
+    let flange_pose = cli.flange_pose.as_deref().map(read_matrix4).transpose()?;
     let camera = match &cli.camera {
-        Some(p) => formats::camera::read_camera(p, None)?,
+        Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
         None => geom::Camera::default(),
     };
     if (camera.width, camera.height) != (w, h) {
@@ -104,6 +157,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let grey = geom::threshold::rgb_to_grey(img.as_raw());
     let plan = planner.plan_grey(&grey, w, h).with_context(|| format!("planning {name}"))?;
     let mut file = plan.to_file(&name, &planner.library);
+    if cli.flange {
+        to_flange_poses(&mut file, cli.tool.as_deref())?;
+    }
     file.timings_ms.load = (load * 1000.0).round() / 1000.0;
     let text = match cli.format {
         Format::Json => serde_json::to_string_pretty(&file)? + "\n",

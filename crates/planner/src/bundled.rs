@@ -12,6 +12,9 @@ pub const TEMPLATES: [(&str, &[u8]); 3] = [
     ("women", include_bytes!("../../../datasets/samples/sole/templates/women.png")),
 ];
 
+/// The bundled tool's `tool.json` (render-tool's output, kept in `datasets/tool/`).
+pub const TOOL_JSON: &str = include_str!("../../../datasets/tool/tool.json");
+
 /// The demo scene: a left sneaker sole with three burrs and two clamps.
 pub const DEMO_SCENE: &[u8] = include_bytes!("../../../datasets/samples/sole/scene.png");
 

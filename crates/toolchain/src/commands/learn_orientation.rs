@@ -17,7 +17,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         "truth" => None,
         path => Some(formats::io::read_json(std::path::Path::new(path))?),
     };
-    let tool: serde_json::Value = serde_json::from_str(include_str!("../../../../datasets/tool/tool.json"))?;
+    let tool: serde_json::Value = serde_json::from_str(planner::bundled::TOOL_JSON)?;
     let tcp = Vector3::new(
         tool["tcp_in_model_mm"][0].as_f64().unwrap_or(0.0),
         tool["tcp_in_model_mm"][1].as_f64().unwrap_or(0.0),

@@ -168,7 +168,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     };
     match &out {
         Some(p) => formats::io::write_atomic(p, text.as_bytes())?,
-        None => print!("{text}"),
+        // A reader that stops early (`| head`) is not an error.
+        None => {
+            use std::io::Write;
+            let _ = std::io::stdout().lock().write_all(text.as_bytes());
+        }
     }
     if let Some(p) = &overlay {
         let pic = overlay::draw(img.as_raw(), w, h, &plan);

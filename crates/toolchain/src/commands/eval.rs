@@ -97,18 +97,22 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print(a: &EvalArgs, report: &eval::Report) -> anyhow::Result<ExitCode> {
-    println!("{:<12} {:>10} {:>6}", "metric", "value", "n");
-    println!("{:<12} {:>10.4} {:>6}", report.metric, report.value, report.n);
+    // A table on stdout; a reader that stops early (`| head`) is not an error.
+    use std::io::Write;
+    let mut table = String::new();
+    table.push_str(&format!("{:<12} {:>10} {:>6}\n", "metric", "value", "n"));
+    table.push_str(&format!("{:<12} {:>10.4} {:>6}\n", report.metric, report.value, report.n));
     for (k, v) in &report.extra {
-        println!("  {k:<24} {v}");
+        table.push_str(&format!("  {k:<24} {v}\n"));
     }
     if let Some(by) = report.by.as_object() {
         for (k, v) in by {
             if !matches!(v, serde_json::Value::Array(_)) && k != "per_scene" {
-                println!("  {k:<24} {v}");
+                table.push_str(&format!("  {k:<24} {v}\n"));
             }
         }
     }
+    let _ = std::io::stdout().lock().write_all(table.as_bytes());
     if let Some(p) = &a.json {
         formats::io::write_json(p, &report)?;
     }

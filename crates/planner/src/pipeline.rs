@@ -51,6 +51,10 @@ pub struct Planner {
     pub fit_spacing_px: f64,
     /// R': the tool's orientation in the local frame `[t, n, z']` (eq. 7).
     pub tool_rotation: Matrix3<f64>,
+    /// Keep only burrs made of the sole's material: a burr's median grey must lie within
+    /// this share of the way from the sole's median grey to the background's (a shadow or
+    /// a screw head lies farther). `None` keeps every burr.
+    pub material_check: Option<f64>,
 }
 
 impl Planner {
@@ -70,6 +74,7 @@ impl Planner {
             order: Order::Contour,
             fit_spacing_px: 3.0,
             tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+            material_check: Some(0.4),
         }
     }
 }
@@ -136,6 +141,46 @@ pub struct Plan {
     pub timings: Timings,
 }
 
+/// Median of sampled grey values (0 for none).
+fn median(mut v: Vec<u8>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable(k);
+    f64::from(*m)
+}
+
+/// Drops burrs whose grey is not the sole's (see [`Planner::material_check`]) and
+/// renumbers the rest.
+fn keep_sole_material(plan: &mut Plan, grey: &[u8], alpha: f64) {
+    let w = plan.mask.width() as usize;
+    // The sole: the fitted template's pixels.
+    let sole: Vec<u8> = plan
+        .nominal
+        .as_raw()
+        .iter()
+        .enumerate()
+        .filter(|(i, v)| **v != 0 && i % 7 == 0)
+        .map(|(i, _)| grey[i])
+        .collect();
+    let far = geom::morph::dilate_square(&plan.mask, 8);
+    let bg: Vec<u8> =
+        far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| grey[i]).collect();
+    let (s, b) = (median(sole), median(bg));
+    let span = b - s;
+    if span.abs() < 1.0 {
+        return;
+    }
+    plan.burrs.retain(|burr| {
+        let g = median(burr.found.pixels.iter().map(|&(x, y)| grey[y as usize * w + x as usize]).collect());
+        (g - s) / span <= alpha
+    });
+    for (i, b) in plan.burrs.iter_mut().enumerate() {
+        b.id = i;
+    }
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -150,6 +195,11 @@ impl Planner {
         let mask = self.reconstruct(mask);
         let reconstruct = ms(t1);
         let mut plan = self.plan_mask(mask)?;
+        if let Some(alpha) = self.material_check {
+            let t2 = Instant::now();
+            keep_sole_material(&mut plan, grey, alpha);
+            plan.timings.path += ms(t2);
+        }
         plan.timings.segment = segment;
         plan.timings.reconstruct = reconstruct;
         plan.timings.total = ms(t0);

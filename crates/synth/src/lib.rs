@@ -11,6 +11,7 @@ pub mod demos;
 pub mod error;
 pub mod noise;
 pub mod occlusions;
+mod output;
 pub mod render;
 pub mod render_tool;
 pub mod scene;

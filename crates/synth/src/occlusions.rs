@@ -385,31 +385,17 @@ pub fn generate(
         None => generator_bases(cfg),
     };
     let path = out.join("manifest.json");
-    if out.exists() {
-        if !out.is_dir() {
-            return Err(SynthError::BadOutput { path: out.into(), msg: "exists and is not a directory".into() });
+    let found = crate::output::check::<OcclusionManifest>(out, "manifest.json", "gen-occlusions", |m| {
+        if m.config == *cfg {
+            Ok(())
+        } else {
+            Err(format!("seed {}, {} pairs of {} px", m.config.seed, m.total, m.config.size))
         }
-        if path.exists() {
-            let found: OcclusionManifest = read_json(&path).map_err(|_| SynthError::DifferentDataset {
-                path: out.into(),
-                found: "an unreadable manifest.json".into(),
-            })?;
-            if found.config != *cfg {
-                let c = &found.config;
-                return Err(SynthError::DifferentDataset {
-                    path: out.into(),
-                    found: format!("seed {}, {} pairs of {} px", c.seed, found.total, c.size),
-                });
-            }
-            if found.complete {
-                return Ok(Outcome::AlreadyComplete(found.total));
-            }
-        } else if std::fs::read_dir(out).map_err(|e| formats::FormatError::io(out, e))?.next().is_some() {
-            return Err(SynthError::BadOutput {
-                path: out.into(),
-                msg: "is not empty and holds no gen-occlusions dataset".into(),
-            });
-        }
+    })?;
+    if let Some(m) = found
+        && m.complete
+    {
+        return Ok(Outcome::AlreadyComplete(m.total));
     }
     for sub in ["train", "val"] {
         create_dir_all(&out.join(sub))?;

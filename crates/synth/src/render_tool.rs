@@ -19,7 +19,7 @@ use crate::soles::{GenSoles, Shard, canonical_soles, render_scene};
 use crate::tool::{Part, ToolModel, model_info, tool_model};
 use formats::bop::{self, BopCamera, GtInfo, GtPose, SceneCamera, SceneCameras, SceneGt, SceneGtInfo};
 use formats::image::{Channels, encode_png, encode_png16};
-use formats::io::{create_dir_all, read_json, write_atomic, write_json};
+use formats::io::{create_dir_all, write_atomic, write_json};
 use geom::{Camera, Mask};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -468,33 +468,9 @@ pub fn generate(
         frames: cfg.split(),
     };
     let mpath = out.join("render_tool.json");
-    if out.exists() {
-        if !out.is_dir() {
-            return Err(SynthError::BadOutput { path: out.into(), msg: "exists and is not a directory".into() });
-        }
-        if mpath.exists() {
-            match read_json::<RenderManifest>(&mpath) {
-                Ok(m) if m == manifest => {}
-                Ok(m) => {
-                    return Err(SynthError::DifferentDataset {
-                        path: out.into(),
-                        found: format!("seed {}, {} frames", m.config.seed, m.config.n),
-                    });
-                }
-                Err(_) => {
-                    return Err(SynthError::DifferentDataset {
-                        path: out.into(),
-                        found: "an unreadable render_tool.json".into(),
-                    });
-                }
-            }
-        } else if std::fs::read_dir(out).map_err(|e| formats::FormatError::io(out, e))?.next().is_some() {
-            return Err(SynthError::BadOutput {
-                path: out.into(),
-                msg: "is not empty and holds no render-tool dataset".into(),
-            });
-        }
-    }
+    crate::output::check::<RenderManifest>(out, "render_tool.json", "render-tool", |m| {
+        if *m == manifest { Ok(()) } else { Err(format!("seed {}, {} frames", m.config.seed, m.config.n)) }
+    })?;
     create_dir_all(&out.join("models"))?;
     write_json(&mpath, &manifest)?;
     write_json(&out.join("camera.json"), &cfg.camera)?;

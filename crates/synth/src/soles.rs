@@ -367,38 +367,14 @@ pub struct CocoPart {
 /// dataset (so that shards and re-runs write into it). Nothing is written before the
 /// checks pass.
 fn prepare_output(out: &Path, cfg: &GenSoles) -> Result<(), SynthError> {
-    let manifest_path = out.join("dataset.json");
-    if out.exists() {
-        if !out.is_dir() {
-            return Err(SynthError::BadOutput { path: out.into(), msg: "exists and is not a directory".into() });
-        }
-        if manifest_path.exists() {
-            let found: Result<Manifest, _> = read_json(&manifest_path);
-            match found {
-                Ok(m) if m == cfg.manifest() => {}
-                Ok(m) => {
-                    return Err(SynthError::DifferentDataset {
-                        path: out.into(),
-                        found: format!("seed {}, {} scenes, format {}", m.seed, m.n_scenes, m.format_version),
-                    });
-                }
-                Err(_) => {
-                    return Err(SynthError::DifferentDataset {
-                        path: out.into(),
-                        found: "an unreadable dataset.json".into(),
-                    });
-                }
-            }
+    let want = cfg.manifest();
+    crate::output::check::<Manifest>(out, "dataset.json", "gen-soles", |m| {
+        if *m == want {
+            Ok(())
         } else {
-            let mut entries = std::fs::read_dir(out).map_err(|e| formats::FormatError::io(out, e))?;
-            if entries.next().is_some() {
-                return Err(SynthError::BadOutput {
-                    path: out.into(),
-                    msg: "is not empty and holds no gen-soles dataset".into(),
-                });
-            }
+            Err(format!("seed {}, {} scenes, format {}", m.seed, m.n_scenes, m.format_version))
         }
-    }
+    })?;
     create_dir_all(out)?;
     for sub in ["images", "masks", "truth"] {
         for split in SPLITS {

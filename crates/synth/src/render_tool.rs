@@ -130,6 +130,23 @@ fn skin_tone(rng: &mut ChaCha8Rng) -> [f32; 3] {
     [r, r * rng.random_range(0.68..0.80), r * rng.random_range(0.52..0.66)]
 }
 
+/// Calls `f(pixel index, squared elliptic radius)` for the pixels of a `w x h` image
+/// inside the ellipse with `centre`, semi-axes `(a, b)` and angle `ang`.
+fn for_ellipse(w: usize, h: usize, centre: (f64, f64), (a, b, ang): (f64, f64, f64), mut f: impl FnMut(usize, f64)) {
+    let (sa, ca) = ang.sin_cos();
+    let ((x0, x1), (y0, y1)) = (span(centre.0, a, w), span(centre.1, a, h));
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let (dx, dy) = (x as f64 - centre.0, y as f64 - centre.1);
+            let (e1, e2) = ((ca * dx + sa * dy) / a, (-sa * dx + ca * dy) / b);
+            let d2 = e1 * e1 + e2 * e2;
+            if d2 <= 1.0 {
+                f(y * w + x, d2);
+            }
+        }
+    }
+}
+
 /// The pixel range `[lo, hi)` within `centre +- radius`, clipped to `0..n`.
 fn span(centre: f64, radius: f64, n: usize) -> (usize, usize) {
     ((centre - radius).floor().max(0.0) as usize, ((centre + radius).ceil() + 1.0).clamp(0.0, n as f64) as usize)
@@ -190,21 +207,12 @@ pub fn render_frame(cfg: &RenderTool, model: &ToolModel, pool: &Pool, k: u64) ->
                 rng.random_range(0.0..std::f64::consts::PI),
             );
             let skin = skin_tone(&mut rng);
-            let (sa, ca) = ang.sin_cos();
-            let ((x0, x1), (y0, y1)) = (span(bu, ra, w), span(bv, ra, h));
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let (dx, dy) = (x as f64 - bu, y as f64 - bv);
-                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
-                    let d2 = e1 * e1 + e2 * e2;
-                    if d2 <= 1.0 {
-                        let shade = 0.7 + 0.3 * (1.0 - d2 as f32);
-                        for c in 0..3 {
-                            img[(y * w + x) * 3 + c] = skin[c] * shade;
-                        }
-                    }
+            for_ellipse(w, h, (bu, bv), (ra, rb, ang), |i, d2| {
+                let shade = 0.7 + 0.3 * (1.0 - d2 as f32);
+                for c in 0..3 {
+                    img[i * 3 + c] = skin[c] * shade;
                 }
-            }
+            });
         }
     }
     let noise_seed = mix64(cfg.seed ^ mix64(k ^ 0x5EED));
@@ -351,25 +359,14 @@ pub fn compose(
             );
             let skin = skin_tone(rng);
             let hand_depth = (grip.z - 35.0).max(20.0);
-            let (sa, ca) = ang.sin_cos();
-            let ((x0, x1), (y0, y1)) = (span(gu, ra, w), span(gv, ra, h));
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let (dx, dy) = (x as f64 - gu, y as f64 - gv);
-                    let (e1, e2) = ((ca * dx + sa * dy) / ra, (-sa * dx + ca * dy) / rb);
-                    let d2 = e1 * e1 + e2 * e2;
-                    if d2 > 1.0 {
-                        continue;
-                    }
-                    let i = y * w + x;
-                    let shade = 0.75 + 0.25 * (1.0 - d2 as f32);
-                    for c in 0..3 {
-                        img[i * 3 + c] = skin[c] * shade;
-                    }
-                    visib.set(x as u32, y as u32, false);
-                    depth[i] = hand_depth.round() as u16;
+            for_ellipse(w, h, (gu, gv), (ra, rb, ang), |i, d2| {
+                let shade = 0.75 + 0.25 * (1.0 - d2 as f32);
+                for c in 0..3 {
+                    img[i * 3 + c] = skin[c] * shade;
                 }
-            }
+                visib.set((i % w) as u32, (i / w) as u32, false);
+                depth[i] = hand_depth.round() as u16;
+            });
         }
     }
     // The edge of a sole in front of the tool, in some frames: a dark rubber band whose

@@ -13,7 +13,7 @@
 use crate::PlanError;
 use crate::poa::{Overlap, Score};
 use crate::template::Template;
-use geom::{Mask, Point, Vector, contour, rect};
+use geom::{Mask, Point, RotatedRect, Vector, contour, rect};
 
 /// A placement of the template.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,6 +58,9 @@ pub struct Match {
     pub outline: Vec<Point>,
     /// Overlap evaluations spent.
     pub evaluations: usize,
+    /// BB_burr, the minimum-area rectangle of the sole's contour (Alg. 1, line 1), which
+    /// Alg. 2 uses again.
+    pub burr_rect: RotatedRect,
 }
 
 /// Step sizes for a P.O.A. (eq. 4): relative scale, rotation (radians), translation
@@ -307,6 +310,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
                 score,
                 outline: f.placed,
                 evaluations: 0,
+                burr_rect: bb_burr,
             });
         }
     }

@@ -7,7 +7,7 @@ use crate::nurbs::Curve;
 use crate::path::{self, Order};
 use crate::segment::Segmenter;
 use crate::template::{Template, single_sole};
-use geom::{Camera, Mask, Point, polygon, rect};
+use geom::{Camera, Mask, Point, polygon};
 use nalgebra::{Matrix3, Vector3};
 use std::time::Instant;
 
@@ -235,7 +235,6 @@ impl Planner {
         let cam = &self.camera;
         let kp1 = cam.pixel_to_base(center_px)?.coords;
         let up = -cam.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned();
-        let bb = rect::min_area_rect(&geom::contour::outer_contour(&mask)?)?;
         let mut burrs = Vec::with_capacity(found.len());
         for (id, f) in found.into_iter().enumerate() {
             let path_px: Vec<Point> = f.under.iter().map(|&i| outline[i]).collect();
@@ -257,7 +256,7 @@ impl Planner {
                     let px: Vec<Point> =
                         f.pixels.iter().map(|&(x, y)| Point::new(f64::from(x), f64::from(y))).collect();
                     let pts: Vec<Vector3<f64>> = samples.iter().map(|s| s.0).collect();
-                    path::alg2_permutation(&pts, &bb, &px)
+                    path::alg2_permutation(&pts, &matched.burr_rect, &px)
                 }
             };
             let waypoints = order

@@ -54,9 +54,8 @@ impl RenderTool {
 
     /// Frames per part: `[train, val, test]`.
     pub fn split(&self) -> [u64; 3] {
-        let tenth = (self.n as f64 / 10.0).round() as u64;
-        let k = if self.n >= 3 { tenth.max(1) } else { 0 };
-        [self.n - 2 * k, k, k]
+        // The same 80/10/10 rule as gen-soles' scenes.
+        crate::soles::split_counts(self.n)
     }
 
     /// Part, scene and image of frame `k`.

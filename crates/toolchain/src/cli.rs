@@ -28,6 +28,8 @@ pub enum Command {
     GenDemos(GenDemosArgs),
     /// Learns the tool orientation R' from demonstrations (eq. 6 and a quaternion mean).
     LearnOrientation(LearnOrientationArgs),
+    /// Trains a model in Burn from a recipe (resumable with `--resume`).
+    Train(TrainArgs),
     /// Scores the planner on a gen-soles split against its truth.
     Eval(EvalArgs),
     /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
@@ -44,6 +46,43 @@ pub struct Common {
     /// No progress bar and no summary line.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// The models `train` knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainModel {
+    /// The segmentation + keypoint network (gen-soles data).
+    Seg,
+}
+
+/// `train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Which model.
+    pub model: TrainModel,
+    /// The data folder (default: the recipe's `data.dir`).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The recipe (`recipes/<model>-<scale>.toml`).
+    #[arg(long)]
+    pub recipe: PathBuf,
+    /// The inference checkpoint folder written at the end.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Where resumable checkpoints go (`<runs>/<model>/`).
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Continue the run in `<runs>/<model>/` from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Replace a run already in `<runs>/<model>/`.
+    #[arg(long, conflicts_with = "resume")]
+    pub overwrite: bool,
+    /// Stop (with a checkpoint) once this many steps are done in all; `--resume` goes on.
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    #[command(flatten)]
+    pub common: Common,
 }
 
 /// `gen-soles`.

@@ -8,6 +8,7 @@ mod gen_soles;
 mod learn_orientation;
 mod merge_shards;
 mod render_tool;
+mod train;
 
 use crate::cli::{Cli, Command};
 use std::process::ExitCode;
@@ -20,6 +21,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::RenderTool(a) => render_tool::run(a),
         Command::GenDemos(a) => gen_demos::run(a),
         Command::LearnOrientation(a) => learn_orientation::run(a),
+        Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),

@@ -1,0 +1,70 @@
+//! Inference checkpoints: `checkpoints/<model>/config.json` (which model, which format
+//! version, its sizes) beside `model.bpk` (Burn's burnpack weights).
+
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The format version of inference checkpoints.
+pub const VERSION: u32 = 1;
+
+/// What can be wrong with a checkpoint folder.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file is missing or unreadable.
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+    /// `config.json` is malformed or names another model or version.
+    #[error("{0}: {1}")]
+    Invalid(PathBuf, String),
+    /// The weights do not fit the configured network.
+    #[error("{0}: {1}")]
+    Weights(PathBuf, String),
+}
+
+/// `config.json` of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta<C> {
+    /// `seg`, `pix2pix` or `pose`.
+    pub model: String,
+    /// [`VERSION`].
+    pub version: u32,
+    /// The network's sizes.
+    pub config: C,
+}
+
+/// Reads `dir/config.json` for `model`, refusing another model's or version's.
+pub fn read_meta<C: for<'de> Deserialize<'de>>(dir: &Path, model: &str) -> Result<Meta<C>, CheckpointError> {
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| CheckpointError::Io(p.clone(), e))?;
+    let head: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| CheckpointError::Invalid(p.clone(), e.to_string()))?;
+    let found = head.get("model").and_then(|m| m.as_str()).unwrap_or("?");
+    let version = head.get("version").and_then(serde_json::Value::as_u64).unwrap_or(0);
+    if found != model || version != u64::from(VERSION) {
+        return Err(CheckpointError::Invalid(
+            p,
+            format!("a checkpoint of {found} version {version}, not of {model} version {VERSION}"),
+        ));
+    }
+    serde_json::from_str(&text).map_err(|e| CheckpointError::Invalid(p, e.to_string()))
+}
+
+/// Loads `dir/model.bpk` into `module` (built from the checkpoint's config).
+pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result<M, CheckpointError> {
+    let p = dir.join("model.bpk");
+    if !p.exists() {
+        return Err(CheckpointError::Io(p, std::io::Error::new(std::io::ErrorKind::NotFound, "no weights")));
+    }
+    let m = module.try_load_file(&p).map_err(|e| CheckpointError::Weights(p.clone(), e.to_string()))?;
+    Ok(m.to_device(device))
+}
+
+/// The segmentation network of a checkpoint folder, ready for inference.
+pub fn load_seg(dir: &Path, device: &Device) -> Result<(crate::seg::SegConfig, crate::seg::SegNet), CheckpointError> {
+    let meta: Meta<crate::seg::SegConfig> = read_meta(dir, "seg")?;
+    let net = load_weights(dir, meta.config.init(device), device)?;
+    Ok((meta.config, net))
+}

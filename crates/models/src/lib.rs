@@ -1,0 +1,5 @@
+//! Burn modules and their configs, backend-agnostic and free of training code: what the
+//! planner loads for inference and the training crate optimises.
+
+pub mod checkpoint;
+pub mod seg;

@@ -1,0 +1,277 @@
+//! The sole segmentation + keypoint network (the Detectron-2 role of Sec. IV-1).
+//!
+//! One sole per top-view image is the paper's setting, so a detector with region
+//! proposals (Mask R-CNN) is more machinery than the task needs: this is a single-shot
+//! encoder-decoder that predicts, for the whole image,
+//! - the sole's mask as full-resolution logits,
+//! - its class among the template classes (logits),
+//! - KP1 (centre) and KP2 (tip) as two heatmaps read out by a soft-argmax (sub-pixel,
+//!   differentiable, no heatmap-peak quantisation).
+//!
+//! Why this shape, for boundary precision on a 2-core CPU:
+//! - An encoder of five stride-2 stages (1/2 .. 1/32) carries the context the class and
+//!   the tip need (a 640x480 sole spans most of the 15x20 deepest grid); its widths stay
+//!   small because the task is one dark object on a plain plane, not eighty COCO classes.
+//! - An FPN-style top-down path (1x1 laterals, nearest upsampling, sum) brings that
+//!   context back to 1/4 resolution, where the coarse mask and the keypoint heatmaps are
+//!   read.
+//! - A mask at 1/4 resolution loses the burrs (1-6 mm, 1.5-9 px here), and a refinement
+//!   convolution at full resolution costs more than the whole encoder on a CPU (a 3x3
+//!   convolution with few channels over 307 200 pixels is memory-bound: 20-30 ms each
+//!   here). So the refinement head runs at 1/2 resolution on the first encoder stage
+//!   (which saw every full-resolution pixel through its stride-2 3x3 kernel), the
+//!   upsampled coarse logits and a few upsampled features, and predicts four sub-pixel
+//!   logits per cell, rearranged to full resolution (depth-to-space, as in ESPCN): a
+//!   residual on the bilinearly upsampled coarse logits, one logit per input pixel.
+//! - GroupNorm instead of BatchNorm: training batches on a CPU are a few images, and the
+//!   network must behave the same in training and at inference.
+//!
+//! The input is RGB scaled to [0, 1] with height and width multiples of 32
+//! ([`SegConfig::STRIDE`]); [`SegNet::forward`] takes `[B, 3, H, W]`.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::module::{adaptive_avg_pool2d, interpolate};
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::{Device, Int, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// The network's sizes (serialised in recipes and checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegConfig {
+    /// Output channels of the five encoder stages (1/2 .. 1/32).
+    pub widths: [usize; 5],
+    /// Channels of the top-down (FPN) path.
+    pub fpn: usize,
+    /// Channels of the full-resolution refinement head.
+    pub refine: usize,
+    /// Class names, in the order of the class logits.
+    pub classes: Vec<String>,
+}
+
+impl SegConfig {
+    /// Height and width must be multiples of this.
+    pub const STRIDE: usize = 32;
+    /// Number of keypoints (centre, tip).
+    pub const KEYPOINTS: usize = 2;
+    /// Upsampled features fed to the refinement head.
+    const REFINE_FEATURES: usize = 4;
+
+    /// The CPU preset.
+    pub fn cpu(classes: Vec<String>) -> Self {
+        Self { widths: [8, 16, 32, 64, 128], fpn: 24, refine: 8, classes }
+    }
+
+    /// Builds the network with freshly initialised weights.
+    pub fn init(&self, device: &Device) -> SegNet {
+        let w = self.widths;
+        let ins = [3, w[0], w[1], w[2], w[3]];
+        let stages = (0..5).map(|i| Stage::new(ins[i], w[i], device)).collect();
+        // Laterals from stages 2..5 (1/4 .. 1/32).
+        let laterals = (1..5).map(|i| conv(w[i], self.fpn, 1, device)).collect();
+        SegNet {
+            stages,
+            laterals,
+            smooth: conv(self.fpn, self.fpn, 3, device),
+            smooth_norm: GroupNormConfig::new(4, self.fpn).init(device),
+            coarse: conv(self.fpn, 1, 1, device),
+            keypoints: conv(self.fpn, SegConfig::KEYPOINTS, 1, device),
+            features: conv(self.fpn, Self::REFINE_FEATURES, 1, device),
+            refine1: conv(w[0] + 1 + Self::REFINE_FEATURES, self.refine, 3, device),
+            refine2: conv(self.refine, 4, 3, device),
+            class_head: LinearConfig::new(w[4], self.classes.len()).init(device),
+        }
+    }
+}
+
+fn conv(cin: usize, cout: usize, k: usize, device: &Device) -> Conv2d {
+    let p = k / 2;
+    Conv2dConfig::new([cin, cout], [k, k]).with_padding(PaddingConfig2d::Explicit(p, p, p, p)).init(device)
+}
+
+/// An encoder stage: a stride-2 3x3 convolution and a 3x3 convolution, each with
+/// GroupNorm and ReLU.
+#[derive(Module, Debug)]
+pub struct Stage {
+    down: Conv2d,
+    norm1: GroupNorm,
+    conv: Conv2d,
+    norm2: GroupNorm,
+}
+
+impl Stage {
+    fn new(cin: usize, cout: usize, device: &Device) -> Self {
+        let groups = if cout % 4 == 0 { 4 } else { 1 };
+        Self {
+            down: Conv2dConfig::new([cin, cout], [3, 3])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device),
+            norm1: GroupNormConfig::new(groups, cout).init(device),
+            conv: conv(cout, cout, 3, device),
+            norm2: GroupNormConfig::new(groups, cout).init(device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = relu(self.norm1.forward(self.down.forward(x)));
+        relu(self.norm2.forward(self.conv.forward(x)))
+    }
+}
+
+/// The network (see the module documentation).
+#[derive(Module, Debug)]
+pub struct SegNet {
+    stages: Vec<Stage>,
+    laterals: Vec<Conv2d>,
+    smooth: Conv2d,
+    smooth_norm: GroupNorm,
+    coarse: Conv2d,
+    keypoints: Conv2d,
+    features: Conv2d,
+    refine1: Conv2d,
+    refine2: Conv2d,
+    class_head: Linear,
+}
+
+/// What the network predicts for a batch.
+#[derive(Debug, Clone)]
+pub struct SegOutput {
+    /// Full-resolution mask logits `[B, 1, H, W]`.
+    pub mask: Tensor<4>,
+    /// Quarter-resolution mask logits `[B, 1, H/4, W/4]` (deep supervision).
+    pub coarse: Tensor<4>,
+    /// Class logits `[B, C]`.
+    pub class: Tensor<2>,
+    /// Keypoints `[B, 2, 2]`: (centre, tip) x (u, v) in input pixels.
+    pub keypoints: Tensor<3>,
+}
+
+fn resize(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> {
+    interpolate(x, InterpolateOptions::new(mode).with_align_corners(false).with_output_size(size))
+}
+
+impl SegNet {
+    /// Runs the network on `[B, 3, H, W]` RGB in [0, 1], H and W multiples of 32.
+    pub fn forward(&self, x: Tensor<4>) -> SegOutput {
+        let [b, _, h, w] = x.dims();
+        let device = x.device();
+        // Centre the input: the plane is bright, the sole dark, whatever the light.
+        let xin = x.clone().sub_scalar(0.5).mul_scalar(4.0);
+        let mut feats = Vec::with_capacity(5);
+        let mut y = xin;
+        for s in &self.stages {
+            y = s.forward(y);
+            feats.push(y.clone());
+        }
+        // Top-down path from 1/32 to 1/4.
+        let mut top = self.laterals[3].forward(feats[4].clone());
+        for level in (1..4).rev() {
+            let lat = self.laterals[level - 1].forward(feats[level].clone());
+            let [_, _, lh, lw] = lat.dims();
+            top = lat + resize(top, [lh, lw], InterpolateMode::Nearest);
+        }
+        let p2 = relu(self.smooth_norm.forward(self.smooth.forward(top)));
+        let coarse = self.coarse.forward(p2.clone());
+        let heat = self.keypoints.forward(p2.clone());
+        let feat = self.features.forward(p2);
+
+        // Refinement at 1/2 resolution, four sub-pixel logits a cell: a residual on the
+        // upsampled coarse logits at full resolution.
+        let [_, _, h2, w2] = feats[0].dims();
+        let up2 = resize(coarse.clone(), [h2, w2], InterpolateMode::Bilinear);
+        let up2_feat = resize(feat, [h2, w2], InterpolateMode::Bilinear);
+        let r = relu(self.refine1.forward(Tensor::cat(vec![feats[0].clone(), up2, up2_feat], 1)));
+        let sub = depth_to_space(self.refine2.forward(r));
+        let mask = resize(coarse.clone(), [h, w], InterpolateMode::Bilinear) + sub;
+
+        let pooled = adaptive_avg_pool2d(feats[4].clone(), [1, 1]).reshape([b, feats[4].dims()[1]]);
+        let class = self.class_head.forward(pooled);
+        let keypoints = soft_argmax(heat, h, w, &device);
+        SegOutput { mask, coarse, class, keypoints }
+    }
+}
+
+/// `[B, 4, h, w]` to `[B, 1, 2h, 2w]`: channel `2 dy + dx` of cell (i, j) becomes pixel
+/// (2i + dy, 2j + dx).
+fn depth_to_space(x: Tensor<4>) -> Tensor<4> {
+    let [b, _, h, w] = x.dims();
+    x.reshape([b, 2, 2, h, w]).permute([0, 3, 1, 4, 2]).reshape([b, 1, 2 * h, 2 * w])
+}
+
+/// Expected (u, v) of each heatmap channel under its softmax, in input pixels (a
+/// heatmap cell of stride s covers input pixels `[s i, s i + s)`, centre `s i + (s-1)/2`).
+fn soft_argmax(heat: Tensor<4>, h: usize, w: usize, device: &Device) -> Tensor<3> {
+    let [b, k, hh, ww] = heat.dims();
+    let sy = h as f32 / hh as f32;
+    let sx = w as f32 / ww as f32;
+    let p = softmax(heat.reshape([b, k, hh * ww]), 2).reshape([b, k, hh, ww]);
+    let us = Tensor::<1, Int>::arange(0..ww as i64, device).float().mul_scalar(sx).add_scalar((sx - 1.0) / 2.0);
+    let vs = Tensor::<1, Int>::arange(0..hh as i64, device).float().mul_scalar(sy).add_scalar((sy - 1.0) / 2.0);
+    let pu = p.clone().sum_dim(2).reshape([b, k, ww]); // marginal over rows
+    let pv = p.sum_dim(3).reshape([b, k, hh]);
+    let u = (pu * us.reshape([1, 1, ww])).sum_dim(2);
+    let v = (pv * vs.reshape([1, 1, hh])).sum_dim(2);
+    Tensor::cat(vec![u, v], 2)
+}
+
+/// Interleaved 8-bit RGB images of one size as a `[B, 3, H, W]` batch in [0, 1].
+pub fn to_input(images: &[&[u8]], width: usize, height: usize, device: &Device) -> Tensor<4> {
+    let plane = width * height;
+    let mut v = vec![0f32; images.len() * 3 * plane];
+    for (b, img) in images.iter().enumerate() {
+        let out = &mut v[b * 3 * plane..(b + 1) * 3 * plane];
+        for (i, px) in img.chunks_exact(3).take(plane).enumerate() {
+            for c in 0..3 {
+                out[c * plane + i] = f32::from(px[c]) / 255.0;
+            }
+        }
+    }
+    Tensor::<1>::from_floats(v.as_slice(), device).reshape([images.len(), 3, height, width])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn classes() -> Vec<String> {
+        vec!["a".into(), "b".into(), "c".into()]
+    }
+
+    #[test]
+    fn shapes_follow_the_input() {
+        let device = Device::flex();
+        let net = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes() }.init(&device);
+        let out = net.forward(Tensor::zeros([2, 3, 64, 96], &device));
+        assert_eq!(out.mask.dims(), [2, 1, 64, 96]);
+        assert_eq!(out.coarse.dims(), [2, 1, 16, 24]);
+        assert_eq!(out.class.dims(), [2, 3]);
+        assert_eq!(out.keypoints.dims(), [2, 2, 2]);
+    }
+
+    #[test]
+    fn depth_to_space_places_sub_pixels() {
+        let device = Device::flex();
+        // Channels 0..4 of a 1x2 grid: values 10 c + j.
+        let v: Vec<f32> = (0..4).flat_map(|c| (0..2).map(move |j| (10 * c + j) as f32)).collect();
+        let x = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 4, 1, 2]);
+        let y = depth_to_space(x).into_data().try_to_vec::<f32>().expect("f32");
+        // Row 0: (c0,j0) (c1,j0) (c0,j1) (c1,j1); row 1 the same with c2, c3.
+        assert_eq!(y, vec![0.0, 10.0, 1.0, 11.0, 20.0, 30.0, 21.0, 31.0]);
+    }
+
+    #[test]
+    fn soft_argmax_reads_a_peak_at_its_pixel_centre() {
+        let device = Device::flex();
+        // A 4x8 heatmap of stride 4 over a 16x32 input, one sharp peak at row 1, col 5.
+        let mut v = vec![-50.0f32; 32];
+        v[8 + 5] = 50.0;
+        let heat = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 1, 4, 8]);
+        let kp = soft_argmax(heat, 16, 32, &device).into_data().try_to_vec::<f32>().expect("f32");
+        assert!((kp[0] - (5.0 * 4.0 + 1.5)).abs() < 1e-4, "{kp:?}");
+        assert!((kp[1] - (4.0 + 1.5)).abs() < 1e-4, "{kp:?}");
+    }
+}

@@ -1,0 +1,55 @@
+//! `toolchain train seg --data DIR --recipe recipes/seg-cpu.toml --out checkpoints/seg`.
+
+use crate::cli::{TrainArgs, TrainModel};
+use anyhow::Context;
+use burn::tensor::Device;
+use indicatif::ProgressBar;
+use std::process::ExitCode;
+
+/// A progress bar with ETA, the current loss and the learning rate.
+struct Bar(ProgressBar);
+
+impl train::Progress for Bar {
+    fn start(&self, done: usize, total: usize) {
+        self.0.set_length(total as u64);
+        self.0.set_position(done as u64);
+        self.0.reset_eta();
+    }
+    fn step(&self, done: usize, loss: f64, lr: f64) {
+        self.0.set_position(done as u64);
+        self.0.set_message(format!("loss {loss:.4} lr {lr:.2e}"));
+    }
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}
+
+pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
+    let device = Device::flex();
+    let bar = Bar(crate::progress::bar(1, "training", a.common.quiet));
+    match a.model {
+        TrainModel::Seg => {
+            let job = train::seg::SegJob {
+                recipe_path: a.recipe.clone(),
+                data: a.data.clone(),
+                out: a.out.clone(),
+                runs: a.runs.clone(),
+                resume: a.resume,
+                overwrite: a.overwrite,
+                stop_after: a.stop_after,
+            };
+            let s = train::seg::train(&job, &device, &bar).with_context(|| format!("train seg ({})", a.recipe.display()))?;
+            if !a.common.quiet {
+                let last = s.log.last();
+                let loss = last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
+                let ips = last.map_or(0.0, |l| l.images_per_s);
+                if s.finished {
+                    eprintln!("trained seg: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}", s.steps, a.out.display());
+                } else {
+                    eprintln!("stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume", s.steps);
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,44 @@
+//! Times the segmentation network: inference, and a training step (forward, backward,
+//! Adam) at a batch size, for the CPU preset. `cargo run --release -p train --example
+//! seg_speed -- [batch] [height] [width]`.
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use models::seg::SegConfig;
+use std::time::Instant;
+
+fn main() {
+    let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let b = args.first().copied().unwrap_or(4);
+    let h = args.get(1).copied().unwrap_or(480);
+    let w = args.get(2).copied().unwrap_or(640);
+    let cfg = SegConfig::cpu(vec!["a".into(), "b".into(), "c".into()]);
+    let device = Device::flex();
+    let net = cfg.init(&device);
+    let x = Tensor::<4>::zeros([1, 3, h, w], &device);
+    for _ in 0..2 {
+        let _ = net.forward(x.clone()).mask.into_data();
+    }
+    let t = Instant::now();
+    for _ in 0..5 {
+        let _ = net.forward(x.clone()).mask.into_data();
+    }
+    println!("inference {h}x{w}: {:.1} ms", t.elapsed().as_secs_f64() * 200.0);
+    let ad = device.autodiff();
+    let mut net = cfg.init(&ad);
+    let mut opt = AdamConfig::new().init();
+    let x = Tensor::<4>::ones([b, 3, h, w], &ad).mul_scalar(0.3);
+    let mut times = Vec::new();
+    for i in 0..5 {
+        let t = Instant::now();
+        let out = net.forward(x.clone());
+        let loss = out.mask.mean() + out.class.mean() + out.keypoints.mean() + out.coarse.mean();
+        let g = GradientsParams::from_grads(loss.backward(), &net);
+        net = opt.step(1e-3, net, g);
+        let _ = loss.into_data();
+        if i >= 2 {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
+    println!("train step b{b} {h}x{w}: {:.0} ms ({:.2} images/s)", mean * 1e3, b as f64 / mean);
+}

@@ -1,0 +1,68 @@
+//! Training infrastructure shared by the models (recipes, data loading ahead of the
+//! step, resumable checkpoints in `runs/`, JSON-lines logs and loss curves) and the
+//! training loops themselves. Everything here runs on an autodiff device; the models
+//! crate it trains stays free of it.
+
+pub mod data;
+pub mod plot;
+pub mod recipe;
+pub mod run;
+pub mod seg;
+
+use std::path::{Path, PathBuf};
+
+/// What stops a training run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A file could not be read or written.
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+    /// A recipe does not parse: unknown key, wrong type, missing field.
+    #[error("{0}: {1}")]
+    Recipe(PathBuf, String),
+    /// Weights or optimiser state could not be saved or loaded.
+    #[error("{0}: {1}")]
+    Record(PathBuf, burn::store::RecordError),
+    /// A dataset file is malformed.
+    #[error(transparent)]
+    Format(#[from] formats::FormatError),
+    /// A checkpoint folder is wrong.
+    #[error(transparent)]
+    Checkpoint(#[from] models::checkpoint::CheckpointError),
+    /// Anything else wrong with the request or the data.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Progress reporting, implemented by the binary (a progress bar) or by tests (nothing).
+pub trait Progress {
+    /// Training runs from step `done` to `total`.
+    fn start(&self, done: usize, total: usize);
+    /// A step finished with this loss and learning rate.
+    fn step(&self, done: usize, loss: f64, lr: f64);
+    /// Training stopped.
+    fn finish(&self);
+}
+
+/// No progress output.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn start(&self, _: usize, _: usize) {}
+    fn step(&self, _: usize, _: f64, _: f64) {}
+    fn finish(&self) {}
+}
+
+/// Writes `log.jsonl` and `loss.png` of a finished run into a checkpoint folder.
+pub fn write_log_and_curve(out: &Path, log: &[run::LogLine]) -> Result<(), TrainError> {
+    let mut text = String::new();
+    for l in log {
+        text.push_str(&serde_json::to_string(l).map_err(|e| TrainError::Invalid(e.to_string()))?);
+        text.push('\n');
+    }
+    formats::io::write_atomic(&out.join("log.jsonl"), text.as_bytes())?;
+    let png = plot::loss_curve(log, 800, 400);
+    formats::io::write_atomic(&out.join("loss.png"), &png)?;
+    Ok(())
+}

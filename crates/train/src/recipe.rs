@@ -1,0 +1,167 @@
+//! Recipes: `recipes/<model>-<scale>.toml`, the whole training config in one file.
+//!
+//! Every table refuses unknown keys, so a typo is an error naming the file and the key
+//! rather than a default silently used.
+
+use crate::TrainError;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Adam (the optimiser every recipe uses) and its schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Optim {
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Adam's beta1.
+    #[serde(default = "default_beta1")]
+    pub beta1: f32,
+    /// Adam's beta2.
+    #[serde(default = "default_beta2")]
+    pub beta2: f32,
+    /// Adam's epsilon (PyTorch's 1e-8 unless the recipe says otherwise).
+    #[serde(default = "default_eps")]
+    pub epsilon: f32,
+    /// L2 weight decay.
+    #[serde(default)]
+    pub weight_decay: f32,
+    /// Linear warm-up steps from 0 to `lr`.
+    #[serde(default)]
+    pub warmup_steps: usize,
+    /// After warm-up: `constant`, `cosine` (to `min_lr` at the last step) or `linear`
+    /// (pix2pix's decay to 0 over the second half).
+    #[serde(default = "default_decay")]
+    pub decay: Decay,
+    /// The floor of the cosine schedule.
+    #[serde(default)]
+    pub min_lr: f64,
+}
+
+/// Learning-rate decay after warm-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decay {
+    /// Constant.
+    Constant,
+    /// Cosine to `min_lr`.
+    Cosine,
+    /// Constant for the first half, then linear to 0 (pix2pix's `linear` policy).
+    Linear,
+}
+
+fn default_beta1() -> f32 {
+    0.9
+}
+fn default_beta2() -> f32 {
+    0.999
+}
+fn default_eps() -> f32 {
+    1e-8
+}
+fn default_decay() -> Decay {
+    Decay::Cosine
+}
+
+impl Optim {
+    /// The learning rate at `step` (0-based) of `total`.
+    pub fn lr_at(&self, step: usize, total: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).clamp(0.0, 1.0);
+        match self.decay {
+            Decay::Constant => self.lr,
+            Decay::Cosine => self.min_lr + (self.lr - self.min_lr) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()),
+            Decay::Linear => {
+                if t < 0.5 {
+                    self.lr
+                } else {
+                    self.lr * (1.0 - t) * 2.0
+                }
+            }
+        }
+    }
+}
+
+/// Steps, batch and the checkpoint cadence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Schedule {
+    /// Optimiser steps in all.
+    pub steps: usize,
+    /// Images per step.
+    pub batch: usize,
+    /// A resumable checkpoint in `runs/` every this many steps (and at the end).
+    pub checkpoint_every: usize,
+    /// A log line every this many steps.
+    #[serde(default = "default_log_every")]
+    pub log_every: usize,
+    /// Validation images scored at every checkpoint (0: none).
+    #[serde(default)]
+    pub val_images: usize,
+}
+
+fn default_log_every() -> usize {
+    10
+}
+
+/// Reads a recipe of type `R` from a TOML file; errors name the file and the key.
+pub fn read<R: for<'de> Deserialize<'de>>(path: &Path) -> Result<R, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io(path.to_path_buf(), e))?;
+    toml::from_str(&text).map_err(|e| TrainError::Recipe(path.to_path_buf(), e.to_string()))
+}
+
+/// The data folder a recipe names, relative to the working directory, unless `--data`
+/// overrides it.
+pub fn data_dir(recipe_data: &str, cli: Option<&Path>) -> PathBuf {
+    cli.map_or_else(|| PathBuf::from(recipe_data), Path::to_path_buf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn optim(decay: Decay) -> Optim {
+        Optim {
+            lr: 1.0,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-8,
+            weight_decay: 0.0,
+            warmup_steps: 10,
+            decay,
+            min_lr: 0.0,
+        }
+    }
+
+    #[test]
+    fn schedules_start_warm_and_end_where_they_say() {
+        let o = optim(Decay::Cosine);
+        assert!((o.lr_at(0, 110) - 0.1).abs() < 1e-12);
+        assert!((o.lr_at(9, 110) - 1.0).abs() < 1e-12);
+        assert!((o.lr_at(60, 110) - 0.5).abs() < 1e-12);
+        assert!(o.lr_at(110, 110).abs() < 1e-12);
+        let l = optim(Decay::Linear);
+        assert!((l.lr_at(40, 110) - 1.0).abs() < 1e-12);
+        assert!((l.lr_at(85, 110) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_unknown_key_is_named() {
+        #[derive(Debug, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct R {
+            schedule: Schedule,
+        }
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("r.toml");
+        std::fs::write(&p, "[schedule]\nsteps = 3\nbatch = 1\ncheckpoint_every = 1\nbatchsize = 2\n").expect("w");
+        let e = read::<R>(&p).expect_err("unknown key").to_string();
+        assert!(e.contains("r.toml") && e.contains("batchsize"), "{e}");
+        std::fs::write(&p, "[schedule]\nsteps = \"3\"\nbatch = 1\ncheckpoint_every = 1\n").expect("w");
+        let e = read::<R>(&p).expect_err("wrong type").to_string();
+        assert!(e.contains("steps"), "{e}");
+    }
+}

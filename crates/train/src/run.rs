@@ -1,0 +1,202 @@
+//! The run folder `runs/<model>/`: resumable checkpoints (weights and optimiser state)
+//! and the training log, outside the committed `checkpoints/`.
+//!
+//! A checkpoint is a folder `step-<N>/` holding `model.bpk` and `optim.bpk`, made under
+//! a temporary name and renamed whole; `latest.json` is then replaced atomically to name
+//! it, and older checkpoint folders are removed. A kill at any moment leaves either the
+//! old or the new checkpoint complete, never a mix.
+
+use crate::TrainError;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The format version of run folders and checkpoints.
+pub const VERSION: u32 = 1;
+
+/// `latest.json`: which checkpoint is current.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Latest {
+    /// The model trained (`seg`, `pix2pix`, `pose`).
+    pub model: String,
+    /// [`VERSION`].
+    pub version: u32,
+    /// Optimiser steps done.
+    pub step: usize,
+    /// The checkpoint folder, relative to the run folder.
+    pub dir: String,
+    /// The recipe the run was started with, as TOML: a resume with another recipe is refused.
+    pub recipe: String,
+}
+
+/// One line of `log.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogLine {
+    /// Steps done when the line was written.
+    pub step: usize,
+    /// Learning rate of the last step.
+    pub lr: f64,
+    /// Mean losses over the steps since the previous line, by name.
+    pub losses: serde_json::Map<String, serde_json::Value>,
+    /// Training throughput since the previous line.
+    pub images_per_s: f64,
+    /// Validation scores, on checkpoint lines.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val: Option<serde_json::Map<String, serde_json::Value>>,
+}
+
+/// A run folder.
+#[derive(Debug, Clone)]
+pub struct Run {
+    dir: PathBuf,
+    model: String,
+}
+
+impl Run {
+    /// The run folder of `model` under `root` (normally `runs/`).
+    pub fn new(root: &Path, model: &str) -> Self {
+        Self { dir: root.join(model), model: model.to_owned() }
+    }
+
+    /// The folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn log_path(&self) -> PathBuf {
+        self.dir.join("log.jsonl")
+    }
+
+    /// Starts afresh: refuses a folder that holds a checkpoint unless `overwrite`.
+    pub fn start(&self, overwrite: bool) -> Result<(), TrainError> {
+        if self.dir.join("latest.json").exists() && !overwrite {
+            return Err(TrainError::Invalid(format!(
+                "{}: a run is already there; continue it with --resume or start again with --overwrite",
+                self.dir.display()
+            )));
+        }
+        if self.dir.exists() {
+            std::fs::remove_dir_all(&self.dir).map_err(|e| TrainError::Io(self.dir.clone(), e))?;
+        }
+        std::fs::create_dir_all(&self.dir).map_err(|e| TrainError::Io(self.dir.clone(), e))
+    }
+
+    /// The current checkpoint, checked against the model and recipe.
+    pub fn latest(&self, recipe_toml: &str) -> Result<Latest, TrainError> {
+        let p = self.dir.join("latest.json");
+        if !p.exists() {
+            return Err(TrainError::Invalid(format!("{}: no checkpoint to resume from", self.dir.display())));
+        }
+        let latest: Latest = formats::io::read_json(&p)?;
+        if latest.model != self.model || latest.version != VERSION {
+            return Err(TrainError::Invalid(format!(
+                "{}: a checkpoint of {} version {}, not of {} version {VERSION}",
+                p.display(),
+                latest.model,
+                latest.version,
+                self.model
+            )));
+        }
+        if latest.recipe != recipe_toml {
+            return Err(TrainError::Invalid(format!(
+                "{}: the run was started with another recipe; resume it with the same one",
+                p.display()
+            )));
+        }
+        Ok(latest)
+    }
+
+    /// Writes a checkpoint of `step` and makes it current.
+    pub fn save<M: Module>(
+        &self,
+        step: usize,
+        model: &M,
+        optim: &ModuleOptimizer,
+        recipe_toml: &str,
+    ) -> Result<(), TrainError> {
+        let name = format!("step-{step:07}");
+        let tmp = self.dir.join(format!("{name}.tmp-{}", std::process::id()));
+        let fin = self.dir.join(&name);
+        std::fs::create_dir_all(&tmp).map_err(|e| TrainError::Io(tmp.clone(), e))?;
+        model.clone().save_file(tmp.join("model.bpk")).map_err(|e| TrainError::Record(tmp.join("model.bpk"), e))?;
+        optim.save(tmp.join("optim.bpk")).map_err(|e| TrainError::Record(tmp.join("optim.bpk"), e))?;
+        if fin.exists() {
+            std::fs::remove_dir_all(&fin).map_err(|e| TrainError::Io(fin.clone(), e))?;
+        }
+        std::fs::rename(&tmp, &fin).map_err(|e| TrainError::Io(fin.clone(), e))?;
+        let latest =
+            Latest { model: self.model.clone(), version: VERSION, step, dir: name.clone(), recipe: recipe_toml.into() };
+        formats::io::write_json(&self.dir.join("latest.json"), &latest)?;
+        // Older checkpoints go once the new one is current.
+        let entries = std::fs::read_dir(&self.dir).map_err(|e| TrainError::Io(self.dir.clone(), e))?;
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if n.starts_with("step-") && n != name {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+        Ok(())
+    }
+
+    /// Loads the current checkpoint into `model` and `optim`.
+    pub fn load<M: Module>(
+        &self,
+        latest: &Latest,
+        model: M,
+        optim: ModuleOptimizer,
+        device: &Device,
+    ) -> Result<(M, ModuleOptimizer), TrainError> {
+        let d = self.dir.join(&latest.dir);
+        let model = model.try_load_file(d.join("model.bpk")).map_err(|e| TrainError::Record(d.join("model.bpk"), e))?;
+        let model = model.to_device(device);
+        let optim = optim.load(d.join("optim.bpk")).map_err(|e| TrainError::Record(d.join("optim.bpk"), e))?;
+        Ok((model, optim))
+    }
+
+    /// The log lines up to and including `step` (a resumed run drops what followed its
+    /// checkpoint and rewrites the file so).
+    pub fn log_until(&self, step: usize) -> Result<Vec<LogLine>, TrainError> {
+        let p = self.log_path();
+        let text = match std::fs::read_to_string(&p) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(TrainError::Io(p, e)),
+        };
+        let mut lines = Vec::new();
+        for (i, l) in text.lines().enumerate() {
+            // A kill can cut the last line short: it is after the checkpoint anyway.
+            let Ok(line) = serde_json::from_str::<LogLine>(l) else {
+                if i + 1 == text.lines().count() {
+                    break;
+                }
+                return Err(TrainError::Invalid(format!("{}: line {} is not a log line", p.display(), i + 1)));
+            };
+            if line.step <= step {
+                lines.push(line);
+            }
+        }
+        let mut out = String::new();
+        for l in &lines {
+            out.push_str(&serde_json::to_string(l).map_err(|e| TrainError::Invalid(e.to_string()))?);
+            out.push('\n');
+        }
+        formats::io::write_atomic(&p, out.as_bytes())?;
+        Ok(lines)
+    }
+
+    /// Appends a log line (flushed, so `tail -f` follows it).
+    pub fn append_log(&self, line: &LogLine) -> Result<(), TrainError> {
+        let p = self.log_path();
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&p)
+            .map_err(|e| TrainError::Io(p.clone(), e))?;
+        let s = serde_json::to_string(line).map_err(|e| TrainError::Invalid(e.to_string()))?;
+        writeln!(f, "{s}").map_err(|e| TrainError::Io(p, e))
+    }
+}

@@ -1,0 +1,567 @@
+//! `toolchain train seg`: the segmentation + keypoint network on gen-soles data.
+//!
+//! Losses: binary cross-entropy on the full-resolution mask logits and on the coarse
+//! (1/4) logits against the area-averaged target, a soft Dice term on the full mask (the
+//! metric is IoU, and a sole is a large object: Dice keeps the boundary honest where BCE
+//! is dominated by easy pixels), cross-entropy on the class, and L1 on the keypoints in
+//! units of 16 px.
+
+use crate::data::{index_of, prefetch, sample_rng};
+use crate::recipe::{Optim, Schedule};
+use crate::run::{LogLine, Run};
+use crate::{Progress, TrainError};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
+use burn::tensor::module::avg_pool2d;
+use burn::tensor::ops::AvgPoolOptions;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use formats::coco::Coco;
+use models::seg::{SegConfig, SegNet, SegOutput};
+use rand::RngExt;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `recipes/seg-<scale>.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegRecipe {
+    /// The seed every random choice flows from (weights, order, augmentation).
+    pub seed: u64,
+    /// Data.
+    pub data: DataSpec,
+    /// Network sizes (the classes come from the data).
+    pub model: ModelSpec,
+    /// Optimiser and schedule.
+    pub optim: Optim,
+    /// Steps, batch, checkpoints.
+    pub schedule: Schedule,
+    /// Loss weights.
+    pub loss: LossWeights,
+    /// Augmentation.
+    pub augment: Augment,
+}
+
+/// Where the data is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSpec {
+    /// A gen-soles folder (`--data` overrides it).
+    pub dir: String,
+    /// The training split.
+    #[serde(default = "train_split")]
+    pub train: String,
+    /// The validation split.
+    #[serde(default = "val_split")]
+    pub val: String,
+}
+fn train_split() -> String {
+    "train".into()
+}
+fn val_split() -> String {
+    "val".into()
+}
+
+/// The network's sizes, without the classes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// Encoder widths.
+    pub widths: [usize; 5],
+    /// FPN width.
+    pub fpn: usize,
+    /// Refinement head width.
+    pub refine: usize,
+}
+
+/// Loss weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossWeights {
+    /// BCE on the full mask.
+    pub mask: f32,
+    /// BCE on the coarse mask.
+    pub coarse: f32,
+    /// Soft Dice on the full mask.
+    pub dice: f32,
+    /// Class cross-entropy.
+    pub class: f32,
+    /// Keypoint L1 (per 16 px).
+    pub keypoints: f32,
+}
+
+/// Photometric and flip augmentation (ranges are symmetric in log space).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Augment {
+    /// Brightness gain `exp(U(-b, b))`.
+    pub brightness: f32,
+    /// Contrast about the image mean, `exp(U(-c, c))`.
+    pub contrast: f32,
+    /// Per-channel gain `exp(U(-c, c))`.
+    pub colour: f32,
+    /// Gamma `exp(U(-g, g))`.
+    pub gamma: f32,
+    /// Probability of a 3x3 binomial blur.
+    pub blur: f32,
+    /// Gaussian noise sigma `U(0, s)` (of the [0, 1] range).
+    pub noise: f32,
+    /// Random horizontal and vertical flips (the class of a sole does not change with its side).
+    pub flip: bool,
+}
+
+/// One training image of the index.
+#[derive(Debug, Clone)]
+struct Item {
+    path: PathBuf,
+    rle: String,
+    class: usize,
+    keypoints: [f32; 4],
+}
+
+/// The split's images, classes in category order.
+struct Index {
+    items: Vec<Item>,
+    classes: Vec<String>,
+    width: usize,
+    height: usize,
+}
+
+fn index(dir: &Path, split: &str) -> Result<Index, TrainError> {
+    let ann = dir.join("annotations").join(format!("{split}.json"));
+    if !ann.exists() {
+        return Err(TrainError::Invalid(format!(
+            "{}: not a gen-soles folder (no annotations/{split}.json)",
+            dir.display()
+        )));
+    }
+    let coco: Coco = formats::io::read_json(&ann)?;
+    let mut cats = coco.categories.clone();
+    cats.sort_by_key(|c| c.id);
+    let classes: Vec<String> = cats.iter().map(|c| c.name.clone()).collect();
+    let (Some(first), true) = (coco.images.first(), coco.images.len() == coco.annotations.len()) else {
+        return Err(TrainError::Invalid(format!("{}: expected one annotation per image, and images", ann.display())));
+    };
+    let (width, height) = (first.width as usize, first.height as usize);
+    if width % SegConfig::STRIDE != 0 || height % SegConfig::STRIDE != 0 {
+        return Err(TrainError::Invalid(format!(
+            "{}: images of {width}x{height}; the network needs multiples of {}",
+            ann.display(),
+            SegConfig::STRIDE
+        )));
+    }
+    let mut items = Vec::with_capacity(coco.images.len());
+    for (img, a) in coco.images.iter().zip(&coco.annotations) {
+        let class = cats.iter().position(|c| c.id == a.category_id);
+        let bad = |what: &str| TrainError::Invalid(format!("{}: image {}: {what}", ann.display(), img.id));
+        let class = class.ok_or_else(|| bad("unknown category"))?;
+        if a.image_id != img.id || a.keypoints.len() != 6 {
+            return Err(bad("annotation out of order or without two keypoints"));
+        }
+        if img.width as usize != width || img.height as usize != height {
+            return Err(bad("images of several sizes"));
+        }
+        let k = &a.keypoints;
+        items.push(Item {
+            path: dir.join("images").join(split).join(&img.file_name),
+            rle: a.segmentation.counts.clone(),
+            class,
+            keypoints: [k[0] as f32, k[1] as f32, k[3] as f32, k[4] as f32],
+        });
+    }
+    Ok(Index { items, classes, width, height })
+}
+
+/// One batch, host side.
+struct Batch {
+    images: Vec<f32>,
+    masks: Vec<f32>,
+    classes: Vec<i64>,
+    keypoints: Vec<f32>,
+    n: usize,
+}
+
+/// Decodes and augments one image: planar RGB in [0, 1], the mask, the keypoints.
+fn load_item(it: &Item, w: usize, h: usize, aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>) -> Result<(Vec<f32>, Vec<f32>, [f32; 4]), TrainError> {
+    let img = formats::image::read_png(&it.path)?;
+    if img.width as usize != w || img.height as usize != h {
+        return Err(TrainError::Invalid(format!("{}: not {w}x{h}", it.path.display())));
+    }
+    let rgb: Vec<u8> = match img.channels {
+        formats::image::Channels::Rgb => img.data,
+        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
+    };
+    let mask = formats::rle::decode(&it.rle, w as u32, h as u32)
+        .ok_or_else(|| TrainError::Invalid(format!("{}: bad RLE", it.path.display())))?;
+    let plane = w * h;
+    let mut x = vec![0f32; 3 * plane];
+    for (i, px) in rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            x[c * plane + i] = f32::from(px[c]) / 255.0;
+        }
+    }
+    let mut m: Vec<f32> = mask.as_raw().iter().map(|&b| f32::from(b)).collect();
+    let mut kp = it.keypoints;
+    if let Some((a, rng)) = aug {
+        photometric(&mut x, w, h, a, rng);
+        if a.flip {
+            if rng.random::<bool>() {
+                flip(&mut x, 3, w, h, true);
+                flip(&mut m, 1, w, h, true);
+                kp[0] = (w - 1) as f32 - kp[0];
+                kp[2] = (w - 1) as f32 - kp[2];
+            }
+            if rng.random::<bool>() {
+                flip(&mut x, 3, w, h, false);
+                flip(&mut m, 1, w, h, false);
+                kp[1] = (h - 1) as f32 - kp[1];
+                kp[3] = (h - 1) as f32 - kp[3];
+            }
+        }
+    }
+    Ok((x, m, kp))
+}
+
+fn flip(v: &mut [f32], planes: usize, w: usize, h: usize, horizontal: bool) {
+    for p in 0..planes {
+        let plane = &mut v[p * w * h..(p + 1) * w * h];
+        if horizontal {
+            plane.chunks_exact_mut(w).for_each(<[f32]>::reverse);
+        } else {
+            for y in 0..h / 2 {
+                let (top, bottom) = plane.split_at_mut((h - 1 - y) * w);
+                top[y * w..(y + 1) * w].swap_with_slice(&mut bottom[..w]);
+            }
+        }
+    }
+}
+
+fn photometric(x: &mut [f32], w: usize, h: usize, a: &Augment, rng: &mut rand_chacha::ChaCha8Rng) {
+    let plane = w * h;
+    let mut sym = |r: f32| if r > 0.0 { rng.random_range(-r..r).exp() } else { 1.0 };
+    let gain = sym(a.brightness);
+    let contrast = sym(a.contrast);
+    let colour = [sym(a.colour), sym(a.colour), sym(a.colour)];
+    let gamma = sym(a.gamma);
+    let blur = rng.random::<f32>() < a.blur;
+    let sigma = if a.noise > 0.0 { rng.random_range(0.0..a.noise) } else { 0.0 };
+    let mean = x.iter().sum::<f32>() / x.len() as f32;
+    for c in 0..3 {
+        for v in &mut x[c * plane..(c + 1) * plane] {
+            let y = ((*v - mean) * contrast + mean) * gain * colour[c];
+            *v = y.clamp(0.0, 1.0).powf(gamma);
+        }
+    }
+    if blur {
+        for c in 0..3 {
+            binomial_blur(&mut x[c * plane..(c + 1) * plane], w, h);
+        }
+    }
+    if sigma > 0.0 {
+        for v in x.iter_mut() {
+            // Box-Muller on the run's generator.
+            let u1: f32 = rng.random_range(f32::EPSILON..1.0);
+            let u2: f32 = rng.random();
+            let n = (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos();
+            *v = (*v + sigma * n).clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// A separable [1 2 1]/4 blur with clamped borders.
+fn binomial_blur(p: &mut [f32], w: usize, h: usize) {
+    let src = p.to_vec();
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let l = src[y * w + x.saturating_sub(1)];
+            let r = src[y * w + (x + 1).min(w - 1)];
+            tmp[y * w + x] = 0.25 * l + 0.5 * src[y * w + x] + 0.25 * r;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let u = tmp[y.saturating_sub(1) * w + x];
+            let d = tmp[(y + 1).min(h - 1) * w + x];
+            p[y * w + x] = 0.25 * u + 0.5 * tmp[y * w + x] + 0.25 * d;
+        }
+    }
+}
+
+fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, aug: &Augment) -> Result<Batch, TrainError> {
+    let (w, h) = (idx.width, idx.height);
+    let n = idx.items.len();
+    let parts: Vec<_> = (0..batch)
+        .into_par_iter()
+        .map(|j| {
+            let p = (step * batch + j) as u64;
+            let it = &idx.items[index_of(seed, n, p)];
+            let mut rng = sample_rng(seed, p);
+            let (x, m, kp) = load_item(it, w, h, Some((aug, &mut rng)))?;
+            Ok((x, m, kp, it.class))
+        })
+        .collect::<Result<_, TrainError>>()?;
+    let mut b = Batch { images: Vec::new(), masks: Vec::new(), classes: Vec::new(), keypoints: Vec::new(), n: batch };
+    for (x, m, kp, c) in parts {
+        b.images.extend(x);
+        b.masks.extend(m);
+        b.keypoints.extend(kp);
+        b.classes.push(c as i64);
+    }
+    Ok(b)
+}
+
+/// BCE with logits against (soft) targets, mean over elements.
+fn bce(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let pos = log_sigmoid(logits.clone());
+    let neg = log_sigmoid(logits.neg());
+    (target.clone() * pos + (target.neg().add_scalar(1.0)) * neg).neg().mean()
+}
+
+/// The losses of a batch: (weighted total, named parts).
+fn losses(out: SegOutput, b: &Batch, w: usize, h: usize, lw: &LossWeights, device: &Device) -> (Tensor<1>, Vec<(&'static str, Tensor<1>)>) {
+    let n = b.n;
+    let target = Tensor::<4>::from_data(TensorData::new(b.masks.clone(), [n, 1, h, w]), device);
+    let coarse_t = avg_pool2d(target.clone(), AvgPoolOptions::new([4, 4]).with_stride([4, 4]));
+    let l_mask = bce(out.mask.clone(), target.clone());
+    let l_coarse = bce(out.coarse, coarse_t);
+    let p = sigmoid(out.mask).reshape([n, h * w]);
+    let t = target.reshape([n, h * w]);
+    let inter = (p.clone() * t.clone()).sum_dim(1);
+    let total = p.sum_dim(1) + t.sum_dim(1);
+    let l_dice = (inter.mul_scalar(2.0).add_scalar(1.0) / total.add_scalar(1.0)).neg().add_scalar(1.0).mean();
+    let classes = Tensor::<1, Int>::from_data(TensorData::new(b.classes.clone(), [n]), device);
+    let k = out.class.dims()[1];
+    let onehot = classes.one_hot::<2>(k).float();
+    let l_class = (log_softmax(out.class, 1) * onehot).sum_dim(1).neg().mean();
+    let kt = Tensor::<3>::from_data(TensorData::new(b.keypoints.clone(), [n, 2, 2]), device);
+    let l_kp = (out.keypoints - kt).abs().mean().div_scalar(16.0);
+    let total = l_mask.clone().mul_scalar(lw.mask)
+        + l_coarse.clone().mul_scalar(lw.coarse)
+        + l_dice.clone().mul_scalar(lw.dice)
+        + l_class.clone().mul_scalar(lw.class)
+        + l_kp.clone().mul_scalar(lw.keypoints);
+    (total, vec![("mask", l_mask), ("coarse", l_coarse), ("dice", l_dice), ("class", l_class), ("keypoints", l_kp)])
+}
+
+/// What `train` was asked.
+#[derive(Debug, Clone)]
+pub struct SegJob {
+    /// The recipe file.
+    pub recipe_path: PathBuf,
+    /// Overrides the recipe's data folder.
+    pub data: Option<PathBuf>,
+    /// The checkpoint folder to write (`checkpoints/seg`).
+    pub out: PathBuf,
+    /// The run folder root (`runs/`).
+    pub runs: PathBuf,
+    /// Continue the run in `runs/seg/`.
+    pub resume: bool,
+    /// Replace a run that is there.
+    pub overwrite: bool,
+    /// Stop after this many steps in all (for tests and for splitting a run across
+    /// sessions); the schedule still spans the recipe's steps.
+    pub stop_after: Option<usize>,
+}
+
+/// The outcome of [`train`].
+#[derive(Debug, Clone)]
+pub struct SegSummary {
+    /// Steps done in all.
+    pub steps: usize,
+    /// Whether the recipe's schedule is complete (the checkpoint folder is written then).
+    pub finished: bool,
+    /// The log.
+    pub log: Vec<LogLine>,
+}
+
+/// Trains (or resumes) the segmentation network.
+pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<SegSummary, TrainError> {
+    let recipe: SegRecipe = crate::recipe::read(&job.recipe_path)?;
+    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
+    let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
+    let idx = index(&data, &recipe.data.train)?;
+    let val = index(&data, &recipe.data.val)?;
+    if val.classes != idx.classes {
+        return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));
+    }
+    let (w, h) = (idx.width, idx.height);
+    let cfg = SegConfig {
+        widths: recipe.model.widths,
+        fpn: recipe.model.fpn,
+        refine: recipe.model.refine,
+        classes: idx.classes.clone(),
+    };
+    let ad = device.clone().autodiff();
+    ad.seed(recipe.seed);
+    let run = Run::new(&job.runs, "seg");
+    let mut model = cfg.init(&ad);
+    let mut optim: ModuleOptimizer = AdamConfig::new()
+        .with_beta_1(recipe.optim.beta1)
+        .with_beta_2(recipe.optim.beta2)
+        .with_epsilon(recipe.optim.epsilon)
+        .with_weight_decay((recipe.optim.weight_decay > 0.0).then(|| burn::optim::decay::WeightDecayConfig::new(recipe.optim.weight_decay)))
+        .init();
+    let mut start = 0;
+    let mut log = Vec::new();
+    if job.resume {
+        let latest = run.latest(&recipe_toml)?;
+        (model, optim) = run.load(&latest, model, optim, &ad)?;
+        start = latest.step;
+        log = run.log_until(start)?;
+    } else {
+        run.start(job.overwrite)?;
+    }
+    let total = recipe.schedule.steps;
+    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let sched = recipe.schedule.clone();
+    let aug = recipe.augment.clone();
+    let seed = recipe.seed;
+    let idx = std::sync::Arc::new(idx);
+    let rx = {
+        let idx = idx.clone();
+        prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, &aug))
+    };
+    progress.start(start, total);
+    let mut sums: Vec<(&'static str, f64)> = Vec::new();
+    let mut since = (Instant::now(), 0usize);
+    for step in start..end {
+        let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
+        let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
+        let out = model.forward(x);
+        let (loss, parts) = losses(out, &b, w, h, &recipe.loss, &ad);
+        let lr = recipe.optim.lr_at(step, total);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(lr, model, grads);
+        let vals: Vec<(&'static str, f64)> = std::iter::once(("total", scalar(&loss)))
+            .chain(parts.iter().map(|(n, t)| (*n, scalar(t))))
+            .collect();
+        if sums.is_empty() {
+            sums = vals.iter().map(|(n, _)| (*n, 0.0)).collect();
+        }
+        for (s, v) in sums.iter_mut().zip(&vals) {
+            s.1 += v.1;
+        }
+        since.1 += 1;
+        let done = step + 1;
+        progress.step(done, vals[0].1, lr);
+        let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
+        if done % recipe.schedule.log_every == 0 || checkpoint {
+            let secs = since.0.elapsed().as_secs_f64();
+            let mut losses = serde_json::Map::new();
+            for (n, s) in &sums {
+                losses.insert((*n).into(), serde_json::json!(s / since.1 as f64));
+            }
+            let val_scores = if checkpoint && recipe.schedule.val_images > 0 {
+                Some(validate(&model.valid(), &val, recipe.schedule.val_images, device)?)
+            } else {
+                None
+            };
+            let line = LogLine {
+                step: done,
+                lr,
+                losses,
+                images_per_s: (since.1 * recipe.schedule.batch) as f64 / secs.max(1e-9),
+                val: val_scores,
+            };
+            run.append_log(&line)?;
+            log.push(line);
+            sums.iter_mut().for_each(|s| s.1 = 0.0);
+            since = (Instant::now(), 0);
+        }
+        if checkpoint {
+            run.save(done, &model, &optim, &recipe_toml)?;
+        }
+    }
+    progress.finish();
+    let finished = end == total;
+    if finished {
+        write_checkpoint(&job.out, &cfg, &model.valid(), &job.recipe_path, &log)?;
+    }
+    Ok(SegSummary { steps: end, finished, log })
+}
+
+fn scalar(t: &Tensor<1>) -> f64 {
+    t.to_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
+}
+
+/// Mean IoU and class accuracy on the first `n` validation images.
+fn validate(model: &SegNet, val: &Index, n: usize, device: &Device) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
+    let (w, h) = (val.width, val.height);
+    let mut iou = 0.0;
+    let mut right = 0usize;
+    let mut kp_err = 0.0;
+    let n = n.min(val.items.len());
+    for it in val.items.iter().take(n) {
+        let (x, m, kp) = load_item(it, w, h, None)?;
+        let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
+        let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let (mut i, mut u) = (0usize, 0usize);
+        for (l, t) in logits.iter().zip(&m) {
+            let p = *l > 0.0;
+            let t = *t > 0.5;
+            i += usize::from(p && t);
+            u += usize::from(p || t);
+        }
+        iou += if u == 0 { 1.0 } else { i as f64 / u as f64 };
+        let cls = out.class.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let best = cls.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
+        right += usize::from(best == it.class);
+        let k = out.keypoints.into_data().try_to_vec::<f32>().unwrap_or_default();
+        for j in 0..2 {
+            kp_err += f64::from(((k[2 * j] - kp[2 * j]).powi(2) + (k[2 * j + 1] - kp[2 * j + 1]).powi(2)).sqrt());
+        }
+    }
+    let mut m = serde_json::Map::new();
+    m.insert("iou".into(), serde_json::json!(iou / n as f64));
+    m.insert("class_accuracy".into(), serde_json::json!(right as f64 / n as f64));
+    m.insert("keypoint_px".into(), serde_json::json!(kp_err / (2 * n) as f64));
+    m.insert("images".into(), serde_json::json!(n));
+    Ok(m)
+}
+
+/// Writes the inference checkpoint folder: weights, config, recipe, log, loss curve.
+fn write_checkpoint(out: &Path, cfg: &SegConfig, model: &SegNet, recipe: &Path, log: &[LogLine]) -> Result<(), TrainError> {
+    formats::io::create_dir_all(out)?;
+    let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
+    model.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;
+    std::fs::rename(&tmp, out.join("model.bpk")).map_err(|e| TrainError::Io(out.join("model.bpk"), e))?;
+    let meta = models::checkpoint::Meta { model: "seg".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
+    formats::io::write_json(&out.join("config.json"), &meta)?;
+    let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
+    formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
+    crate::write_log_and_curve(out, log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flips_are_involutions_and_move_pixels_where_expected() {
+        let (w, h) = (5, 3);
+        let v: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        let mut a = v.clone();
+        flip(&mut a, 1, w, h, true);
+        assert_eq!(a[0], 4.0);
+        flip(&mut a, 1, w, h, true);
+        assert_eq!(a, v);
+        flip(&mut a, 1, w, h, false);
+        assert_eq!(a[0], 10.0);
+        assert_eq!(a[5], 5.0);
+        flip(&mut a, 1, w, h, false);
+        assert_eq!(a, v);
+    }
+
+    #[test]
+    fn bce_of_a_confident_right_answer_is_small() {
+        let d = Device::flex();
+        let logits = Tensor::<1>::from_floats([10.0f32, -10.0].as_slice(), &d).reshape([1, 1, 1, 2]);
+        let t = Tensor::<1>::from_floats([1.0f32, 0.0].as_slice(), &d).reshape([1, 1, 1, 2]);
+        assert!(scalar(&bce(logits.clone(), t.clone())) < 1e-4);
+        let wrong = bce(logits, t.neg().add_scalar(1.0));
+        assert!((scalar(&wrong) - 10.0).abs() < 1e-3);
+    }
+}

@@ -9,4 +9,5 @@ mod gen_occlusions;
 mod gen_soles;
 mod render_tool;
 mod samples;
+mod train;
 mod util;

@@ -20,6 +20,8 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
+pub mod segm_ap;
+
 /// What stops an evaluation.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
@@ -44,13 +46,13 @@ pub struct Selection {
 }
 
 /// One image of the split with its truth.
-struct Item {
-    truth: Truth,
-    visible: Mask,
-    path: PathBuf,
+pub(crate) struct Item {
+    pub(crate) truth: Truth,
+    pub(crate) visible: Mask,
+    pub(crate) path: PathBuf,
 }
 
-fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>, EvalError> {
+pub(crate) fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>, EvalError> {
     let coco: Coco = read_json(&dir.join(format!("annotations/{split}.json")))?;
     let mut items = Vec::new();
     for (img, ann) in coco.images.iter().zip(&coco.annotations) {
@@ -72,6 +74,32 @@ fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>, EvalError
         return Err(EvalError::Invalid(format!("{}: no {split} image matches the selection", dir.display())));
     }
     Ok(items)
+}
+
+pub(crate) fn rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
+    let img = formats::image::read_png(path)?;
+    let data = match img.channels {
+        formats::image::Channels::Rgb => img.data,
+        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
+    };
+    Ok((data, img.width, img.height))
+}
+
+/// The sole's mask as the planner would segment it (before reconstruction): the model's
+/// when the planner has one, else the classic segmenter's; a photo the one-sole
+/// clean-up refuses scores its raw mask.
+fn segment(planner: &Planner, path: &Path) -> Result<Mask, EvalError> {
+    let raw = match &planner.model {
+        Some(m) => {
+            let (c, w, h) = rgb(path)?;
+            m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw
+        }
+        None => {
+            let (g, w, h) = grey(path)?;
+            planner.segmenter.raw(&g, w, h)
+        }
+    };
+    Ok(single_sole(&raw).unwrap_or_else(|_| planner::segment::clean_up(&raw)))
 }
 
 fn grey(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
@@ -101,10 +129,7 @@ pub fn segm_iou(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> 
     let scores: Vec<(formats::truth::Lighting, f64)> = items
         .par_iter()
         .map(|it| {
-            let (g, w, h) = grey(&it.path)?;
-            let raw = planner.segmenter.raw(&g, w, h);
-            // The clean-up the planner applies; a failed photo scores its raw mask.
-            let mask = single_sole(&raw).unwrap_or_else(|_| planner::segment::clean_up(&raw));
+            let mask = segment(planner, &it.path)?;
             Ok((it.truth.lighting, mask.iou(&it.visible)))
         })
         .collect::<Result<_, EvalError>>()?;
@@ -235,8 +260,8 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
             let plan = if sel.oracle_mask {
                 planner.plan_mask(planner.reconstruct(it.visible.clone())).ok()
             } else {
-                let (g, w, h) = grey(&it.path)?;
-                planner.plan_grey(&g, w, h).ok()
+                let (c, w, h) = rgb(&it.path)?;
+                planner.plan_rgb(&c, w, h).ok()
             };
             Ok(score(it, plan.as_ref()))
         })

@@ -253,6 +253,28 @@ mod tests {
     }
 
     #[test]
+    fn weights_round_trip_through_burnpack() {
+        let device = Device::flex();
+        let cfg = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes() };
+        device.seed(3);
+        let net = cfg.init(&device);
+        let x = Tensor::<4>::ones([1, 3, 64, 64], &device).mul_scalar(0.4);
+        let before = net.forward(x.clone()).mask.into_data().try_to_vec::<f32>().expect("f32");
+        let dir = std::env::temp_dir().join(format!("seg-roundtrip-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let p = dir.join("model.bpk");
+        net.save_file(&p).expect("save");
+        device.seed(4);
+        let fresh = cfg.init(&device);
+        let differs = fresh.forward(x.clone()).mask.into_data().try_to_vec::<f32>().expect("f32");
+        assert_ne!(before, differs, "another seed, other weights");
+        let loaded = fresh.try_load_file(&p).expect("load");
+        let after = loaded.forward(x).mask.into_data().try_to_vec::<f32>().expect("f32");
+        assert_eq!(before, after);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn depth_to_space_places_sub_pixels() {
         let device = Device::flex();
         // Channels 0..4 of a 1x2 grid: values 10 c + j.

@@ -14,9 +14,14 @@ pub struct Cli {
     /// Plan the bundled sample scene; writes plan.json and overlay.png here.
     #[arg(long, conflicts_with = "image")]
     pub demo: bool,
-    /// Classic segmentation (until a learned segmenter is bundled).
-    #[arg(long, value_enum, default_value_t = SegmenterArg::Otsu)]
-    pub segmenter: SegmenterArg,
+    /// The segmenter: the learned model (default when `<checkpoints>/seg` holds one) or
+    /// a classic threshold (the default otherwise: Otsu).
+    #[arg(long, value_enum)]
+    pub segmenter: Option<SegmenterArg>,
+    /// The folder of the trained models (`seg/`, ...); default: `checkpoints/` in the
+    /// working directory, else the one of the source tree the binary was built from.
+    #[arg(long)]
+    pub checkpoints: Option<PathBuf>,
     /// Restore the profile hidden by clamps before the match: a morphological closing
     /// (the classic stand-in until Pix2Pix is bundled) or none.
     #[arg(long, value_enum, default_value_t = ReconstructArg::Closing)]
@@ -67,6 +72,8 @@ pub struct Cli {
 /// `--segmenter`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum SegmenterArg {
+    /// The segmentation + keypoint network of `<checkpoints>/seg`.
+    Model,
     /// Otsu's global threshold.
     Otsu,
     /// Local mean threshold.

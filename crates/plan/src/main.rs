@@ -94,6 +94,15 @@ fn read_orientation(path: &Path) -> anyhow::Result<Matrix3<f64>> {
     Ok(m)
 }
 
+/// `checkpoints/` in the working directory when there is one, else the source tree's.
+fn default_checkpoints() -> PathBuf {
+    let here = PathBuf::from("checkpoints");
+    if here.is_dir() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints")
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let t_load = Instant::now();
     let (name, bytes, out, overlay) = if cli.demo {
@@ -123,11 +132,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         bail!("{name} is {w}x{h} but the camera is {}x{}", camera.width, camera.height);
     }
     let mut planner = Planner::new(templates, camera);
-    planner.segmenter = match cli.segmenter {
-        SegmenterArg::Otsu => Segmenter::Otsu,
+    let checkpoints = cli.checkpoints.clone().unwrap_or_else(default_checkpoints);
+    let seg_dir = checkpoints.join("seg");
+    let segmenter = cli.segmenter.unwrap_or(if seg_dir.join("model.bpk").is_file() {
+        SegmenterArg::Model
+    } else {
+        SegmenterArg::Otsu
+    });
+    planner.segmenter = match segmenter {
+        SegmenterArg::Otsu | SegmenterArg::Model => Segmenter::Otsu,
         SegmenterArg::Adaptive => Segmenter::from_name("adaptive").unwrap_or(Segmenter::Otsu),
         SegmenterArg::Simple => Segmenter::Simple(127),
     };
+    if let SegmenterArg::Model = segmenter {
+        let m = planner::model::SegModel::load(&seg_dir)
+            .with_context(|| format!("loading the segmentation model from {}", seg_dir.display()))?;
+        planner.model = Some(std::sync::Arc::new(m));
+    }
     if let ReconstructArg::None = cli.reconstruct {
         planner.reconstruct = planner::pipeline::Reconstruct::None;
     }
@@ -154,8 +175,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     let load = t_load.elapsed().as_secs_f64() * 1e3;
 
-    let grey = geom::threshold::rgb_to_grey(img.as_raw());
-    let plan = planner.plan_grey(&grey, w, h).with_context(|| format!("planning {name}"))?;
+    let plan = planner.plan_rgb(img.as_raw(), w, h).with_context(|| format!("planning {name}"))?;
     let mut file = plan.to_file(&name, &planner.library);
     if cli.flange {
         to_flange_poses(&mut file, cli.tool.as_deref())?;
@@ -180,10 +200,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     let n: usize = file.burrs.iter().map(|b| b.waypoints.len()).sum();
     eprintln!(
-        "{name}: {} sole (IoU {:.3}), {} burrs, {n} waypoints; match {:.1} ms, total {:.1} ms{}",
+        "{name}: {} sole ({} {:.3}, template IoU {:.3}), {} burrs, {n} waypoints; segment {:.1} ms ({}), match {:.1} ms, total {:.1} ms{}",
         file.sole.class,
+        if plan.score.is_some() { "model score" } else { "score" },
         file.sole.score,
+        plan.matched.score.iou(),
         file.burrs.len(),
+        file.timings_ms.segment,
+        if plan.score.is_some() { "model" } else { "classic" },
         file.timings_ms.match_,
         file.timings_ms.total,
         out.as_ref().map_or(String::new(), |p| format!("; wrote {}", p.display()))

@@ -12,6 +12,7 @@ pub mod burrs;
 pub mod error;
 pub mod lfd;
 pub mod matching;
+pub mod model;
 pub mod nurbs;
 pub mod path;
 pub mod pipeline;

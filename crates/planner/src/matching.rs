@@ -206,7 +206,18 @@ impl Library {
 /// Matches the templates (and their mirror images) to the sole's mask, which must be
 /// one cleaned component (`segment::clean_up`), and returns the best placement by IoU.
 pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Result<Match, PlanError> {
-    if library.templates.is_empty() {
+    match_templates_of(mask, library, cfg, None)
+}
+
+/// [`match_templates`] restricted to template `only` (and its mirror image) when a
+/// model has said the class.
+pub fn match_templates_of(
+    mask: &Mask,
+    library: &Library,
+    cfg: &MatchConfig,
+    only: Option<usize>,
+) -> Result<Match, PlanError> {
+    if library.templates.is_empty() || only.is_some_and(|i| i >= library.templates.len()) {
         return Err(PlanError::NoTemplates);
     }
     // The mask is one cleaned component (segment::clean_up), so its first pixel's
@@ -226,6 +237,7 @@ pub fn match_templates(mask: &Mask, library: &Library, cfg: &MatchConfig) -> Res
     // Per variant: the template, a coarse outline for screening (a vertex every 6 px,
     // in half-resolution pixels) and a finer one for the search (every 3 px).
     let variants: Vec<Variant> = (0..library.templates.len())
+        .filter(|i| only.is_none_or(|o| o == *i))
         .flat_map(|i| [(i, false), (i, true)])
         .map(|(i, m)| {
             let t = library.get(i, m);

@@ -2,9 +2,10 @@
 
 use crate::PlanError;
 use crate::burrs::{BurrConfig, FoundBurr, find_burrs};
-use crate::matching::{Library, Match, MatchConfig, match_templates};
+use crate::matching::{Library, Match, MatchConfig, match_templates_of};
 use crate::nurbs::Curve;
 use crate::path::{self, Order};
+use crate::model::SegModel;
 use crate::segment::Segmenter;
 use crate::template::{Template, single_sole};
 use geom::{Camera, Mask, Point, polygon};
@@ -35,8 +36,12 @@ pub struct Planner {
     pub library: Library,
     /// The camera that took the photo.
     pub camera: Camera,
-    /// Classic segmentation.
+    /// Classic segmentation (used when `model` is `None`).
     pub segmenter: Segmenter,
+    /// The learned segmenter: mask, class (which then chooses the template), KP1, KP2.
+    pub model: Option<std::sync::Arc<SegModel>>,
+    /// The class probability above which the model's class alone picks the template.
+    pub class_confidence: f64,
     /// Occluded-profile reconstruction.
     pub reconstruct: Reconstruct,
     /// Alg. 1 settings.
@@ -67,6 +72,8 @@ impl Planner {
             library: Library::new(templates),
             camera,
             segmenter: Segmenter::Otsu,
+            model: None,
+            class_confidence: 0.9,
             reconstruct: Reconstruct::Closing(closing_px),
             matching: MatchConfig::default(),
             burrs: BurrConfig::default(),
@@ -133,6 +140,9 @@ pub struct Plan {
     pub center_px: Point,
     /// KP2.
     pub tip_px: Point,
+    /// The segmentation model's confidence (`None` for classic segmentation, where the
+    /// JSON's score is the template IoU).
+    pub score: Option<f64>,
     /// The rasterised fitted template A_nom.
     pub nominal: Mask,
     /// Burrs in clockwise order.
@@ -206,6 +216,38 @@ impl Planner {
         Ok(plan)
     }
 
+    /// Plans from an interleaved RGB image: with the learned segmenter when there is
+    /// one (its class picks the template where the library has it), else classically
+    /// from the grey image.
+    pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
+        let grey = geom::threshold::rgb_to_grey(rgb);
+        let Some(model) = &self.model else { return self.plan_grey(&grey, width, height) };
+        let t0 = Instant::now();
+        let pred = model.predict(rgb, width, height)?;
+        let mask = single_sole(&pred.raw)?;
+        let segment = ms(t0);
+        let t1 = Instant::now();
+        let mask = self.reconstruct(mask);
+        let reconstruct = ms(t1);
+        // The model's class picks the template when it is sure; otherwise every template
+        // is tried, as without a model. KP1 and KP2 stay those of the placed template:
+        // exact on the matched outline, and at the shipped training scale more precise
+        // than the network's heatmaps (checkpoints/seg/eval.json has both errors).
+        let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
+        let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
+        let mut plan = self.plan_mask_of(mask, only)?;
+        plan.score = Some(pred.score());
+        if let Some(alpha) = self.material_check {
+            let t2 = Instant::now();
+            keep_sole_material(&mut plan, &grey, alpha);
+            plan.timings.path += ms(t2);
+        }
+        plan.timings.segment = segment;
+        plan.timings.reconstruct = reconstruct;
+        plan.timings.total = ms(t0);
+        Ok(plan)
+    }
+
     /// Restores the occluded profile as configured.
     pub fn reconstruct(&self, mask: Mask) -> Mask {
         match self.reconstruct {
@@ -216,8 +258,13 @@ impl Planner {
 
     /// Plans from the sole's mask (segmented by any means).
     pub fn plan_mask(&self, mask: Mask) -> Result<Plan, PlanError> {
+        self.plan_mask_of(mask, None)
+    }
+
+    /// [`Planner::plan_mask`] against template `only` when the class is known.
+    pub fn plan_mask_of(&self, mask: Mask, only: Option<usize>) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
-        let matched = match_templates(&mask, &self.library, &self.matching)?;
+        let matched = match_templates_of(&mask, &self.library, &self.matching, only)?;
         let t_match = ms(t0);
         let t1 = Instant::now();
         let tpl = self.library.get(matched.template, matched.mirrored);
@@ -277,6 +324,7 @@ impl Planner {
             matched,
             center_px,
             tip_px,
+            score: None,
             nominal,
             burrs,
             timings: Timings { segment: 0.0, reconstruct: 0.0, match_: t_match, path, total: ms(t0) },
@@ -303,7 +351,7 @@ impl Plan {
             image: image.to_owned(),
             sole: Sole {
                 class: self.class.clone(),
-                score: r(self.matched.score.iou(), 5),
+                score: r(self.score.unwrap_or_else(|| self.matched.score.iou()), 5),
                 center_px: [r(self.center_px.x, 3), r(self.center_px.y, 3)],
                 tip_px: [r(self.tip_px.x, 3), r(self.tip_px.y, 3)],
                 mirrored: self.matched.mirrored,

@@ -177,10 +177,17 @@ pub struct EvalArgs {
     /// The split: the images annotations/<split>.json lists.
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// otsu, adaptive or simple; truth plans from the true visible masks (a perfect
-    /// segmenter: the planner's own accuracy).
-    #[arg(long, default_value = "otsu")]
-    pub segmenter: String,
+    /// model, otsu, adaptive or simple; truth plans from the true visible masks (a
+    /// perfect segmenter: the planner's own accuracy). Default: model when the
+    /// segmentation checkpoint exists, else otsu (as `plan`).
+    #[arg(long)]
+    pub segmenter: Option<String>,
+    /// The segmentation checkpoint folder (default: checkpoints/seg).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// segm-ap: write the predictions as COCO results (for pycocotools' COCOeval).
+    #[arg(long)]
+    pub predictions_out: Option<PathBuf>,
     /// closing or none.
     #[arg(long, default_value = "closing")]
     pub reconstruct: String,

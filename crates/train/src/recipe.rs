@@ -109,7 +109,17 @@ fn default_log_every() -> usize {
 /// Reads a recipe of type `R` from a TOML file; errors name the file and the key.
 pub fn read<R: for<'de> Deserialize<'de>>(path: &Path) -> Result<R, TrainError> {
     let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io(path.to_path_buf(), e))?;
-    toml::from_str(&text).map_err(|e| TrainError::Recipe(path.to_path_buf(), e.to_string()))
+    toml::from_str(&text).map_err(|e| {
+        // One line: where, and what (toml's own message spans several).
+        let at = e.span().map_or(String::new(), |s| {
+            let before = &text[..s.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+            let text_of_line = text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("line {line}, column {col} ({text_of_line}): ")
+        });
+        TrainError::Recipe(path.to_path_buf(), format!("{at}{}", e.message().replace('\n', " ")))
+    })
 }
 
 /// The data folder a recipe names, relative to the working directory, unless `--data`

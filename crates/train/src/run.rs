@@ -31,6 +31,21 @@ pub struct Latest {
     pub dir: String,
     /// The recipe the run was started with, as TOML: a resume with another recipe is refused.
     pub recipe: String,
+    /// Loss sums of the steps after the last log line (a run stopped between log lines),
+    /// so the resumed log is the uninterrupted one.
+    #[serde(default)]
+    pub pending: Pending,
+}
+
+/// Loss sums since the last log line.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pending {
+    /// (name, sum) per loss.
+    pub sums: Vec<(String, f64)>,
+    /// Steps summed.
+    pub steps: usize,
+    /// Seconds they took.
+    pub secs: f64,
 }
 
 /// One line of `log.jsonl`.
@@ -117,6 +132,7 @@ impl Run {
         model: &M,
         optim: &ModuleOptimizer,
         recipe_toml: &str,
+        pending: Pending,
     ) -> Result<(), TrainError> {
         let name = format!("step-{step:07}");
         let tmp = self.dir.join(format!("{name}.tmp-{}", std::process::id()));
@@ -128,8 +144,14 @@ impl Run {
             std::fs::remove_dir_all(&fin).map_err(|e| TrainError::Io(fin.clone(), e))?;
         }
         std::fs::rename(&tmp, &fin).map_err(|e| TrainError::Io(fin.clone(), e))?;
-        let latest =
-            Latest { model: self.model.clone(), version: VERSION, step, dir: name.clone(), recipe: recipe_toml.into() };
+        let latest = Latest {
+            model: self.model.clone(),
+            version: VERSION,
+            step,
+            dir: name.clone(),
+            recipe: recipe_toml.into(),
+            pending,
+        };
         formats::io::write_json(&self.dir.join("latest.json"), &latest)?;
         // Older checkpoints go once the new one is current.
         let entries = std::fs::read_dir(&self.dir).map_err(|e| TrainError::Io(self.dir.clone(), e))?;
@@ -151,8 +173,10 @@ impl Run {
         device: &Device,
     ) -> Result<(M, ModuleOptimizer), TrainError> {
         let d = self.dir.join(&latest.dir);
+        // The record's tensors land on each parameter's device (the autodiff one), as
+        // leaves: no `to_device` here, which would make them outputs of a graph.
+        let _ = device;
         let model = model.try_load_file(d.join("model.bpk")).map_err(|e| TrainError::Record(d.join("model.bpk"), e))?;
-        let model = model.to_device(device);
         let optim = optim.load(d.join("optim.bpk")).map_err(|e| TrainError::Record(d.join("optim.bpk"), e))?;
         Ok((model, optim))
     }

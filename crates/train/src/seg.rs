@@ -406,11 +406,13 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         .init();
     let mut start = 0;
     let mut log = Vec::new();
+    let mut pending = crate::run::Pending::default();
     if job.resume {
         let latest = run.latest(&recipe_toml)?;
         (model, optim) = run.load(&latest, model, optim, &ad)?;
         start = latest.step;
         log = run.log_until(start)?;
+        pending = latest.pending.clone();
     } else {
         run.start(job.overwrite)?;
     }
@@ -425,8 +427,9 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, &aug))
     };
     progress.start(start, total);
-    let mut sums: Vec<(&'static str, f64)> = Vec::new();
-    let mut since = (Instant::now(), 0usize);
+    let mut sums: Vec<(String, f64)> = pending.sums.clone();
+    let mut since = (Instant::now(), pending.steps);
+    let mut carried_secs = pending.secs;
     for step in start..end {
         let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
@@ -439,7 +442,7 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
             .chain(parts.iter().map(|(n, t)| (*n, scalar(t))))
             .collect();
         if sums.is_empty() {
-            sums = vals.iter().map(|(n, _)| (*n, 0.0)).collect();
+            sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
         }
         for (s, v) in sums.iter_mut().zip(&vals) {
             s.1 += v.1;
@@ -448,13 +451,16 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         let done = step + 1;
         progress.step(done, vals[0].1, lr);
         let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
-        if done % recipe.schedule.log_every == 0 || checkpoint {
-            let secs = since.0.elapsed().as_secs_f64();
+        // Log lines fall on the cadence (and at the end of the schedule) only, so a run
+        // stopped and resumed logs what an uninterrupted one does.
+        if done % recipe.schedule.log_every == 0 || done == total {
+            let secs = since.0.elapsed().as_secs_f64() + carried_secs;
+            carried_secs = 0.0;
             let mut losses = serde_json::Map::new();
             for (n, s) in &sums {
-                losses.insert((*n).into(), serde_json::json!(s / since.1 as f64));
+                losses.insert(n.clone(), serde_json::json!(s / since.1 as f64));
             }
-            let val_scores = if checkpoint && recipe.schedule.val_images > 0 {
+            let val_scores = if (checkpoint || done == total) && recipe.schedule.val_images > 0 {
                 Some(validate(&model.valid(), &val, recipe.schedule.val_images, device)?)
             } else {
                 None
@@ -472,7 +478,12 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
             since = (Instant::now(), 0);
         }
         if checkpoint {
-            run.save(done, &model, &optim, &recipe_toml)?;
+            let pending = crate::run::Pending {
+                sums: if since.1 == 0 { Vec::new() } else { sums.clone() },
+                steps: since.1,
+                secs: since.0.elapsed().as_secs_f64() + carried_secs,
+            };
+            run.save(done, &model, &optim, &recipe_toml, pending)?;
         }
     }
     progress.finish();

@@ -6,6 +6,7 @@ use formats::truth::Lighting;
 use planner::path::Order;
 use planner::pipeline::{Planner, Reconstruct};
 use planner::segment::Segmenter;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
@@ -39,12 +40,25 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split))?;
         return print(&a, &report);
     }
-    let oracle_mask = a.segmenter == "truth";
-    let segmenter = if oracle_mask {
+    let ckpt = a.checkpoint.clone().unwrap_or_else(|| PathBuf::from("checkpoints/seg"));
+    let seg_name = a.segmenter.clone().unwrap_or_else(|| {
+        if a.checkpoint.is_some() || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() }
+    });
+    let oracle_mask = seg_name == "truth";
+    let use_model = seg_name == "model" || a.metric == "segm-ap";
+    let segmenter = if oracle_mask || use_model {
         Segmenter::Otsu
     } else {
-        Segmenter::from_name(&a.segmenter)
-            .with_context(|| format!("--segmenter must be otsu, adaptive, simple or truth, got {:?}", a.segmenter))?
+        Segmenter::from_name(&seg_name)
+            .with_context(|| format!("--segmenter must be model, otsu, adaptive, simple or truth, got {seg_name:?}"))?
+    };
+    let model = if use_model {
+        Some(std::sync::Arc::new(
+            planner::model::SegModel::load(&ckpt)
+                .with_context(|| format!("loading the segmentation checkpoint {}", ckpt.display()))?,
+        ))
+    } else {
+        None
     };
     let tdir = a.templates.clone().unwrap_or_else(|| data.join("templates"));
     let templates =
@@ -52,6 +66,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
     planner.segmenter = segmenter;
+    planner.model = model.clone();
     if a.min_burr_px.is_nan() || a.min_burr_px <= 0.0 {
         bail!("--min-burr-px must be positive, got {}", a.min_burr_px);
     }
@@ -86,10 +101,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let ctx = || format!("evaluating {} on {} ({})", a.metric, data.display(), a.split);
     let report = match a.metric.as_str() {
         "segm-iou" => eval::segm_iou(&data, &a.split, &sel, &planner),
+        "segm-ap" => match &model {
+            Some(m) => eval::segm_ap::segm_ap(&data, &a.split, &sel, m, a.predictions_out.as_deref()),
+            None => bail!("--metric segm-ap needs a segmentation checkpoint"),
+        },
         "burrs" => eval::burrs(&data, &a.split, &sel, &planner),
         "path-error" => eval::path_error(&data, &a.split, &sel, &planner),
         other => bail!(
-            "--metric must be segm-iou, burrs or path-error (the learned models' metrics come with them), got {other:?}"
+            "--metric must be segm-iou, segm-ap, burrs, path-error, add-s or orientation, got {other:?}"
         ),
     }
     .with_context(ctx)?;

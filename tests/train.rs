@@ -1,0 +1,170 @@
+//! `toolchain train seg` (issue 5) on a tiny generated set and a tiny network: the loss
+//! falls, a resumed run repeats the uninterrupted one, the checkpoint loads for eval and
+//! `segm-ap` agrees with pycocotools; bad recipes, data and checkpoints are refused.
+
+use crate::util::{self, fails_with, ok, toolchain};
+use serde_json::Value;
+use std::path::Path;
+
+const RECIPE: &str = r#"seed = 5
+
+[data]
+dir = "unused: --data overrides it"
+
+[model]
+widths = [4, 4, 8, 8, 8]
+fpn = 8
+refine = 4
+
+[optim]
+lr = 1e-2
+warmup_steps = 2
+decay = "cosine"
+
+[schedule]
+steps = 12
+batch = 2
+checkpoint_every = 4
+log_every = 4
+val_images = 1
+
+[loss]
+mask = 1.0
+coarse = 0.5
+dice = 1.0
+class = 0.2
+keypoints = 0.5
+
+[augment]
+brightness = 0.3
+contrast = 0.2
+colour = 0.1
+gamma = 0.2
+blur = 0.3
+noise = 0.02
+flip = true
+"#;
+
+fn log(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+fn losses(lines: &[Value]) -> Vec<f64> {
+    lines.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect()
+}
+
+#[test]
+fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
+    let dir = util::tempdir();
+    let data = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let recipe = dir.path().join("seg-test.toml");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    let train = |runs: &str, out: &str, extra: &[&str]| {
+        ok(toolchain()
+            .args(["train", "seg", "--quiet", "--data"])
+            .arg(&data)
+            .arg("--recipe")
+            .arg(&recipe)
+            .arg("--runs")
+            .arg(dir.path().join(runs))
+            .arg("--out")
+            .arg(dir.path().join(out))
+            .args(extra));
+    };
+    // Uninterrupted.
+    train("runs-a", "ck-a", &[]);
+    // Stopped after 4 steps (a checkpoint), then resumed.
+    train("runs-b", "ck-b", &["--stop-after", "6"]);
+    assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
+    train("runs-b", "ck-b", &["--resume"]);
+    let a = log(&dir.path().join("ck-a/log.jsonl"));
+    let b = log(&dir.path().join("ck-b/log.jsonl"));
+    assert_eq!(a.len(), 3, "a line every 4 steps");
+    assert_eq!(b.iter().map(|l| l["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![4, 8, 12]);
+    let (la, lb) = (losses(&a), losses(&b));
+    for (x, y) in la.iter().zip(&lb) {
+        assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "resumed {lb:?} vs uninterrupted {la:?}");
+    }
+    assert!(la[2] < la[0], "the loss falls: {la:?}");
+    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
+        assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
+    }
+    let png = formats::image::read_png(&dir.path().join("ck-a/loss.png")).unwrap();
+    assert_eq!((png.width, png.height), (800, 400));
+    // A run is not silently replaced.
+    let mut again = toolchain();
+    again.args(["train", "seg", "--quiet", "--data"]).arg(&data).arg("--recipe").arg(&recipe);
+    again.arg("--runs").arg(dir.path().join("runs-a")).arg("--out").arg(dir.path().join("ck-c"));
+    fails_with(&mut again, "--resume");
+
+    // The checkpoint evaluates with the inference backend, and pycocotools agrees.
+    let ck = dir.path().join("ck-a");
+    let json = dir.path().join("ap.json");
+    let preds = dir.path().join("preds.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-ap", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--predictions-out")
+        .arg(&preds)
+        .arg("--json")
+        .arg(&json));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["metric"], "segm-ap");
+    assert_eq!(v["n"], 3);
+    for k in ["mask_ap_975", "mask_ap_99", "kp_ap_975", "coco_kp_ap", "class_accuracy", "tip_px_mean"] {
+        assert!(v["by"][k].is_number(), "{k}");
+    }
+    let py = util::run(
+        std::process::Command::new(util::python())
+            .arg(util::repo().join("scripts/check_segm_ap.py"))
+            .arg(&data)
+            .arg("test")
+            .arg(&preds)
+            .arg(&json),
+    );
+    assert!(py.status.success(), "{}{}", String::from_utf8_lossy(&py.stdout), String::from_utf8_lossy(&py.stderr));
+    let iou = dir.path().join("iou.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--json")
+        .arg(&iou));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&iou).unwrap()).unwrap();
+    assert!((0.0..=1.0).contains(&v["value"].as_f64().unwrap()));
+
+    // Another model's checkpoint is named as such.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::copy(ck.join("model.bpk"), other.join("model.bpk")).unwrap();
+    std::fs::write(other.join("config.json"), r#"{"model": "pose", "version": 1, "config": {}}"#).unwrap();
+    let mut e = toolchain();
+    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"]).arg(&data).arg("--checkpoint").arg(&other);
+    fails_with(&mut e, "a checkpoint of pose version 1, not of seg");
+}
+
+#[test]
+fn bad_recipes_and_data_are_named() {
+    let dir = util::tempdir();
+    let data = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let recipe = dir.path().join("bad.toml");
+    let cmd = |data: &Path| {
+        let mut c = toolchain();
+        c.args(["train", "seg", "--quiet", "--data"]).arg(data).arg("--recipe").arg(&recipe);
+        c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
+        c
+    };
+    std::fs::write(&recipe, RECIPE.replace("fpn = 8", "fpn = 8\nfnp = 9")).unwrap();
+    let e = fails_with(&mut cmd(&data), "bad.toml");
+    assert!(e.contains("fnp"), "{e}");
+    std::fs::write(&recipe, RECIPE.replace("steps = 12", "steps = \"twelve\"")).unwrap();
+    fails_with(&mut cmd(&data), "steps");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    fails_with(&mut cmd(dir.path()), "not a gen-soles folder");
+    assert!(!dir.path().join("ck").exists());
+}

@@ -75,7 +75,8 @@ fn plans_agree_with_the_truth() {
             continue;
         }
         checked += 1;
-        let p: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+        let p: PlanFile =
+            serde_json::from_str(&run_ok(plan().args(["--segmenter", "otsu", "--image"]).arg(&path))).unwrap();
         assert_eq!(p.sole.class, truth.class, "scene {i}");
         assert_eq!(p.sole.mirrored, truth.side == formats::truth::Side::Left, "scene {i}");
         let c = Point::new(truth.keypoints.center_px[0], truth.keypoints.center_px[1]);
@@ -123,7 +124,8 @@ fn formats_and_empty_plans() {
             break (path, t);
         }
     };
-    let p: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
+    let p: PlanFile =
+        serde_json::from_str(&run_ok(plan().args(["--segmenter", "otsu", "--image"]).arg(&path))).unwrap();
     assert!(p.burrs.is_empty(), "{} burrs on a clean sole", p.burrs.len());
 
     // A scene with burrs.
@@ -249,5 +251,22 @@ fn flange_camera_and_flange_poses() {
         assert!((d - off).abs() < 1e-3, "{d} vs {off}");
         // The default tool orientation points the tool's z down: the flange is above.
         assert!(fl.p_mm[2] > tcp.p_mm[2] + 100.0, "{:?} {:?}", fl, tcp);
+    }
+}
+
+#[test]
+fn the_plan_package_has_no_training_code() {
+    // Burn's default features include the optimiser and autodiff: the lean side turns
+    // them off, and `cargo tree` of `plan` (features resolved for it alone) shows none.
+    let out = Command::new(env!("CARGO"))
+        .args(["tree", "--locked", "--offline", "-p", "plan", "-e", "normal", "--prefix", "none"])
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let tree = String::from_utf8_lossy(&out.stdout);
+    assert!(tree.contains("burn-flex"), "the inference backend is there:\n{tree}");
+    for banned in ["burn-autodiff", "burn-optim", "burn-train", "train v"] {
+        assert!(!tree.lines().any(|l| l.starts_with(banned)), "{banned} in plan's tree");
     }
 }

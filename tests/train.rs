@@ -143,7 +143,10 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     std::fs::copy(ck.join("model.bpk"), other.join("model.bpk")).unwrap();
     std::fs::write(other.join("config.json"), r#"{"model": "pose", "version": 1, "config": {}}"#).unwrap();
     let mut e = toolchain();
-    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"]).arg(&data).arg("--checkpoint").arg(&other);
+    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&other);
     fails_with(&mut e, "a checkpoint of pose version 1, not of seg");
 }
 

@@ -126,8 +126,7 @@ pub fn segm_ap(
     let mut cats = coco.categories.clone();
     cats.sort_by_key(|c| c.id);
     // The model's classes must be the dataset's, by name.
-    let class_of: Vec<Option<usize>> =
-        model.classes().iter().map(|n| cats.iter().position(|c| &c.name == n)).collect();
+    let class_of: Vec<Option<usize>> = model.classes().iter().map(|n| cats.iter().position(|c| &c.name == n)).collect();
     if class_of.iter().any(Option::is_none) {
         return Err(EvalError::Invalid(format!(
             "{}: the model's classes {:?} are not all categories of the dataset",
@@ -150,7 +149,8 @@ pub fn segm_ap(
                 .copied()
                 .ok_or_else(|| EvalError::Invalid(format!("{}: not in the annotations", it.path.display())))?;
             let (c, w, h) = rgb(&it.path)?;
-            let pred = model.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
+            let pred =
+                model.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
             let mask = single_sole(&pred.raw).unwrap_or_else(|_| planner::segment::clean_up(&pred.raw));
             let gt_class = cats.iter().position(|c| c.id == ann.category_id).unwrap_or(usize::MAX);
             let class = class_of[pred.class_index].unwrap_or(usize::MAX);
@@ -208,7 +208,13 @@ pub fn segm_ap(
         "tip_px_median": median(&|s| s.kp_err[1]),
         "oks_sigmas": SIGMAS,
     });
-    Ok(Report { metric: "segm-ap".into(), value: mask_ap(0.975), n, by: Value::Object(by.as_object().cloned().unwrap_or_default()), extra: Default::default() })
+    Ok(Report {
+        metric: "segm-ap".into(),
+        value: mask_ap(0.975),
+        n,
+        by: Value::Object(by.as_object().cloned().unwrap_or_default()),
+        extra: Default::default(),
+    })
 }
 
 #[cfg(test)]

@@ -59,8 +59,7 @@ impl SegModel {
     /// Loads `dir/config.json` and `dir/model.bpk`.
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
         let device = Device::flex();
-        let (config, net) =
-            models::checkpoint::load_seg(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
+        let (config, net) = models::checkpoint::load_seg(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
         Ok(Self { config, net, device })
     }
 

@@ -3,9 +3,9 @@
 use crate::PlanError;
 use crate::burrs::{BurrConfig, FoundBurr, find_burrs};
 use crate::matching::{Library, Match, MatchConfig, match_templates_of};
+use crate::model::SegModel;
 use crate::nurbs::Curve;
 use crate::path::{self, Order};
-use crate::model::SegModel;
 use crate::segment::Segmenter;
 use crate::template::{Template, single_sole};
 use geom::{Camera, Mask, Point, polygon};

@@ -81,6 +81,11 @@ pub struct TrainArgs {
     /// Stop (with a checkpoint) once this many steps are done in all; `--resume` goes on.
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// The Burn backend: flex (pure-Rust CPU, always built), or cuda, wgpu, tch where the
+    /// binary was built with that cargo feature (`cargo build --release -p toolchain
+    /// --features cuda`).
+    #[arg(long, default_value = "flex")]
+    pub device: String,
     #[command(flatten)]
     pub common: Common,
 }

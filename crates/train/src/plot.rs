@@ -6,8 +6,16 @@
 use crate::run::LogLine;
 use formats::image::{Channels, encode_png};
 
-const COLOURS: [[u8; 3]; 8] =
-    [[0, 0, 0], [220, 40, 40], [40, 80, 220], [30, 150, 60], [240, 140, 0], [140, 60, 170], [0, 160, 170], [120, 120, 120]];
+const COLOURS: [[u8; 3]; 8] = [
+    [0, 0, 0],
+    [220, 40, 40],
+    [40, 80, 220],
+    [30, 150, 60],
+    [240, 140, 0],
+    [140, 60, 170],
+    [0, 160, 170],
+    [120, 120, 120],
+];
 
 /// The PNG bytes of the curve, `width` x `height`.
 pub fn loss_curve(log: &[LogLine], width: u32, height: u32) -> Vec<u8> {

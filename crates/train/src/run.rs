@@ -215,11 +215,8 @@ impl Run {
     /// Appends a log line (flushed, so `tail -f` follows it).
     pub fn append_log(&self, line: &LogLine) -> Result<(), TrainError> {
         let p = self.log_path();
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&p)
-            .map_err(|e| TrainError::Io(p.clone(), e))?;
+        let mut f =
+            std::fs::OpenOptions::new().create(true).append(true).open(&p).map_err(|e| TrainError::Io(p.clone(), e))?;
         let s = serde_json::to_string(line).map_err(|e| TrainError::Invalid(e.to_string()))?;
         writeln!(f, "{s}").map_err(|e| TrainError::Io(p, e))
     }

@@ -184,7 +184,12 @@ struct Batch {
 }
 
 /// Decodes and augments one image: planar RGB in [0, 1], the mask, the keypoints.
-fn load_item(it: &Item, w: usize, h: usize, aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>) -> Result<(Vec<f32>, Vec<f32>, [f32; 4]), TrainError> {
+fn load_item(
+    it: &Item,
+    w: usize,
+    h: usize,
+    aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>,
+) -> Result<(Vec<f32>, Vec<f32>, [f32; 4]), TrainError> {
     let img = formats::image::read_png(&it.path)?;
     if img.width as usize != w || img.height as usize != h {
         return Err(TrainError::Invalid(format!("{}: not {w}x{h}", it.path.display())));
@@ -321,7 +326,14 @@ fn bce(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
 }
 
 /// The losses of a batch: (weighted total, named parts).
-fn losses(out: SegOutput, b: &Batch, w: usize, h: usize, lw: &LossWeights, device: &Device) -> (Tensor<1>, Vec<(&'static str, Tensor<1>)>) {
+fn losses(
+    out: SegOutput,
+    b: &Batch,
+    w: usize,
+    h: usize,
+    lw: &LossWeights,
+    device: &Device,
+) -> (Tensor<1>, Vec<(&'static str, Tensor<1>)>) {
     let n = b.n;
     let target = Tensor::<4>::from_data(TensorData::new(b.masks.clone(), [n, 1, h, w]), device);
     let coarse_t = avg_pool2d(target.clone(), AvgPoolOptions::new([4, 4]).with_stride([4, 4]));
@@ -402,7 +414,10 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         .with_beta_1(recipe.optim.beta1)
         .with_beta_2(recipe.optim.beta2)
         .with_epsilon(recipe.optim.epsilon)
-        .with_weight_decay((recipe.optim.weight_decay > 0.0).then(|| burn::optim::decay::WeightDecayConfig::new(recipe.optim.weight_decay)))
+        .with_weight_decay(
+            (recipe.optim.weight_decay > 0.0)
+                .then(|| burn::optim::decay::WeightDecayConfig::new(recipe.optim.weight_decay)),
+        )
         .init();
     let mut start = 0;
     let mut log = Vec::new();
@@ -438,9 +453,8 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         let lr = recipe.optim.lr_at(step, total);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(lr, model, grads);
-        let vals: Vec<(&'static str, f64)> = std::iter::once(("total", scalar(&loss)))
-            .chain(parts.iter().map(|(n, t)| (*n, scalar(t))))
-            .collect();
+        let vals: Vec<(&'static str, f64)> =
+            std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
         if sums.is_empty() {
             sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
         }
@@ -499,7 +513,12 @@ fn scalar(t: &Tensor<1>) -> f64 {
 }
 
 /// Mean IoU and class accuracy on the first `n` validation images.
-fn validate(model: &SegNet, val: &Index, n: usize, device: &Device) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
+fn validate(
+    model: &SegNet,
+    val: &Index,
+    n: usize,
+    device: &Device,
+) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
     let (w, h) = (val.width, val.height);
     let mut iou = 0.0;
     let mut right = 0usize;
@@ -534,12 +553,19 @@ fn validate(model: &SegNet, val: &Index, n: usize, device: &Device) -> Result<se
 }
 
 /// Writes the inference checkpoint folder: weights, config, recipe, log, loss curve.
-fn write_checkpoint(out: &Path, cfg: &SegConfig, model: &SegNet, recipe: &Path, log: &[LogLine]) -> Result<(), TrainError> {
+fn write_checkpoint(
+    out: &Path,
+    cfg: &SegConfig,
+    model: &SegNet,
+    recipe: &Path,
+    log: &[LogLine],
+) -> Result<(), TrainError> {
     formats::io::create_dir_all(out)?;
     let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
     model.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;
     std::fs::rename(&tmp, out.join("model.bpk")).map_err(|e| TrainError::Io(out.join("model.bpk"), e))?;
-    let meta = models::checkpoint::Meta { model: "seg".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
+    let meta =
+        models::checkpoint::Meta { model: "seg".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
     formats::io::write_json(&out.join("config.json"), &meta)?;
     let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
     formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
@@ -549,6 +575,15 @@ fn write_checkpoint(out: &Path, cfg: &SegConfig, model: &SegNet, recipe: &Path, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_committed_recipes_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
+        for scale in ["cpu", "paper"] {
+            let r: SegRecipe = crate::recipe::read(&dir.join(format!("seg-{scale}.toml"))).expect("parses");
+            assert!(r.schedule.steps > 0 && r.schedule.batch > 0);
+        }
+    }
 
     #[test]
     fn flips_are_involutions_and_move_pixels_where_expected() {

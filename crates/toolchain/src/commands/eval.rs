@@ -107,9 +107,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         },
         "burrs" => eval::burrs(&data, &a.split, &sel, &planner),
         "path-error" => eval::path_error(&data, &a.split, &sel, &planner),
-        other => bail!(
-            "--metric must be segm-iou, segm-ap, burrs, path-error, add-s or orientation, got {other:?}"
-        ),
+        other => bail!("--metric must be segm-iou, segm-ap, burrs, path-error, add-s or orientation, got {other:?}"),
     }
     .with_context(ctx)?;
     print(&a, &report)

@@ -24,8 +24,24 @@ impl train::Progress for Bar {
     }
 }
 
+/// The device `--device` names, if this build has its backend.
+fn device(name: &str) -> anyhow::Result<Device> {
+    Ok(match name {
+        "flex" => Device::flex(),
+        #[cfg(feature = "cuda")]
+        "cuda" => Device::cuda(0usize),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Device::wgpu(Default::default()),
+        #[cfg(feature = "tch")]
+        "tch" => Device::libtorch(),
+        other => anyhow::bail!(
+            "--device {other}: not in this build (flex always is; cuda, wgpu and tch come with the cargo features of the same names)"
+        ),
+    })
+}
+
 pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
-    let device = Device::flex();
+    let device = device(&a.device)?;
     let bar = Bar(crate::progress::bar(1, "training", a.common.quiet));
     match a.model {
         TrainModel::Seg => {
@@ -38,15 +54,24 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
                 overwrite: a.overwrite,
                 stop_after: a.stop_after,
             };
-            let s = train::seg::train(&job, &device, &bar).with_context(|| format!("train seg ({})", a.recipe.display()))?;
+            let s = train::seg::train(&job, &device, &bar)
+                .with_context(|| format!("train seg ({})", a.recipe.display()))?;
             if !a.common.quiet {
                 let last = s.log.last();
-                let loss = last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
+                let loss =
+                    last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
                 let ips = last.map_or(0.0, |l| l.images_per_s);
                 if s.finished {
-                    eprintln!("trained seg: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}", s.steps, a.out.display());
+                    eprintln!(
+                        "trained seg: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}",
+                        s.steps,
+                        a.out.display()
+                    );
                 } else {
-                    eprintln!("stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume", s.steps);
+                    eprintln!(
+                        "stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume",
+                        s.steps
+                    );
                 }
             }
         }

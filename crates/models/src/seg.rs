@@ -50,6 +50,10 @@ pub struct SegConfig {
     pub refine: usize,
     /// Class names, in the order of the class logits.
     pub classes: Vec<String>,
+    /// The mask logit above which a pixel is sole: chosen by training on the validation
+    /// split (the IoU-best level; 0, i.e. p > 0.5, before calibration).
+    #[serde(default)]
+    pub threshold: f32,
 }
 
 impl SegConfig {
@@ -62,7 +66,7 @@ impl SegConfig {
 
     /// The CPU preset.
     pub fn cpu(classes: Vec<String>) -> Self {
-        Self { widths: [8, 16, 32, 64, 128], fpn: 24, refine: 8, classes }
+        Self { widths: [8, 16, 32, 64, 128], fpn: 24, refine: 8, classes, threshold: 0.0 }
     }
 
     /// Builds the network with freshly initialised weights.
@@ -244,7 +248,7 @@ mod tests {
     #[test]
     fn shapes_follow_the_input() {
         let device = Device::flex();
-        let net = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes() }.init(&device);
+        let net = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes(), threshold: 0.0 }.init(&device);
         let out = net.forward(Tensor::zeros([2, 3, 64, 96], &device));
         assert_eq!(out.mask.dims(), [2, 1, 64, 96]);
         assert_eq!(out.coarse.dims(), [2, 1, 16, 24]);
@@ -255,7 +259,7 @@ mod tests {
     #[test]
     fn weights_round_trip_through_burnpack() {
         let device = Device::flex();
-        let cfg = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes() };
+        let cfg = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes(), threshold: 0.0 };
         device.seed(3);
         let net = cfg.init(&device);
         let x = Tensor::<4>::ones([1, 3, 64, 64], &device).mul_scalar(0.4);

@@ -23,7 +23,8 @@ pub struct SegModel {
 /// What the model says of one photo.
 #[derive(Debug, Clone)]
 pub struct SegPrediction {
-    /// The raw mask (logit > 0), before the one-sole clean-up.
+    /// The raw mask (logit above the checkpoint's calibrated threshold), before the
+    /// one-sole clean-up.
     pub raw: Mask,
     /// Per-pixel sole probability, row-major.
     pub prob: Vec<f32>,
@@ -100,7 +101,7 @@ impl SegModel {
         for y in 0..h {
             for l in &logits[y * pw..y * pw + w] {
                 prob.push(1.0 / (1.0 + (-l).exp()));
-                on.push(u8::from(*l > 0.0));
+                on.push(u8::from(*l > self.config.threshold));
             }
         }
         let raw = Mask::from_raw(width, height, on)?;

@@ -405,6 +405,7 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         fpn: recipe.model.fpn,
         refine: recipe.model.refine,
         classes: idx.classes.clone(),
+        threshold: 0.0,
     };
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
@@ -503,7 +504,9 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
     progress.finish();
     let finished = end == total;
     if finished {
-        write_checkpoint(&job.out, &cfg, &model.valid(), &job.recipe_path, &log)?;
+        let net = model.valid();
+        let cfg = SegConfig { threshold: calibrate(&net, &val, device)?, ..cfg };
+        write_checkpoint(&job.out, &cfg, &net, &job.recipe_path, &log)?;
     }
     Ok(SegSummary { steps: end, finished, log })
 }
@@ -550,6 +553,31 @@ fn validate(
     m.insert("keypoint_px".into(), serde_json::json!(kp_err / (2 * n) as f64));
     m.insert("images".into(), serde_json::json!(n));
     Ok(m)
+}
+
+/// The mask logit threshold with the best mean IoU over the validation split, from -3
+/// to 1 in steps of 0.25 (0 is p = 0.5; a lower level takes in more of the partly
+/// covered boundary pixels the centre-rule truth counts as sole).
+fn calibrate(model: &SegNet, val: &Index, device: &Device) -> Result<f32, TrainError> {
+    let (w, h) = (val.width, val.height);
+    let levels: Vec<f32> = (0..=16).map(|i| -3.0 + 0.25 * i as f32).collect();
+    let mut sums = vec![0.0f64; levels.len()];
+    for it in &val.items {
+        let (x, m, _) = load_item(it, w, h, None)?;
+        let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
+        let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
+        for (k, &t) in levels.iter().enumerate() {
+            let (mut i, mut u) = (0usize, 0usize);
+            for (l, g) in logits.iter().zip(&m) {
+                let (p, g) = (*l > t, *g > 0.5);
+                i += usize::from(p && g);
+                u += usize::from(p || g);
+            }
+            sums[k] += if u == 0 { 1.0 } else { i as f64 / u as f64 };
+        }
+    }
+    let best = sums.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
+    Ok(levels[best])
 }
 
 /// Writes the inference checkpoint folder: weights, config, recipe, log, loss curve.

@@ -193,12 +193,12 @@ fn a_learned_orientation_is_imposed() {
     // Eq. (7): R_TCP = R_burr R'. With R' = identity the tool frame is the local frame;
     // the default turns it half a turn about t.
     let dir = tempfile::tempdir().unwrap();
-    run_ok(plan().arg("--demo").current_dir(dir.path()));
+    run_ok(plan().args(["--demo", "--segmenter", "otsu"]).current_dir(dir.path()));
     let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     std::fs::create_dir(dir.path().join("checkpoints")).unwrap();
     std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
         .unwrap();
-    run_ok(plan().arg("--demo").current_dir(dir.path()));
+    run_ok(plan().args(["--demo", "--segmenter", "otsu"]).current_dir(dir.path()));
     let learned: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     let (a, b) = (&default.burrs[0].waypoints[0], &learned.burrs[0].waypoints[0]);
     assert_eq!(a.p_mm, b.p_mm);

@@ -54,6 +54,15 @@ pub struct SegConfig {
     /// split (the IoU-best level; 0, i.e. p > 0.5, before calibration).
     #[serde(default)]
     pub threshold: f32,
+    /// Feed the refinement head the input pixels themselves too (space-to-depth: the
+    /// four full-resolution RGB pixels of each half-resolution cell, 12 channels), so the
+    /// boundary is read from the photo and not only from blurred features.
+    #[serde(default)]
+    pub input_skip: bool,
+    /// Pool the deepest features by their mean and their maximum for the class (the
+    /// maximum keeps where a shape cue is, not only how much of it there is).
+    #[serde(default)]
+    pub max_pool: bool,
 }
 
 impl SegConfig {
@@ -66,7 +75,15 @@ impl SegConfig {
 
     /// The CPU preset.
     pub fn cpu(classes: Vec<String>) -> Self {
-        Self { widths: [8, 16, 32, 64, 128], fpn: 24, refine: 8, classes, threshold: 0.0 }
+        Self {
+            widths: [8, 16, 32, 64, 128],
+            fpn: 24,
+            refine: 12,
+            classes,
+            threshold: 0.0,
+            input_skip: true,
+            max_pool: true,
+        }
     }
 
     /// Builds the network with freshly initialised weights.
@@ -84,9 +101,16 @@ impl SegConfig {
             coarse: conv(self.fpn, 1, 1, device),
             keypoints: conv(self.fpn, SegConfig::KEYPOINTS, 1, device),
             features: conv(self.fpn, Self::REFINE_FEATURES, 1, device),
-            refine1: conv(w[0] + 1 + Self::REFINE_FEATURES, self.refine, 3, device),
+            refine1: conv(
+                w[0] + 1 + Self::REFINE_FEATURES + if self.input_skip { 12 } else { 0 },
+                self.refine,
+                3,
+                device,
+            ),
             refine2: conv(self.refine, 4, 3, device),
-            class_head: LinearConfig::new(w[4], self.classes.len()).init(device),
+            class_head: LinearConfig::new(if self.max_pool { 2 * w[4] } else { w[4] }, self.classes.len()).init(device),
+            input_skip: self.input_skip,
+            max_pool: self.max_pool,
         }
     }
 }
@@ -139,6 +163,10 @@ pub struct SegNet {
     refine1: Conv2d,
     refine2: Conv2d,
     class_head: Linear,
+    #[module(skip)]
+    input_skip: bool,
+    #[module(skip)]
+    max_pool: bool,
 }
 
 /// What the network predicts for a batch.
@@ -165,6 +193,7 @@ impl SegNet {
         let device = x.device();
         // Centre the input: the plane is bright, the sole dark, whatever the light.
         let xin = x.clone().sub_scalar(0.5).mul_scalar(4.0);
+        let xin_skip = xin.clone();
         let mut feats = Vec::with_capacity(5);
         let mut y = xin;
         for s in &self.stages {
@@ -188,11 +217,20 @@ impl SegNet {
         let [_, _, h2, w2] = feats[0].dims();
         let up2 = resize(coarse.clone(), [h2, w2], InterpolateMode::Bilinear);
         let up2_feat = resize(feat, [h2, w2], InterpolateMode::Bilinear);
-        let r = relu(self.refine1.forward(Tensor::cat(vec![feats[0].clone(), up2, up2_feat], 1)));
+        let mut parts = vec![feats[0].clone(), up2, up2_feat];
+        if self.input_skip {
+            parts.push(space_to_depth(xin_skip));
+        }
+        let r = relu(self.refine1.forward(Tensor::cat(parts, 1)));
         let sub = depth_to_space(self.refine2.forward(r));
         let mask = resize(coarse.clone(), [h, w], InterpolateMode::Bilinear) + sub;
 
-        let pooled = adaptive_avg_pool2d(feats[4].clone(), [1, 1]).reshape([b, feats[4].dims()[1]]);
+        let c4 = feats[4].dims()[1];
+        let mut pooled = adaptive_avg_pool2d(feats[4].clone(), [1, 1]).reshape([b, c4]);
+        if self.max_pool {
+            let max = feats[4].clone().reshape([b, c4, (h / 32) * (w / 32)]).max_dim(2).reshape([b, c4]);
+            pooled = Tensor::cat(vec![pooled, max], 1);
+        }
         let class = self.class_head.forward(pooled);
         let keypoints = soft_argmax(heat, h, w, &device);
         SegOutput { mask, coarse, class, keypoints }
@@ -204,6 +242,13 @@ impl SegNet {
 fn depth_to_space(x: Tensor<4>) -> Tensor<4> {
     let [b, _, h, w] = x.dims();
     x.reshape([b, 2, 2, h, w]).permute([0, 3, 1, 4, 2]).reshape([b, 1, 2 * h, 2 * w])
+}
+
+/// `[B, C, 2h, 2w]` to `[B, 4C, h, w]`, the inverse arrangement of [`depth_to_space`]:
+/// channel `4c + 2 dy + dx` of cell (i, j) is pixel (2i + dy, 2j + dx) of channel c.
+fn space_to_depth(x: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    x.reshape([b, c, h / 2, 2, w / 2, 2]).permute([0, 1, 3, 5, 2, 4]).reshape([b, 4 * c, h / 2, w / 2])
 }
 
 /// Expected (u, v) of each heatmap channel under its softmax, in input pixels (a
@@ -248,7 +293,16 @@ mod tests {
     #[test]
     fn shapes_follow_the_input() {
         let device = Device::flex();
-        let net = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes(), threshold: 0.0 }.init(&device);
+        let net = SegConfig {
+            widths: [4, 4, 8, 8, 8],
+            fpn: 8,
+            refine: 4,
+            classes: classes(),
+            threshold: 0.0,
+            input_skip: true,
+            max_pool: true,
+        }
+        .init(&device);
         let out = net.forward(Tensor::zeros([2, 3, 64, 96], &device));
         assert_eq!(out.mask.dims(), [2, 1, 64, 96]);
         assert_eq!(out.coarse.dims(), [2, 1, 16, 24]);
@@ -259,7 +313,15 @@ mod tests {
     #[test]
     fn weights_round_trip_through_burnpack() {
         let device = Device::flex();
-        let cfg = SegConfig { widths: [4, 4, 8, 8, 8], fpn: 8, refine: 4, classes: classes(), threshold: 0.0 };
+        let cfg = SegConfig {
+            widths: [4, 4, 8, 8, 8],
+            fpn: 8,
+            refine: 4,
+            classes: classes(),
+            threshold: 0.0,
+            input_skip: true,
+            max_pool: true,
+        };
         device.seed(3);
         let net = cfg.init(&device);
         let x = Tensor::<4>::ones([1, 3, 64, 64], &device).mul_scalar(0.4);
@@ -276,6 +338,15 @@ mod tests {
         let after = loaded.forward(x).mask.into_data().try_to_vec::<f32>().expect("f32");
         assert_eq!(before, after);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn space_to_depth_inverts_depth_to_space() {
+        let device = Device::flex();
+        let v: Vec<f32> = (0..4 * 6).map(|i| i as f32).collect();
+        let x = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 4, 2, 3]);
+        let back = space_to_depth(depth_to_space(x)).into_data().try_to_vec::<f32>().expect("f32");
+        assert_eq!(back, v);
     }
 
     #[test]

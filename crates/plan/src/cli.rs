@@ -63,7 +63,7 @@ pub struct Cli {
     #[arg(long, default_value_t = 1.0)]
     pub step_mm: f64,
     /// JSON with "R": the tool's 3x3 rotation R' in the local frame [t, n, z'], as
-    /// learn-orientation writes it (default: checkpoints/orientation.json when it exists,
+    /// learn-orientation writes it (default: <checkpoints>/orientation.json when it exists,
     /// else half a turn about t, so the tool's z points down into the plane).
     #[arg(long)]
     pub orientation: Option<PathBuf>,

@@ -1,6 +1,6 @@
 //! `plan`: one top-view photo of a sole in, the ordered 6D tool poses that deburr it out
-//! (the paper's vision module with the classic segmentation until a learned one is
-//! bundled). `main` parses the command line and prints the error chain on failure.
+//! (the paper's vision module, with the learned segmenter when a checkpoint is there).
+//! `main` parses the command line and prints the error chain on failure.
 
 mod cli;
 mod overlay;
@@ -167,7 +167,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     planner.burrs.low_px = planner.burrs.low_px.min(cli.min_burr_px / 2.0);
     // R' (eq. 7): --orientation, else a learned checkpoints/orientation.json, else the
     // fixed default.
-    let learned = Path::new("checkpoints/orientation.json");
+    let learned = checkpoints.join("orientation.json");
+    let learned = learned.as_path();
     match &cli.orientation {
         Some(p) => planner.tool_rotation = read_orientation(p)?,
         None if learned.is_file() => planner.tool_rotation = read_orientation(learned)?,

@@ -74,6 +74,12 @@ pub struct ModelSpec {
     pub fpn: usize,
     /// Refinement head width.
     pub refine: usize,
+    /// See [`SegConfig::input_skip`].
+    #[serde(default)]
+    pub input_skip: bool,
+    /// See [`SegConfig::max_pool`].
+    #[serde(default)]
+    pub max_pool: bool,
 }
 
 /// Loss weights.
@@ -406,6 +412,8 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         refine: recipe.model.refine,
         classes: idx.classes.clone(),
         threshold: 0.0,
+        input_skip: recipe.model.input_skip,
+        max_pool: recipe.model.max_pool,
     };
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);

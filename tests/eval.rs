@@ -40,7 +40,12 @@ fn eval_writes_the_design_keys() {
         .arg(&json));
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["by"]["brighter"].as_f64().unwrap() < 0.5);
-    fails_with(toolchain().args(["eval", "--metric", "segm-ap", "--data"]).arg(&data), "--metric must be");
+    fails_with(toolchain().args(["eval", "--metric", "segm-apx", "--data"]).arg(&data), "--metric must be");
+    // segm-ap needs a segmentation checkpoint, and says which folder it looked in.
+    fails_with(
+        toolchain().args(["eval", "--metric", "segm-ap", "--checkpoint", "no-such-dir", "--data"]).arg(&data),
+        "loading the segmentation checkpoint no-such-dir",
+    );
     fails_with(toolchain().args(["eval", "--metric", "burrs", "--lighting", "dim", "--data"]).arg(&data), "--lighting");
     fails_with(toolchain().args(["eval", "--metric", "burrs", "--data"]).arg(dir.path().join("none")), "templates");
 }

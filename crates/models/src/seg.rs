@@ -267,21 +267,6 @@ fn soft_argmax(heat: Tensor<4>, h: usize, w: usize, device: &Device) -> Tensor<3
     Tensor::cat(vec![u, v], 2)
 }
 
-/// Interleaved 8-bit RGB images of one size as a `[B, 3, H, W]` batch in [0, 1].
-pub fn to_input(images: &[&[u8]], width: usize, height: usize, device: &Device) -> Tensor<4> {
-    let plane = width * height;
-    let mut v = vec![0f32; images.len() * 3 * plane];
-    for (b, img) in images.iter().enumerate() {
-        let out = &mut v[b * 3 * plane..(b + 1) * 3 * plane];
-        for (i, px) in img.chunks_exact(3).take(plane).enumerate() {
-            for c in 0..3 {
-                out[c * plane + i] = f32::from(px[c]) / 255.0;
-            }
-        }
-    }
-    Tensor::<1>::from_floats(v.as_slice(), device).reshape([images.len(), 3, height, width])
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -200,11 +200,26 @@ impl Planner {
     pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let mask = single_sole(&self.segmenter.raw(grey, width, height))?;
+        self.plan_segmented(mask, None, None, grey, t0)
+    }
+
+    /// The stages after segmentation, shared by both segmenters: reconstruction, the
+    /// match (against template `only` when the class is known), the material check and
+    /// the timings, counted from `t0`, the start of segmentation.
+    fn plan_segmented(
+        &self,
+        mask: Mask,
+        only: Option<usize>,
+        score: Option<f64>,
+        grey: &[u8],
+        t0: Instant,
+    ) -> Result<Plan, PlanError> {
         let segment = ms(t0);
         let t1 = Instant::now();
         let mask = self.reconstruct(mask);
         let reconstruct = ms(t1);
-        let mut plan = self.plan_mask(mask)?;
+        let mut plan = self.plan_mask_of(mask, only)?;
+        plan.score = score;
         if let Some(alpha) = self.material_check {
             let t2 = Instant::now();
             keep_sole_material(&mut plan, grey, alpha);
@@ -225,27 +240,13 @@ impl Planner {
         let t0 = Instant::now();
         let pred = model.predict(rgb, width, height)?;
         let mask = single_sole(&pred.raw)?;
-        let segment = ms(t0);
-        let t1 = Instant::now();
-        let mask = self.reconstruct(mask);
-        let reconstruct = ms(t1);
         // The model's class picks the template when it is sure; otherwise every template
         // is tried, as without a model. KP1 and KP2 stay those of the placed template:
         // exact on the matched outline, and at the shipped training scale more precise
-        // than the network's heatmaps (checkpoints/seg/eval.json has both errors).
+        // than the network's heatmaps (checkpoints/seg/eval-segm-ap.json has both errors).
         let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
         let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
-        let mut plan = self.plan_mask_of(mask, only)?;
-        plan.score = Some(pred.score());
-        if let Some(alpha) = self.material_check {
-            let t2 = Instant::now();
-            keep_sole_material(&mut plan, &grey, alpha);
-            plan.timings.path += ms(t2);
-        }
-        plan.timings.segment = segment;
-        plan.timings.reconstruct = reconstruct;
-        plan.timings.total = ms(t0);
-        Ok(plan)
+        self.plan_segmented(mask, only, Some(pred.score()), &grey, t0)
     }
 
     /// Restores the occluded profile as configured.

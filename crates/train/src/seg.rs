@@ -539,14 +539,7 @@ fn validate(
         let (x, m, kp) = load_item(it, w, h, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
-        let (mut i, mut u) = (0usize, 0usize);
-        for (l, t) in logits.iter().zip(&m) {
-            let p = *l > 0.0;
-            let t = *t > 0.5;
-            i += usize::from(p && t);
-            u += usize::from(p || t);
-        }
-        iou += if u == 0 { 1.0 } else { i as f64 / u as f64 };
+        iou += iou_at(&logits, &m, 0.0);
         let cls = out.class.into_data().try_to_vec::<f32>().unwrap_or_default();
         let best = cls.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
         right += usize::from(best == it.class);
@@ -563,6 +556,17 @@ fn validate(
     Ok(m)
 }
 
+/// IoU of the mask `logits > t` with the 0/1 target (1 when both are empty).
+fn iou_at(logits: &[f32], target: &[f32], t: f32) -> f64 {
+    let (mut i, mut u) = (0usize, 0usize);
+    for (l, g) in logits.iter().zip(target) {
+        let (p, g) = (*l > t, *g > 0.5);
+        i += usize::from(p && g);
+        u += usize::from(p || g);
+    }
+    if u == 0 { 1.0 } else { i as f64 / u as f64 }
+}
+
 /// The mask logit threshold with the best mean IoU over the validation split, from -3
 /// to 1 in steps of 0.25 (0 is p = 0.5; a lower level takes in more of the partly
 /// covered boundary pixels the centre-rule truth counts as sole).
@@ -575,13 +579,7 @@ fn calibrate(model: &SegNet, val: &Index, device: &Device) -> Result<f32, TrainE
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
         for (k, &t) in levels.iter().enumerate() {
-            let (mut i, mut u) = (0usize, 0usize);
-            for (l, g) in logits.iter().zip(&m) {
-                let (p, g) = (*l > t, *g > 0.5);
-                i += usize::from(p && g);
-                u += usize::from(p || g);
-            }
-            sums[k] += if u == 0 { 1.0 } else { i as f64 / u as f64 };
+            sums[k] += iou_at(&logits, &m, t);
         }
     }
     let best = sums.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);

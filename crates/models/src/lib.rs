@@ -2,4 +2,7 @@
 //! planner loads for inference and the training crate optimises.
 
 pub mod checkpoint;
+#[cfg(feature = "interop")]
+pub mod interop;
+pub mod pix2pix;
 pub mod seg;

@@ -270,3 +270,35 @@ fn the_plan_package_has_no_training_code() {
         assert!(!tree.lines().any(|l| l.starts_with(banned)), "{banned} in plan's tree");
     }
 }
+
+/// A pix2pix checkpoint folder with an untrained tiny generator (what `plan` loads is
+/// the format; what it restores is measured by `toolchain eval --metric recon-ap`).
+fn tiny_pix2pix(dir: &Path) {
+    use burn::module::Module;
+    let cfg = models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true };
+    let net = cfg.init(&burn::tensor::Device::flex());
+    std::fs::create_dir_all(dir).unwrap();
+    net.save_file(dir.join("model.bpk")).unwrap();
+    let meta = models::checkpoint::Meta { model: "pix2pix".into(), version: models::checkpoint::VERSION, config: cfg };
+    formats::io::write_json(&dir.join("config.json"), &meta).unwrap();
+}
+
+#[test]
+fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("checkpoints");
+    tiny_pix2pix(&ck.join("pix2pix"));
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let (image, _) = scene(dir.path(), &cfg, 3);
+    let out = dir.path().join("p.json");
+    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).arg("--out").arg(&out));
+    let with: PlanFile = formats::io::read_json(&out).unwrap();
+    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(["--reconstruct", "none", "--out"]).arg(&out));
+    let without: PlanFile = formats::io::read_json(&out).unwrap();
+    // The generator ran: its stage took time that the plan without it does not spend.
+    assert!(with.timings_ms.reconstruct > without.timings_ms.reconstruct, "{:?} vs {:?}", with.timings_ms, without.timings_ms);
+    // Another model's checkpoint in pix2pix/ is refused with the file named.
+    std::fs::write(ck.join("pix2pix/config.json"), r#"{"model": "seg", "version": 1, "config": {}}"#).unwrap();
+    fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck), "not of pix2pix");
+    assert!(!dir.path().join("plan.json").exists());
+}

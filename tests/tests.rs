@@ -7,6 +7,7 @@ mod demos;
 mod eval;
 mod gen_occlusions;
 mod gen_soles;
+mod pix2pix;
 mod render_tool;
 mod samples;
 mod train;

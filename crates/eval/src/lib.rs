@@ -20,6 +20,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
+pub mod recon;
 pub mod segm_ap;
 
 /// What stops an evaluation.
@@ -258,7 +259,7 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
         .par_iter()
         .map(|it| {
             let plan = if sel.oracle_mask {
-                planner.plan_mask(planner.reconstruct(it.visible.clone())).ok()
+                planner.reconstruct(it.visible.clone()).and_then(|m| planner.plan_mask(m)).ok()
             } else {
                 let (c, w, h) = rgb(&it.path)?;
                 planner.plan_rgb(&c, w, h).ok()

@@ -68,3 +68,15 @@ pub fn load_seg(dir: &Path, device: &Device) -> Result<(crate::seg::SegConfig, c
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))
 }
+
+/// The pix2pix generator of a checkpoint folder, ready for inference (eval mode: the
+/// BatchNorm running statistics, no dropout).
+pub fn load_pix2pix(
+    dir: &Path,
+    device: &Device,
+) -> Result<(crate::pix2pix::UnetConfig, crate::pix2pix::UnetGenerator), CheckpointError> {
+    let meta: Meta<crate::pix2pix::UnetConfig> = read_meta(dir, "pix2pix")?;
+    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
+    let net = load_weights(dir, meta.config.init(device), device)?;
+    Ok((meta.config, net))
+}

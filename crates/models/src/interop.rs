@@ -119,9 +119,10 @@ mod tests {
         let (cfg, net) = import_pix2pix(&dir.join("netG.pth"), None, &d).expect("imports");
         assert_eq!((cfg.ngf, cfg.depth, cfg.size, cfg.input_nc, cfg.output_nc), (2, 6, 64, 1, 1));
         let x = Tensor::<4>::from_data(TensorData::new(f32s(&dir.join("input.f32")), [1, 1, 64, 64]), &d);
-        let y = net.forward(x).into_data().to_vec::<f32>().expect("f32");
+        let y = net.forward(x).into_data().try_to_vec::<f32>().expect("f32");
         let want = f32s(&dir.join("expected.f32"));
         let worst = y.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        eprintln!("largest difference from PyTorch: {worst:e}");
         assert!(worst < 1e-5, "largest difference from PyTorch {worst}");
     }
 

@@ -22,10 +22,11 @@ pub struct Cli {
     /// working directory, else the one of the source tree the binary was built from.
     #[arg(long)]
     pub checkpoints: Option<PathBuf>,
-    /// Restore the profile hidden by clamps before the match: a morphological closing
-    /// (the classic stand-in until Pix2Pix is bundled) or none.
-    #[arg(long, value_enum, default_value_t = ReconstructArg::Closing)]
-    pub reconstruct: ReconstructArg,
+    /// Restore the profile hidden by clamps before the match: the Pix2Pix generator of
+    /// `<checkpoints>/pix2pix` (the default where it is there), a morphological closing
+    /// (the default otherwise) or none.
+    #[arg(long, value_enum)]
+    pub reconstruct: Option<ReconstructArg>,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -105,7 +106,9 @@ pub enum OrderArg {
 /// `--reconstruct`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum ReconstructArg {
-    /// Closing with a disc of 40 mm.
+    /// The pix2pix generator of `<checkpoints>/pix2pix`.
+    Pix2pix,
+    /// Closing with a disc of 25 mm.
     Closing,
     /// No reconstruction.
     None,

@@ -149,8 +149,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             .with_context(|| format!("loading the segmentation model from {}", seg_dir.display()))?;
         planner.model = Some(std::sync::Arc::new(m));
     }
-    if let ReconstructArg::None = cli.reconstruct {
-        planner.reconstruct = planner::pipeline::Reconstruct::None;
+    let p2p_dir = checkpoints.join("pix2pix");
+    let reconstruct = cli.reconstruct.unwrap_or(if p2p_dir.join("model.bpk").is_file() {
+        ReconstructArg::Pix2pix
+    } else {
+        ReconstructArg::Closing
+    });
+    match reconstruct {
+        ReconstructArg::Closing => {}
+        ReconstructArg::None => planner.reconstruct = planner::pipeline::Reconstruct::None,
+        ReconstructArg::Pix2pix => {
+            let m = planner::reconstruct::Pix2pixModel::load(&p2p_dir)
+                .with_context(|| format!("loading the pix2pix model from {}", p2p_dir.display()))?;
+            planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
+        }
     }
     planner.order = match cli.order {
         OrderArg::Contour => Order::Contour,

@@ -14,10 +14,13 @@ use std::time::Instant;
 
 /// How occluded parts of the profile (clamp rings and screws) are restored before the
 /// match.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Reconstruct {
     /// Not at all.
     None,
+    /// The pix2pix generator of `checkpoints/pix2pix` (Sec. IV-2), pasted back near the
+    /// occlusions only ([`crate::reconstruct`]).
+    Pix2pix(std::sync::Arc<crate::reconstruct::Pix2pixModel>),
     /// A morphological closing with a disc of this radius, pixels: fills a clamp's bite
     /// (leaving a dent of about r^2 / 2R for a bite of half-width r) and leaves convex
     /// parts and gentle concavities as they are. The classic stand-in for Pix2Pix.
@@ -216,7 +219,7 @@ impl Planner {
     ) -> Result<Plan, PlanError> {
         let segment = ms(t0);
         let t1 = Instant::now();
-        let mask = self.reconstruct(mask);
+        let mask = self.reconstruct(mask)?;
         let reconstruct = ms(t1);
         let mut plan = self.plan_mask_of(mask, only)?;
         plan.score = score;
@@ -250,11 +253,12 @@ impl Planner {
     }
 
     /// Restores the occluded profile as configured.
-    pub fn reconstruct(&self, mask: Mask) -> Mask {
-        match self.reconstruct {
+    pub fn reconstruct(&self, mask: Mask) -> Result<Mask, PlanError> {
+        Ok(match &self.reconstruct {
             Reconstruct::None => mask,
-            Reconstruct::Closing(r) => geom::morph::close_disc(&mask, r),
-        }
+            Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
+            Reconstruct::Pix2pix(m) => m.reconstruct(&mask)?,
+        })
     }
 
     /// Plans from the sole's mask (segmented by any means).

@@ -38,6 +38,58 @@ pub enum Command {
     /// Finishes a dataset generated in shards (`--shard I/N`): the COCO files of
     /// gen-soles, `pairs.jsonl` of gen-occlusions.
     MergeShards(MergeShardsArgs),
+    /// Weights trained elsewhere into a checkpoint folder: a reference PyTorch pix2pix
+    /// generator (`torch.save(netG.state_dict())`).
+    Import(ImportArgs),
+    /// A checkpoint's weights for other frameworks.
+    Export(ExportArgs),
+}
+
+/// What `import` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ImportModel {
+    /// A `UnetGenerator` of junyanz/pytorch-CycleGAN-and-pix2pix (BatchNorm; `unet_256`,
+    /// `unet_128` or another depth and `ngf`, read from the file).
+    Pix2pix,
+}
+
+/// `import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// Which model.
+    pub model: ImportModel,
+    /// The `.pth` state_dict (`latest_net_G.pth` in the reference's checkpoints).
+    #[arg(long)]
+    pub pth: PathBuf,
+    /// The checkpoint folder to write (model.bpk, config.json, source.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The side the generator works at (default: 2^depth, 256 for unet_256).
+    #[arg(long)]
+    pub size: Option<usize>,
+    /// Replace a checkpoint already in `--out`.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// The formats `export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// safetensors, tensor names as the module paths.
+    Safetensors,
+}
+
+/// `export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The format.
+    pub format: ExportFormat,
+    /// A checkpoint folder (`checkpoints/seg`, `checkpoints/pix2pix`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The file to write.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// Options common to long-running commands.
@@ -53,6 +105,8 @@ pub struct Common {
 pub enum TrainModel {
     /// The segmentation + keypoint network (gen-soles data).
     Seg,
+    /// The occluded-profile reconstructor (gen-occlusions pairs).
+    Pix2pix,
 }
 
 /// `train`.
@@ -187,15 +241,20 @@ pub struct EvalArgs {
     /// segmentation checkpoint exists, else otsu (as `plan`).
     #[arg(long)]
     pub segmenter: Option<String>,
-    /// The segmentation checkpoint folder (default: checkpoints/seg).
+    /// The folder of the trained models (`seg/`, `pix2pix/`); default: checkpoints.
+    #[arg(long, default_value = "checkpoints")]
+    pub checkpoints: PathBuf,
+    /// The folder of the model the metric concerns, overriding `<checkpoints>/<model>`:
+    /// pix2pix for recon-ap, seg for the others.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// segm-ap: write the predictions as COCO results (for pycocotools' COCOeval).
     #[arg(long)]
     pub predictions_out: Option<PathBuf>,
-    /// closing or none.
-    #[arg(long, default_value = "closing")]
-    pub reconstruct: String,
+    /// pix2pix, closing or none. Default: pix2pix when its checkpoint exists, else
+    /// closing (as `plan`).
+    #[arg(long)]
+    pub reconstruct: Option<String>,
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,

@@ -4,12 +4,44 @@
 //! crate it trains stays free of it.
 
 pub mod data;
+pub mod pix2pix;
 pub mod plot;
 pub mod recipe;
 pub mod run;
 pub mod seg;
 
 use std::path::{Path, PathBuf};
+
+/// What a training command was asked.
+#[derive(Debug, Clone)]
+pub struct Job {
+    /// The recipe file.
+    pub recipe_path: PathBuf,
+    /// Overrides the recipe's data folder.
+    pub data: Option<PathBuf>,
+    /// The checkpoint folder to write (`checkpoints/<model>`).
+    pub out: PathBuf,
+    /// The run folder root (`runs/`).
+    pub runs: PathBuf,
+    /// Continue the run in `runs/<model>/`.
+    pub resume: bool,
+    /// Replace a run that is there.
+    pub overwrite: bool,
+    /// Stop after this many steps in all (for tests and for splitting a run across
+    /// sessions); the schedule still spans the recipe's steps.
+    pub stop_after: Option<usize>,
+}
+
+/// The outcome of a training command.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    /// Steps done in all.
+    pub steps: usize,
+    /// Whether the recipe's schedule is complete (the checkpoint folder is written then).
+    pub finished: bool,
+    /// The log.
+    pub log: Vec<run::LogLine>,
+}
 
 /// What stops a training run.
 #[derive(Debug, thiserror::Error)]

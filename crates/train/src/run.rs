@@ -125,7 +125,7 @@ impl Run {
         Ok(latest)
     }
 
-    /// Writes a checkpoint of `step` and makes it current.
+    /// Writes a checkpoint of `step` (weights and optimiser state) and makes it current.
     pub fn save<M: Module>(
         &self,
         step: usize,
@@ -134,12 +134,26 @@ impl Run {
         recipe_toml: &str,
         pending: Pending,
     ) -> Result<(), TrainError> {
+        self.save_with(step, recipe_toml, pending, |tmp| {
+            model.clone().save_file(tmp.join("model.bpk")).map_err(|e| TrainError::Record(tmp.join("model.bpk"), e))?;
+            optim.save(tmp.join("optim.bpk")).map_err(|e| TrainError::Record(tmp.join("optim.bpk"), e))
+        })
+    }
+
+    /// Writes a checkpoint of `step` whose files `write` puts into the folder it is given
+    /// (several networks and optimisers), and makes it current.
+    pub fn save_with(
+        &self,
+        step: usize,
+        recipe_toml: &str,
+        pending: Pending,
+        write: impl FnOnce(&Path) -> Result<(), TrainError>,
+    ) -> Result<(), TrainError> {
         let name = format!("step-{step:07}");
         let tmp = self.dir.join(format!("{name}.tmp-{}", std::process::id()));
         let fin = self.dir.join(&name);
         std::fs::create_dir_all(&tmp).map_err(|e| TrainError::Io(tmp.clone(), e))?;
-        model.clone().save_file(tmp.join("model.bpk")).map_err(|e| TrainError::Record(tmp.join("model.bpk"), e))?;
-        optim.save(tmp.join("optim.bpk")).map_err(|e| TrainError::Record(tmp.join("optim.bpk"), e))?;
+        write(&tmp)?;
         if fin.exists() {
             std::fs::remove_dir_all(&fin).map_err(|e| TrainError::Io(fin.clone(), e))?;
         }

@@ -9,7 +9,7 @@
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{Optim, Schedule};
 use crate::run::{LogLine, Run};
-use crate::{Progress, TrainError};
+use crate::{Job, Progress, Summary, TrainError};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
@@ -364,39 +364,8 @@ fn losses(
     (total, vec![("mask", l_mask), ("coarse", l_coarse), ("dice", l_dice), ("class", l_class), ("keypoints", l_kp)])
 }
 
-/// What `train` was asked.
-#[derive(Debug, Clone)]
-pub struct SegJob {
-    /// The recipe file.
-    pub recipe_path: PathBuf,
-    /// Overrides the recipe's data folder.
-    pub data: Option<PathBuf>,
-    /// The checkpoint folder to write (`checkpoints/seg`).
-    pub out: PathBuf,
-    /// The run folder root (`runs/`).
-    pub runs: PathBuf,
-    /// Continue the run in `runs/seg/`.
-    pub resume: bool,
-    /// Replace a run that is there.
-    pub overwrite: bool,
-    /// Stop after this many steps in all (for tests and for splitting a run across
-    /// sessions); the schedule still spans the recipe's steps.
-    pub stop_after: Option<usize>,
-}
-
-/// The outcome of [`train`].
-#[derive(Debug, Clone)]
-pub struct SegSummary {
-    /// Steps done in all.
-    pub steps: usize,
-    /// Whether the recipe's schedule is complete (the checkpoint folder is written then).
-    pub finished: bool,
-    /// The log.
-    pub log: Vec<LogLine>,
-}
-
 /// Trains (or resumes) the segmentation network.
-pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<SegSummary, TrainError> {
+pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: SegRecipe = crate::recipe::read(&job.recipe_path)?;
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
@@ -516,7 +485,7 @@ pub fn train(job: &SegJob, device: &Device, progress: &dyn Progress) -> Result<S
         let cfg = SegConfig { threshold: calibrate(&net, &val, device)?, ..cfg };
         write_checkpoint(&job.out, &cfg, &net, &job.recipe_path, &log)?;
     }
-    Ok(SegSummary { steps: end, finished, log })
+    Ok(Summary { steps: end, finished, log })
 }
 
 fn scalar(t: &Tensor<1>) -> f64 {

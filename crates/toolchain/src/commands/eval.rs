@@ -6,7 +6,6 @@ use formats::truth::Lighting;
 use planner::path::Order;
 use planner::pipeline::{Planner, Reconstruct};
 use planner::segment::Segmenter;
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
@@ -40,9 +39,15 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split))?;
         return print(&a, &report);
     }
-    let ckpt = a.checkpoint.clone().unwrap_or_else(|| PathBuf::from("checkpoints/seg"));
+    let recon_metric = a.metric == "recon-ap";
+    let chosen = |model: &str| match (&a.checkpoint, (model == "pix2pix") == recon_metric) {
+        (Some(c), true) => (c.clone(), true),
+        _ => (a.checkpoints.join(model), false),
+    };
+    let (ckpt, ckpt_named) = chosen("seg");
+    let (p2p, p2p_named) = chosen("pix2pix");
     let seg_name = a.segmenter.clone().unwrap_or_else(|| {
-        if a.checkpoint.is_some() || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() }
+        if ckpt_named || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() }
     });
     let oracle_mask = seg_name == "truth";
     let use_model = seg_name == "model" || a.metric == "segm-ap";
@@ -72,10 +77,17 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     planner.burrs.min_height_px = a.min_burr_px;
     planner.burrs.low_px = planner.burrs.low_px.min(a.min_burr_px / 2.0);
-    planner.reconstruct = match a.reconstruct.as_str() {
+    let rec_name = a.reconstruct.clone().unwrap_or_else(|| {
+        if p2p_named || p2p.join("model.bpk").is_file() { "pix2pix".into() } else { "closing".into() }
+    });
+    planner.reconstruct = match rec_name.as_str() {
         "closing" => planner.reconstruct,
         "none" => Reconstruct::None,
-        other => bail!("--reconstruct must be closing or none, got {other:?}"),
+        "pix2pix" => Reconstruct::Pix2pix(std::sync::Arc::new(
+            planner::reconstruct::Pix2pixModel::load(&p2p)
+                .with_context(|| format!("loading the pix2pix checkpoint {}", p2p.display()))?,
+        )),
+        other => bail!("--reconstruct must be pix2pix, closing or none, got {other:?}"),
     };
     planner.order = match a.order.as_str() {
         "contour" => Order::Contour,
@@ -105,9 +117,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             Some(m) => eval::segm_ap::segm_ap(&data, &a.split, &sel, m, a.predictions_out.as_deref()),
             None => bail!("--metric segm-ap needs a segmentation checkpoint"),
         },
+        "recon-ap" => eval::recon::recon_ap(&data, &a.split, &sel, &planner),
         "burrs" => eval::burrs(&data, &a.split, &sel, &planner),
         "path-error" => eval::path_error(&data, &a.split, &sel, &planner),
-        other => bail!("--metric must be segm-iou, segm-ap, burrs, path-error, add-s or orientation, got {other:?}"),
+        other => bail!(
+            "--metric must be segm-iou, segm-ap, recon-ap, burrs, path-error, add-s or orientation, got {other:?}"
+        ),
     }
     .with_context(ctx)?;
     print(&a, &report)

@@ -2,6 +2,7 @@
 
 mod add_template;
 mod eval;
+mod interop;
 mod gen_demos;
 mod gen_occlusions;
 mod gen_soles;
@@ -25,5 +26,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(a) => eval::run(a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),
+        Command::Import(a) => interop::import(a),
+        Command::Export(a) => interop::export(a),
     }
 }

@@ -1,4 +1,4 @@
-//! `toolchain train seg --data DIR --recipe recipes/seg-cpu.toml --out checkpoints/seg`.
+//! `toolchain train seg|pix2pix --data DIR --recipe recipes/<model>-cpu.toml --out checkpoints/<model>`.
 
 use crate::cli::{TrainArgs, TrainModel};
 use anyhow::Context;
@@ -43,37 +43,28 @@ fn device(name: &str) -> anyhow::Result<Device> {
 pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let device = device(&a.device)?;
     let bar = Bar(crate::progress::bar(1, "training", a.common.quiet));
-    match a.model {
-        TrainModel::Seg => {
-            let job = train::seg::SegJob {
-                recipe_path: a.recipe.clone(),
-                data: a.data.clone(),
-                out: a.out.clone(),
-                runs: a.runs.clone(),
-                resume: a.resume,
-                overwrite: a.overwrite,
-                stop_after: a.stop_after,
-            };
-            let s = train::seg::train(&job, &device, &bar)
-                .with_context(|| format!("train seg ({})", a.recipe.display()))?;
-            if !a.common.quiet {
-                let last = s.log.last();
-                let loss =
-                    last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
-                let ips = last.map_or(0.0, |l| l.images_per_s);
-                if s.finished {
-                    eprintln!(
-                        "trained seg: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}",
-                        s.steps,
-                        a.out.display()
-                    );
-                } else {
-                    eprintln!(
-                        "stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume",
-                        s.steps
-                    );
-                }
-            }
+    let job = train::Job {
+        recipe_path: a.recipe.clone(),
+        data: a.data.clone(),
+        out: a.out.clone(),
+        runs: a.runs.clone(),
+        resume: a.resume,
+        overwrite: a.overwrite,
+        stop_after: a.stop_after,
+    };
+    let (name, s) = match a.model {
+        TrainModel::Seg => ("seg", train::seg::train(&job, &device, &bar)),
+        TrainModel::Pix2pix => ("pix2pix", train::pix2pix::train(&job, &device, &bar)),
+    };
+    let s = s.with_context(|| format!("train {name} ({})", a.recipe.display()))?;
+    if !a.common.quiet {
+        let last = s.log.last();
+        let loss = last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
+        let ips = last.map_or(0.0, |l| l.images_per_s);
+        if s.finished {
+            eprintln!("trained {name}: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}", s.steps, a.out.display());
+        } else {
+            eprintln!("stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume", s.steps);
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -1,0 +1,235 @@
+//! Pix2Pix reconstruction of the occluded profile (Sec. IV-2): the segmented mask, seen
+//! through an `S x S` window, goes through the generator of the pix2pix checkpoint, and
+//! only what it restores near the occlusions comes back into the full-resolution mask.
+//!
+//! - The window is a square centred on the sole's bounding box, its side the box's longest
+//!   side over [`SOLE_SHARE`]: the share of the frame a sole takes in gen-occlusions'
+//!   pairs, so the network sees soles at the scale it was trained on. Outside the image
+//!   the window is background.
+//! - The mask is area-sampled into the window (partly covered pixels grey, as the
+//!   bilinear resize of training makes them) in the pairs' convention: sole -1, background 1.
+//! - Back at full resolution (bilinear on the output, sole where it is below 0), the
+//!   pixels the network adds are opened by a disc of about 1.5 network pixels: what
+//!   survives is a bite filled, not the one-pixel ring by which any resampled outline
+//!   differs from the original. Those additions, grown by twice that radius and kept where
+//!   the network says sole, are added to the mask; nothing is ever taken away, so every
+//!   visible part of the profile keeps its full-resolution outline.
+
+use crate::PlanError;
+use burn::tensor::{Device, Tensor, TensorData};
+use geom::Mask;
+use geom::morph::{dilate_disc, erode_disc};
+use models::pix2pix::{UnetConfig, UnetGenerator};
+use std::path::Path;
+
+/// The share of the frame's side that a sole's longest bounding-box side takes in the
+/// pairs gen-occlusions writes (0.8 of the frame is the largest sole's diameter; a
+/// typical sole's box is about 0.72 of the frame).
+pub const SOLE_SHARE: f64 = 0.72;
+
+/// A loaded pix2pix checkpoint.
+#[derive(Debug)]
+pub struct Pix2pixModel {
+    config: UnetConfig,
+    net: UnetGenerator,
+    device: Device,
+}
+
+/// Where the window lies in the image: its top-left corner and side, image pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Left edge.
+    pub x0: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Side.
+    pub side: f64,
+}
+
+impl Pix2pixModel {
+    /// Loads `dir/config.json` and `dir/model.bpk` (the generator in eval mode).
+    pub fn load(dir: &Path) -> Result<Self, PlanError> {
+        let device = Device::flex();
+        let (config, net) =
+            models::checkpoint::load_pix2pix(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
+        Ok(Self { config, net, device })
+    }
+
+    /// The network's side `S`.
+    pub fn size(&self) -> usize {
+        self.config.size
+    }
+
+    /// The window the sole of `mask` is seen through (`None` for an empty mask).
+    pub fn window(mask: &Mask) -> Option<Window> {
+        let [x0, y0, x1, y1] = mask.bounds()?;
+        let (bw, bh) = (f64::from(x1 - x0 + 1), f64::from(y1 - y0 + 1));
+        let side = (bw.max(bh) / SOLE_SHARE).max(16.0);
+        let (cx, cy) = (f64::from(x0) + bw / 2.0, f64::from(y0) + bh / 2.0);
+        Some(Window { x0: cx - side / 2.0, y0: cy - side / 2.0, side })
+    }
+
+    /// The generator's view of `mask` through `win`: `S x S` in [-1, 1], sole -1.
+    pub fn input(&self, mask: &Mask, win: Window) -> Vec<f32> {
+        let s = self.config.size;
+        let k = win.side / s as f64;
+        // Area sampling with a few points per source pixel along each axis.
+        let n = (k.ceil() as usize).clamp(1, 4);
+        let mut out = Vec::with_capacity(s * s);
+        for y in 0..s {
+            for x in 0..s {
+                let mut on = 0usize;
+                for j in 0..n {
+                    for i in 0..n {
+                        let u = win.x0 + (x as f64 + (i as f64 + 0.5) / n as f64) * k;
+                        let v = win.y0 + (y as f64 + (j as f64 + 0.5) / n as f64) * k;
+                        on += usize::from(mask.get(u.floor() as i64, v.floor() as i64));
+                    }
+                }
+                out.push(1.0 - 2.0 * on as f32 / (n * n) as f32);
+            }
+        }
+        out
+    }
+
+    /// The generator's output for an `S x S` input.
+    pub fn run(&self, input: Vec<f32>) -> Result<Vec<f32>, PlanError> {
+        let s = self.config.size;
+        if input.len() != s * s {
+            return Err(PlanError::File(format!("pix2pix input of {} values, not {s} x {s}", input.len())));
+        }
+        let y = self.net.forward(Tensor::<4>::from_data(TensorData::new(input, [1, 1, s, s]), &self.device));
+        y.into_data().try_to_vec::<f32>().map_err(|_| PlanError::File("pix2pix output is not f32".into()))
+    }
+
+    /// The mask with its occluded parts restored.
+    pub fn reconstruct(&self, mask: &Mask) -> Result<Mask, PlanError> {
+        let Some(win) = Self::window(mask) else { return Ok(mask.clone()) };
+        let out = self.run(self.input(mask, win))?;
+        Ok(paste(mask, &out, self.config.size, win))
+    }
+}
+
+/// Pastes the generator's output `out` (`s x s`, seen through `win`) into `mask` where it
+/// restores occluded parts (see the module documentation).
+pub fn paste(mask: &Mask, out: &[f32], s: usize, win: Window) -> Mask {
+    let (w, h) = (mask.width(), mask.height());
+    let k = win.side / s as f64;
+    // The image rectangle the window covers.
+    let x_lo = win.x0.floor().max(0.0) as u32;
+    let y_lo = win.y0.floor().max(0.0) as u32;
+    let x_hi = ((win.x0 + win.side).ceil().max(0.0) as u32).min(w);
+    let y_hi = ((win.y0 + win.side).ceil().max(0.0) as u32).min(h);
+    if x_lo >= x_hi || y_lo >= y_hi {
+        return mask.clone();
+    }
+    let (rw, rh) = (x_hi - x_lo, y_hi - y_lo);
+    let sample = |u: f64, v: f64| {
+        // Output pixel centres are at (i + 0.5) k from the window's corner.
+        let fx = ((u - win.x0) / k - 0.5).clamp(0.0, (s - 1) as f64);
+        let fy = ((v - win.y0) / k - 0.5).clamp(0.0, (s - 1) as f64);
+        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+        let (jx, jy) = ((ix + 1).min(s - 1), (iy + 1).min(s - 1));
+        let (ax, ay) = ((fx - ix as f64) as f32, (fy - iy as f64) as f32);
+        let top = out[iy * s + ix] * (1.0 - ax) + out[iy * s + jx] * ax;
+        let bot = out[jy * s + ix] * (1.0 - ax) + out[jy * s + jx] * ax;
+        top * (1.0 - ay) + bot * ay
+    };
+    let mut rec = Mask::new(rw, rh);
+    let mut added = Mask::new(rw, rh);
+    for y in 0..rh {
+        for x in 0..rw {
+            let (ux, uy) = (x + x_lo, y + y_lo);
+            if sample(f64::from(ux) + 0.5, f64::from(uy) + 0.5) < 0.0 {
+                rec.set(x, y, true);
+                if !mask.get(i64::from(ux), i64::from(uy)) {
+                    added.set(x, y, true);
+                }
+            }
+        }
+    }
+    let rho = (1.5 * k).max(1.5);
+    let kept = dilate_disc(&erode_disc(&added, rho), rho);
+    if kept.area() == 0 {
+        return mask.clone();
+    }
+    let near = dilate_disc(&kept, 2.0 * rho);
+    let mut res = mask.clone();
+    for y in 0..rh {
+        for x in 0..rw {
+            if near.get(i64::from(x), i64::from(y)) && rec.get(i64::from(x), i64::from(y)) {
+                res.set(x + x_lo, y + y_lo, true);
+            }
+        }
+    }
+    res
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use geom::Point;
+
+    fn rect_mask(w: u32, h: u32, x0: u32, y0: u32, x1: u32, y1: u32) -> Mask {
+        let mut m = Mask::new(w, h);
+        for y in y0..y1 {
+            for x in x0..x1 {
+                m.set(x, y, true);
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn the_window_is_square_round_the_sole_at_the_training_share() {
+        let m = rect_mask(640, 480, 100, 200, 400, 300);
+        let w = Pix2pixModel::window(&m).expect("a sole");
+        assert!((w.side - 300.0 / SOLE_SHARE).abs() < 1e-9);
+        assert!((w.x0 + w.side / 2.0 - 250.0).abs() < 1e-9 && (w.y0 + w.side / 2.0 - 250.0).abs() < 1e-9);
+        assert!(Pix2pixModel::window(&Mask::new(8, 8)).is_none());
+    }
+
+    /// The network's output for a perfect reconstruction: the full sole, resampled.
+    fn output_of(full: &Mask, win: Window, s: usize) -> Vec<f32> {
+        let k = win.side / s as f64;
+        (0..s * s)
+            .map(|i| {
+                let (x, y) = ((i % s) as f64, (i / s) as f64);
+                let on = full.get((win.x0 + (x + 0.5) * k).floor() as i64, (win.y0 + (y + 0.5) * k).floor() as i64);
+                if on { -1.0 } else { 1.0 }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_bite_is_filled_and_the_visible_outline_kept() {
+        let full = rect_mask(320, 240, 60, 80, 260, 160);
+        let mut bitten = full.clone();
+        bitten.clear_disc(Point::new(160.0, 80.0), 14.0);
+        let win = Pix2pixModel::window(&bitten).expect("a sole");
+        let s = 64;
+        let out = output_of(&full, win, s);
+        let res = paste(&bitten, &out, s, win);
+        // Nothing visible is lost, nearly all of the bite comes back.
+        assert_eq!(res.and_not(&bitten).and(&bitten).area(), 0);
+        assert_eq!(bitten.and_not(&res).area(), 0);
+        let hidden = full.and_not(&bitten).area() as f64;
+        let back = res.and(&full).and_not(&bitten).area() as f64;
+        assert!(back / hidden > 0.9, "restored {back} of {hidden}");
+        // And nothing far from the bite changes (the resampled outline's ring is dropped).
+        let changed = res.xor(&bitten);
+        let far = changed.as_raw().iter().enumerate().filter(|(i, v)| {
+            let (x, y) = ((*i % 320) as f64, (*i / 320) as f64);
+            **v != 0 && ((x - 160.0).powi(2) + (y - 80.0).powi(2)).sqrt() > 30.0
+        });
+        assert_eq!(far.count(), 0);
+    }
+
+    #[test]
+    fn an_output_that_adds_nothing_leaves_the_mask_as_it_is() {
+        let m = rect_mask(100, 80, 20, 20, 80, 60);
+        let win = Pix2pixModel::window(&m).expect("a sole");
+        let out = vec![1.0f32; 32 * 32];
+        assert_eq!(paste(&m, &out, 32, win), m);
+    }
+}

@@ -1,0 +1,598 @@
+//! `toolchain train pix2pix`: the occluded-profile reconstructor on gen-occlusions pairs
+//! (or any pix2pix `aligned` folder: `train/` and `val/` of `2S x S` PNGs, A left, B right).
+//!
+//! One step is the reference's `Pix2PixModel.optimize_parameters`: the generator's
+//! output `G(A)`; the discriminator's step on `(A, B)` as real and `(A, G(A))` (detached)
+//! as fake, its loss halved; then the generator's step against the updated
+//! discriminator, GAN loss plus `lambda_l1` times L1. The GAN loss is the recipe's:
+//! `lsgan` (least squares, what the reference's maintainers advise for masks),
+//! `vanilla` (the paper's BCE) or `none` (L1 alone, no discriminator).
+//!
+//! Images are grey in [-1, 1], the sole black; A and B get the same random resize
+//! (to `load_size`), crop (to the network's size) and horizontal flip, as the reference's
+//! `resize_and_crop` with `--no_flip` unset. The device's generator (dropout) is reseeded
+//! from `(seed, step)` every step, so a resumed run repeats an uninterrupted one.
+
+use crate::data::{index_of, prefetch, sample_rng};
+use crate::recipe::{Optim, Schedule};
+use crate::run::{LogLine, Pending, Run};
+use crate::{Job, Progress, Summary, TrainError};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::log_sigmoid;
+use burn::tensor::{Device, Tensor, TensorData};
+use models::pix2pix::{PatchConfig, PatchGan, UnetConfig, UnetGenerator};
+use rand::RngExt;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `recipes/pix2pix-<scale>.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pix2pixRecipe {
+    /// The seed every random choice flows from.
+    pub seed: u64,
+    /// Data.
+    pub data: DataSpec,
+    /// The generator.
+    pub generator: GeneratorSpec,
+    /// The discriminator.
+    pub discriminator: DiscriminatorSpec,
+    /// Losses.
+    pub loss: LossSpec,
+    /// Adam for both networks (the reference: lr 2e-4, beta1 0.5, linear decay).
+    pub optim: Optim,
+    /// Steps, batch, checkpoints.
+    pub schedule: Schedule,
+    /// Augmentation.
+    pub augment: Augment,
+}
+
+/// Where the pairs are.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSpec {
+    /// A gen-occlusions folder (`--data` overrides it).
+    pub dir: String,
+    /// Training pairs: `dir/<train>/*.png`.
+    #[serde(default = "train_split")]
+    pub train: String,
+    /// Validation pairs.
+    #[serde(default = "val_split")]
+    pub val: String,
+}
+fn train_split() -> String {
+    "train".into()
+}
+fn val_split() -> String {
+    "val".into()
+}
+
+/// The U-Net's sizes (grey in, grey out).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratorSpec {
+    /// Filters of the outermost level.
+    pub ngf: usize,
+    /// Levels (8: `unet_256`).
+    pub depth: usize,
+    /// The side the network trains at (the crop).
+    pub size: usize,
+    /// Dropout in the inner decoder blocks.
+    pub dropout: bool,
+}
+
+/// The PatchGAN's sizes.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscriminatorSpec {
+    /// Filters of the first layer.
+    pub ndf: usize,
+    /// Stride-2 layers (3: 70x70 patches).
+    pub n_layers: usize,
+}
+
+/// Which adversarial loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GanMode {
+    /// Least squares on the patch outputs.
+    Lsgan,
+    /// Binary cross-entropy with logits.
+    Vanilla,
+    /// No discriminator: L1 alone.
+    None,
+}
+
+/// Losses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossSpec {
+    /// Adversarial loss.
+    pub gan: GanMode,
+    /// Weight of L1 (the reference's 100).
+    pub lambda_l1: f32,
+}
+
+/// The reference's `resize_and_crop` and flip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Augment {
+    /// Both images are resized (bilinear) to this side, then cropped at random to the
+    /// network's (equal: no jitter).
+    pub load_size: usize,
+    /// Random horizontal flip.
+    pub flip: bool,
+}
+
+/// The PNGs of a split, sorted, and their side.
+struct Index {
+    files: Vec<PathBuf>,
+    side: usize,
+}
+
+fn index(dir: &Path, split: &str) -> Result<Index, TrainError> {
+    let d = dir.join(split);
+    let rd = std::fs::read_dir(&d).map_err(|e| {
+        TrainError::Invalid(format!("{}: not a pix2pix aligned folder (no {split}/ of pairs: {e})", dir.display()))
+    })?;
+    let mut files: Vec<PathBuf> = rd
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+        .collect();
+    files.sort();
+    let Some(first) = files.first() else {
+        return Err(TrainError::Invalid(format!("{}: no PNG pairs", d.display())));
+    };
+    let img = formats::image::read_png(first)?;
+    if img.width != 2 * img.height {
+        return Err(TrainError::Invalid(format!(
+            "{}: {}x{} is not a 2S x S pair (A left, B right)",
+            first.display(),
+            img.width,
+            img.height
+        )));
+    }
+    Ok(Index { files, side: img.height as usize })
+}
+
+/// A and B of one pair in [-1, 1] (grey; an RGB pair is averaged).
+fn load_pair(p: &Path, side: usize) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+    let img = formats::image::read_png(p)?;
+    if img.width as usize != 2 * side || img.height as usize != side {
+        return Err(TrainError::Invalid(format!(
+            "{}: {}x{}, not {}x{side} as the first pair",
+            p.display(),
+            img.width,
+            img.height,
+            2 * side
+        )));
+    }
+    let grey: Vec<u8> = match img.channels {
+        formats::image::Channels::Grey => img.data,
+        formats::image::Channels::Rgb => img
+            .data
+            .chunks_exact(3)
+            .map(|c| ((u16::from(c[0]) + u16::from(c[1]) + u16::from(c[2])) / 3) as u8)
+            .collect(),
+    };
+    let w = 2 * side;
+    let mut a = Vec::with_capacity(side * side);
+    let mut b = Vec::with_capacity(side * side);
+    for row in grey.chunks_exact(w) {
+        a.extend(row[..side].iter().map(|&v| f32::from(v) / 127.5 - 1.0));
+        b.extend(row[side..].iter().map(|&v| f32::from(v) / 127.5 - 1.0));
+    }
+    Ok((a, b))
+}
+
+/// Bilinear resize of a square plane (half-pixel centres, edges clamped).
+fn resize(src: &[f32], s: usize, d: usize) -> Vec<f32> {
+    if s == d {
+        return src.to_vec();
+    }
+    let k = s as f32 / d as f32;
+    let coord = |i: usize| {
+        let x = ((i as f32 + 0.5) * k - 0.5).clamp(0.0, (s - 1) as f32);
+        let x0 = x.floor() as usize;
+        (x0, (x0 + 1).min(s - 1), x - x0 as f32)
+    };
+    let cols: Vec<_> = (0..d).map(coord).collect();
+    let mut out = Vec::with_capacity(d * d);
+    for y in 0..d {
+        let (y0, y1, fy) = coord(y);
+        for &(x0, x1, fx) in &cols {
+            let top = src[y0 * s + x0] * (1.0 - fx) + src[y0 * s + x1] * fx;
+            let bot = src[y1 * s + x0] * (1.0 - fx) + src[y1 * s + x1] * fx;
+            out.push(top * (1.0 - fy) + bot * fy);
+        }
+    }
+    out
+}
+
+/// The crop `[x0, y0]` of side `c` from a plane of side `l`, optionally mirrored.
+fn crop(src: &[f32], l: usize, x0: usize, y0: usize, c: usize, mirror: bool) -> Vec<f32> {
+    let mut out = Vec::with_capacity(c * c);
+    for y in 0..c {
+        let row = &src[(y0 + y) * l + x0..(y0 + y) * l + x0 + c];
+        if mirror {
+            out.extend(row.iter().rev());
+        } else {
+            out.extend_from_slice(row);
+        }
+    }
+    out
+}
+
+/// One pair prepared for the network: resized to `load`, cropped to `size`, flipped.
+fn prepare(
+    a: &[f32],
+    b: &[f32],
+    side: usize,
+    size: usize,
+    aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>,
+) -> (Vec<f32>, Vec<f32>) {
+    match aug {
+        Some((g, rng)) => {
+            let l = g.load_size.max(size);
+            let (ra, rb) = (resize(a, side, l), resize(b, side, l));
+            let x0 = rng.random_range(0..=l - size);
+            let y0 = rng.random_range(0..=l - size);
+            let m = g.flip && rng.random::<bool>();
+            (crop(&ra, l, x0, y0, size, m), crop(&rb, l, x0, y0, size, m))
+        }
+        None => (resize(a, side, size), resize(b, side, size)),
+    }
+}
+
+struct Batch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    n: usize,
+}
+
+fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, size: usize, aug: &Augment) -> Result<Batch, TrainError> {
+    let n = idx.files.len();
+    let parts: Vec<_> = (0..batch)
+        .into_par_iter()
+        .map(|j| {
+            let p = (step * batch + j) as u64;
+            let (a, b) = load_pair(&idx.files[index_of(seed, n, p)], idx.side)?;
+            let mut rng = sample_rng(seed, p);
+            Ok(prepare(&a, &b, idx.side, size, Some((aug, &mut rng))))
+        })
+        .collect::<Result<_, TrainError>>()?;
+    let mut out = Batch { a: Vec::with_capacity(batch * size * size), b: Vec::with_capacity(batch * size * size), n: batch };
+    for (a, b) in parts {
+        out.a.extend(a);
+        out.b.extend(b);
+    }
+    Ok(out)
+}
+
+/// The adversarial loss of patch logits against "real" or "fake".
+fn gan_loss(mode: GanMode, pred: Tensor<4>, real: bool) -> Tensor<1> {
+    match mode {
+        GanMode::Lsgan => {
+            let t = if real { 1.0 } else { 0.0 };
+            pred.sub_scalar(t).powi_scalar(2).mean()
+        }
+        GanMode::Vanilla => {
+            // BCE with logits: -log sigmoid(x) for real, -log sigmoid(-x) for fake.
+            let x = if real { pred } else { pred.neg() };
+            log_sigmoid(x).neg().mean()
+        }
+        GanMode::None => pred.mean().mul_scalar(0.0),
+    }
+}
+
+fn generator_config(spec: &GeneratorSpec) -> UnetConfig {
+    UnetConfig { input_nc: 1, output_nc: 1, ngf: spec.ngf, depth: spec.depth, size: spec.size, dropout: spec.dropout }
+}
+
+fn adam(o: &Optim) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_beta_1(o.beta1)
+        .with_beta_2(o.beta2)
+        .with_epsilon(o.epsilon)
+        .with_weight_decay((o.weight_decay > 0.0).then(|| burn::optim::decay::WeightDecayConfig::new(o.weight_decay)))
+        .init()
+}
+
+/// Trains (or resumes) the generator and its discriminator.
+pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
+    let recipe: Pix2pixRecipe = crate::recipe::read(&job.recipe_path)?;
+    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
+    let cfg = generator_config(&recipe.generator);
+    cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), format!("[generator]: {e}")))?;
+    let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
+    let idx = index(&data, &recipe.data.train)?;
+    let val = index(&data, &recipe.data.val)?;
+    let size = cfg.size;
+    let ad = device.clone().autodiff();
+    ad.seed(recipe.seed);
+    let gan = recipe.loss.gan;
+    let run = Run::new(&job.runs, "pix2pix");
+    let mut g = cfg.init(&ad);
+    let dcfg = PatchConfig { input_nc: 2, ndf: recipe.discriminator.ndf, n_layers: recipe.discriminator.n_layers };
+    let mut d: PatchGan = dcfg.init(&ad);
+    let mut opt_g = adam(&recipe.optim);
+    let mut opt_d = adam(&recipe.optim);
+    let mut start = 0;
+    let mut log = Vec::new();
+    let mut pending = Pending::default();
+    if job.resume {
+        let latest = run.latest(&recipe_toml)?;
+        let dir = run.dir().join(&latest.dir);
+        let rec = |p: PathBuf| move |e| TrainError::Record(p, e);
+        g = g.try_load_file(dir.join("model.bpk")).map_err(rec(dir.join("model.bpk")))?;
+        opt_g = opt_g.load(dir.join("optim.bpk")).map_err(rec(dir.join("optim.bpk")))?;
+        d = d.try_load_file(dir.join("disc.bpk")).map_err(rec(dir.join("disc.bpk")))?;
+        opt_d = opt_d.load(dir.join("disc-optim.bpk")).map_err(rec(dir.join("disc-optim.bpk")))?;
+        start = latest.step;
+        log = run.log_until(start)?;
+        pending = latest.pending.clone();
+    } else {
+        run.start(job.overwrite)?;
+    }
+    let total = recipe.schedule.steps;
+    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let sched = recipe.schedule.clone();
+    let aug = recipe.augment.clone();
+    let seed = recipe.seed;
+    let idx = std::sync::Arc::new(idx);
+    let rx = {
+        let idx = idx.clone();
+        prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, size, &aug))
+    };
+    progress.start(start, total);
+    let mut sums: Vec<(String, f64)> = pending.sums.clone();
+    let mut since = (Instant::now(), pending.steps);
+    let mut carried_secs = pending.secs;
+    for step in start..end {
+        let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
+        ad.seed(seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let a = Tensor::<4>::from_data(TensorData::new(b.a.clone(), [b.n, 1, size, size]), &ad);
+        let real = Tensor::<4>::from_data(TensorData::new(b.b.clone(), [b.n, 1, size, size]), &ad);
+        let fake = g.forward(a.clone());
+        let lr = recipe.optim.lr_at(step, total);
+        let (mut d_real, mut d_fake) = (0.0, 0.0);
+        if gan != GanMode::None {
+            let pf = d.forward(Tensor::cat(vec![a.clone(), fake.clone().detach()], 1));
+            let pr = d.forward(Tensor::cat(vec![a.clone(), real.clone()], 1));
+            let (lf, lr_) = (gan_loss(gan, pf, false), gan_loss(gan, pr, true));
+            (d_fake, d_real) = (scalar(&lf), scalar(&lr_));
+            let loss_d = (lf + lr_).mul_scalar(0.5);
+            let grads = GradientsParams::from_grads(loss_d.backward(), &d);
+            d = opt_d.step(lr, d, grads);
+        }
+        let l1 = (fake.clone() - real).abs().mean();
+        let g_gan = if gan == GanMode::None {
+            None
+        } else {
+            let frozen = d.clone().no_grad();
+            Some(gan_loss(gan, frozen.forward(Tensor::cat(vec![a, fake], 1)), true))
+        };
+        let g_gan_v = g_gan.as_ref().map_or(0.0, scalar);
+        let loss_g = match g_gan {
+            Some(t) => t + l1.clone().mul_scalar(recipe.loss.lambda_l1),
+            None => l1.clone().mul_scalar(recipe.loss.lambda_l1),
+        };
+        let l1_v = scalar(&l1);
+        let grads = GradientsParams::from_grads(loss_g.backward(), &g);
+        g = opt_g.step(lr, g, grads);
+        let total_v = g_gan_v + f64::from(recipe.loss.lambda_l1) * l1_v;
+        let vals = [("total", total_v), ("g_l1", l1_v), ("g_gan", g_gan_v), ("d_real", d_real), ("d_fake", d_fake)];
+        if sums.is_empty() {
+            sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
+        }
+        for (s, v) in sums.iter_mut().zip(&vals) {
+            s.1 += v.1;
+        }
+        since.1 += 1;
+        let done = step + 1;
+        progress.step(done, total_v, lr);
+        let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
+        if done % recipe.schedule.log_every == 0 || done == total {
+            let secs = since.0.elapsed().as_secs_f64() + carried_secs;
+            carried_secs = 0.0;
+            let mut losses = serde_json::Map::new();
+            for (n, s) in &sums {
+                losses.insert(n.clone(), serde_json::json!(s / since.1 as f64));
+            }
+            let val_scores = if (checkpoint || done == total) && recipe.schedule.val_images > 0 {
+                Some(validate(&g.valid(), &val, size, recipe.schedule.val_images, device)?)
+            } else {
+                None
+            };
+            let line = LogLine {
+                step: done,
+                lr,
+                losses,
+                images_per_s: (since.1 * recipe.schedule.batch) as f64 / secs.max(1e-9),
+                val: val_scores,
+            };
+            run.append_log(&line)?;
+            log.push(line);
+            sums.iter_mut().for_each(|s| s.1 = 0.0);
+            since = (Instant::now(), 0);
+        }
+        if checkpoint {
+            let pending = Pending {
+                sums: if since.1 == 0 { Vec::new() } else { sums.clone() },
+                steps: since.1,
+                secs: since.0.elapsed().as_secs_f64() + carried_secs,
+            };
+            run.save_with(done, &recipe_toml, pending, |tmp| {
+                let rec = |p: PathBuf| move |e| TrainError::Record(p, e);
+                g.clone().save_file(tmp.join("model.bpk")).map_err(rec(tmp.join("model.bpk")))?;
+                opt_g.save(tmp.join("optim.bpk")).map_err(rec(tmp.join("optim.bpk")))?;
+                d.clone().save_file(tmp.join("disc.bpk")).map_err(rec(tmp.join("disc.bpk")))?;
+                opt_d.save(tmp.join("disc-optim.bpk")).map_err(rec(tmp.join("disc-optim.bpk")))
+            })?;
+        }
+    }
+    progress.finish();
+    let finished = end == total;
+    if finished {
+        write_checkpoint(&job.out, &cfg, &g.valid(), &job.recipe_path, &log)?;
+    }
+    Ok(Summary { steps: end, finished, log })
+}
+
+fn scalar(t: &Tensor<1>) -> f64 {
+    t.to_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
+}
+
+/// Scores of a generator's outputs against B over the first `n` validation pairs (the
+/// sole is `< 0`): mean L1, whole-mask IoU, the recall of the pixels A hides (sole in B,
+/// background in A) and the IoU within 10 px of them.
+fn validate(
+    g: &UnetGenerator,
+    val: &Index,
+    size: usize,
+    n: usize,
+    device: &Device,
+) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
+    let n = n.min(val.files.len());
+    let (mut l1, mut iou, mut rec, mut local) = (0.0, 0.0, 0.0, 0.0);
+    let (mut with_hidden, mut with_local) = (0usize, 0usize);
+    for p in val.files.iter().take(n) {
+        let (a, b) = load_pair(p, val.side)?;
+        let (a, b) = prepare(&a, &b, val.side, size, None);
+        let y = g.forward(Tensor::<4>::from_data(TensorData::new(a.clone(), [1, 1, size, size]), device));
+        let y = y.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let s = scores(&a, &b, &y, size);
+        l1 += s.l1;
+        iou += s.iou;
+        if let Some(r) = s.hidden_recall {
+            rec += r;
+            with_hidden += 1;
+        }
+        if let Some(r) = s.local_iou {
+            local += r;
+            with_local += 1;
+        }
+    }
+    let mut m = serde_json::Map::new();
+    m.insert("l1".into(), serde_json::json!(l1 / n.max(1) as f64));
+    m.insert("iou".into(), serde_json::json!(iou / n.max(1) as f64));
+    m.insert("hidden_recall".into(), serde_json::json!(rec / with_hidden.max(1) as f64));
+    m.insert("occluded_iou".into(), serde_json::json!(local / with_local.max(1) as f64));
+    m.insert("pairs".into(), serde_json::json!(n));
+    Ok(m)
+}
+
+/// Scores of one output (see [`validate`]).
+struct Scores {
+    l1: f64,
+    iou: f64,
+    hidden_recall: Option<f64>,
+    local_iou: Option<f64>,
+}
+
+fn scores(a: &[f32], b: &[f32], y: &[f32], size: usize) -> Scores {
+    let l1 = y.iter().zip(b).map(|(p, t)| f64::from((p - t).abs())).sum::<f64>() / y.len().max(1) as f64;
+    let iou_over = |keep: &dyn Fn(usize) -> bool| {
+        let (mut i, mut u) = (0usize, 0usize);
+        for k in 0..y.len() {
+            if keep(k) {
+                let (p, t) = (y[k] < 0.0, b[k] < 0.0);
+                i += usize::from(p && t);
+                u += usize::from(p || t);
+            }
+        }
+        (u > 0).then(|| i as f64 / u as f64)
+    };
+    let hidden: Vec<usize> = (0..b.len()).filter(|&k| b[k] < 0.0 && a[k] >= 0.0).collect();
+    let hidden_recall =
+        (!hidden.is_empty()).then(|| hidden.iter().filter(|&&k| y[k] < 0.0).count() as f64 / hidden.len() as f64);
+    // Within 10 px (Chebyshev) of a hidden pixel.
+    let mut near = vec![false; b.len()];
+    for &k in &hidden {
+        let (x, yy) = ((k % size) as isize, (k / size) as isize);
+        for dy in -10..=10isize {
+            let v = yy + dy;
+            if v < 0 || v >= size as isize {
+                continue;
+            }
+            let lo = (x - 10).max(0) as usize;
+            let hi = ((x + 10) as usize).min(size - 1);
+            near[v as usize * size + lo..=v as usize * size + hi].iter_mut().for_each(|n| *n = true);
+        }
+    }
+    Scores {
+        l1,
+        iou: iou_over(&|_| true).unwrap_or(1.0),
+        hidden_recall,
+        local_iou: if hidden.is_empty() { None } else { iou_over(&|k| near[k]) },
+    }
+}
+
+/// Writes the inference checkpoint folder: generator weights (eval mode), config,
+/// recipe, log, loss curve.
+fn write_checkpoint(out: &Path, cfg: &UnetConfig, g: &UnetGenerator, recipe: &Path, log: &[LogLine]) -> Result<(), TrainError> {
+    formats::io::create_dir_all(out)?;
+    let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
+    g.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;
+    std::fs::rename(&tmp, out.join("model.bpk")).map_err(|e| TrainError::Io(out.join("model.bpk"), e))?;
+    let meta =
+        models::checkpoint::Meta { model: "pix2pix".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
+    formats::io::write_json(&out.join("config.json"), &meta)?;
+    let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
+    formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
+    crate::write_log_and_curve(out, log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_recipes_parse_and_make_networks() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
+        for scale in ["cpu", "paper"] {
+            let r: Pix2pixRecipe = crate::recipe::read(&dir.join(format!("pix2pix-{scale}.toml"))).expect("parses");
+            generator_config(&r.generator).check().expect("a network");
+            assert!(r.augment.load_size >= r.generator.size);
+        }
+    }
+
+    #[test]
+    fn resize_keeps_constants_and_crop_mirrors() {
+        let v = vec![0.5f32; 16];
+        assert!(resize(&v, 4, 7).iter().all(|&x| (x - 0.5).abs() < 1e-6));
+        let ramp: Vec<f32> = (0..16).map(|i| (i % 4) as f32).collect();
+        let c = crop(&ramp, 4, 1, 1, 2, true);
+        assert_eq!(c, vec![2.0, 1.0, 2.0, 1.0]);
+    }
+
+    #[test]
+    fn scores_of_a_perfect_and_of_an_unreconstructed_output() {
+        // B: a 20x20 sole in a 48x48 frame; A hides its right 4 columns.
+        let size = 48;
+        let inside = |k: usize| (5..25).contains(&(k % size)) && (5..25).contains(&(k / size));
+        let b: Vec<f32> = (0..size * size).map(|k| if inside(k) { -1.0 } else { 1.0 }).collect();
+        let a: Vec<f32> = b.iter().enumerate().map(|(k, &v)| if k % size >= 21 { 1.0 } else { v }).collect();
+        let perfect = scores(&a, &b, &b, size);
+        assert_eq!((perfect.iou, perfect.hidden_recall, perfect.local_iou), (1.0, Some(1.0), Some(1.0)));
+        let none = scores(&a, &b, &a, size);
+        assert_eq!(none.hidden_recall, Some(0.0));
+        assert!((none.iou - 16.0 / 20.0).abs() < 1e-12);
+        assert!(none.local_iou.expect("hidden pixels") < none.iou);
+    }
+
+    #[test]
+    fn lsgan_and_vanilla_are_zero_or_small_where_they_should_be() {
+        let d = Device::flex();
+        let ones = Tensor::<4>::ones([1, 1, 2, 2], &d);
+        assert!(scalar(&gan_loss(GanMode::Lsgan, ones.clone(), true)) < 1e-9);
+        assert!((scalar(&gan_loss(GanMode::Lsgan, ones.clone(), false)) - 1.0).abs() < 1e-6);
+        let big = ones.mul_scalar(20.0);
+        assert!(scalar(&gan_loss(GanMode::Vanilla, big.clone(), true)) < 1e-6);
+        assert!(scalar(&gan_loss(GanMode::Vanilla, big, false)) > 19.0);
+    }
+}

@@ -10,17 +10,18 @@ cargo build --release --locked -q -p toolchain
 [ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" "$@" > /dev/null; }
+# The classic pipeline of issue 4 (Otsu, closing), whatever checkpoints are bundled.
+ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" --reconstruct closing "$@" > /dev/null; }
 for s in simple otsu adaptive; do ev "segm-$s" --metric segm-iou --segmenter "$s"; done
-ev burrs-otsu-clean --metric burrs --clamps without --lighting standard
-ev path-otsu-clean --metric path-error --clamps without --lighting standard
+ev burrs-otsu-clean --metric burrs --clamps without --lighting standard --segmenter otsu
+ev path-otsu-clean --metric path-error --clamps without --lighting standard --segmenter otsu
 ev burrs-truth-clean --metric burrs --clamps without --lighting standard --segmenter truth
 ev path-truth-clean --metric path-error --clamps without --lighting standard --segmenter truth
-ev burrs-otsu-clamped --metric burrs --clamps with --lighting standard
-ev path-otsu-clamped --metric path-error --clamps with --lighting standard
+ev burrs-otsu-clamped --metric burrs --clamps with --lighting standard --segmenter otsu
+ev path-otsu-clamped --metric path-error --clamps with --lighting standard --segmenter otsu
 ev burrs-truth-clamped --metric burrs --clamps with --lighting standard --segmenter truth
-ev burrs-otsu-all --metric burrs
-ev path-otsu-all --metric path-error
+ev burrs-otsu-all --metric burrs --segmenter otsu
+ev path-otsu-all --metric path-error --segmenter otsu
 python3 - "$out" <<'PY'
 import json, sys
 d = sys.argv[1]

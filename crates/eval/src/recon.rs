@@ -97,9 +97,19 @@ pub(crate) fn region(it: &Item) -> Mask {
 
 /// `recon-ap` over the clamped images of the split, with the planner's segmentation
 /// (or the true visible mask with `sel.oracle_mask`) and its reconstruction.
-pub fn recon_ap(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
+/// With `masks_out`, each reconstruction is written there as `<image id>.png` (sole 255).
+pub fn recon_ap(
+    dir: &Path,
+    split: &str,
+    sel: &Selection,
+    planner: &Planner,
+    masks_out: Option<&Path>,
+) -> Result<Report, EvalError> {
     let sel = Selection { clamps: Some(true), ..sel.clone() };
     let items = load(dir, split, &sel)?;
+    if let Some(d) = masks_out {
+        formats::io::create_dir_all(d)?;
+    }
     let scores: Vec<ReconScores> = items
         .par_iter()
         .map(|it| {
@@ -108,6 +118,9 @@ pub fn recon_ap(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> 
             let full = formats::image::read_mask_png(&dir.join(&it.truth.full_mask))?;
             if (full.width(), full.height()) != (rec.width(), rec.height()) {
                 return Err(EvalError::Invalid(format!("{}: not the image's size", it.truth.full_mask)));
+            }
+            if let Some(d) = masks_out {
+                formats::image::write_mask_png(&d.join(format!("{:06}.png", it.truth.image_id)), &rec)?;
             }
             Ok(score(&rec, &full, &it.visible, &region(it)))
         })

@@ -87,7 +87,7 @@ impl UnetConfig {
         if self.ngf == 0 || self.input_nc == 0 || self.output_nc == 0 {
             return Err("ngf, input_nc and output_nc must be positive".into());
         }
-        if self.size == 0 || self.size % (1 << self.depth) != 0 {
+        if self.size == 0 || !self.size.is_multiple_of(1 << self.depth) {
             return Err(format!("size {} is not a multiple of 2^depth = {}", self.size, 1 << self.depth));
         }
         Ok(())

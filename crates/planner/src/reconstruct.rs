@@ -8,17 +8,22 @@
 //!   the window is background.
 //! - The mask is area-sampled into the window (partly covered pixels grey, as the
 //!   bilinear resize of training makes them) in the pairs' convention: sole -1, background 1.
-//! - Back at full resolution (bilinear on the output, sole where it is below 0), the
-//!   pixels the network adds are opened by a disc of about 1.5 network pixels: what
-//!   survives is a bite filled, not the one-pixel ring by which any resampled outline
-//!   differs from the original. Those additions, grown by twice that radius and kept where
-//!   the network says sole, are added to the mask; nothing is ever taken away, so every
-//!   visible part of the profile keeps its full-resolution outline.
+//! - What the network adds (sole in its output, background in its input) is judged at
+//!   its own resolution. Any resampled outline differs from the original by a ring about
+//!   a network pixel thick; an occlusion filled is thicker. So an addition is kept where
+//!   it touches the visible sole and reaches [`DEEP_PX`] from it somewhere (an island in
+//!   the background is the network's invention, a thin ring resampling), together with
+//!   what lies within [`NEAR_PX`] of such deep parts, or inside the visible sole's
+//!   closing by [`NOTCH_PX`] (a notch too narrow to be deep, such as a clamp's shadow
+//!   segmented away beside its bite).
+//! - Those pixels are set at full resolution where the bilinearly upsampled output says
+//!   sole; nothing is ever taken away, so every visible part of the profile keeps its
+//!   full-resolution outline.
 
 use crate::PlanError;
 use burn::tensor::{Device, Tensor, TensorData};
 use geom::Mask;
-use geom::morph::{dilate_disc, erode_disc};
+use geom::morph::distance_sq_to_foreground;
 use models::pix2pix::{UnetConfig, UnetGenerator};
 use std::path::Path;
 
@@ -105,60 +110,93 @@ impl Pix2pixModel {
     /// The mask with its occluded parts restored.
     pub fn reconstruct(&self, mask: &Mask) -> Result<Mask, PlanError> {
         let Some(win) = Self::window(mask) else { return Ok(mask.clone()) };
-        let out = self.run(self.input(mask, win))?;
-        Ok(paste(mask, &out, self.config.size, win))
+        let input = self.input(mask, win);
+        let out = self.run(input.clone())?;
+        Ok(paste(mask, &input, &out, self.config.size, win))
     }
 }
 
-/// Pastes the generator's output `out` (`s x s`, seen through `win`) into `mask` where it
-/// restores occluded parts (see the module documentation).
-pub fn paste(mask: &Mask, out: &[f32], s: usize, win: Window) -> Mask {
+/// Network pixels of additions farther than this from the visible sole are what a
+/// reconstruction of an occlusion consists of; thinner additions are the resampled
+/// outline's ring.
+pub const DEEP_PX: f64 = 1.5;
+/// Additions within this many network pixels of a deep one are pasted with it.
+pub const NEAR_PX: f64 = 2.0;
+/// Additions inside the visible sole's closing by a disc of this radius (network
+/// pixels) are pasted too: notches too narrow to hold a deep addition.
+pub const NOTCH_PX: f64 = 3.0;
+
+/// Pastes the generator's output `out` for `input` (both `s x s`, seen through `win`)
+/// into `mask` where it restores occluded parts (see the module documentation). The
+/// decisions are taken at the network's resolution (cheap: two distance transforms of
+/// `s x s`), the pixels set at the image's.
+pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> Mask {
+    // The output's own decision level (tanh 0: p = 0.5); on the validation split of
+    // gen-soles --n 1000 --seed 100, levels 0.3 and -0.3 and DEEP_PX 1 and 2.5 changed
+    // the occluded-region IoU by under 0.01 or lowered it.
+    let (level, deep, near_px) = (0.0f32, DEEP_PX, NEAR_PX);
     let (w, h) = (mask.width(), mask.height());
     let k = win.side / s as f64;
+    let side = s as u32;
+    let mut visible = Mask::new(side, side);
+    let mut seeds = Mask::new(side, side);
+    for (i, (&a, &o)) in input.iter().zip(out).enumerate() {
+        visible.as_raw_mut()[i] = u8::from(a < 0.0);
+        seeds.as_raw_mut()[i] = u8::from(o < level && a >= 0.0);
+    }
+    // Only additions that touch the visible sole restore its profile; an island in the
+    // background is the network's invention.
+    let (labels, comps) = geom::contour::components(&seeds);
+    let mut touching = vec![false; comps.len() + 1];
+    for (i, &l) in labels.iter().enumerate() {
+        if l != 0 && !touching[l as usize] {
+            let (x, y) = ((i % s) as i64, (i / s) as i64);
+            touching[l as usize] =
+                [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().any(|(dx, dy)| visible.get(x + dx, y + dy));
+        }
+    }
+    let d_vis = distance_sq_to_foreground(&visible);
+    for ((sd, &d), &l) in seeds.as_raw_mut().iter_mut().zip(&d_vis).zip(&labels) {
+        *sd &= u8::from(d > deep * deep && touching[l as usize]);
+    }
+    // Notches narrower than a deep addition (a clamp's shadow segmented away beside its
+    // bite) are the visible sole's closing by a small disc.
+    let closed = geom::morph::close_disc(&visible, NOTCH_PX);
+    let d_seed = distance_sq_to_foreground(&seeds);
+    let near: Vec<bool> = d_seed
+        .iter()
+        .zip(closed.as_raw())
+        .map(|(&d, &c)| d <= near_px * near_px || c != 0)
+        .collect();
     // The image rectangle the window covers.
     let x_lo = win.x0.floor().max(0.0) as u32;
     let y_lo = win.y0.floor().max(0.0) as u32;
     let x_hi = ((win.x0 + win.side).ceil().max(0.0) as u32).min(w);
     let y_hi = ((win.y0 + win.side).ceil().max(0.0) as u32).min(h);
-    if x_lo >= x_hi || y_lo >= y_hi {
-        return mask.clone();
-    }
-    let (rw, rh) = (x_hi - x_lo, y_hi - y_lo);
-    let sample = |u: f64, v: f64| {
-        // Output pixel centres are at (i + 0.5) k from the window's corner.
-        let fx = ((u - win.x0) / k - 0.5).clamp(0.0, (s - 1) as f64);
-        let fy = ((v - win.y0) / k - 0.5).clamp(0.0, (s - 1) as f64);
-        let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
-        let (jx, jy) = ((ix + 1).min(s - 1), (iy + 1).min(s - 1));
-        let (ax, ay) = ((fx - ix as f64) as f32, (fy - iy as f64) as f32);
-        let top = out[iy * s + ix] * (1.0 - ax) + out[iy * s + jx] * ax;
-        let bot = out[jy * s + ix] * (1.0 - ax) + out[jy * s + jx] * ax;
-        top * (1.0 - ay) + bot * ay
-    };
-    let mut rec = Mask::new(rw, rh);
-    let mut added = Mask::new(rw, rh);
-    for y in 0..rh {
-        for x in 0..rw {
-            let (ux, uy) = (x + x_lo, y + y_lo);
-            if sample(f64::from(ux) + 0.5, f64::from(uy) + 0.5) < 0.0 {
-                rec.set(x, y, true);
-                if !mask.get(i64::from(ux), i64::from(uy)) {
-                    added.set(x, y, true);
-                }
-            }
-        }
-    }
-    let rho = (1.5 * k).max(1.5);
-    let kept = dilate_disc(&erode_disc(&added, rho), rho);
-    if kept.area() == 0 {
-        return mask.clone();
-    }
-    let near = dilate_disc(&kept, 2.0 * rho);
     let mut res = mask.clone();
-    for y in 0..rh {
-        for x in 0..rw {
-            if near.get(i64::from(x), i64::from(y)) && rec.get(i64::from(x), i64::from(y)) {
-                res.set(x + x_lo, y + y_lo, true);
+    let last = (s - 1) as f64;
+    for uy in y_lo..y_hi {
+        let fy = ((f64::from(uy) + 0.5 - win.y0) / k - 0.5).clamp(0.0, last);
+        let iy = fy.floor() as usize;
+        let jy = (iy + 1).min(s - 1);
+        let ay = (fy - iy as f64) as f32;
+        let ny = (fy.round() as usize).min(s - 1);
+        for ux in x_lo..x_hi {
+            if mask.get(i64::from(ux), i64::from(uy)) {
+                continue;
+            }
+            let fx = ((f64::from(ux) + 0.5 - win.x0) / k - 0.5).clamp(0.0, last);
+            let nx = (fx.round() as usize).min(s - 1);
+            if !near[ny * s + nx] {
+                continue;
+            }
+            let ix = fx.floor() as usize;
+            let jx = (ix + 1).min(s - 1);
+            let ax = (fx - ix as f64) as f32;
+            let top = out[iy * s + ix] * (1.0 - ax) + out[iy * s + jx] * ax;
+            let bot = out[jy * s + ix] * (1.0 - ax) + out[jy * s + jx] * ax;
+            if top * (1.0 - ay) + bot * ay < level {
+                res.set(ux, uy, true);
             }
         }
     }
@@ -209,7 +247,8 @@ mod tests {
         let win = Pix2pixModel::window(&bitten).expect("a sole");
         let s = 64;
         let out = output_of(&full, win, s);
-        let res = paste(&bitten, &out, s, win);
+        let input = output_of(&bitten, win, s);
+        let res = paste(&bitten, &input, &out, s, win);
         // Nothing visible is lost, nearly all of the bite comes back.
         assert_eq!(res.and_not(&bitten).and(&bitten).area(), 0);
         assert_eq!(bitten.and_not(&res).area(), 0);
@@ -230,6 +269,6 @@ mod tests {
         let m = rect_mask(100, 80, 20, 20, 80, 60);
         let win = Pix2pixModel::window(&m).expect("a sole");
         let out = vec![1.0f32; 32 * 32];
-        assert_eq!(paste(&m, &out, 32, win), m);
+        assert_eq!(paste(&m, &out, &out, 32, win), m);
     }
 }

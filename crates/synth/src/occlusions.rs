@@ -50,6 +50,17 @@ pub struct OcclusionConfig {
     pub val_frac: f64,
     /// Base masks from these files (sorted by name), if given.
     pub masks: Option<Vec<MaskSource>>,
+    /// Disc centres moved off the contour pixel, in a random direction, by up to this
+    /// share of the radius (0, the paper's recipe: centred on the contour). A clamp's
+    /// centre is rarely on the outline: with centres always on it, a network can learn
+    /// that the true outline runs through the centre of the bite's arc, and fills past
+    /// it where a clamp sits farther out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub offset: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// A base mask file and the FNV-1a hash of its bytes (so that a re-run with other files
@@ -109,6 +120,7 @@ impl OcclusionConfig {
             discs: [1, 4],
             val_frac: 0.2,
             masks: None,
+            offset: 0.0,
         }
     }
 
@@ -140,6 +152,9 @@ impl OcclusionConfig {
         }
         if self.discs[0] > self.discs[1] {
             return bad(format!("--discs must be MIN..MAX with MIN <= MAX, got {}..{}", self.discs[0], self.discs[1]));
+        }
+        if !(0.0..=1.0).contains(&self.offset) {
+            return bad(format!("--offset must be in [0, 1], got {}", self.offset));
         }
         if !(0.0..=1.0).contains(&self.val_frac) {
             return bad(format!("--val-frac must be in [0, 1], got {}", self.val_frac));
@@ -280,7 +295,8 @@ fn resample_bitmap(m: &Mask, place: &Similarity, s: u32) -> Mask {
     out
 }
 
-/// Draws the discs of pair `k` on contour pixels of its truth.
+/// Draws the discs of pair `k` on contour pixels of its truth (moved off them by up to
+/// `offset` radii).
 fn discs_of(cfg: &OcclusionConfig, gt: &GroundTruth, k: usize) -> Vec<(i64, i64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(mix64(cfg.seed ^ 0x4F43_434C));
     rng.set_stream(1 << 40 | k as u64);
@@ -290,6 +306,13 @@ fn discs_of(cfg: &OcclusionConfig, gt: &GroundTruth, k: usize) -> Vec<(i64, i64,
         .map(|_| {
             let [cx, cy] = gt.contour[rng.random_range(0..gt.contour.len())];
             let r = rng.random_range(cfg.radius_at_256[0]..=cfg.radius_at_256[1]) * k256;
+            // No draw without an offset: the paper's recipe keeps its bytes.
+            let (cx, cy) = if cfg.offset > 0.0 {
+                let (a, d) = (rng.random_range(0.0..std::f64::consts::TAU), rng.random_range(0.0..=cfg.offset) * r);
+                ((cx as f64 + d * a.cos()).round() as i64, (cy as f64 + d * a.sin()).round() as i64)
+            } else {
+                (cx, cy)
+            };
             (cx, cy, (r * 1000.0).round() / 1000.0)
         })
         .collect()

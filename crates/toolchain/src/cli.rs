@@ -193,6 +193,11 @@ pub struct GenOcclusionsArgs {
     /// Share of the pairs in val (exactly round(val-frac x total), seeded shuffle).
     #[arg(long, default_value_t = 0.2)]
     pub val_frac: f64,
+    /// Move each disc centre off its contour pixel, in a random direction, by up to this
+    /// share of its radius (0: the paper's recipe, centred on the contour; clamps in a
+    /// real cell sit off the outline, see recipes/pix2pix-cpu.toml).
+    #[arg(long, default_value_t = 0.0)]
+    pub offset: f64,
     /// Base masks from binary PNGs (sole 255 on 0), e.g. gen-soles' masks/<split>/.
     #[arg(long)]
     pub masks: Option<PathBuf>,
@@ -248,7 +253,8 @@ pub struct EvalArgs {
     /// pix2pix for recon-ap, seg for the others.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
-    /// segm-ap: write the predictions as COCO results (for pycocotools' COCOeval).
+    /// segm-ap: write the predictions as COCO results (for pycocotools' COCOeval);
+    /// recon-ap: a folder for the reconstructed masks (`<image id>.png`).
     #[arg(long)]
     pub predictions_out: Option<PathBuf>,
     /// pix2pix, closing or none. Default: pix2pix when its checkpoint exists, else

@@ -117,7 +117,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             Some(m) => eval::segm_ap::segm_ap(&data, &a.split, &sel, m, a.predictions_out.as_deref()),
             None => bail!("--metric segm-ap needs a segmentation checkpoint"),
         },
-        "recon-ap" => eval::recon::recon_ap(&data, &a.split, &sel, &planner),
+        "recon-ap" => eval::recon::recon_ap(&data, &a.split, &sel, &planner, a.predictions_out.as_deref()),
         "burrs" => eval::burrs(&data, &a.split, &sel, &planner),
         "path-error" => eval::path_error(&data, &a.split, &sel, &planner),
         other => bail!(

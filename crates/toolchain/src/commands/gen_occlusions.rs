@@ -36,6 +36,7 @@ pub fn run(a: GenOcclusionsArgs) -> anyhow::Result<ExitCode> {
         discs: range("--discs", &a.discs)?,
         val_frac: a.val_frac,
         masks: sources,
+        offset: a.offset,
     };
     let n_gts = cfg.total() / cfg.per_gt.max(1);
     let bar = progress::bar(n_gts as u64, "gen-occlusions", a.common.quiet);

@@ -550,6 +550,30 @@ mod tests {
     }
 
     #[test]
+    fn offsets_move_centres_by_at_most_the_share_of_the_radius() {
+        let contour: Vec<[i64; 2]> = (0..40).map(|i| [20 + i, 50]).collect();
+        let gt = GroundTruth { mask: Mask::new(128, 128), contour };
+        let plain = OcclusionConfig::paper(9);
+        let moved = OcclusionConfig { offset: 0.5, ..plain.clone() };
+        let mut off_contour = 0;
+        for k in 0..200 {
+            let (a, b) = (discs_of(&plain, &gt, k), discs_of(&moved, &gt, k));
+            assert_eq!(a.len(), b.len());
+            for (&(_, y, _), &(mx, my, r)) in a.iter().zip(&b) {
+                assert_eq!(y, 50, "without an offset every centre is a contour pixel");
+                // The nearest contour pixel is within half a radius (and rounding).
+                let d = gt.contour.iter().map(|p| (((p[0] - mx).pow(2) + (p[1] - my).pow(2)) as f64).sqrt()).fold(f64::MAX, f64::min);
+                assert!(d <= 0.5 * r + 0.75, "{d} > {r} / 2");
+                off_contour += usize::from(my != 50);
+            }
+        }
+        assert!(off_contour > 100, "most centres move: {off_contour}");
+        // The radii are drawn as without an offset only for the first disc of a pair (the
+        // offset's draws come after it).
+        assert_eq!(discs_of(&plain, &gt, 0)[0].2, discs_of(&moved, &gt, 0)[0].2);
+    }
+
+    #[test]
     fn val_set_has_the_exact_size() {
         let mut cfg = OcclusionConfig::paper(3);
         cfg.n_masks = 3;

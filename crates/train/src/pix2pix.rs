@@ -438,9 +438,51 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     progress.finish();
     let finished = end == total;
     if finished {
+        let g = precise_bn(g, &idx, seed, &recipe.schedule, size, &recipe.augment, &ad)?;
         write_checkpoint(&job.out, &cfg, &g.valid(), &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
+}
+
+/// Batches the BatchNorm statistics of the inference checkpoint are averaged over.
+pub const PRECISE_BN_BATCHES: usize = 100;
+
+/// "Precise BN" (Wu and Johnson 2021): the generator's BatchNorm running statistics
+/// replaced by the plain average of the batch statistics of [`PRECISE_BN_BATCHES`]
+/// training batches, with the weights frozen. The running averages that training keeps
+/// (momentum 0.1) remember the last few batches only, and the innermost levels of a
+/// U-Net see a 2x2 or 1x1 map: their batch statistics are so noisy that the eval-mode
+/// generator of the shipped recipe swung between IoU 0.98 and 0.29 on the validation
+/// pairs from one checkpoint to the next (log.jsonl). The batches are those that steps
+/// `total..` would have drawn, so the result is a function of the recipe and the seed.
+fn precise_bn(
+    mut g: UnetGenerator,
+    idx: &Index,
+    seed: u64,
+    sched: &Schedule,
+    size: usize,
+    aug: &Augment,
+    ad: &Device,
+) -> Result<UnetGenerator, TrainError> {
+    let set_momentum = |g: &mut UnetGenerator, m: f64| {
+        for l in &mut g.levels {
+            for n in [l.down_norm.as_mut(), l.up_norm.as_mut()].into_iter().flatten() {
+                n.momentum = m;
+            }
+        }
+    };
+    let momentum = g.levels.iter().find_map(|l| l.up_norm.as_ref().map(|n| n.momentum)).unwrap_or(0.1);
+    for k in 0..PRECISE_BN_BATCHES {
+        let step = sched.steps + k;
+        let b = make_batch(idx, seed, sched.batch, step, size, aug)?;
+        ad.seed(seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        // Momentum 1 / (k + 1): after batch k the statistics are the mean of batches 0..=k.
+        set_momentum(&mut g, 1.0 / (k + 1) as f64);
+        let a = Tensor::<4>::from_data(TensorData::new(b.a, [b.n, 1, size, size]), ad);
+        let _ = g.forward(a.detach());
+    }
+    set_momentum(&mut g, momentum);
+    Ok(g)
 }
 
 fn scalar(t: &Tensor<1>) -> f64 {

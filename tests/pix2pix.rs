@@ -122,7 +122,10 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     assert_eq!(values[2], 0.0);
     assert!(values[1] > 0.3, "closing: {values:?}");
     let mut bad = toolchain();
-    bad.args(["eval", "--metric", "recon-ap", "--segmenter", "truth", "--data"]).arg(&data).arg("--checkpoint").arg(&data);
+    bad.args(["eval", "--metric", "recon-ap", "--segmenter", "truth", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&data);
     fails_with(&mut bad, "config.json");
 }
 

@@ -193,12 +193,13 @@ fn a_learned_orientation_is_imposed() {
     // Eq. (7): R_TCP = R_burr R'. With R' = identity the tool frame is the local frame;
     // the default turns it half a turn about t.
     let dir = tempfile::tempdir().unwrap();
-    run_ok(plan().args(["--demo", "--segmenter", "otsu"]).current_dir(dir.path()));
+    // The same classic stages in both runs: the second one's ./checkpoints holds only R'.
+    run_ok(plan().args(["--demo", "--segmenter", "otsu", "--reconstruct", "closing"]).current_dir(dir.path()));
     let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     std::fs::create_dir(dir.path().join("checkpoints")).unwrap();
     std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
         .unwrap();
-    run_ok(plan().args(["--demo", "--segmenter", "otsu"]).current_dir(dir.path()));
+    run_ok(plan().args(["--demo", "--segmenter", "otsu", "--reconstruct", "closing"]).current_dir(dir.path()));
     let learned: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     let (a, b) = (&default.burrs[0].waypoints[0], &learned.burrs[0].waypoints[0]);
     assert_eq!(a.p_mm, b.p_mm);
@@ -293,10 +294,23 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let out = dir.path().join("p.json");
     run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).arg("--out").arg(&out));
     let with: PlanFile = formats::io::read_json(&out).unwrap();
-    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(["--reconstruct", "none", "--out"]).arg(&out));
+    run_ok(
+        plan()
+            .arg("--image")
+            .arg(&image)
+            .arg("--checkpoints")
+            .arg(&ck)
+            .args(["--reconstruct", "none", "--out"])
+            .arg(&out),
+    );
     let without: PlanFile = formats::io::read_json(&out).unwrap();
     // The generator ran: its stage took time that the plan without it does not spend.
-    assert!(with.timings_ms.reconstruct > without.timings_ms.reconstruct, "{:?} vs {:?}", with.timings_ms, without.timings_ms);
+    assert!(
+        with.timings_ms.reconstruct > without.timings_ms.reconstruct,
+        "{:?} vs {:?}",
+        with.timings_ms,
+        without.timings_ms
+    );
     // Another model's checkpoint in pix2pix/ is refused with the file named.
     std::fs::write(ck.join("pix2pix/config.json"), r#"{"model": "seg", "version": 1, "config": {}}"#).unwrap();
     fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck), "not of pix2pix");

@@ -114,7 +114,8 @@ pub fn recon_ap(
         .par_iter()
         .map(|it| {
             let seg = if sel.oracle_mask { it.visible.clone() } else { segment(planner, &it.path)? };
-            let rec = planner.reconstruct(seg).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
+            let rec =
+                planner.reconstruct(seg).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
             let full = formats::image::read_mask_png(&dir.join(&it.truth.full_mask))?;
             if (full.width(), full.height()) != (rec.width(), rec.height()) {
                 return Err(EvalError::Invalid(format!("{}: not the image's size", it.truth.full_mask)));

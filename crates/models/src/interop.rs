@@ -15,14 +15,19 @@ use std::path::Path;
 /// `UnetSkipConnectionBlock`s nest), the weights through the reference's key names.
 /// `size` is the side it works at (`2^depth` when `None`: 256 for `unet_256`). A
 /// `module.` (DataParallel) prefix is dropped.
-pub fn import_pix2pix(pth: &Path, size: Option<usize>, device: &Device) -> Result<(UnetConfig, UnetGenerator), CheckpointError> {
+pub fn import_pix2pix(
+    pth: &Path,
+    size: Option<usize>,
+    device: &Device,
+) -> Result<(UnetConfig, UnetGenerator), CheckpointError> {
     let bad = |m: String| CheckpointError::Invalid(pth.to_path_buf(), m);
     if !pth.exists() {
-        return Err(CheckpointError::Io(pth.to_path_buf(), std::io::Error::new(std::io::ErrorKind::NotFound, "no such file")));
+        return Err(CheckpointError::Io(
+            pth.to_path_buf(),
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        ));
     }
-    let mut store = PytorchStore::from_file(pth)
-        .map_indices_contiguous(false)
-        .with_key_remapping(r"^module\.", "");
+    let mut store = PytorchStore::from_file(pth).map_indices_contiguous(false).with_key_remapping(r"^module\.", "");
     let shapes: std::collections::BTreeMap<String, Vec<usize>> = store
         .get_all_tensors()
         .map_err(|e| bad(format!("not a PyTorch state_dict: {e}")))?
@@ -37,7 +42,8 @@ pub fn import_pix2pix(pth: &Path, size: Option<usize>, device: &Device) -> Resul
             shapes.keys().next().map_or(String::new(), |k| format!(", the first being {k}"))
         ))
     })?;
-    let last = shape("model.model.3.weight").ok_or_else(|| bad("no model.model.3.weight (the outermost up-convolution)".into()))?;
+    let last = shape("model.model.3.weight")
+        .ok_or_else(|| bad("no model.model.3.weight (the outermost up-convolution)".into()))?;
     if first.len() != 4 || last.len() != 4 {
         return Err(bad("the outermost convolutions are not 4-D".into()));
     }
@@ -97,9 +103,7 @@ fn regex_escape(s: &str) -> String {
 /// `levels.0.down.weight`; BatchNorm's as PyTorch names them, `weight`, `bias`,
 /// `running_mean`, `running_var`).
 pub fn export_safetensors<M: Module>(module: &M, out: &Path) -> Result<(), CheckpointError> {
-    let mut store = SafetensorsStore::from_file(out)
-        .with_to_adapter(burn::store::BurnToPyTorchAdapter)
-        .overwrite(true);
+    let mut store = SafetensorsStore::from_file(out).with_to_adapter(burn::store::BurnToPyTorchAdapter).overwrite(true);
     module.save_into(&mut store).map_err(|e| CheckpointError::Weights(out.to_path_buf(), e.to_string()))
 }
 
@@ -109,7 +113,11 @@ mod tests {
     use burn::tensor::{Tensor, TensorData};
 
     fn f32s(p: &Path) -> Vec<f32> {
-        std::fs::read(p).expect("fixture").chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        std::fs::read(p)
+            .expect("fixture")
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
     }
 
     #[test]

@@ -161,7 +161,10 @@ impl PatchConfig {
         for n in 1..=self.n_layers {
             let (cin, cout) = (self.ndf * mult(n - 1), self.ndf * mult(n));
             let stride = if n < self.n_layers { 2 } else { 1 };
-            body.push(DiscLayer { conv: conv(cin, cout, stride, false), norm: BatchNormConfig::new(cout).init(device) });
+            body.push(DiscLayer {
+                conv: conv(cin, cout, stride, false),
+                norm: BatchNormConfig::new(cout).init(device),
+            });
         }
         let last = conv(self.ndf * mult(self.n_layers), 1, 1, true);
         PatchGan { first, body, last }
@@ -302,7 +305,8 @@ mod tests {
         let y = g.forward(Tensor::<4>::zeros([2, 1, 32, 32], &d));
         assert_eq!(y.dims(), [2, 1, 32, 32]);
         // Burn counts BatchNorm's running statistics too.
-        let running: usize = (1..4).map(|i| 2 * cfg.inner(i)).sum::<usize>() + (1..5).map(|i| 2 * cfg.outer(i).1).sum::<usize>();
+        let running: usize =
+            (1..4).map(|i| 2 * cfg.inner(i)).sum::<usize>() + (1..5).map(|i| 2 * cfg.outer(i).1).sum::<usize>();
         assert_eq!(g.num_params(), cfg.parameters() + running);
         // The fixture's generator (ngf 2, depth 6): PyTorch counted 28 821.
         assert_eq!(UnetConfig { ngf: 2, depth: 6, size: 64, ..cfg.clone() }.parameters(), 28_821);

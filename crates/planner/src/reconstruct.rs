@@ -163,11 +163,7 @@ pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> 
     // bite) are the visible sole's closing by a small disc.
     let closed = geom::morph::close_disc(&visible, NOTCH_PX);
     let d_seed = distance_sq_to_foreground(&seeds);
-    let near: Vec<bool> = d_seed
-        .iter()
-        .zip(closed.as_raw())
-        .map(|(&d, &c)| d <= near_px * near_px || c != 0)
-        .collect();
+    let near: Vec<bool> = d_seed.iter().zip(closed.as_raw()).map(|(&d, &c)| d <= near_px * near_px || c != 0).collect();
     // The image rectangle the window covers.
     let x_lo = win.x0.floor().max(0.0) as u32;
     let y_lo = win.y0.floor().max(0.0) as u32;

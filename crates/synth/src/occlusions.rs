@@ -562,7 +562,11 @@ mod tests {
             for (&(_, y, _), &(mx, my, r)) in a.iter().zip(&b) {
                 assert_eq!(y, 50, "without an offset every centre is a contour pixel");
                 // The nearest contour pixel is within half a radius (and rounding).
-                let d = gt.contour.iter().map(|p| (((p[0] - mx).pow(2) + (p[1] - my).pow(2)) as f64).sqrt()).fold(f64::MAX, f64::min);
+                let d = gt
+                    .contour
+                    .iter()
+                    .map(|p| (((p[0] - mx).pow(2) + (p[1] - my).pow(2)) as f64).sqrt())
+                    .fold(f64::MAX, f64::min);
                 assert!(d <= 0.5 * r + 0.75, "{d} > {r} / 2");
                 off_contour += usize::from(my != 50);
             }

@@ -14,7 +14,7 @@
 //! from `(seed, step)` every step, so a resumed run repeats an uninterrupted one.
 
 use crate::data::{index_of, prefetch, sample_rng};
-use crate::recipe::{Optim, Schedule};
+use crate::recipe::{DataSpec, Optim, Schedule};
 use crate::run::{LogLine, Pending, Run};
 use crate::{Job, Progress, Summary, TrainError};
 use burn::module::Module;
@@ -26,7 +26,6 @@ use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// `recipes/pix2pix-<scale>.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,26 +47,6 @@ pub struct Pix2pixRecipe {
     pub schedule: Schedule,
     /// Augmentation.
     pub augment: Augment,
-}
-
-/// Where the pairs are.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DataSpec {
-    /// A gen-occlusions folder (`--data` overrides it).
-    pub dir: String,
-    /// Training pairs: `dir/<train>/*.png`.
-    #[serde(default = "train_split")]
-    pub train: String,
-    /// Validation pairs.
-    #[serde(default = "val_split")]
-    pub val: String,
-}
-fn train_split() -> String {
-    "train".into()
-}
-fn val_split() -> String {
-    "val".into()
 }
 
 /// The U-Net's sizes (grey in, grey out).
@@ -254,7 +233,14 @@ struct Batch {
     n: usize,
 }
 
-fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, size: usize, aug: &Augment) -> Result<Batch, TrainError> {
+fn make_batch(
+    idx: &Index,
+    seed: u64,
+    batch: usize,
+    step: usize,
+    size: usize,
+    aug: &Augment,
+) -> Result<Batch, TrainError> {
     let n = idx.files.len();
     let parts: Vec<_> = (0..batch)
         .into_par_iter()
@@ -265,7 +251,8 @@ fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, size: usize, au
             Ok(prepare(&a, &b, idx.side, size, Some((aug, &mut rng))))
         })
         .collect::<Result<_, TrainError>>()?;
-    let mut out = Batch { a: Vec::with_capacity(batch * size * size), b: Vec::with_capacity(batch * size * size), n: batch };
+    let mut out =
+        Batch { a: Vec::with_capacity(batch * size * size), b: Vec::with_capacity(batch * size * size), n: batch };
     for (a, b) in parts {
         out.a.extend(a);
         out.b.extend(b);
@@ -349,9 +336,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, size, &aug))
     };
     progress.start(start, total);
-    let mut sums: Vec<(String, f64)> = pending.sums.clone();
-    let mut since = (Instant::now(), pending.steps);
-    let mut carried_secs = pending.secs;
+    let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         ad.seed(seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -386,47 +371,21 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         g = opt_g.step(lr, g, grads);
         let total_v = g_gan_v + f64::from(recipe.loss.lambda_l1) * l1_v;
         let vals = [("total", total_v), ("g_l1", l1_v), ("g_gan", g_gan_v), ("d_real", d_real), ("d_fake", d_fake)];
-        if sums.is_empty() {
-            sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
-        }
-        for (s, v) in sums.iter_mut().zip(&vals) {
-            s.1 += v.1;
-        }
-        since.1 += 1;
+        ledger.add(&vals);
         let done = step + 1;
         progress.step(done, total_v, lr);
         let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
         if done % recipe.schedule.log_every == 0 || done == total {
-            let secs = since.0.elapsed().as_secs_f64() + carried_secs;
-            carried_secs = 0.0;
-            let mut losses = serde_json::Map::new();
-            for (n, s) in &sums {
-                losses.insert(n.clone(), serde_json::json!(s / since.1 as f64));
-            }
-            let val_scores = if (checkpoint || done == total) && recipe.schedule.val_images > 0 {
-                Some(validate(&g.valid(), &val, size, recipe.schedule.val_images, device)?)
-            } else {
-                None
-            };
-            let line = LogLine {
-                step: done,
-                lr,
-                losses,
-                images_per_s: (since.1 * recipe.schedule.batch) as f64 / secs.max(1e-9),
-                val: val_scores,
-            };
+            let line = ledger.line(done, lr, recipe.schedule.batch, || {
+                ((checkpoint || done == total) && recipe.schedule.val_images > 0)
+                    .then(|| validate(&g.valid(), &val, size, recipe.schedule.val_images, device))
+                    .transpose()
+            })?;
             run.append_log(&line)?;
             log.push(line);
-            sums.iter_mut().for_each(|s| s.1 = 0.0);
-            since = (Instant::now(), 0);
         }
         if checkpoint {
-            let pending = Pending {
-                sums: if since.1 == 0 { Vec::new() } else { sums.clone() },
-                steps: since.1,
-                secs: since.0.elapsed().as_secs_f64() + carried_secs,
-            };
-            run.save_with(done, &recipe_toml, pending, |tmp| {
+            run.save_with(done, &recipe_toml, ledger.pending(), |tmp| {
                 let rec = |p: PathBuf| move |e| TrainError::Record(p, e);
                 g.clone().save_file(tmp.join("model.bpk")).map_err(rec(tmp.join("model.bpk")))?;
                 opt_g.save(tmp.join("optim.bpk")).map_err(rec(tmp.join("optim.bpk")))?;
@@ -576,7 +535,13 @@ fn scores(a: &[f32], b: &[f32], y: &[f32], size: usize) -> Scores {
 
 /// Writes the inference checkpoint folder: generator weights (eval mode), config,
 /// recipe, log, loss curve.
-fn write_checkpoint(out: &Path, cfg: &UnetConfig, g: &UnetGenerator, recipe: &Path, log: &[LogLine]) -> Result<(), TrainError> {
+fn write_checkpoint(
+    out: &Path,
+    cfg: &UnetConfig,
+    g: &UnetGenerator,
+    recipe: &Path,
+    log: &[LogLine],
+) -> Result<(), TrainError> {
     formats::io::create_dir_all(out)?;
     let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
     g.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;

@@ -106,6 +106,27 @@ fn default_log_every() -> usize {
     10
 }
 
+/// Where a recipe's data is: a folder (gen-soles for seg, gen-occlusions or any pix2pix
+/// `aligned` folder for pix2pix; `--data` overrides it) and its two splits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSpec {
+    /// The folder.
+    pub dir: String,
+    /// The training split.
+    #[serde(default = "train_split")]
+    pub train: String,
+    /// The validation split.
+    #[serde(default = "val_split")]
+    pub val: String,
+}
+fn train_split() -> String {
+    "train".into()
+}
+fn val_split() -> String {
+    "val".into()
+}
+
 /// Reads a recipe of type `R` from a TOML file; errors name the file and the key.
 pub fn read<R: for<'de> Deserialize<'de>>(path: &Path) -> Result<R, TrainError> {
     let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io(path.to_path_buf(), e))?;

@@ -13,6 +13,7 @@ use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// The format version of run folders and checkpoints.
 pub const VERSION: u32 = 1;
@@ -46,6 +47,67 @@ pub struct Pending {
     pub steps: usize,
     /// Seconds they took.
     pub secs: f64,
+}
+
+/// The losses of the steps since the last log line, their count and time: what a log
+/// line averages, and what a checkpoint carries over a stop ([`Pending`]).
+#[derive(Debug)]
+pub struct Ledger {
+    sums: Vec<(String, f64)>,
+    steps: usize,
+    start: Instant,
+    carried_secs: f64,
+}
+
+impl Ledger {
+    /// Starts from what a checkpoint carried (nothing for a fresh run).
+    pub fn new(p: &Pending) -> Self {
+        Self { sums: p.sums.clone(), steps: p.steps, start: Instant::now(), carried_secs: p.secs }
+    }
+
+    /// Adds one step's losses, by name (the same names in the same order every step).
+    pub fn add(&mut self, vals: &[(&str, f64)]) {
+        if self.sums.is_empty() {
+            self.sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
+        }
+        for (s, v) in self.sums.iter_mut().zip(vals) {
+            s.1 += v.1;
+        }
+        self.steps += 1;
+    }
+
+    /// The log line of the steps since the last one (their mean losses and throughput at
+    /// `batch` images a step), with the validation scores `val` computes (its time not
+    /// counted), and a fresh start.
+    pub fn line<E>(
+        &mut self,
+        step: usize,
+        lr: f64,
+        batch: usize,
+        val: impl FnOnce() -> Result<Option<serde_json::Map<String, serde_json::Value>>, E>,
+    ) -> Result<LogLine, E> {
+        let secs = self.start.elapsed().as_secs_f64() + self.carried_secs;
+        self.carried_secs = 0.0;
+        let mut losses = serde_json::Map::new();
+        for (n, s) in &self.sums {
+            losses.insert(n.clone(), serde_json::json!(s / self.steps as f64));
+        }
+        let images_per_s = (self.steps * batch) as f64 / secs.max(1e-9);
+        let val = val()?;
+        self.sums.iter_mut().for_each(|s| s.1 = 0.0);
+        self.start = Instant::now();
+        self.steps = 0;
+        Ok(LogLine { step, lr, losses, images_per_s, val })
+    }
+
+    /// What a checkpoint written now carries over a stop.
+    pub fn pending(&self) -> Pending {
+        Pending {
+            sums: if self.steps == 0 { Vec::new() } else { self.sums.clone() },
+            steps: self.steps,
+            secs: self.start.elapsed().as_secs_f64() + self.carried_secs,
+        }
+    }
 }
 
 /// One line of `log.jsonl`.

@@ -7,7 +7,7 @@
 //! units of 16 px.
 
 use crate::data::{index_of, prefetch, sample_rng};
-use crate::recipe::{Optim, Schedule};
+use crate::recipe::{DataSpec, Optim, Schedule};
 use crate::run::{LogLine, Run};
 use crate::{Job, Progress, Summary, TrainError};
 use burn::module::Module;
@@ -22,7 +22,6 @@ use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// `recipes/seg-<scale>.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,26 +41,6 @@ pub struct SegRecipe {
     pub loss: LossWeights,
     /// Augmentation.
     pub augment: Augment,
-}
-
-/// Where the data is.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DataSpec {
-    /// A gen-soles folder (`--data` overrides it).
-    pub dir: String,
-    /// The training split.
-    #[serde(default = "train_split")]
-    pub train: String,
-    /// The validation split.
-    #[serde(default = "val_split")]
-    pub val: String,
-}
-fn train_split() -> String {
-    "train".into()
-}
-fn val_split() -> String {
-    "val".into()
 }
 
 /// The network's sizes, without the classes.
@@ -420,9 +399,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, &aug))
     };
     progress.start(start, total);
-    let mut sums: Vec<(String, f64)> = pending.sums.clone();
-    let mut since = (Instant::now(), pending.steps);
-    let mut carried_secs = pending.secs;
+    let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
@@ -433,49 +410,23 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         model = optim.step(lr, model, grads);
         let vals: Vec<(&'static str, f64)> =
             std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
-        if sums.is_empty() {
-            sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
-        }
-        for (s, v) in sums.iter_mut().zip(&vals) {
-            s.1 += v.1;
-        }
-        since.1 += 1;
+        ledger.add(&vals);
         let done = step + 1;
         progress.step(done, vals[0].1, lr);
         let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
         // Log lines fall on the cadence (and at the end of the schedule) only, so a run
         // stopped and resumed logs what an uninterrupted one does.
         if done % recipe.schedule.log_every == 0 || done == total {
-            let secs = since.0.elapsed().as_secs_f64() + carried_secs;
-            carried_secs = 0.0;
-            let mut losses = serde_json::Map::new();
-            for (n, s) in &sums {
-                losses.insert(n.clone(), serde_json::json!(s / since.1 as f64));
-            }
-            let val_scores = if (checkpoint || done == total) && recipe.schedule.val_images > 0 {
-                Some(validate(&model.valid(), &val, recipe.schedule.val_images, device)?)
-            } else {
-                None
-            };
-            let line = LogLine {
-                step: done,
-                lr,
-                losses,
-                images_per_s: (since.1 * recipe.schedule.batch) as f64 / secs.max(1e-9),
-                val: val_scores,
-            };
+            let line = ledger.line(done, lr, recipe.schedule.batch, || {
+                ((checkpoint || done == total) && recipe.schedule.val_images > 0)
+                    .then(|| validate(&model.valid(), &val, recipe.schedule.val_images, device))
+                    .transpose()
+            })?;
             run.append_log(&line)?;
             log.push(line);
-            sums.iter_mut().for_each(|s| s.1 = 0.0);
-            since = (Instant::now(), 0);
         }
         if checkpoint {
-            let pending = crate::run::Pending {
-                sums: if since.1 == 0 { Vec::new() } else { sums.clone() },
-                steps: since.1,
-                secs: since.0.elapsed().as_secs_f64() + carried_secs,
-            };
-            run.save(done, &model, &optim, &recipe_toml, pending)?;
+            run.save(done, &model, &optim, &recipe_toml, ledger.pending())?;
         }
     }
     progress.finish();

@@ -46,9 +46,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     };
     let (ckpt, ckpt_named) = chosen("seg");
     let (p2p, p2p_named) = chosen("pix2pix");
-    let seg_name = a.segmenter.clone().unwrap_or_else(|| {
-        if ckpt_named || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() }
-    });
+    let seg_name = a
+        .segmenter
+        .clone()
+        .unwrap_or_else(|| if ckpt_named || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() });
     let oracle_mask = seg_name == "truth";
     let use_model = seg_name == "model" || a.metric == "segm-ap";
     let segmenter = if oracle_mask || use_model {

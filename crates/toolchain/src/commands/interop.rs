@@ -22,7 +22,10 @@ pub fn import(a: ImportArgs) -> anyhow::Result<ExitCode> {
     use burn::module::Module;
     net.save_file(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, a.out.join("model.bpk")).with_context(|| format!("writing {}", a.out.display()))?;
-    formats::io::write_json(&a.out.join("config.json"), &Meta { model: "pix2pix".into(), version: VERSION, config: cfg.clone() })?;
+    formats::io::write_json(
+        &a.out.join("config.json"),
+        &Meta { model: "pix2pix".into(), version: VERSION, config: cfg.clone() },
+    )?;
     let bytes = std::fs::read(&a.pth).with_context(|| format!("reading {}", a.pth.display()))?;
     let source = serde_json::json!({
         "imported_from": a.pth.display().to_string(),

@@ -2,10 +2,10 @@
 
 mod add_template;
 mod eval;
-mod interop;
 mod gen_demos;
 mod gen_occlusions;
 mod gen_soles;
+mod interop;
 mod learn_orientation;
 mod merge_shards;
 mod render_tool;

@@ -62,7 +62,11 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         let loss = last.and_then(|l| l.losses.get("total")).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
         let ips = last.map_or(0.0, |l| l.images_per_s);
         if s.finished {
-            eprintln!("trained {name}: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}", s.steps, a.out.display());
+            eprintln!(
+                "trained {name}: {} steps, loss {loss:.4}, {ips:.2} images/s; wrote {}",
+                s.steps,
+                a.out.display()
+            );
         } else {
             eprintln!("stopped at step {} (loss {loss:.4}, {ips:.2} images/s); continue with --resume", s.steps);
         }

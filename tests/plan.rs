@@ -311,6 +311,14 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
         with.timings_ms,
         without.timings_ms
     );
+    // Truncated weights are named, and nothing is written.
+    let weights = ck.join("pix2pix/model.bpk");
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
+    let out2 = dir.path().join("p2.json");
+    fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).arg("--out").arg(&out2), "model.bpk");
+    assert!(!out2.exists());
+    std::fs::write(&weights, &bytes).unwrap();
     // Another model's checkpoint in pix2pix/ is refused with the file named.
     std::fs::write(ck.join("pix2pix/config.json"), r#"{"model": "seg", "version": 1, "config": {}}"#).unwrap();
     fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck), "not of pix2pix");

@@ -44,14 +44,6 @@ load_size = 68
 flip = true
 "#;
 
-fn log(path: &Path) -> Vec<Value> {
-    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
-}
-
-fn read(p: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
-}
-
 #[test]
 fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     let dir = util::tempdir();
@@ -80,7 +72,7 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
         assert!(dir.path().join("runs-b/pix2pix/step-0000006").join(f).is_file(), "{f}");
     }
     train("runs-b", "ck-b", &["--resume"]);
-    let (a, b) = (log(&dir.path().join("ck-a/log.jsonl")), log(&dir.path().join("ck-b/log.jsonl")));
+    let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 3);
     for key in ["total", "g_l1", "d_real", "d_fake"] {
         let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
@@ -95,7 +87,7 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
         assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
     }
-    assert_eq!(read(&dir.path().join("ck-a/config.json"))["model"], "pix2pix");
+    assert_eq!(util::json(&dir.path().join("ck-a/config.json"))["model"], "pix2pix");
 
     // The checkpoint reconstructs in eval; the baselines score beside it.
     let data = dir.path().join("soles");
@@ -110,7 +102,7 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
             .arg(dir.path().join("ck-a"))
             .arg("--json")
             .arg(&json));
-        let v = read(&json);
+        let v = util::json(&json);
         assert_eq!(v["metric"], "recon-ap");
         for k in ["whole_mask_ap90", "occluded_iou_mean", "whole_iou_mean", "hidden_recall", "boundary_px"] {
             assert!(v["by"][k].is_number(), "{rec}: {k}");
@@ -135,7 +127,7 @@ fn a_reference_generator_imports_exports_and_is_refused_when_it_is_none() {
     let fixture = util::repo().join("tests/fixtures/pix2pix");
     let out = dir.path().join("imported");
     ok(toolchain().args(["import", "pix2pix", "--pth"]).arg(fixture.join("netG.pth")).arg("--out").arg(&out));
-    let cfg = read(&out.join("config.json"));
+    let cfg = util::json(&out.join("config.json"));
     assert_eq!(cfg["model"], "pix2pix");
     assert_eq!((cfg["config"]["ngf"].as_u64(), cfg["config"]["depth"].as_u64()), (Some(2), Some(6)));
     assert_eq!(cfg["config"]["size"], 64);

@@ -45,10 +45,6 @@ noise = 0.02
 flip = true
 "#;
 
-fn log(path: &Path) -> Vec<Value> {
-    std::fs::read_to_string(path).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect()
-}
-
 fn losses(lines: &[Value]) -> Vec<f64> {
     lines.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect()
 }
@@ -78,8 +74,8 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     train("runs-b", "ck-b", &["--stop-after", "6"]);
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
     train("runs-b", "ck-b", &["--resume"]);
-    let a = log(&dir.path().join("ck-a/log.jsonl"));
-    let b = log(&dir.path().join("ck-b/log.jsonl"));
+    let a = util::jsonl(&dir.path().join("ck-a/log.jsonl"));
+    let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
     assert_eq!(a.len(), 3, "a line every 4 steps");
     assert_eq!(b.iter().map(|l| l["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![4, 8, 12]);
     let (la, lb) = (losses(&a), losses(&b));
@@ -111,7 +107,7 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
         .arg(&preds)
         .arg("--json")
         .arg(&json));
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let v = util::json(&json);
     assert_eq!(v["metric"], "segm-ap");
     assert_eq!(v["n"], 3);
     for k in ["mask_ap_975", "mask_ap_99", "kp_ap_975", "coco_kp_ap", "class_accuracy", "tip_px_mean"] {
@@ -134,7 +130,7 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
         .arg(&ck)
         .arg("--json")
         .arg(&iou));
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&iou).unwrap()).unwrap();
+    let v = util::json(&iou);
     assert!((0.0..=1.0).contains(&v["value"].as_f64().unwrap()));
 
     // Another model's checkpoint is named as such.

@@ -52,6 +52,20 @@ pub fn read_meta<C: for<'de> Deserialize<'de>>(dir: &Path, model: &str) -> Resul
     serde_json::from_str(&text).map_err(|e| CheckpointError::Invalid(p, e.to_string()))
 }
 
+/// Writes `dir/model.bpk` (under a temporary name, then renamed) and then
+/// `dir/config.json` naming `model`: a kill leaves no folder whose config promises
+/// weights that are not there.
+pub fn save<M: Module, C: Serialize>(dir: &Path, model: &str, config: &C, module: &M) -> Result<(), CheckpointError> {
+    std::fs::create_dir_all(dir).map_err(|e| CheckpointError::Io(dir.to_path_buf(), e))?;
+    let tmp = dir.join(format!("model.bpk.tmp-{}", std::process::id()));
+    module.clone().save_file(&tmp).map_err(|e| CheckpointError::Weights(tmp.clone(), e.to_string()))?;
+    let fin = dir.join("model.bpk");
+    std::fs::rename(&tmp, &fin).map_err(|e| CheckpointError::Io(fin, e))?;
+    let meta = Meta { model: model.to_owned(), version: VERSION, config };
+    let p = dir.join("config.json");
+    formats::io::write_json(&p, &meta).map_err(|e| CheckpointError::Invalid(p, e.to_string()))
+}
+
 /// Loads `dir/model.bpk` into `module` (built from the checkpoint's config).
 pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result<M, CheckpointError> {
     let p = dir.join("model.bpk");

@@ -72,7 +72,7 @@ pub fn import_pix2pix(
         }
     }
     for (k, v) in &map {
-        store = store.with_key_remapping(format!("^{}$", regex_escape(k)), v.clone());
+        store = store.with_key_remapping(format!("^{}$", regex::escape(k)), v.clone());
     }
     let mut net = cfg.init(device);
     let result = net.load_from(&mut store).map_err(|e| bad(e.to_string()))?;
@@ -93,10 +93,6 @@ pub fn import_pix2pix(
         return Err(bad(format!("{u} has no place in a UnetGenerator of depth {depth}")));
     }
     Ok((cfg, net))
-}
-
-fn regex_escape(s: &str) -> String {
-    s.chars().flat_map(|c| if c.is_ascii_alphanumeric() || c == '_' { vec![c] } else { vec!['\\', c] }).collect()
 }
 
 /// Writes a module's weights as safetensors (tensor names are the module paths, e.g.

@@ -333,7 +333,6 @@ mod tests {
     #[test]
     fn the_key_map_names_every_tensor_once() {
         let map = pytorch_key_map(8);
-        let cfg = UnetConfig::unet_256();
         // Convolutions: 8 down (no bias: the bias key is listed but absent in the file),
         // 8 up; norms: 6 down + 7 up with four tensors each.
         assert_eq!(map.len(), 8 * 2 + 8 * 2 + (6 + 7) * 4);
@@ -347,6 +346,5 @@ mod tests {
         assert!(map.iter().any(|(k, v)| *k == innermost && v == "levels.7.up.weight"));
         let keys: std::collections::HashSet<_> = map.iter().map(|p| &p.0).collect();
         assert_eq!(keys.len(), map.len());
-        let _ = cfg;
     }
 }

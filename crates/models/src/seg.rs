@@ -132,7 +132,7 @@ pub struct Stage {
 
 impl Stage {
     fn new(cin: usize, cout: usize, device: &Device) -> Self {
-        let groups = if cout % 4 == 0 { 4 } else { 1 };
+        let groups = if cout.is_multiple_of(4) { 4 } else { 1 };
         Self {
             down: Conv2dConfig::new([cin, cout], [3, 3])
                 .with_stride([2, 2])
@@ -275,10 +275,9 @@ mod tests {
         vec!["a".into(), "b".into(), "c".into()]
     }
 
-    #[test]
-    fn shapes_follow_the_input() {
-        let device = Device::flex();
-        let net = SegConfig {
+    /// A network small enough for a unit test.
+    fn tiny() -> SegConfig {
+        SegConfig {
             widths: [4, 4, 8, 8, 8],
             fpn: 8,
             refine: 4,
@@ -287,7 +286,12 @@ mod tests {
             input_skip: true,
             max_pool: true,
         }
-        .init(&device);
+    }
+
+    #[test]
+    fn shapes_follow_the_input() {
+        let device = Device::flex();
+        let net = tiny().init(&device);
         let out = net.forward(Tensor::zeros([2, 3, 64, 96], &device));
         assert_eq!(out.mask.dims(), [2, 1, 64, 96]);
         assert_eq!(out.coarse.dims(), [2, 1, 16, 24]);
@@ -298,15 +302,7 @@ mod tests {
     #[test]
     fn weights_round_trip_through_burnpack() {
         let device = Device::flex();
-        let cfg = SegConfig {
-            widths: [4, 4, 8, 8, 8],
-            fpn: 8,
-            refine: 4,
-            classes: classes(),
-            threshold: 0.0,
-            input_skip: true,
-            max_pool: true,
-        };
+        let cfg = tiny();
         device.seed(3);
         let net = cfg.init(&device);
         let x = Tensor::<4>::ones([1, 3, 64, 64], &device).mul_scalar(0.4);

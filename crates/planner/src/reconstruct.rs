@@ -116,6 +116,10 @@ impl Pix2pixModel {
     }
 }
 
+/// The output level below which a pixel is sole: tanh 0, p = 0.5. On the validation
+/// split of gen-soles --n 1000 --seed 100, levels 0.3 and -0.3 and [`DEEP_PX`] 1 and 2.5
+/// changed the occluded-region IoU by under 0.01 or lowered it.
+pub const LEVEL: f32 = 0.0;
 /// Network pixels of additions farther than this from the visible sole are what a
 /// reconstruction of an occlusion consists of; thinner additions are the resampled
 /// outline's ring.
@@ -131,10 +135,6 @@ pub const NOTCH_PX: f64 = 3.0;
 /// decisions are taken at the network's resolution (cheap: two distance transforms of
 /// `s x s`), the pixels set at the image's.
 pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> Mask {
-    // The output's own decision level (tanh 0: p = 0.5); on the validation split of
-    // gen-soles --n 1000 --seed 100, levels 0.3 and -0.3 and DEEP_PX 1 and 2.5 changed
-    // the occluded-region IoU by under 0.01 or lowered it.
-    let (level, deep, near_px) = (0.0f32, DEEP_PX, NEAR_PX);
     let (w, h) = (mask.width(), mask.height());
     let k = win.side / s as f64;
     let side = s as u32;
@@ -142,7 +142,7 @@ pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> 
     let mut seeds = Mask::new(side, side);
     for (i, (&a, &o)) in input.iter().zip(out).enumerate() {
         visible.as_raw_mut()[i] = u8::from(a < 0.0);
-        seeds.as_raw_mut()[i] = u8::from(o < level && a >= 0.0);
+        seeds.as_raw_mut()[i] = u8::from(o < LEVEL && a >= 0.0);
     }
     // Only additions that touch the visible sole restore its profile; an island in the
     // background is the network's invention.
@@ -157,13 +157,13 @@ pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> 
     }
     let d_vis = distance_sq_to_foreground(&visible);
     for ((sd, &d), &l) in seeds.as_raw_mut().iter_mut().zip(&d_vis).zip(&labels) {
-        *sd &= u8::from(d > deep * deep && touching[l as usize]);
+        *sd &= u8::from(d > DEEP_PX * DEEP_PX && touching[l as usize]);
     }
     // Notches narrower than a deep addition (a clamp's shadow segmented away beside its
     // bite) are the visible sole's closing by a small disc.
     let closed = geom::morph::close_disc(&visible, NOTCH_PX);
     let d_seed = distance_sq_to_foreground(&seeds);
-    let near: Vec<bool> = d_seed.iter().zip(closed.as_raw()).map(|(&d, &c)| d <= near_px * near_px || c != 0).collect();
+    let near: Vec<bool> = d_seed.iter().zip(closed.as_raw()).map(|(&d, &c)| d <= NEAR_PX * NEAR_PX || c != 0).collect();
     // The image rectangle the window covers.
     let x_lo = win.x0.floor().max(0.0) as u32;
     let y_lo = win.y0.floor().max(0.0) as u32;
@@ -191,7 +191,7 @@ pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> 
             let ax = (fx - ix as f64) as f32;
             let top = out[iy * s + ix] * (1.0 - ax) + out[iy * s + jx] * ax;
             let bot = out[jy * s + ix] * (1.0 - ax) + out[jy * s + jx] * ax;
-            if top * (1.0 - ay) + bot * ay < level {
+            if top * (1.0 - ay) + bot * ay < LEVEL {
                 res.set(ux, uy, true);
             }
         }

@@ -31,7 +31,7 @@ pub enum Command {
     /// Trains a model in Burn from a recipe (resumable with `--resume`).
     Train(TrainArgs),
     /// Scores the planner on a gen-soles split against its truth.
-    Eval(EvalArgs),
+    Eval(Box<EvalArgs>),
     /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
     /// the class's template.
     AddTemplate(AddTemplateArgs),

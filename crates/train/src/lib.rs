@@ -86,6 +86,28 @@ impl Progress for Quiet {
     fn finish(&self) {}
 }
 
+/// Writes the inference checkpoint folder of a finished run: the weights and config
+/// ([`models::checkpoint::save`]), the recipe it was trained with, the log and the loss
+/// curve.
+pub fn write_checkpoint<M: burn::module::Module, C: serde::Serialize>(
+    out: &Path,
+    model: &str,
+    config: &C,
+    net: &M,
+    recipe: &Path,
+    log: &[run::LogLine],
+) -> Result<(), TrainError> {
+    models::checkpoint::save(out, model, config, net)?;
+    let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
+    formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
+    write_log_and_curve(out, log)
+}
+
+/// The value of a one-element loss tensor (NaN if it cannot be read).
+pub(crate) fn scalar(t: &burn::tensor::Tensor<1>) -> f64 {
+    t.to_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
+}
+
 /// Writes `log.jsonl` and `loss.png` of a finished run into a checkpoint folder.
 pub fn write_log_and_curve(out: &Path, log: &[run::LogLine]) -> Result<(), TrainError> {
     let mut text = String::new();

@@ -15,10 +15,10 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::run::{LogLine, Pending, Run};
-use crate::{Job, Progress, Summary, TrainError};
+use crate::run::{Pending, Run};
+use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 use models::pix2pix::{PatchConfig, PatchGan, UnetConfig, UnetGenerator};
@@ -280,15 +280,6 @@ fn generator_config(spec: &GeneratorSpec) -> UnetConfig {
     UnetConfig { input_nc: 1, output_nc: 1, ngf: spec.ngf, depth: spec.depth, size: spec.size, dropout: spec.dropout }
 }
 
-fn adam(o: &Optim) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_beta_1(o.beta1)
-        .with_beta_2(o.beta2)
-        .with_epsilon(o.epsilon)
-        .with_weight_decay((o.weight_decay > 0.0).then(|| burn::optim::decay::WeightDecayConfig::new(o.weight_decay)))
-        .init()
-}
-
 /// Trains (or resumes) the generator and its discriminator.
 pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: Pix2pixRecipe = crate::recipe::read(&job.recipe_path)?;
@@ -304,10 +295,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let gan = recipe.loss.gan;
     let run = Run::new(&job.runs, "pix2pix");
     let mut g = cfg.init(&ad);
+    let mut opt_g = recipe.optim.adam();
+    // The discriminator and its Adam state, unless the loss is L1 alone.
     let dcfg = PatchConfig { input_nc: 2, ndf: recipe.discriminator.ndf, n_layers: recipe.discriminator.n_layers };
-    let mut d: PatchGan = dcfg.init(&ad);
-    let mut opt_g = adam(&recipe.optim);
-    let mut opt_d = adam(&recipe.optim);
+    let mut disc: Option<(PatchGan, ModuleOptimizer)> =
+        (gan != GanMode::None).then(|| (dcfg.init(&ad), recipe.optim.adam()));
     let mut start = 0;
     let mut log = Vec::new();
     let mut pending = Pending::default();
@@ -317,8 +309,12 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         let rec = |p: PathBuf| move |e| TrainError::Record(p, e);
         g = g.try_load_file(dir.join("model.bpk")).map_err(rec(dir.join("model.bpk")))?;
         opt_g = opt_g.load(dir.join("optim.bpk")).map_err(rec(dir.join("optim.bpk")))?;
-        d = d.try_load_file(dir.join("disc.bpk")).map_err(rec(dir.join("disc.bpk")))?;
-        opt_d = opt_d.load(dir.join("disc-optim.bpk")).map_err(rec(dir.join("disc-optim.bpk")))?;
+        if let Some((d, opt_d)) = disc.take() {
+            disc = Some((
+                d.try_load_file(dir.join("disc.bpk")).map_err(rec(dir.join("disc.bpk")))?,
+                opt_d.load(dir.join("disc-optim.bpk")).map_err(rec(dir.join("disc-optim.bpk")))?,
+            ));
+        }
         start = latest.step;
         log = run.log_until(start)?;
         pending = latest.pending.clone();
@@ -345,22 +341,21 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         let fake = g.forward(a.clone());
         let lr = recipe.optim.lr_at(step, total);
         let (mut d_real, mut d_fake) = (0.0, 0.0);
-        if gan != GanMode::None {
+        let l1 = (fake.clone() - real.clone()).abs().mean();
+        // The discriminator's step, then the generator's GAN loss against the updated one.
+        let mut g_gan = None;
+        if let Some((mut d, mut opt_d)) = disc.take() {
             let pf = d.forward(Tensor::cat(vec![a.clone(), fake.clone().detach()], 1));
-            let pr = d.forward(Tensor::cat(vec![a.clone(), real.clone()], 1));
+            let pr = d.forward(Tensor::cat(vec![a.clone(), real], 1));
             let (lf, lr_) = (gan_loss(gan, pf, false), gan_loss(gan, pr, true));
             (d_fake, d_real) = (scalar(&lf), scalar(&lr_));
             let loss_d = (lf + lr_).mul_scalar(0.5);
             let grads = GradientsParams::from_grads(loss_d.backward(), &d);
             d = opt_d.step(lr, d, grads);
-        }
-        let l1 = (fake.clone() - real).abs().mean();
-        let g_gan = if gan == GanMode::None {
-            None
-        } else {
             let frozen = d.clone().no_grad();
-            Some(gan_loss(gan, frozen.forward(Tensor::cat(vec![a, fake], 1)), true))
-        };
+            g_gan = Some(gan_loss(gan, frozen.forward(Tensor::cat(vec![a, fake], 1)), true));
+            disc = Some((d, opt_d));
+        }
         let g_gan_v = g_gan.as_ref().map_or(0.0, scalar);
         let loss_g = match g_gan {
             Some(t) => t + l1.clone().mul_scalar(recipe.loss.lambda_l1),
@@ -389,8 +384,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
                 let rec = |p: PathBuf| move |e| TrainError::Record(p, e);
                 g.clone().save_file(tmp.join("model.bpk")).map_err(rec(tmp.join("model.bpk")))?;
                 opt_g.save(tmp.join("optim.bpk")).map_err(rec(tmp.join("optim.bpk")))?;
-                d.clone().save_file(tmp.join("disc.bpk")).map_err(rec(tmp.join("disc.bpk")))?;
-                opt_d.save(tmp.join("disc-optim.bpk")).map_err(rec(tmp.join("disc-optim.bpk")))
+                if let Some((d, opt_d)) = &disc {
+                    d.clone().save_file(tmp.join("disc.bpk")).map_err(rec(tmp.join("disc.bpk")))?;
+                    opt_d.save(tmp.join("disc-optim.bpk")).map_err(rec(tmp.join("disc-optim.bpk")))?;
+                }
+                Ok(())
             })?;
         }
     }
@@ -398,7 +396,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let finished = end == total;
     if finished {
         let g = precise_bn(g, &idx, seed, &recipe.schedule, size, &recipe.augment, &ad)?;
-        write_checkpoint(&job.out, &cfg, &g.valid(), &job.recipe_path, &log)?;
+        crate::write_checkpoint(&job.out, "pix2pix", &cfg, &g.valid(), &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
 }
@@ -442,10 +440,6 @@ fn precise_bn(
     }
     set_momentum(&mut g, momentum);
     Ok(g)
-}
-
-fn scalar(t: &Tensor<1>) -> f64 {
-    t.to_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
 }
 
 /// Scores of a generator's outputs against B over the first `n` validation pairs (the
@@ -531,27 +525,6 @@ fn scores(a: &[f32], b: &[f32], y: &[f32], size: usize) -> Scores {
         hidden_recall,
         local_iou: if hidden.is_empty() { None } else { iou_over(&|k| near[k]) },
     }
-}
-
-/// Writes the inference checkpoint folder: generator weights (eval mode), config,
-/// recipe, log, loss curve.
-fn write_checkpoint(
-    out: &Path,
-    cfg: &UnetConfig,
-    g: &UnetGenerator,
-    recipe: &Path,
-    log: &[LogLine],
-) -> Result<(), TrainError> {
-    formats::io::create_dir_all(out)?;
-    let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
-    g.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;
-    std::fs::rename(&tmp, out.join("model.bpk")).map_err(|e| TrainError::Io(out.join("model.bpk"), e))?;
-    let meta =
-        models::checkpoint::Meta { model: "pix2pix".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
-    formats::io::write_json(&out.join("config.json"), &meta)?;
-    let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
-    formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
-    crate::write_log_and_curve(out, log)
 }
 
 #[cfg(test)]

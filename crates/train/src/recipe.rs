@@ -63,6 +63,18 @@ fn default_decay() -> Decay {
 }
 
 impl Optim {
+    /// Adam with these settings (a fresh state).
+    pub fn adam(&self) -> burn::optim::ModuleOptimizer {
+        burn::optim::AdamConfig::new()
+            .with_beta_1(self.beta1)
+            .with_beta_2(self.beta2)
+            .with_epsilon(self.epsilon)
+            .with_weight_decay(
+                (self.weight_decay > 0.0).then(|| burn::optim::decay::WeightDecayConfig::new(self.weight_decay)),
+            )
+            .init()
+    }
+
     /// The learning rate at `step` (0-based) of `total`.
     pub fn lr_at(&self, step: usize, total: usize) -> f64 {
         if step < self.warmup_steps {

@@ -8,10 +8,10 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::run::{LogLine, Run};
-use crate::{Job, Progress, Summary, TrainError};
+use crate::run::Run;
+use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
 use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
@@ -168,13 +168,16 @@ struct Batch {
     n: usize,
 }
 
+/// One image decoded: planar RGB in [0, 1], the 0/1 mask, KP1 and KP2 `[u1, v1, u2, v2]`.
+type Decoded = (Vec<f32>, Vec<f32>, [f32; 4]);
+
 /// Decodes and augments one image: planar RGB in [0, 1], the mask, the keypoints.
 fn load_item(
     it: &Item,
     w: usize,
     h: usize,
     aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>,
-) -> Result<(Vec<f32>, Vec<f32>, [f32; 4]), TrainError> {
+) -> Result<Decoded, TrainError> {
     let img = formats::image::read_png(&it.path)?;
     if img.width as usize != w || img.height as usize != h {
         return Err(TrainError::Invalid(format!("{}: not {w}x{h}", it.path.display())));
@@ -367,15 +370,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "seg");
     let mut model = cfg.init(&ad);
-    let mut optim: ModuleOptimizer = AdamConfig::new()
-        .with_beta_1(recipe.optim.beta1)
-        .with_beta_2(recipe.optim.beta2)
-        .with_epsilon(recipe.optim.epsilon)
-        .with_weight_decay(
-            (recipe.optim.weight_decay > 0.0)
-                .then(|| burn::optim::decay::WeightDecayConfig::new(recipe.optim.weight_decay)),
-        )
-        .init();
+    let mut optim: ModuleOptimizer = recipe.optim.adam();
     let mut start = 0;
     let mut log = Vec::new();
     let mut pending = crate::run::Pending::default();
@@ -434,13 +429,9 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     if finished {
         let net = model.valid();
         let cfg = SegConfig { threshold: calibrate(&net, &val, device)?, ..cfg };
-        write_checkpoint(&job.out, &cfg, &net, &job.recipe_path, &log)?;
+        crate::write_checkpoint(&job.out, "seg", &cfg, &net, &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
-}
-
-fn scalar(t: &Tensor<1>) -> f64 {
-    t.to_data().try_to_vec::<f32>().ok().and_then(|v| v.first().copied()).map_or(f64::NAN, f64::from)
 }
 
 /// Mean IoU and class accuracy on the first `n` validation images.
@@ -504,26 +495,6 @@ fn calibrate(model: &SegNet, val: &Index, device: &Device) -> Result<f32, TrainE
     }
     let best = sums.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
     Ok(levels[best])
-}
-
-/// Writes the inference checkpoint folder: weights, config, recipe, log, loss curve.
-fn write_checkpoint(
-    out: &Path,
-    cfg: &SegConfig,
-    model: &SegNet,
-    recipe: &Path,
-    log: &[LogLine],
-) -> Result<(), TrainError> {
-    formats::io::create_dir_all(out)?;
-    let tmp = out.join(format!("model.bpk.tmp-{}", std::process::id()));
-    model.clone().save_file(&tmp).map_err(|e| TrainError::Record(tmp.clone(), e))?;
-    std::fs::rename(&tmp, out.join("model.bpk")).map_err(|e| TrainError::Io(out.join("model.bpk"), e))?;
-    let meta =
-        models::checkpoint::Meta { model: "seg".into(), version: models::checkpoint::VERSION, config: cfg.clone() };
-    formats::io::write_json(&out.join("config.json"), &meta)?;
-    let text = std::fs::read(recipe).map_err(|e| TrainError::Io(recipe.to_path_buf(), e))?;
-    formats::io::write_atomic(&out.join("recipe.toml"), &text)?;
-    crate::write_log_and_curve(out, log)
 }
 
 #[cfg(test)]

@@ -39,13 +39,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split))?;
         return print(&a, &report);
     }
-    let recon_metric = a.metric == "recon-ap";
-    let chosen = |model: &str| match (&a.checkpoint, (model == "pix2pix") == recon_metric) {
-        (Some(c), true) => (c.clone(), true),
-        _ => (a.checkpoints.join(model), false),
+    // --checkpoint names the folder of the model the metric concerns; the others come
+    // from --checkpoints. A named folder is used even without weights (and then fails).
+    let concerned = if a.metric == "recon-ap" { "pix2pix" } else { "seg" };
+    let named = |model: &str| a.checkpoint.is_some() && model == concerned;
+    let folder = |model: &str| match &a.checkpoint {
+        Some(c) if model == concerned => c.clone(),
+        _ => a.checkpoints.join(model),
     };
-    let (ckpt, ckpt_named) = chosen("seg");
-    let (p2p, p2p_named) = chosen("pix2pix");
+    let (ckpt, ckpt_named) = (folder("seg"), named("seg"));
+    let (p2p, p2p_named) = (folder("pix2pix"), named("pix2pix"));
     let seg_name = a
         .segmenter
         .clone()

@@ -4,7 +4,6 @@
 use crate::cli::{ExportArgs, ImportArgs, ImportModel};
 use anyhow::{Context, bail};
 use burn::tensor::Device;
-use models::checkpoint::{Meta, VERSION};
 use std::process::ExitCode;
 
 pub fn import(a: ImportArgs) -> anyhow::Result<ExitCode> {
@@ -15,17 +14,7 @@ pub fn import(a: ImportArgs) -> anyhow::Result<ExitCode> {
     let device = Device::flex();
     let (cfg, net) = models::interop::import_pix2pix(&a.pth, a.size, &device)
         .with_context(|| format!("importing {}", a.pth.display()))?;
-    formats::io::create_dir_all(&a.out)?;
-    // The weights first under a temporary name, then the config: a kill leaves no
-    // folder that looks complete but is not.
-    let tmp = a.out.join(format!("model.bpk.tmp-{}", std::process::id()));
-    use burn::module::Module;
-    net.save_file(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, a.out.join("model.bpk")).with_context(|| format!("writing {}", a.out.display()))?;
-    formats::io::write_json(
-        &a.out.join("config.json"),
-        &Meta { model: "pix2pix".into(), version: VERSION, config: cfg.clone() },
-    )?;
+    models::checkpoint::save(&a.out, "pix2pix", &cfg, &net).with_context(|| format!("writing {}", a.out.display()))?;
     let bytes = std::fs::read(&a.pth).with_context(|| format!("reading {}", a.pth.display()))?;
     let source = serde_json::json!({
         "imported_from": a.pth.display().to_string(),

@@ -23,7 +23,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::GenDemos(a) => gen_demos::run(a),
         Command::LearnOrientation(a) => learn_orientation::run(a),
         Command::Train(a) => train::run(a),
-        Command::Eval(a) => eval::run(a),
+        Command::Eval(a) => eval::run(*a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),
         Command::Import(a) => interop::import(a),

@@ -150,7 +150,15 @@ fn render_tool_refuses_bad_arguments() {
         toolchain().args(["render-tool", "--n", "4", "--size", "64x48", "--out"]).arg(&out),
         "different dataset",
     );
-    fails_with(toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&out), "--poses");
+    // Without --poses, add-s predicts with --checkpoint: a folder that holds none is named.
+    fails_with(
+        toolchain()
+            .args(["eval", "--metric", "add-s", "--data"])
+            .arg(&out)
+            .arg("--checkpoint")
+            .arg(dir.path().join("no-ck")),
+        "no-ck",
+    );
     fails_with(
         toolchain().args(["render-tool", "--camera", "/no/such/camera.json", "--out"]).arg(dir.path().join("c")),
         "/no/such/camera.json",

@@ -8,6 +8,7 @@ mod eval;
 mod gen_occlusions;
 mod gen_soles;
 mod pix2pix;
+mod pose;
 mod render_tool;
 mod samples;
 mod train;

@@ -347,31 +347,23 @@ pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -
     Ok(Report { metric: "path-error".into(), value, n, by, extra: Default::default() })
 }
 
-/// ADD and ADD-S of a pose against the truth over the model's vertices (mm): the mean
-/// distance between corresponding points, and the mean distance from each estimated
-/// point to the nearest true one.
-pub fn add_errors(
-    vertices: &[nalgebra::Vector3<f64>],
-    truth: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
-    est: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
-) -> (f64, f64) {
-    let gt: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| truth.0 * v + truth.1).collect();
-    let es: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| est.0 * v + est.1).collect();
-    let n = vertices.len().max(1) as f64;
-    let add = gt.iter().zip(&es).map(|(a, b)| (a - b).norm()).sum::<f64>() / n;
-    let adds =
-        es.iter().map(|e| gt.iter().map(|g| (e - g).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / n;
-    (add, adds)
-}
+pub use geom::frames::add_errors;
 
 /// ADD, ADD-S (mm), rotation error (degrees) and translation error (mm) of one pose.
 type PoseErrors = (f64, f64, f64, f64);
 
+/// `eval --metric add-s` on the pose results of a file (DESIGN.md's JSON list).
+pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError> {
+    let preds: Vec<formats::bop::PoseResult> = read_json(poses)?;
+    add_s_of(dir, split, &preds)
+}
+
 /// `eval --metric add-s`: every ground-truth instance of the BOP split is a target; the
 /// best-scored prediction for its (scene, image, object) is scored, a missing one fails.
 /// `value` is the ADD-S recall at 10 % of the diameter over every model vertex (the
-/// paper's ADD(-S) for this tool); `by` has the ADD recall and mean errors.
-pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError> {
+/// paper's ADD(-S) for this tool); `by` has the ADD recall, the mean errors, and both
+/// recalls by distance (`Tz` bands) and by visible fraction (`scene_gt_info.json`).
+pub fn add_s_of(dir: &Path, split: &str, preds: &[formats::bop::PoseResult]) -> Result<Report, EvalError> {
     use nalgebra::{Matrix3, Vector3};
     let mesh = formats::bop::read_ply(&dir.join("models/obj_000001.ply"))?;
     let infos: std::collections::BTreeMap<String, formats::bop::ModelInfo> =
@@ -381,7 +373,6 @@ pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError>
     })?;
     let vertices: Vec<Vector3<f64>> =
         mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
-    let preds: Vec<formats::bop::PoseResult> = read_json(poses)?;
     let part = dir.join(split);
     let mut scenes: Vec<PathBuf> = std::fs::read_dir(&part)
         .map_err(|e| formats::FormatError::io(&part, e))?
@@ -389,13 +380,18 @@ pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError>
         .filter(|p| p.join("scene_gt.json").is_file())
         .collect();
     scenes.sort();
+    // (scene, image, truth, visible fraction when known)
     let mut targets = Vec::new();
     for s in &scenes {
         let scene_id: u32 = s.file_name().and_then(|n| n.to_str()).and_then(|n| n.parse().ok()).unwrap_or(0);
         let gt: formats::bop::SceneGt = read_json(&s.join("scene_gt.json"))?;
+        let info_path = s.join("scene_gt_info.json");
+        let info: formats::bop::SceneGtInfo =
+            if info_path.is_file() { read_json(&info_path)? } else { Default::default() };
         for (im, list) in gt {
-            for g in list {
-                targets.push((scene_id, im.parse::<u32>().unwrap_or(0), g));
+            for (k, g) in list.into_iter().enumerate() {
+                let visib = info.get(&im).and_then(|v| v.get(k)).map(|i| i.visib_fract);
+                targets.push((scene_id, im.parse::<u32>().unwrap_or(0), g, visib));
             }
         }
     }
@@ -405,7 +401,7 @@ pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError>
     let mat = |r: &[f64; 9]| Matrix3::from_row_slice(r);
     let scored: Vec<Option<PoseErrors>> = targets
         .par_iter()
-        .map(|(scene, im, g)| {
+        .map(|(scene, im, g, _)| {
             let p = preds
                 .iter()
                 .filter(|p| p.scene_id == *scene && p.im_id == *im && p.obj_id == g.obj_id)
@@ -418,22 +414,42 @@ pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError>
         })
         .collect();
     let n = scored.len();
-    let hit = |k: usize| {
-        scored.iter().filter(|s| s.is_some_and(|v| [v.0, v.1][k] < 0.1 * diameter)).count() as f64 / n as f64
+    let thr = 0.1 * diameter;
+    let recall = |sel: &dyn Fn(usize) -> bool, k: usize| {
+        let idx: Vec<usize> = (0..n).filter(|&i| sel(i)).collect();
+        let hits = idx.iter().filter(|&&i| scored[i].is_some_and(|v| [v.0, v.1][k] < thr)).count();
+        (hits as f64 / idx.len().max(1) as f64, idx.len())
     };
+    let hit = |k: usize| recall(&|_| true, k).0;
     let found: Vec<PoseErrors> = scored.iter().flatten().copied().collect();
     let mean = |f: &dyn Fn(&PoseErrors) -> f64| {
         if found.is_empty() { Value::Null } else { json!(found.iter().map(f).sum::<f64>() / found.len() as f64) }
     };
+    let band = |sel: &dyn Fn(usize) -> bool| {
+        let (adds, count) = recall(sel, 1);
+        json!({"add_s": adds, "add": recall(sel, 0).0, "n": count})
+    };
+    let tz = |i: usize| targets[i].2.cam_t_m2c[2];
+    let visib = |i: usize| targets[i].3.unwrap_or(1.0);
     let by = json!({
         "add": hit(0),
         "diameter_mm": diameter,
-        "threshold_mm": 0.1 * diameter,
+        "threshold_mm": thr,
         "mean_add_mm": mean(&|v| v.0),
         "mean_adds_mm": mean(&|v| v.1),
         "rotation_error_deg": mean(&|v| v.2),
         "translation_error_mm": mean(&|v| v.3),
         "missing": n - found.len(),
+        "by_distance_mm": {
+            "<350": band(&|i| tz(i) < 350.0),
+            "350-450": band(&|i| (350.0..450.0).contains(&tz(i))),
+            ">=450": band(&|i| tz(i) >= 450.0),
+        },
+        "by_visible_fraction": {
+            "<0.5": band(&|i| visib(i) < 0.5),
+            "0.5-0.9": band(&|i| (0.5..0.9).contains(&visib(i))),
+            ">=0.9": band(&|i| visib(i) >= 0.9),
+        },
     });
     Ok(Report { metric: "add-s".into(), value: hit(1), n, by, extra: Default::default() })
 }

@@ -5,7 +5,7 @@
 use crate::FormatError;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A triangle mesh with per-vertex normals, millimetres.
 #[derive(Debug, Clone, PartialEq)]
@@ -190,6 +190,71 @@ pub struct PoseResult {
     pub r: [f64; 9],
     /// Translation, mm.
     pub t: [f64; 3],
+}
+
+/// One image of a BOP split with its camera and ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SplitImage {
+    /// Scene id (the folder's number).
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// `rgb/<im:06d>.png`.
+    pub rgb: PathBuf,
+    /// `[fx, fy, cx, cy]` from `scene_camera.json`.
+    pub k: [f64; 4],
+    /// The instances of `scene_gt.json` (empty when it has none for the image).
+    pub gt: Vec<GtPose>,
+}
+
+/// The images of `dir/<split>/<scene>/`, scenes and images in id order, with their
+/// cameras and ground truth. A split folder with no scene, a scene without
+/// `scene_camera.json`, an image id that is not a number or an image without a camera is
+/// an error naming the file.
+pub fn read_split(dir: &Path, split: &str) -> Result<Vec<SplitImage>, FormatError> {
+    let part = dir.join(split);
+    let entries = std::fs::read_dir(&part).map_err(|e| FormatError::io(&part, e))?;
+    let mut scenes: Vec<(u32, PathBuf)> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("scene_camera.json").is_file() || p.join("scene_gt.json").is_file())
+        .filter_map(|p| Some((p.file_name()?.to_str()?.parse::<u32>().ok()?, p)))
+        .collect();
+    if scenes.is_empty() {
+        return Err(FormatError::invalid(&part, "not a BOP split: no <scene>/scene_camera.json"));
+    }
+    scenes.sort();
+    let mut out = Vec::new();
+    for (scene_id, s) in scenes {
+        let cams: SceneCameras = crate::io::read_json(&s.join("scene_camera.json"))?;
+        let gt_path = s.join("scene_gt.json");
+        let gt: SceneGt = if gt_path.is_file() { crate::io::read_json(&gt_path)? } else { SceneGt::new() };
+        let mut ims = Vec::with_capacity(cams.len());
+        for (key, cam) in &cams {
+            let im_id: u32 = key.parse().map_err(|_| {
+                FormatError::invalid(s.join("scene_camera.json"), format!("image id {key:?} is not a number"))
+            })?;
+            let k = cam.cam_k;
+            if !(k[0] > 0.0 && k[4] > 0.0) {
+                return Err(FormatError::invalid(
+                    s.join("scene_camera.json"),
+                    format!("image {key}: a singular cam_K"),
+                ));
+            }
+            ims.push(SplitImage {
+                scene_id,
+                im_id,
+                rgb: s.join("rgb").join(format!("{im_id:06}.png")),
+                k: [k[0], k[4], k[2], k[5]],
+                gt: gt.get(key).cloned().unwrap_or_default(),
+            });
+        }
+        if let Some(key) = gt.keys().find(|k| !cams.contains_key(*k)) {
+            return Err(FormatError::invalid(&gt_path, format!("image {key} has ground truth but no camera")));
+        }
+        ims.sort_by_key(|i| i.im_id);
+        out.extend(ims);
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

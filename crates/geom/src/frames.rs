@@ -70,6 +70,23 @@ pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
     *UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().matrix()
 }
 
+/// ADD and ADD-S of a pose against the truth over the model's vertices (mm): the mean
+/// distance between corresponding points, and the mean distance from each estimated
+/// point to the nearest true one.
+pub fn add_errors(
+    vertices: &[nalgebra::Vector3<f64>],
+    truth: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
+    est: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
+) -> (f64, f64) {
+    let gt: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| truth.0 * v + truth.1).collect();
+    let es: Vec<nalgebra::Vector3<f64>> = vertices.iter().map(|v| est.0 * v + est.1).collect();
+    let n = vertices.len().max(1) as f64;
+    let add = gt.iter().zip(&es).map(|(a, b)| (a - b).norm()).sum::<f64>() / n;
+    let adds =
+        es.iter().map(|e| gt.iter().map(|g| (e - g).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / n;
+    (add, adds)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

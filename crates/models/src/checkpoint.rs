@@ -94,3 +94,14 @@ pub fn load_pix2pix(
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))
 }
+
+/// The tool pose network of a checkpoint folder, ready for inference.
+pub fn load_pose(
+    dir: &Path,
+    device: &Device,
+) -> Result<(crate::pose::PoseConfig, crate::pose::PoseNet), CheckpointError> {
+    let meta: Meta<crate::pose::PoseConfig> = read_meta(dir, "pose")?;
+    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
+    let net = load_weights(dir, meta.config.init(device), device)?;
+    Ok((meta.config, net))
+}

@@ -5,4 +5,5 @@ pub mod checkpoint;
 #[cfg(feature = "interop")]
 pub mod interop;
 pub mod pix2pix;
+pub mod pose;
 pub mod seg;

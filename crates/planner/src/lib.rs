@@ -17,6 +17,7 @@ pub mod nurbs;
 pub mod path;
 pub mod pipeline;
 pub mod poa;
+pub mod pose;
 pub mod reconstruct;
 pub mod segment;
 pub mod template;

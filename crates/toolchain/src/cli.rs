@@ -32,6 +32,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Scores the planner on a gen-soles split against its truth.
     Eval(Box<EvalArgs>),
+    /// Tool poses of every image of a BOP split from the pose checkpoint, as BOP results.
+    PredictPose(PredictPoseArgs),
     /// Adds a sole type: checks one photo of a deburred sole on white and stores it as
     /// the class's template.
     AddTemplate(AddTemplateArgs),
@@ -100,6 +102,28 @@ pub struct Common {
     pub quiet: bool,
 }
 
+/// `predict-pose`.
+#[derive(Debug, Args)]
+pub struct PredictPoseArgs {
+    /// The pose checkpoint folder.
+    #[arg(long, default_value = "checkpoints/pose")]
+    pub checkpoint: PathBuf,
+    /// A render-tool (BOP) dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The split folder (train_pbr, val or test).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// The pose results (a JSON list of {scene_id, im_id, obj_id, score, R, t}).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The same as BOP19 CSV for bop_toolkit.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    #[command(flatten)]
+    pub common: Common,
+}
+
 /// The models `train` knows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum TrainModel {
@@ -107,6 +131,8 @@ pub enum TrainModel {
     Seg,
     /// The occluded-profile reconstructor (gen-occlusions pairs).
     Pix2pix,
+    /// The tool pose network (render-tool BOP renders).
+    Pose,
 }
 
 /// `train`.

@@ -6,6 +6,7 @@
 pub mod data;
 pub mod pix2pix;
 pub mod plot;
+pub mod pose;
 pub mod recipe;
 pub mod run;
 pub mod seg;

@@ -231,7 +231,7 @@ fn flip(v: &mut [f32], planes: usize, w: usize, h: usize, horizontal: bool) {
     }
 }
 
-fn photometric(x: &mut [f32], w: usize, h: usize, a: &Augment, rng: &mut rand_chacha::ChaCha8Rng) {
+pub(crate) fn photometric(x: &mut [f32], w: usize, h: usize, a: &Augment, rng: &mut rand_chacha::ChaCha8Rng) {
     let plane = w * h;
     let mut sym = |r: f32| if r > 0.0 { rng.random_range(-r..r).exp() } else { 1.0 };
     let gain = sym(a.brightness);

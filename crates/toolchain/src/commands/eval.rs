@@ -34,9 +34,24 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     let data = a.data.clone().with_context(|| format!("--metric {} needs --data DIR", a.metric))?;
     if a.metric == "add-s" {
-        let poses = a.poses.as_ref().context("--metric add-s needs --poses PRED.json")?;
-        let report = eval::add_s(&data, &a.split, poses)
-            .with_context(|| format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split))?;
+        // Pose results from --poses, or predicted here by --checkpoint (checkpoints/pose).
+        let report = match &a.poses {
+            Some(poses) => eval::add_s(&data, &a.split, poses).with_context(|| {
+                format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split)
+            })?,
+            None => {
+                let ckpt = a.checkpoint.clone().unwrap_or_else(|| a.checkpoints.join("pose"));
+                let results = super::predict_pose::predict(&ckpt, &data, &a.split, false)?;
+                let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
+                let mut report = eval::add_s_of(&data, &a.split, &poses).with_context(|| {
+                    format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)
+                })?;
+                let ms = results.iter().map(|r| r.1).sum::<f64>() * 1e3 / results.len().max(1) as f64;
+                report.by["ms_per_frame"] = serde_json::json!(ms);
+                report.by["checkpoint"] = serde_json::json!(ckpt.display().to_string());
+                report
+            }
+        };
         return print(&a, &report);
     }
     // --checkpoint names the folder of the model the metric concerns; the others come

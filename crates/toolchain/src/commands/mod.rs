@@ -8,6 +8,7 @@ mod gen_soles;
 mod interop;
 mod learn_orientation;
 mod merge_shards;
+mod predict_pose;
 mod render_tool;
 mod train;
 
@@ -24,6 +25,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::LearnOrientation(a) => learn_orientation::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(*a),
+        Command::PredictPose(a) => predict_pose::run(a),
         Command::AddTemplate(a) => add_template::run(a),
         Command::MergeShards(a) => merge_shards::run(a),
         Command::Import(a) => interop::import(a),

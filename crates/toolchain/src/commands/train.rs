@@ -1,4 +1,4 @@
-//! `toolchain train seg|pix2pix --data DIR --recipe recipes/<model>-cpu.toml --out checkpoints/<model>`.
+//! `toolchain train seg|pix2pix|pose --data DIR --recipe recipes/<model>-cpu.toml --out checkpoints/<model>`.
 
 use crate::cli::{TrainArgs, TrainModel};
 use anyhow::Context;
@@ -55,6 +55,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let (name, s) = match a.model {
         TrainModel::Seg => ("seg", train::seg::train(&job, &device, &bar)),
         TrainModel::Pix2pix => ("pix2pix", train::pix2pix::train(&job, &device, &bar)),
+        TrainModel::Pose => ("pose", train::pose::train(&job, &device, &bar)),
     };
     let s = s.with_context(|| format!("train {name} ({})", a.recipe.display()))?;
     if !a.common.quiet {

@@ -1,0 +1,913 @@
+//! The tool pose network: EfficientPose (Bukschat and Vetter 2020) in Burn, for the one
+//! object the paper tracks (Sec. V-1 and VI-B-1).
+//!
+//! Where it follows the reference (`ybkscht/EfficientPose`):
+//! - The backbone is EfficientNet: a 3x3 stride-2 stem and stages of MBConv blocks
+//!   (1x1 expansion, depthwise kxk, squeeze-excitation at 0.25 of the block's input,
+//!   1x1 projection, a residual where the shape allows), swish throughout. [`PoseConfig::phi0`]
+//!   is EfficientNet-B0's table (16-24-40-80-112-192-320, repeats 1-2-2-3-3-4-1).
+//! - A BiFPN over C3-C5 (the last blocks of stride 8, 16 and 32) gives P3-P7 (P6 a 1x1
+//!   convolution and a 3x3 stride-2 max pool of C5, P7 a max pool of P6): top-down then
+//!   bottom-up, fast normalised fusion (`relu(w) / (sum + 1e-4)`), a separable 3x3
+//!   convolution after each fusion. Width 64 and 3 layers at phi 0.
+//! - Heads shared by all levels, of separable 3x3 convolutions with GroupNorm and swish:
+//!   a rotation head predicting axis-angle and an iterative refinement subnet that reads
+//!   the head's features with the current estimate and adds a correction (`refine`
+//!   times), and a translation head predicting the offset of the object's projected
+//!   centre from the cell's centre (in units of the level's stride) and its depth Tz,
+//!   refined the same way. Tx and Ty follow from the intrinsics:
+//!   `Tx = (x - cx) Tz / fx`, `Ty = (y - cy) Tz / fy` ([`decode_translation`]).
+//!
+//! Where it departs, and why:
+//! - One object: the classification head shrinks to one objectness logit a cell, and one
+//!   anchor a cell instead of nine (there is no box to regress: the pose is the output).
+//!   A frame's pose is read at the cell with the highest objectness over all levels.
+//! - GroupNorm instead of BatchNorm in the backbone and the BiFPN too: CPU batches are a
+//!   few frames, and the network must behave the same in training and at inference.
+//! - The "centre" is the middle of the model's bounding box (`centre_mm`, model frame),
+//!   not the model's origin, which for the tool is the end of the handle: the middle
+//!   lies on the tool and in the image more often. `t = c - R centre_mm`.
+//! - The network reads a square window of the frame resampled to `input`, with the
+//!   window's own intrinsics, and runs twice ([`PoseNet::estimate`]): on the whole frame
+//!   (a square round it, padded black) to find the tool, then on a window round the box
+//!   that first pose projects to, where the tool fills the input. On 2 cores a network
+//!   reading every pixel of a 640 x 480 frame is too slow to train (4.2 s a step of 8 at
+//!   320 x 240 with the CPU preset, against 1.0 s at 128 x 128), and a tool 140 mm long
+//!   seen from 600 mm is only 35 px long in a 160 x 120 resize of the frame, where depth
+//!   cannot be read to the 2 % the ADD threshold asks for.
+//! - Since a window's focal length varies with its size, Tz is predicted as a virtual
+//!   depth at the reference focal length `focal_ref` (the whole-frame window's):
+//!   `Tz = 400 exp(z) fx / focal_ref` mm (the reference predicts `Tz / 1000` m directly
+//!   from frames of one focal length).
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{GroupNorm, GroupNormConfig, PaddingConfig2d};
+use burn::tensor::activation::{relu, sigmoid, silu};
+use burn::tensor::module::{adaptive_avg_pool2d, interpolate, max_pool2d};
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+/// One stage of MBConv blocks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MbStage {
+    /// Expansion ratio of the 1x1 convolution (1: none).
+    pub expand: usize,
+    /// Depthwise kernel size.
+    pub kernel: usize,
+    /// Stride of the stage's first block.
+    pub stride: usize,
+    /// Output channels.
+    pub channels: usize,
+    /// Blocks.
+    pub repeats: usize,
+}
+
+/// The network's sizes (serialised in recipes and checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Network input `[width, height]`: the frame is resized to it.
+    pub input: [usize; 2],
+    /// Stem channels.
+    pub stem: usize,
+    /// Backbone stages; the last stages of stride 8, 16 and 32 give C3, C4, C5.
+    pub stages: Vec<MbStage>,
+    /// BiFPN width.
+    pub bifpn_width: usize,
+    /// BiFPN layers.
+    pub bifpn_depth: usize,
+    /// Head layers (the refinement subnets have one fewer).
+    pub head_depth: usize,
+    /// Refinement iterations of the rotation and translation.
+    pub refine: usize,
+    /// Passes of [`PoseNet::estimate`]: the whole frame, then windows round the tool.
+    pub passes: usize,
+    /// The object: its box in its own frame and the reference focal length.
+    pub object: ObjectFrame,
+}
+
+/// What the network knows of the object and the camera it was trained with.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectFrame {
+    /// The model's bounding-box middle in its own frame, mm: the point whose projection
+    /// and depth the translation head predicts.
+    pub centre_mm: [f32; 3],
+    /// The bounding box's size, mm: its projected corners give the tool's box in a frame.
+    pub size_mm: [f32; 3],
+    /// The focal length (px) of the whole-frame window at the input size: depth is
+    /// predicted as seen at this focal length.
+    pub focal_ref: f32,
+}
+
+impl ObjectFrame {
+    /// The eight corners of the model's bounding box, mm.
+    pub fn corners(&self) -> [[f64; 3]; 8] {
+        let (c, s) = (self.centre_mm.map(f64::from), self.size_mm.map(f64::from));
+        std::array::from_fn(|i| {
+            let sign = |b: usize| if i >> b & 1 == 1 { 0.5 } else { -0.5 };
+            [c[0] + sign(0) * s[0], c[1] + sign(1) * s[1], c[2] + sign(2) * s[2]]
+        })
+    }
+
+    /// The box `[u0, v0, u1, v1]` (frame pixels) the model's bounding box projects to under
+    /// the pose `(r, t)` with intrinsics `[fx, fy, cx, cy]` (corners behind the camera
+    /// are taken 1 mm in front of it).
+    pub fn projected_box(&self, r: &[[f64; 3]; 3], t: &[f64; 3], k: [f64; 4]) -> [f64; 4] {
+        let mut b = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        for p in self.corners() {
+            let q: [f64; 3] = std::array::from_fn(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t[i]);
+            let z = q[2].max(1.0);
+            let (u, v) = (k[0] * q[0] / z + k[2], k[1] * q[1] / z + k[3]);
+            b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+        }
+        b
+    }
+}
+
+impl PoseConfig {
+    /// Levels P3..P7.
+    pub const LEVELS: usize = 5;
+    /// Strides of P3..P7.
+    pub const STRIDES: [usize; 5] = [8, 16, 32, 64, 128];
+
+    /// EfficientPose at phi 0: EfficientNet-B0, BiFPN 64 x 3, heads of depth 3, 512 px,
+    /// one refinement iteration (the object is filled in from the data when training).
+    pub fn phi0() -> Self {
+        let s = |expand, kernel, stride, channels, repeats| MbStage { expand, kernel, stride, channels, repeats };
+        Self {
+            input: [512, 512],
+            stem: 32,
+            stages: vec![
+                s(1, 3, 1, 16, 1),
+                s(6, 3, 2, 24, 2),
+                s(6, 5, 2, 40, 2),
+                s(6, 3, 2, 80, 3),
+                s(6, 5, 1, 112, 3),
+                s(6, 5, 2, 192, 4),
+                s(6, 3, 1, 320, 1),
+            ],
+            bifpn_width: 64,
+            bifpn_depth: 3,
+            head_depth: 3,
+            refine: 1,
+            passes: 2,
+            object: ObjectFrame::default(),
+        }
+    }
+
+    /// `[height, width]` of P3..P7 for the configured input (`ceil(n / 2)` a halving).
+    pub fn level_sizes(&self) -> [[usize; 2]; 5] {
+        let half = |n: usize| n.div_ceil(2);
+        let (mut h, mut w) = (half(half(half(self.input[1]))), half(half(half(self.input[0]))));
+        let mut out = [[0; 2]; 5];
+        for o in &mut out {
+            *o = [h, w];
+            (h, w) = (half(h), half(w));
+        }
+        out
+    }
+
+    /// Checks the sizes: a stage of stride 8, 16 and 32 each, positive widths.
+    pub fn check(&self) -> Result<(), String> {
+        if self.input.iter().any(|&d| d < 64) {
+            return Err(format!("input {:?} is smaller than 64 px", self.input));
+        }
+        let mut stride = 2;
+        for st in &self.stages {
+            if st.channels == 0
+                || st.repeats == 0
+                || st.expand == 0
+                || st.kernel % 2 == 0
+                || !(1..=2).contains(&st.stride)
+            {
+                return Err(format!(
+                    "stage {st:?}: channels, repeats and expansion must be positive, the kernel odd, the stride 1 or 2"
+                ));
+            }
+            stride *= st.stride;
+        }
+        if stride != 32 {
+            return Err(format!("the stages reach stride {stride}, not 32"));
+        }
+        if self.input[0] != self.input[1] {
+            return Err(format!("input {:?} is not square: the network reads square windows", self.input));
+        }
+        if self.bifpn_width == 0 || self.bifpn_depth == 0 || self.head_depth < 2 {
+            return Err("BiFPN width and depth must be positive and the heads at least 2 deep".into());
+        }
+        Ok(())
+    }
+
+    /// Builds the network with freshly initialised weights.
+    pub fn init(&self, device: &Device) -> PoseNet {
+        let mut blocks = Vec::new();
+        let mut taps = Vec::new();
+        let mut cin = self.stem;
+        let mut stride = 2;
+        for st in &self.stages {
+            for r in 0..st.repeats {
+                let s = if r == 0 { st.stride } else { 1 };
+                blocks.push(MbConv::new(cin, st.channels, st.expand, st.kernel, s, device));
+                cin = st.channels;
+            }
+            stride *= st.stride;
+            let last = blocks.len() - 1;
+            match stride {
+                8 | 16 | 32 => {
+                    // The last stage of each stride wins.
+                    if let Some(t) = taps.iter_mut().find(|t: &&mut (usize, usize, usize)| t.0 == stride) {
+                        *t = (stride, last, cin);
+                    } else {
+                        taps.push((stride, last, cin));
+                    }
+                }
+                _ => {}
+            }
+        }
+        let w = self.bifpn_width;
+        let c = |s: usize| taps.iter().find(|t| t.0 == s).map_or(1, |t| t.2);
+        let head = |outs: usize| Head::new(w, self.head_depth, outs, 0, device);
+        let refine = |outs: usize| Head::new(w, self.head_depth - 1, outs, outs, device);
+        PoseNet {
+            stem: ConvNorm::new(3, self.stem, 3, 2, 1, device),
+            blocks,
+            taps: taps.iter().map(|t| t.1).collect(),
+            lateral: vec![
+                ConvNorm::new(c(8), w, 1, 1, 1, device),
+                ConvNorm::new(c(16), w, 1, 1, 1, device),
+                ConvNorm::new(c(32), w, 1, 1, 1, device),
+                ConvNorm::new(c(32), w, 1, 1, 1, device),
+            ],
+            bifpn: (0..self.bifpn_depth).map(|_| BiFpnLayer::new(w, device)).collect(),
+            objectness: head(1),
+            rotation: head(3),
+            rotation_refine: (0..self.refine).map(|_| refine(3)).collect(),
+            translation: head(3),
+            translation_refine: (0..self.refine).map(|_| refine(3)).collect(),
+        }
+    }
+}
+
+/// GroupNorm with up to 8 groups that divide the channels.
+fn norm(c: usize, device: &Device) -> GroupNorm {
+    let g = [8, 4, 2, 1].into_iter().find(|g| c % g == 0).unwrap_or(1);
+    GroupNormConfig::new(g, c).init(device)
+}
+
+fn conv(cin: usize, cout: usize, k: usize, stride: usize, groups: usize, device: &Device) -> Conv2d {
+    let p = k / 2;
+    Conv2dConfig::new([cin, cout], [k, k])
+        .with_stride([stride, stride])
+        .with_groups(groups)
+        .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+        .init(device)
+}
+
+/// A convolution (grouped when `groups > 1`) followed by GroupNorm.
+#[derive(Module, Debug)]
+pub struct ConvNorm {
+    conv: Conv2d,
+    norm: GroupNorm,
+}
+
+impl ConvNorm {
+    fn new(cin: usize, cout: usize, k: usize, stride: usize, groups: usize, device: &Device) -> Self {
+        Self { conv: conv(cin, cout, k, stride, groups, device), norm: norm(cout, device) }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.norm.forward(self.conv.forward(x))
+    }
+}
+
+/// EfficientNet's mobile inverted bottleneck with squeeze-excitation.
+#[derive(Module, Debug)]
+pub struct MbConv {
+    expand: Option<ConvNorm>,
+    depthwise: ConvNorm,
+    se_reduce: Conv2d,
+    se_expand: Conv2d,
+    project: ConvNorm,
+    #[module(skip)]
+    residual: bool,
+}
+
+impl MbConv {
+    fn new(cin: usize, cout: usize, expand: usize, k: usize, stride: usize, device: &Device) -> Self {
+        let mid = cin * expand;
+        let se = (cin / 4).max(1);
+        Self {
+            expand: (expand != 1).then(|| ConvNorm::new(cin, mid, 1, 1, 1, device)),
+            depthwise: ConvNorm::new(mid, mid, k, stride, mid, device),
+            se_reduce: conv(mid, se, 1, 1, 1, device),
+            se_expand: conv(se, mid, 1, 1, 1, device),
+            project: ConvNorm::new(mid, cout, 1, 1, 1, device),
+            residual: cin == cout && stride == 1,
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let h = match &self.expand {
+            Some(e) => silu(e.forward(x.clone())),
+            None => x.clone(),
+        };
+        let h = silu(self.depthwise.forward(h));
+        let s = adaptive_avg_pool2d(h.clone(), [1, 1]);
+        let s = sigmoid(self.se_expand.forward(silu(self.se_reduce.forward(s))));
+        let h = self.project.forward(h * s);
+        if self.residual { h + x } else { h }
+    }
+}
+
+/// A depthwise 3x3 convolution, a pointwise one and GroupNorm.
+#[derive(Module, Debug)]
+pub struct SepConv {
+    depthwise: Conv2d,
+    pointwise: Conv2d,
+    norm: GroupNorm,
+}
+
+impl SepConv {
+    fn new(cin: usize, cout: usize, device: &Device) -> Self {
+        Self {
+            depthwise: conv(cin, cin, 3, 1, cin, device),
+            pointwise: conv(cin, cout, 1, 1, 1, device),
+            norm: norm(cout, device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.norm.forward(self.pointwise.forward(self.depthwise.forward(x)))
+    }
+
+    /// Without the norm: an output layer.
+    fn forward_plain(&self, x: Tensor<4>) -> Tensor<4> {
+        self.pointwise.forward(self.depthwise.forward(x))
+    }
+}
+
+/// A weighted fusion node: `conv(swish(sum w_i x_i / (sum w + eps)))`.
+#[derive(Module, Debug)]
+pub struct Fuse {
+    weights: Param<Tensor<1>>,
+    conv: SepConv,
+}
+
+impl Fuse {
+    fn new(w: usize, inputs: usize, device: &Device) -> Self {
+        Self { weights: Param::from_tensor(Tensor::ones([inputs], device)), conv: SepConv::new(w, w, device) }
+    }
+
+    fn forward(&self, xs: Vec<Tensor<4>>) -> Tensor<4> {
+        let w = relu(self.weights.val());
+        let norm = w.clone().sum().add_scalar(1e-4);
+        let w = w / norm;
+        let mut acc: Option<Tensor<4>> = None;
+        for (i, x) in xs.into_iter().enumerate() {
+            let wi = w.clone().slice(i..i + 1).reshape([1, 1, 1, 1]);
+            let term = x * wi;
+            acc = Some(match acc {
+                Some(a) => a + term,
+                None => term,
+            });
+        }
+        self.conv.forward(silu(acc.expect("a fusion has inputs")))
+    }
+}
+
+/// One BiFPN layer over P3..P7.
+#[derive(Module, Debug)]
+pub struct BiFpnLayer {
+    /// Top-down nodes of P6, P5, P4, P3.
+    down: Vec<Fuse>,
+    /// Bottom-up nodes of P4, P5, P6, P7.
+    up: Vec<Fuse>,
+}
+
+impl BiFpnLayer {
+    fn new(w: usize, device: &Device) -> Self {
+        Self {
+            down: (0..4).map(|_| Fuse::new(w, 2, device)).collect(),
+            up: (0..4).map(|k| Fuse::new(w, if k == 3 { 2 } else { 3 }, device)).collect(),
+        }
+    }
+
+    fn forward(&self, p: Vec<Tensor<4>>) -> Vec<Tensor<4>> {
+        // Top-down: td[4] = P7; td[i] = fuse(P_i, up(td[i + 1])).
+        let mut td: Vec<Option<Tensor<4>>> = vec![None; 5];
+        td[4] = Some(p[4].clone());
+        for (k, i) in (0..4).rev().enumerate() {
+            let above = td[i + 1].clone().expect("filled");
+            let size = [p[i].dims()[2], p[i].dims()[3]];
+            td[i] = Some(self.down[k].forward(vec![p[i].clone(), upsample(above, size)]));
+        }
+        // Bottom-up: out[0] = td[0]; out[i] = fuse(P_i, td[i], down(out[i - 1])).
+        let mut out = vec![td[0].clone().expect("filled")];
+        for i in 1..5 {
+            let below = downsample(out[i - 1].clone());
+            let node = &self.up[i - 1];
+            let o = if i == 4 {
+                node.forward(vec![p[4].clone(), below])
+            } else {
+                node.forward(vec![p[i].clone(), td[i].clone().expect("filled"), below])
+            };
+            out.push(o);
+        }
+        out
+    }
+}
+
+fn upsample(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
+    interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size(size))
+}
+
+/// 3x3 max pool with stride 2 and padding 1: `ceil(n / 2)`, as the stride-2 convolutions.
+fn downsample(x: Tensor<4>) -> Tensor<4> {
+    max_pool2d(x, MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]))
+}
+
+/// A head: `depth` separable convolutions with GroupNorm and swish, then an output
+/// separable convolution; a refinement head reads the features with the current
+/// estimate (`extra` channels) concatenated.
+#[derive(Module, Debug)]
+pub struct Head {
+    layers: Vec<SepConv>,
+    out: SepConv,
+}
+
+impl Head {
+    fn new(w: usize, depth: usize, outs: usize, extra: usize, device: &Device) -> Self {
+        let layers = (0..depth).map(|k| SepConv::new(if k == 0 { w + extra } else { w }, w, device)).collect();
+        Self { layers, out: SepConv::new(w, outs, device) }
+    }
+
+    /// The output and the last features.
+    fn forward(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let mut h = x;
+        for l in &self.layers {
+            h = silu(l.forward(h));
+        }
+        (self.out.forward_plain(h.clone()), h)
+    }
+}
+
+/// The network.
+#[derive(Module, Debug)]
+pub struct PoseNet {
+    stem: ConvNorm,
+    blocks: Vec<MbConv>,
+    /// Block indices of C3, C4, C5.
+    #[module(skip)]
+    taps: Vec<usize>,
+    /// 1x1 laterals of C3, C4, C5 and of C5 for P6.
+    lateral: Vec<ConvNorm>,
+    bifpn: Vec<BiFpnLayer>,
+    objectness: Head,
+    rotation: Head,
+    rotation_refine: Vec<Head>,
+    translation: Head,
+    translation_refine: Vec<Head>,
+}
+
+/// Per level, `[B, C, H, W]` maps.
+#[derive(Debug, Clone)]
+pub struct PoseOutput {
+    /// Objectness logits, `[B, 1, H, W]` per level.
+    pub objectness: Vec<Tensor<4>>,
+    /// Axis-angle rotation (model to camera), `[B, 3, H, W]` per level.
+    pub rotation: Vec<Tensor<4>>,
+    /// `[dx, dy, z]` per cell: the centre's offset from the cell's centre in strides,
+    /// and `z` with `Tz = 400 exp(z) fx / focal_ref` mm, `[B, 3, H, W]` per level.
+    pub translation: Vec<Tensor<4>>,
+}
+
+impl PoseNet {
+    /// `[B, 3, H, W]` RGB in [0, 1] at the configured input size.
+    pub fn forward(&self, x: Tensor<4>) -> PoseOutput {
+        // ImageNet normalisation, as EfficientNet's.
+        let device = x.device();
+        let mean =
+            Tensor::<1>::from_data(TensorData::new(vec![0.485f32, 0.456, 0.406], [3]), &device).reshape([1, 3, 1, 1]);
+        let std =
+            Tensor::<1>::from_data(TensorData::new(vec![0.229f32, 0.224, 0.225], [3]), &device).reshape([1, 3, 1, 1]);
+        let mut h = silu(self.stem.forward((x - mean) / std));
+        let mut c = Vec::with_capacity(3);
+        for (i, b) in self.blocks.iter().enumerate() {
+            h = b.forward(h);
+            if self.taps.contains(&i) {
+                c.push(h.clone());
+            }
+        }
+        let p6 = downsample(self.lateral[3].forward(c[2].clone()));
+        let p7 = downsample(p6.clone());
+        let mut p = vec![
+            self.lateral[0].forward(c[0].clone()),
+            self.lateral[1].forward(c[1].clone()),
+            self.lateral[2].forward(c[2].clone()),
+            p6,
+            p7,
+        ];
+        for layer in &self.bifpn {
+            p = layer.forward(p);
+        }
+        let mut out = PoseOutput { objectness: Vec::new(), rotation: Vec::new(), translation: Vec::new() };
+        for f in p {
+            out.objectness.push(self.objectness.forward(f.clone()).0);
+            let (mut r, rf) = self.rotation.forward(f.clone());
+            for sub in &self.rotation_refine {
+                r = r.clone() + sub.forward(Tensor::cat(vec![rf.clone(), r], 1)).0;
+            }
+            let (mut t, tf) = self.translation.forward(f);
+            for sub in &self.translation_refine {
+                t = t.clone() + sub.forward(Tensor::cat(vec![tf.clone(), t], 1)).0;
+            }
+            out.rotation.push(r);
+            out.translation.push(t);
+        }
+        out
+    }
+}
+
+/// Rodrigues: axis-angle `[N, 3]` to rotation matrices `[N, 3, 3]` (differentiable; an
+/// angle of 0 gives the identity).
+pub fn axis_angle_to_matrix(r: Tensor<2>) -> Tensor<3> {
+    let n = r.dims()[0];
+    let device = r.device();
+    let theta2 = r.clone().powi_scalar(2).sum_dim(1).add_scalar(1e-12); // [N, 1]
+    let theta = theta2.clone().sqrt();
+    // sin(t)/t and (1 - cos t)/t^2, with their limits near 0 by a series.
+    let small = theta2.clone().lower_elem(1e-6).float();
+    let a = (theta.clone().sin() / theta.clone()) * small.clone().neg().add_scalar(1.0)
+        + (theta2.clone().div_scalar(-6.0).add_scalar(1.0)) * small.clone();
+    let b = (theta.clone().cos().neg().add_scalar(1.0) / theta2.clone()) * small.clone().neg().add_scalar(1.0)
+        + (theta2.div_scalar(-24.0).add_scalar(0.5)) * small;
+    let x = r.clone().slice([0..n, 0..1]);
+    let y = r.clone().slice([0..n, 1..2]);
+    let z = r.slice([0..n, 2..3]);
+    let zero = Tensor::<2>::zeros([n, 1], &device);
+    // K = [[0, -z, y], [z, 0, -x], [-y, x, 0]].
+    let k = Tensor::cat(
+        vec![zero.clone(), z.clone().neg(), y.clone(), z, zero.clone(), x.clone().neg(), y.neg(), x, zero],
+        1,
+    )
+    .reshape([n, 3, 3]);
+    let eye = Tensor::<2>::eye(3, &device).unsqueeze::<3>().repeat_dim(0, n);
+    let k2 = k.clone().matmul(k.clone());
+    eye + k * a.reshape([n, 1, 1]) + k2 * b.reshape([n, 1, 1])
+}
+
+/// The centre's camera point `[x, y, z]` (mm) from the head's `[dx, dy, z]` at a cell:
+/// its pixel `(u, v) = anchor + stride (dx, dy)` at the network's input resolution,
+/// `Tz = 400 exp(z) fx / focal_ref`, `Tx = (u - cx) Tz / fx`, `Ty = (v - cy) Tz / fy` with
+/// the window's intrinsics `[fx, fy, cx, cy]` at that resolution. (The model's origin is
+/// `centre - R centre_mm`.)
+pub fn decode_translation(head: [f32; 3], anchor: [f32; 2], stride: f32, k: [f32; 4], focal_ref: f32) -> [f32; 3] {
+    let u = anchor[0] + stride * head[0];
+    let v = anchor[1] + stride * head[1];
+    let tz = 400.0 * head[2].exp() * k[0] / focal_ref;
+    [(u - k[2]) * tz / k[0], (v - k[3]) * tz / k[1], tz]
+}
+
+/// The centre of cell `(row, col)` at a level of `stride`, input pixels.
+pub fn anchor(row: usize, col: usize, stride: usize) -> [f32; 2] {
+    [(col as f32 + 0.5) * stride as f32 - 0.5, (row as f32 + 0.5) * stride as f32 - 0.5]
+}
+
+/// Rotation matrix (row-major) from axis-angle, for decoding on the host.
+pub fn rotation_of(r: [f32; 3]) -> [[f64; 3]; 3] {
+    let (x, y, z) = (f64::from(r[0]), f64::from(r[1]), f64::from(r[2]));
+    let t = (x * x + y * y + z * z).sqrt();
+    if t < 1e-9 {
+        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    }
+    let (kx, ky, kz) = (x / t, y / t, z / t);
+    let (s, c) = t.sin_cos();
+    let v = 1.0 - c;
+    [
+        [c + kx * kx * v, kx * ky * v - kz * s, kx * kz * v + ky * s],
+        [ky * kx * v + kz * s, c + ky * ky * v, ky * kz * v - kx * s],
+        [kz * kx * v - ky * s, kz * ky * v + kx * s, c + kz * kz * v],
+    ]
+}
+
+/// One decoded pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Objectness probability of the cell it was read at.
+    pub score: f32,
+    /// Model to camera rotation, row-major.
+    pub r: [[f64; 3]; 3],
+    /// Model origin in the camera frame, mm.
+    pub t: [f64; 3],
+}
+
+impl PoseNet {
+    /// The pose of image `b` of a batch: the cell of highest objectness over all levels,
+    /// decoded with the intrinsics `[fx, fy, cx, cy]` at the network's input resolution.
+    pub fn decode(out: &PoseOutput, b: usize, k: [f32; 4], object: &ObjectFrame) -> Pose {
+        let mut best = (f32::NEG_INFINITY, 0usize, 0usize, 0usize);
+        let mut maps = Vec::with_capacity(out.objectness.len());
+        for (l, o) in out.objectness.iter().enumerate() {
+            let [_, _, h, w] = o.dims();
+            let v = o.clone().slice([b..b + 1, 0..1, 0..h, 0..w]).into_data().try_to_vec::<f32>().unwrap_or_default();
+            for (i, &x) in v.iter().enumerate() {
+                if x > best.0 {
+                    best = (x, l, i / w, i % w);
+                }
+            }
+            maps.push((h, w));
+        }
+        let (logit, l, row, col) = best;
+        let cell = |t: &Tensor<4>| -> [f32; 3] {
+            let v = t
+                .clone()
+                .slice([b..b + 1, 0..3, row..row + 1, col..col + 1])
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap_or_default();
+            [v.first().copied().unwrap_or(0.0), v.get(1).copied().unwrap_or(0.0), v.get(2).copied().unwrap_or(0.0)]
+        };
+        let stride = PoseConfig::STRIDES[l.min(PoseConfig::LEVELS - 1)];
+        let r = rotation_of(cell(&out.rotation[l]));
+        let c =
+            decode_translation(cell(&out.translation[l]), anchor(row, col, stride), stride as f32, k, object.focal_ref);
+        let m = object.centre_mm.map(f64::from);
+        let mut t = [0.0; 3];
+        for i in 0..3 {
+            t[i] = f64::from(c[i]) - (r[i][0] * m[0] + r[i][1] * m[1] + r[i][2] * m[2]);
+        }
+        Pose { score: 1.0 / (1.0 + (-logit).exp()), r, t }
+    }
+}
+
+/// A square window of a frame that the network reads, resampled to its input size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Left edge, frame pixels (pixel `u` spans `u - 0.5 .. u + 0.5`, so the frame's
+    /// left edge is at -0.5).
+    pub x0: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Side, frame pixels.
+    pub side: f64,
+}
+
+impl Window {
+    /// The square round a whole `w x h` frame, centred (the shorter side padded).
+    pub fn full((w, h): (usize, usize)) -> Self {
+        let side = w.max(h) as f64;
+        Self { x0: (w as f64 - side) / 2.0 - 0.5, y0: (h as f64 - side) / 2.0 - 0.5, side }
+    }
+
+    /// The square of side `factor` times the longer side of the box `[u0, v0, u1, v1]`,
+    /// on the box's centre (at least 16 px).
+    pub fn around(b: [f64; 4], factor: f64) -> Self {
+        let side = ((b[2] - b[0]).max(b[3] - b[1]) * factor).max(16.0);
+        Self { x0: (b[0] + b[2]) / 2.0 - side / 2.0, y0: (b[1] + b[3]) / 2.0 - side / 2.0, side }
+    }
+
+    /// The intrinsics `[fx, fy, cx, cy]` of this window resampled to `size x size`, from
+    /// the frame's (pixel centres at integers in both).
+    pub fn intrinsics(&self, k: [f64; 4], size: usize) -> [f32; 4] {
+        let s = self.side / size as f64;
+        [(k[0] / s) as f32, (k[1] / s) as f32, ((k[2] - self.x0) / s - 0.5) as f32, ((k[3] - self.y0) / s - 0.5) as f32]
+    }
+}
+
+/// Resamples a window of an interleaved RGB frame of `w0 x h0` to the network's planar
+/// input in [0, 1] at `size x size`, the frame first rotated by `angle` radians about the
+/// frame pixel `centre` (positive turns `+u` towards `+v`, as [`rotate_pose`] turns the
+/// camera's `+x` towards `+y`). Each output pixel averages `n x n` bilinear taps, `n` the
+/// window's reduction rounded up (so a 5x reduction does not alias); what comes from
+/// outside the frame is black.
+pub fn warp_frame(
+    rgb: &[u8],
+    (w0, h0): (usize, usize),
+    win: Window,
+    size: usize,
+    centre: (f64, f64),
+    angle: f64,
+) -> Vec<f32> {
+    let plane = size * size;
+    let mut out = vec![0f32; 3 * plane];
+    let scale = win.side / size as f64;
+    let taps = (scale.ceil() as usize).clamp(1, 6);
+    let (s, c) = angle.sin_cos();
+    let px = |x: i64, y: i64| -> [f32; 3] {
+        if x < 0 || y < 0 || x >= w0 as i64 || y >= h0 as i64 {
+            [0.0; 3]
+        } else {
+            let i = (y as usize * w0 + x as usize) * 3;
+            match rgb.get(i..i + 3) {
+                Some(p) => [f32::from(p[0]), f32::from(p[1]), f32::from(p[2])],
+                None => [0.0; 3],
+            }
+        }
+    };
+    let norm = 1.0 / (255.0 * (taps * taps) as f32);
+    for y in 0..size {
+        for x in 0..size {
+            let mut acc = [0f32; 3];
+            for ty in 0..taps {
+                for tx in 0..taps {
+                    // The tap's position in the (rotated) frame, pixel-centre coordinates.
+                    let fx = x as f64 + (tx as f64 + 0.5) / taps as f64;
+                    let fy = y as f64 + (ty as f64 + 0.5) / taps as f64;
+                    let (u, v) = (win.x0 + fx * scale - centre.0, win.y0 + fy * scale - centre.1);
+                    // The inverse rotation finds where its content came from.
+                    let (su, sv) = (c * u + s * v + centre.0, -s * u + c * v + centre.1);
+                    let (fu, fv) = (su.floor(), sv.floor());
+                    let (au, av) = ((su - fu) as f32, (sv - fv) as f32);
+                    let (iu, iv) = (fu as i64, fv as i64);
+                    let (p00, p10, p01, p11) = (px(iu, iv), px(iu + 1, iv), px(iu, iv + 1), px(iu + 1, iv + 1));
+                    for ch in 0..3 {
+                        let top = p00[ch] * (1.0 - au) + p10[ch] * au;
+                        let bottom = p01[ch] * (1.0 - au) + p11[ch] * au;
+                        acc[ch] += top * (1.0 - av) + bottom * av;
+                    }
+                }
+            }
+            for ch in 0..3 {
+                out[ch * plane + y * size + x] = acc[ch] * norm;
+            }
+        }
+    }
+    out
+}
+
+/// The pose `(R, t)` (model to camera) seen by a camera rolled by `-angle` about its
+/// optical axis: the pose that matches a frame rotated by `angle` with [`warp_frame`]
+/// (exact for square pixels, `fx = fy`).
+pub fn rotate_pose(r: [[f64; 3]; 3], t: [f64; 3], angle: f64) -> ([[f64; 3]; 3], [f64; 3]) {
+    let (s, c) = angle.sin_cos();
+    let rz = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
+    let mut r2 = [[0.0; 3]; 3];
+    let mut t2 = [0.0; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            r2[i][j] = (0..3).map(|k| rz[i][k] * r[k][j]).sum();
+        }
+        t2[i] = (0..3).map(|k| rz[i][k] * t[k]).sum();
+    }
+    (r2, t2)
+}
+
+/// The window of the second pass: this many times the longer side of the box the
+/// first pose projects to (the middle of the training windows' range).
+pub const WINDOW_FACTOR: f64 = 1.3;
+/// The range of the training windows' factor, uniform.
+pub const WINDOW_FACTORS: std::ops::Range<f64> = 1.0..1.6;
+
+impl PoseNet {
+    /// The tool's pose in an interleaved RGB frame of `w0 x h0` pixels with intrinsics
+    /// `[fx, fy, cx, cy]`: the network on the whole frame, then `passes - 1` times on
+    /// the window round the box the last pose projects to (see the module notes).
+    pub fn estimate(
+        &self,
+        cfg: &PoseConfig,
+        rgb: &[u8],
+        (w0, h0): (usize, usize),
+        k: [f64; 4],
+        passes: usize,
+        device: &Device,
+    ) -> Pose {
+        let size = cfg.input[0];
+        let mut win = Window::full((w0, h0));
+        let mut pose = None;
+        for _ in 0..passes.max(1) {
+            let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
+            let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
+            let p = Self::decode(&out, 0, win.intrinsics(k, size), &cfg.object);
+            win = Window::around(cfg.object.projected_box(&p.r, &p.t, k), WINDOW_FACTOR);
+            pose = Some(p);
+        }
+        pose.expect("at least one pass")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn translation_decoding_matches_hand_computed_cases() {
+        // fx 307.5, principal point (160, 120), the reference focal length the same.
+        let k = [307.5, 307.5, 160.0, 120.0];
+        // The centre right on the principal point, 400 mm away.
+        let t = decode_translation([0.0, 0.0, 0.0], [160.0, 120.0], 16.0, k, 307.5);
+        assert_eq!(t, [0.0, 0.0, 400.0]);
+        // Two strides right of the anchor (160 + 32 = 192 px) at 400 e^0.25 mm:
+        // x = 32 Tz / 307.5, y = -16 Tz / 307.5.
+        let t = decode_translation([2.0, -1.0, 0.25], [160.0, 120.0], 16.0, k, 307.5);
+        let tz = 400.0 * 0.25f32.exp();
+        assert!((t[2] - tz).abs() < 1e-3);
+        assert!((t[0] - 32.0 * tz / 307.5).abs() < 1e-3);
+        assert!((t[1] + 16.0 * tz / 307.5).abs() < 1e-3);
+        // A window zoomed in 4 times (fx 4 x the reference) reads the same virtual depth
+        // as 4 times as far.
+        let t = decode_translation([0.0, 0.0, 0.0], [160.0, 120.0], 16.0, [1230.0, 1230.0, 160.0, 120.0], 307.5);
+        assert_eq!(t[2], 1600.0);
+        // Cell (0, 0) of stride 8 is centred on pixel (3.5, 3.5).
+        assert_eq!(anchor(0, 0, 8), [3.5, 3.5]);
+        assert_eq!(anchor(2, 1, 16), [23.5, 39.5]);
+    }
+
+    #[test]
+    fn rodrigues_on_tensors_matches_the_host_and_is_orthonormal() {
+        let d = Device::flex();
+        let rs = [[0.0f32, 0.0, 0.0], [0.3, -1.2, 2.0], [1e-5, 0.0, 0.0], [3.0, 0.1, -0.2]];
+        let flat: Vec<f32> = rs.iter().flatten().copied().collect();
+        let m = axis_angle_to_matrix(Tensor::<2>::from_data(TensorData::new(flat, [4, 3]), &d));
+        let v = m.into_data().try_to_vec::<f32>().unwrap();
+        for (j, r) in rs.iter().enumerate() {
+            let h = rotation_of(*r);
+            for a in 0..3 {
+                for b in 0..3 {
+                    assert!((f64::from(v[j * 9 + a * 3 + b]) - h[a][b]).abs() < 1e-5, "{j} {a} {b}");
+                }
+            }
+            for a in 0..3 {
+                for b in 0..3 {
+                    let dot: f64 = (0..3).map(|k| h[a][k] * h[b][k]).sum();
+                    assert!((dot - f64::from(u8::from(a == b))).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn phi0_is_efficientnet_b0_and_a_forward_gives_five_levels() {
+        let cfg = PoseConfig::phi0();
+        cfg.check().unwrap();
+        let small = PoseConfig {
+            input: [128, 128],
+            stem: 8,
+            stages: vec![
+                MbStage { expand: 1, kernel: 3, stride: 2, channels: 8, repeats: 1 },
+                MbStage { expand: 2, kernel: 3, stride: 2, channels: 8, repeats: 1 },
+                MbStage { expand: 2, kernel: 5, stride: 2, channels: 16, repeats: 2 },
+                MbStage { expand: 2, kernel: 3, stride: 2, channels: 16, repeats: 1 },
+            ],
+            bifpn_width: 8,
+            bifpn_depth: 1,
+            head_depth: 2,
+            refine: 1,
+            passes: 2,
+            object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref: 123.0 },
+        };
+        small.check().unwrap();
+        let d = Device::flex();
+        let net = small.init(&d);
+        let out = net.forward(Tensor::zeros([1, 3, 128, 128], &d));
+        let dims: Vec<[usize; 4]> = out.translation.iter().map(Tensor::dims).collect();
+        assert_eq!(dims, vec![[1, 3, 16, 16], [1, 3, 8, 8], [1, 3, 4, 4], [1, 3, 2, 2], [1, 3, 1, 1]]);
+        let sizes: Vec<[usize; 4]> = small.level_sizes().iter().map(|s| [1, 3, s[0], s[1]]).collect();
+        assert_eq!(sizes, dims);
+        let p = PoseNet::decode(&out, 0, [100.0, 100.0, 64.0, 64.0], &small.object);
+        assert!(p.score > 0.0 && p.score < 1.0);
+        let two = net.estimate(&small, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);
+        assert!(two.t.iter().all(|v| v.is_finite()));
+        let bad = PoseConfig { stages: small.stages[..3].to_vec(), ..small.clone() };
+        assert!(bad.check().unwrap_err().contains("stride"));
+        let bad = PoseConfig { input: [128, 96], ..small };
+        assert!(bad.check().unwrap_err().contains("square"));
+    }
+
+    #[test]
+    fn a_rotated_frame_and_its_rotated_pose_agree() {
+        // A bright pixel at frame pixel (400, 100), principal point (320, 240), f 615.
+        let (w0, h0) = (640usize, 480usize);
+        let mut rgb = vec![0u8; w0 * h0 * 3];
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let i = ((100 + dy) * w0 + 400 + dx) * 3;
+                rgb[i..i + 3].copy_from_slice(&[255, 255, 255]);
+            }
+        }
+        let angle = 0.7f64;
+        let win = Window { x0: 79.5, y0: -0.5, side: 480.0 };
+        let x = warp_frame(&rgb, (w0, h0), win, 240, (320.0, 240.0), angle);
+        let k = win.intrinsics([615.0, 615.0, 320.0, 240.0], 240);
+        // The 3D point seen at the bright block's centre (400.5, 100.5), at depth 500.
+        let p = [(400.5 - 320.0) / 615.0 * 500.0, (100.5 - 240.0) / 615.0 * 500.0, 500.0];
+        let ident = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let (_, q) = rotate_pose(ident, p, angle);
+        let (u, v) = (f64::from(k[0]) * q[0] / q[2] + f64::from(k[2]), f64::from(k[1]) * q[1] / q[2] + f64::from(k[3]));
+        // The brightest output pixel is where the rotated point projects.
+        let best = (0..240 * 240).max_by(|&a, &b| x[a].total_cmp(&x[b])).unwrap();
+        let (bu, bv) = ((best % 240) as f64, (best / 240) as f64);
+        assert!((bu - u).abs() <= 1.0 && (bv - v).abs() <= 1.0, "{bu},{bv} vs {u},{v}");
+        // Without rotation, a 2x reduction averages the 2x2 block into one pixel, at
+        // ((400.5 - 79.5) / 2 - 0.5, (100.5 + 0.5) / 2 - 0.5) = (160, 50).
+        let y = warp_frame(&rgb, (w0, h0), win, 240, (320.0, 240.0), 0.0);
+        assert!((y[50 * 240 + 160] - 1.0).abs() < 1e-6);
+        // The whole-frame window pads the 640 x 480 frame into a centred square.
+        let full = Window::full((640, 480));
+        assert_eq!((full.x0, full.y0, full.side), (-0.5, -80.5, 640.0));
+        assert_eq!(full.intrinsics([615.0, 615.0, 319.5, 239.5], 128), [123.0, 123.0, 63.5, 63.5]);
+    }
+}

@@ -1,0 +1,108 @@
+//! The tool pose model at inference: a frame in, the tool's 6D pose in the camera frame
+//! out (Sec. V-1), for `predict-pose`, `eval --metric add-s` and learning from
+//! demonstration.
+
+use crate::PlanError;
+use burn::tensor::Device;
+use formats::bop::{PoseResult, SplitImage};
+use models::pose::{Pose, PoseConfig, PoseNet};
+use std::path::Path;
+
+/// A loaded pose checkpoint.
+#[derive(Debug)]
+pub struct PoseModel {
+    config: PoseConfig,
+    net: PoseNet,
+    device: Device,
+}
+
+impl PoseModel {
+    /// Loads `dir/config.json` and `dir/model.bpk`.
+    pub fn load(dir: &Path) -> Result<Self, PlanError> {
+        let device = Device::flex();
+        let (config, net) = models::checkpoint::load_pose(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
+        Ok(Self { config, net, device })
+    }
+
+    /// The network's sizes.
+    pub fn config(&self) -> &PoseConfig {
+        &self.config
+    }
+
+    /// The pose in an interleaved RGB frame of `w x h` pixels with intrinsics
+    /// `[fx, fy, cx, cy]`.
+    pub fn predict(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Pose, PlanError> {
+        if rgb.len() != w * h * 3 || w == 0 || h == 0 {
+            return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
+        }
+        Ok(self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device))
+    }
+
+    /// The pose result of one image of a BOP split (object 1, the tool).
+    pub fn predict_image(&self, im: &SplitImage) -> Result<PoseResult, PlanError> {
+        let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
+        let rgb: Vec<u8> = match img.channels {
+            formats::image::Channels::Rgb => img.data,
+            formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
+        };
+        let p = self.predict(&rgb, (img.width as usize, img.height as usize), im.k)?;
+        let r = p.r;
+        Ok(PoseResult {
+            scene_id: im.scene_id,
+            im_id: im.im_id,
+            obj_id: 1,
+            score: f64::from(p.score),
+            r: [r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]],
+            t: p.t,
+        })
+    }
+}
+
+/// BOP19 CSV (`scene_id,im_id,obj_id,score,R,t,time`, R and t space-separated, time in
+/// seconds) of pose results with their run times.
+pub fn bop19_csv(results: &[(PoseResult, f64)]) -> String {
+    let mut s = String::from("scene_id,im_id,obj_id,score,R,t,time\n");
+    let join = |v: &[f64]| v.iter().map(|x| format!("{x:.6}")).collect::<Vec<_>>().join(" ");
+    for (r, time) in results {
+        s.push_str(&format!(
+            "{},{},{},{:.6},{},{},{:.6}\n",
+            r.scene_id,
+            r.im_id,
+            r.obj_id,
+            r.score,
+            join(&r.r),
+            join(&r.t),
+            time
+        ));
+    }
+    s
+}
+
+/// Writes `results` as the DESIGN.md JSON list to `path` (atomically).
+pub fn write_results(path: &Path, results: &[PoseResult]) -> Result<(), PlanError> {
+    formats::io::write_json(path, &results).map_err(|e| PlanError::File(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bop19_csv_has_the_header_and_nine_plus_three_numbers() {
+        let r = PoseResult {
+            scene_id: 2,
+            im_id: 7,
+            obj_id: 1,
+            score: 0.5,
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            t: [1.0, 2.0, 300.0],
+        };
+        let csv = bop19_csv(&[(r, 0.012)]);
+        let line = csv.lines().nth(1).unwrap();
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), 7);
+        assert_eq!((f[0], f[1], f[2]), ("2", "7", "1"));
+        assert_eq!(f[4].split(' ').count(), 9);
+        assert_eq!(f[5].split(' ').count(), 3);
+    }
+}

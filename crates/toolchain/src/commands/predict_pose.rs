@@ -1,0 +1,40 @@
+//! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]`.
+
+use crate::cli::PredictPoseArgs;
+use anyhow::Context;
+use formats::bop::PoseResult;
+use planner::pose::PoseModel;
+use std::path::Path;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// The pose results of every image of `split` with their run times (seconds).
+pub fn predict(checkpoint: &Path, data: &Path, split: &str, quiet: bool) -> anyhow::Result<Vec<(PoseResult, f64)>> {
+    let model = PoseModel::load(checkpoint).with_context(|| format!("loading {}", checkpoint.display()))?;
+    let images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
+    let bar = crate::progress::bar(images.len() as u64, "poses", quiet);
+    let mut out = Vec::with_capacity(images.len());
+    for im in &images {
+        let t0 = Instant::now();
+        let r = model.predict_image(im).with_context(|| format!("predicting {}", im.rgb.display()))?;
+        out.push((r, t0.elapsed().as_secs_f64()));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
+    let results = predict(&a.checkpoint, &a.data, &a.split, a.common.quiet)?;
+    let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
+    planner::pose::write_results(&a.out, &poses)?;
+    if let Some(csv) = &a.csv {
+        formats::io::write_atomic(csv, planner::pose::bop19_csv(&results).as_bytes())
+            .with_context(|| format!("writing {}", csv.display()))?;
+    }
+    if !a.common.quiet {
+        let ms = results.iter().map(|r| r.1).sum::<f64>() * 1e3 / results.len().max(1) as f64;
+        eprintln!("{} poses ({ms:.1} ms a frame) written to {}", results.len(), a.out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,711 @@
+//! `toolchain train pose`: the EfficientPose-style tool pose network on render-tool's BOP
+//! renders.
+//!
+//! Targets, as the reference assigns them with one anchor a cell: an object belongs to
+//! the level whose anchor size (4 strides) is nearest its projected box in log scale;
+//! the cell holding its projected centre (clamped into the map) and the cells around it
+//! are positive. Losses: the focal loss (alpha 0.25, gamma 2) on every cell's
+//! objectness, normalised by the positives, and the reference's transformation loss on
+//! the positives: the mean distance between the model points under the predicted and
+//! the true pose, in the asymmetric (ADD) form, divided by the model's diameter. A roll
+//! about the handle moves the blade and so costs; a symmetric loss would forgive it.
+//!
+//! Windows: the network reads square windows of the frame (see `models::pose`). A
+//! sample is the whole frame's window (with `augment.full_frame` probability, its scale
+//! and place jittered a little: the first pass at inference) or a window round the box
+//! the tool's bounding box projects to, `WINDOW_FACTORS` times its longer side, its
+//! centre moved by up to `augment.shift` of the side (the second pass, with the first
+//! pass's errors).
+//!
+//! Augmentation: photometric (as the segmentation's) and the reference's 6D
+//! augmentation in its exact part: the frame rotated about the principal point and the
+//! pose rotated with it about the optical axis.
+
+use crate::data::{index_of, prefetch, sample_rng};
+use crate::recipe::{DataSpec, Optim, Schedule};
+use crate::run::Run;
+use crate::{Job, Progress, Summary, TrainError, scalar};
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::log_sigmoid;
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use formats::bop::{ModelInfo, SplitImage};
+use models::pose::{MbStage, ObjectFrame, PoseConfig, PoseNet, PoseOutput, Window, axis_angle_to_matrix};
+use rand::RngExt;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// `recipes/pose-<scale>.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseRecipe {
+    /// The seed every random choice flows from (weights, order, augmentation).
+    pub seed: u64,
+    /// Data: a render-tool BOP folder and its parts.
+    pub data: DataSpec,
+    /// Network sizes (the model's centre comes from the data).
+    pub model: ModelSpec,
+    /// Optimiser and schedule.
+    pub optim: Optim,
+    /// Steps, batch, checkpoints.
+    pub schedule: Schedule,
+    /// Loss weights.
+    pub loss: LossWeights,
+    /// Augmentation.
+    pub augment: Augment,
+}
+
+/// The network's sizes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSpec {
+    /// `[width, height]` the frames are resized to.
+    pub input: [usize; 2],
+    /// Stem channels.
+    pub stem: usize,
+    /// MBConv stages.
+    pub stages: Vec<MbStage>,
+    /// BiFPN width.
+    pub bifpn_width: usize,
+    /// BiFPN layers.
+    pub bifpn_depth: usize,
+    /// Head layers.
+    pub head_depth: usize,
+    /// Refinement iterations.
+    pub refine: usize,
+    /// Passes at inference (the whole frame, then windows round the tool).
+    pub passes: usize,
+}
+
+/// Loss weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossWeights {
+    /// Focal objectness loss.
+    pub objectness: f32,
+    /// Transformation (ADD) loss, in diameters.
+    pub transformation: f32,
+    /// Model points the transformation loss averages over (an even subsample of the
+    /// vertices).
+    pub points: usize,
+}
+
+/// Augmentation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Augment {
+    /// Brightness gain `exp(U(-b, b))`.
+    pub brightness: f32,
+    /// Contrast `exp(U(-c, c))`.
+    pub contrast: f32,
+    /// Per-channel gain `exp(U(-c, c))`.
+    pub colour: f32,
+    /// Gamma `exp(U(-g, g))`.
+    pub gamma: f32,
+    /// Probability of a 3x3 blur.
+    pub blur: f32,
+    /// Gaussian noise sigma `U(0, s)`.
+    pub noise: f32,
+    /// Probability of the 6D rotation augmentation.
+    pub rotate: f32,
+    /// Its largest angle, degrees (uniform in `[-a, a]`).
+    pub rotate_deg: f32,
+    /// Probability of a whole-frame window (else a window round the tool).
+    pub full_frame: f32,
+    /// The largest shift of a tool window's centre, as a share of its side.
+    pub shift: f32,
+}
+
+impl Augment {
+    fn photometric(&self) -> crate::seg::Augment {
+        crate::seg::Augment {
+            brightness: self.brightness,
+            contrast: self.contrast,
+            colour: self.colour,
+            gamma: self.gamma,
+            blur: self.blur,
+            noise: self.noise,
+            flip: false,
+        }
+    }
+}
+
+/// The model and its points.
+pub struct Object {
+    /// Bounding-box middle, model frame, mm.
+    pub centre: [f64; 3],
+    /// Bounding-box size, mm.
+    pub size: [f64; 3],
+    /// Diameter, mm.
+    pub diameter: f64,
+    /// Every vertex, mm.
+    pub vertices: Vec<[f64; 3]>,
+}
+
+impl Object {
+    /// Reads `models/obj_000001.ply` and `models/models_info.json` of a BOP folder.
+    pub fn read(dir: &Path) -> Result<Self, TrainError> {
+        let mesh = formats::bop::read_ply(&dir.join("models/obj_000001.ply"))?;
+        let info_path = dir.join("models/models_info.json");
+        let infos: std::collections::BTreeMap<String, ModelInfo> = formats::io::read_json(&info_path)?;
+        let info = infos
+            .get("1")
+            .ok_or_else(|| TrainError::Invalid(format!("{}: no entry for object 1", info_path.display())))?;
+        let vertices: Vec<[f64; 3]> = mesh.vertices.iter().map(|v| v.map(f64::from)).collect();
+        if vertices.is_empty() || info.diameter <= 0.0 {
+            return Err(TrainError::Invalid(format!("{}: an empty model or no diameter", dir.display())));
+        }
+        Ok(Self {
+            centre: [info.min_x + info.size_x / 2.0, info.min_y + info.size_y / 2.0, info.min_z + info.size_z / 2.0],
+            size: [info.size_x, info.size_y, info.size_z],
+            diameter: info.diameter,
+            vertices,
+        })
+    }
+
+    /// `n` vertices evenly through the list.
+    fn subsample(&self, n: usize) -> Vec<[f64; 3]> {
+        let n = n.clamp(1, self.vertices.len());
+        (0..n).map(|i| self.vertices[i * self.vertices.len() / n]).collect()
+    }
+}
+
+/// One window's input and truth, host side.
+struct Sample {
+    x: Vec<f32>,
+    /// Model to camera, after augmentation.
+    r: [[f64; 3]; 3],
+    t: [f64; 3],
+    /// `[fx, fy, cx, cy]` of the window at the input resolution.
+    k: [f32; 4],
+}
+
+/// The frame's pixels (interleaved RGB) and size, and the tool's pose.
+fn read_frame(im: &SplitImage) -> Result<(Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]), TrainError> {
+    let img = formats::image::read_png(&im.rgb)?;
+    let size = (img.width as usize, img.height as usize);
+    let rgb: Vec<u8> = match img.channels {
+        formats::image::Channels::Rgb => img.data,
+        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
+    };
+    let g = im
+        .gt
+        .iter()
+        .find(|g| g.obj_id == 1)
+        .ok_or_else(|| TrainError::Invalid(format!("{}: no ground truth for object 1", im.rgb.display())))?;
+    let m = &g.cam_r_m2c;
+    Ok((rgb, size, [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]], g.cam_t_m2c))
+}
+
+/// Decodes one frame and cuts a training window from it, with the 6D and photometric
+/// augmentation.
+fn load_sample(
+    im: &SplitImage,
+    cfg: &PoseConfig,
+    a: &Augment,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Result<Sample, TrainError> {
+    let (rgb, (w0, h0), r0, t0) = read_frame(im)?;
+    let angle = if a.rotate > 0.0 && rng.random::<f32>() < a.rotate {
+        f64::from(rng.random_range(-a.rotate_deg..=a.rotate_deg)).to_radians()
+    } else {
+        0.0
+    };
+    let (r, t) = models::pose::rotate_pose(r0, t0, angle);
+    let win = if rng.random::<f32>() < a.full_frame {
+        let full = Window::full((w0, h0));
+        let side = full.side * rng.random_range(0.9..1.1);
+        let (dx, dy) = (rng.random_range(-0.05..0.05) * side, rng.random_range(-0.05..0.05) * side);
+        Window { x0: full.x0 + (full.side - side) / 2.0 + dx, y0: full.y0 + (full.side - side) / 2.0 + dy, side }
+    } else {
+        let b = cfg.object.projected_box(&r, &t, im.k);
+        let mut w = Window::around(b, rng.random_range(models::pose::WINDOW_FACTORS));
+        let shift = f64::from(a.shift);
+        if shift > 0.0 {
+            w.x0 += rng.random_range(-shift..shift) * w.side;
+            w.y0 += rng.random_range(-shift..shift) * w.side;
+        }
+        w
+    };
+    let size = cfg.input[0];
+    let mut x = models::pose::warp_frame(&rgb, (w0, h0), win, size, (im.k[2], im.k[3]), angle);
+    crate::seg::photometric(&mut x, size, size, &a.photometric(), rng);
+    Ok(Sample { x, r, t, k: win.intrinsics(im.k, size) })
+}
+
+fn apply(r: &[[f64; 3]; 3], t: &[f64; 3], p: &[f64; 3]) -> [f64; 3] {
+    let mut o = [0.0; 3];
+    for i in 0..3 {
+        o[i] = r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t[i];
+    }
+    o
+}
+
+/// A positive cell.
+#[derive(Debug, Clone, Copy)]
+struct Positive {
+    level: usize,
+    /// Row in the level's `[B * H * W]` flattening.
+    row: usize,
+    anchor: [f32; 2],
+    stride: f32,
+    k: [f32; 4],
+}
+
+/// The level and positive cells of one object: the level whose anchor (4 strides) is
+/// nearest the longer side of its projected bounding box in log scale, and the 3x3
+/// cells around the projected centre there.
+fn assign(cfg: &PoseConfig, obj: &Object, s: &Sample) -> (usize, Vec<(usize, usize)>) {
+    let k = s.k.map(f64::from);
+    let proj = |p: [f64; 3]| {
+        let z = p[2].max(1.0);
+        (k[0] * p[0] / z + k[2], k[1] * p[1] / z + k[3])
+    };
+    let [u0, v0, u1, v1] = cfg.object.projected_box(&s.r, &s.t, k);
+    let size = (u1 - u0).max(v1 - v0).max(1.0);
+    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(PoseConfig::LEVELS - 1);
+    let (cu, cv) = proj(apply(&s.r, &s.t, &obj.centre));
+    let stride = PoseConfig::STRIDES[level] as f64;
+    let [h, w] = cfg.level_sizes()[level];
+    let col = ((cu + 0.5) / stride).floor().clamp(0.0, (w - 1) as f64) as i64;
+    let row = ((cv + 0.5) / stride).floor().clamp(0.0, (h - 1) as f64) as i64;
+    let mut cells = Vec::with_capacity(9);
+    for dr in -1..=1 {
+        for dc in -1..=1 {
+            let (r, c) = (row + dr, col + dc);
+            if r >= 0 && c >= 0 && r < h as i64 && c < w as i64 {
+                cells.push((r as usize, c as usize));
+            }
+        }
+    }
+    (level, cells)
+}
+
+/// One batch, host side.
+struct Batch {
+    images: Vec<f32>,
+    n: usize,
+    /// Objectness targets per level, `[B, 1, H, W]`.
+    targets: Vec<Vec<f32>>,
+    positives: Vec<Positive>,
+    /// Per positive, the model points under the true pose, `[P, 3, M]`.
+    truth: Vec<f32>,
+}
+
+fn make_batch(
+    cfg: &PoseConfig,
+    obj: &Object,
+    points: &[[f64; 3]],
+    items: &[SplitImage],
+    seed: u64,
+    batch: usize,
+    step: usize,
+    aug: &Augment,
+) -> Result<Batch, TrainError> {
+    let samples: Vec<Sample> = (0..batch)
+        .into_par_iter()
+        .map(|j| {
+            let p = (step * batch + j) as u64;
+            let im = &items[index_of(seed, items.len(), p)];
+            let mut rng = sample_rng(seed, p);
+            load_sample(im, cfg, aug, &mut rng)
+        })
+        .collect::<Result<_, TrainError>>()?;
+    batch_of(cfg, obj, points, samples)
+}
+
+fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sample>) -> Result<Batch, TrainError> {
+    let n = samples.len();
+    let sizes = cfg.level_sizes();
+    let mut targets: Vec<Vec<f32>> = sizes.iter().map(|s| vec![0f32; n * s[0] * s[1]]).collect();
+    let mut positives = Vec::new();
+    let mut truth = Vec::new();
+    let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
+    let _ = obj;
+    let m = points.len();
+    for (b, s) in samples.into_iter().enumerate() {
+        let (level, cells) = assign(cfg, obj, &s);
+        let [h, w] = sizes[level];
+        let stride = PoseConfig::STRIDES[level];
+        let pts: Vec<[f64; 3]> = points.iter().map(|p| apply(&s.r, &s.t, p)).collect();
+        for (row, col) in cells {
+            let flat = b * h * w + row * w + col;
+            targets[level][flat] = 1.0;
+            positives.push(Positive {
+                level,
+                row: flat,
+                anchor: models::pose::anchor(row, col, stride),
+                stride: stride as f32,
+                k: s.k,
+            });
+            for axis in 0..3 {
+                truth.extend(pts.iter().map(|p| p[axis] as f32));
+            }
+        }
+        debug_assert_eq!(truth.len() % (3 * m), 0);
+        images.extend(s.x);
+    }
+    Ok(Batch { images, n, targets, positives, truth })
+}
+
+/// Focal loss with logits (alpha 0.25, gamma 2), summed.
+fn focal_sum(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let p = sigmoid(logits.clone());
+    let pos = log_sigmoid(logits.clone());
+    let neg = log_sigmoid(logits.neg());
+    let one_minus_t = target.clone().neg().add_scalar(1.0);
+    let fg = target * p.clone().neg().add_scalar(1.0).powi_scalar(2) * pos * 0.25;
+    let bg = one_minus_t * p.powi_scalar(2) * neg * 0.75;
+    (fg + bg).sum().neg()
+}
+
+/// The rows of `[B, 3, H, W]` maps at the positives, `[P, 3]`, in the positives' order.
+fn gather(maps: &[Tensor<4>], positives: &[Positive], device: &Device) -> Tensor<2> {
+    let mut parts = Vec::new();
+    for (l, m) in maps.iter().enumerate() {
+        let rows: Vec<i64> = positives.iter().filter(|p| p.level == l).map(|p| p.row as i64).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let [b, c, h, w] = m.dims();
+        let flat = m.clone().permute([0, 2, 3, 1]).reshape([b * h * w, c]);
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), device);
+        parts.push(flat.select(0, idx));
+    }
+    Tensor::cat(parts, 0)
+}
+
+/// The positives sorted by level (the order [`gather`] returns them in).
+fn by_level(mut p: Vec<Positive>) -> Vec<Positive> {
+    p.sort_by_key(|q| q.level);
+    p
+}
+
+/// The transformation (ADD) loss of the positives, in diameters: the mean over
+/// positives and points of `|R p + t - (R* p + t*)|`.
+fn transformation_loss(
+    out: &PoseOutput,
+    positives: &[Positive],
+    truth: Tensor<3>,
+    local: Tensor<2>,
+    (diameter, focal_ref): (f64, f32),
+    device: &Device,
+) -> Tensor<1> {
+    let p = positives.len();
+    let rot = gather(&out.rotation, positives, device);
+    let tr = gather(&out.translation, positives, device);
+    let r = axis_angle_to_matrix(rot);
+    let col = |f: &dyn Fn(&Positive) -> f32| {
+        let v: Vec<f32> = positives.iter().map(f).collect();
+        Tensor::<2>::from_data(TensorData::new(v, [p, 1]), device)
+    };
+    let dx = tr.clone().slice([0..p, 0..1]);
+    let dy = tr.clone().slice([0..p, 1..2]);
+    let dz = tr.slice([0..p, 2..3]);
+    let u = col(&|q| q.anchor[0]) + dx * col(&|q| q.stride);
+    let v = col(&|q| q.anchor[1]) + dy * col(&|q| q.stride);
+    let tz = dz.exp().mul_scalar(400.0 / focal_ref) * col(&|q| q.k[0]);
+    let x = (u - col(&|q| q.k[2])) * tz.clone() / col(&|q| q.k[0]);
+    let y = (v - col(&|q| q.k[3])) * tz.clone() / col(&|q| q.k[1]);
+    let c = Tensor::cat(vec![x, y, tz], 1); // [P, 3]
+    let m = local.dims()[1];
+    let pts = r.matmul(local.unsqueeze::<3>().repeat_dim(0, p)) + c.unsqueeze_dim::<3>(2); // [P, 3, M]
+    let d = (pts - truth).powi_scalar(2).sum_dim(1).add_scalar(1e-6).sqrt(); // [P, 1, M]
+    d.reshape([p * m]).mean().div_scalar(diameter as f32)
+}
+
+fn losses(
+    out: &PoseOutput,
+    b: &Batch,
+    cfg: &PoseConfig,
+    local: &Tensor<2>,
+    diameter: f64,
+    lw: &LossWeights,
+    device: &Device,
+) -> (Tensor<1>, Vec<(&'static str, Tensor<1>)>) {
+    let sizes = cfg.level_sizes();
+    let mut focal: Option<Tensor<1>> = None;
+    for (l, logits) in out.objectness.iter().enumerate() {
+        let [h, w] = sizes[l];
+        let t = Tensor::<4>::from_data(TensorData::new(b.targets[l].clone(), [b.n, 1, h, w]), device);
+        let f = focal_sum(logits.clone(), t);
+        focal = Some(match focal {
+            Some(a) => a + f,
+            None => f,
+        });
+    }
+    let npos = b.positives.len().max(1) as f32;
+    let l_obj = focal.expect("five levels").div_scalar(npos);
+    let positives = by_level(b.positives.clone());
+    // The truth rows follow the batch's positive order; reorder them to the levels'.
+    let m = local.dims()[1];
+    let order: Vec<usize> = {
+        let mut o: Vec<usize> = (0..b.positives.len()).collect();
+        o.sort_by_key(|&i| b.positives[i].level);
+        o
+    };
+    let mut truth = Vec::with_capacity(b.truth.len());
+    for &i in &order {
+        truth.extend_from_slice(&b.truth[i * 3 * m..(i + 1) * 3 * m]);
+    }
+    let truth = Tensor::<3>::from_data(TensorData::new(truth, [positives.len(), 3, m]), device);
+    let l_tr = transformation_loss(out, &positives, truth, local.clone(), (diameter, cfg.object.focal_ref), device);
+    let total = l_obj.clone().mul_scalar(lw.objectness) + l_tr.clone().mul_scalar(lw.transformation);
+    (total, vec![("objectness", l_obj), ("transformation", l_tr)])
+}
+
+/// The model points relative to the centre, `[3, M]`.
+fn local_points(points: &[[f64; 3]], centre: [f64; 3], device: &Device) -> Tensor<2> {
+    let m = points.len();
+    let mut v = Vec::with_capacity(3 * m);
+    for axis in 0..3 {
+        v.extend(points.iter().map(|p| (p[axis] - centre[axis]) as f32));
+    }
+    Tensor::<2>::from_data(TensorData::new(v, [3, m]), device)
+}
+
+/// The network's config for a recipe, an object and the frames' focal length and size.
+pub fn config_of(spec: &ModelSpec, obj: &Object, fx: f64, frame: (usize, usize)) -> PoseConfig {
+    PoseConfig {
+        input: spec.input,
+        stem: spec.stem,
+        stages: spec.stages.clone(),
+        bifpn_width: spec.bifpn_width,
+        bifpn_depth: spec.bifpn_depth,
+        head_depth: spec.head_depth,
+        refine: spec.refine,
+        passes: spec.passes,
+        object: ObjectFrame {
+            centre_mm: obj.centre.map(|c| c as f32),
+            size_mm: obj.size.map(|c| c as f32),
+            focal_ref: (fx * spec.input[0] as f64 / frame.0.max(frame.1) as f64) as f32,
+        },
+    }
+}
+
+/// Trains (or resumes) the pose network.
+pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
+    let recipe: PoseRecipe = crate::recipe::read(&job.recipe_path)?;
+    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
+    let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
+    let obj = Object::read(&data)?;
+    let items: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.train)?
+        .into_iter()
+        .filter(|i| i.gt.iter().any(|g| g.obj_id == 1))
+        .collect();
+    let val: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.val)?
+        .into_iter()
+        .filter(|i| i.gt.iter().any(|g| g.obj_id == 1))
+        .collect();
+    if items.is_empty() {
+        return Err(TrainError::Invalid(format!(
+            "{}: no training image with the tool",
+            data.join(&recipe.data.train).display()
+        )));
+    }
+    let first = &items[0];
+    let cam: formats::bop::BopCamera = formats::io::read_json(&data.join("camera.json"))?;
+    let cfg = config_of(&recipe.model, &obj, first.k[0], (cam.width as usize, cam.height as usize));
+    cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
+    let ad = device.clone().autodiff();
+    ad.seed(recipe.seed);
+    let run = Run::new(&job.runs, "pose");
+    let mut model = cfg.init(&ad);
+    let mut optim: ModuleOptimizer = recipe.optim.adam();
+    let mut start = 0;
+    let mut log = Vec::new();
+    let mut pending = crate::run::Pending::default();
+    if job.resume {
+        let latest = run.latest(&recipe_toml)?;
+        (model, optim) = run.load(&latest, model, optim, &ad)?;
+        start = latest.step;
+        log = run.log_until(start)?;
+        pending = latest.pending.clone();
+    } else {
+        run.start(job.overwrite)?;
+    }
+    let total = recipe.schedule.steps;
+    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let points = obj.subsample(recipe.loss.points);
+    let local = local_points(&points, obj.centre, &ad);
+    let obj = std::sync::Arc::new(obj);
+    let rx = {
+        let (cfg, obj, points, items) = (cfg.clone(), obj.clone(), points.clone(), items.clone());
+        let (aug, seed, batch) = (recipe.augment.clone(), recipe.seed, recipe.schedule.batch);
+        prefetch(start, end, 3, move |step| make_batch(&cfg, &obj, &points, &items, seed, batch, step, &aug))
+    };
+    let (w, h) = (cfg.input[0], cfg.input[1]);
+    progress.start(start, total);
+    let mut ledger = crate::run::Ledger::new(&pending);
+    for step in start..end {
+        let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
+        let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
+        let out = model.forward(x);
+        let (loss, parts) = losses(&out, &b, &cfg, &local, obj.diameter, &recipe.loss, &ad);
+        let lr = recipe.optim.lr_at(step, total);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(lr, model, grads);
+        let vals: Vec<(&'static str, f64)> =
+            std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
+        ledger.add(&vals);
+        let done = step + 1;
+        progress.step(done, vals[0].1, lr);
+        let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
+        if done % recipe.schedule.log_every == 0 || done == total {
+            let line = ledger.line(done, lr, recipe.schedule.batch, || {
+                ((checkpoint || done == total) && recipe.schedule.val_images > 0)
+                    .then(|| validate(&model.valid(), &cfg, &obj, &val, recipe.schedule.val_images, device))
+                    .transpose()
+            })?;
+            run.append_log(&line)?;
+            log.push(line);
+        }
+        if checkpoint {
+            run.save(done, &model, &optim, &recipe_toml, ledger.pending())?;
+        }
+    }
+    progress.finish();
+    let finished = end == total;
+    if finished {
+        crate::write_checkpoint(&job.out, "pose", &cfg, &model.valid(), &job.recipe_path, &log)?;
+    }
+    Ok(Summary { steps: end, finished, log })
+}
+
+/// ADD-S and ADD recall at 0.1 d and the mean errors on the first `n` validation frames.
+fn validate(
+    model: &PoseNet,
+    cfg: &PoseConfig,
+    obj: &Object,
+    val: &[SplitImage],
+    n: usize,
+    device: &Device,
+) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
+    let n = n.min(val.len());
+    let step = (obj.vertices.len() / 500).max(1);
+    let verts: Vec<nalgebra::Vector3<f64>> =
+        obj.vertices.iter().step_by(step).map(|v| nalgebra::Vector3::from(*v)).collect();
+    let mat = |r: &[[f64; 3]; 3]| nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
+    let (mut adds_ok, mut add_ok, mut terr) = (0usize, 0usize, 0.0);
+    for im in val.iter().take(n) {
+        let (rgb, size, r, t) = read_frame(im)?;
+        let p = model.estimate(cfg, &rgb, size, im.k, cfg.passes, device);
+        let (add, adds) = geom::frames::add_errors(
+            &verts,
+            (&mat(&r), &nalgebra::Vector3::from(t)),
+            (&mat(&p.r), &nalgebra::Vector3::from(p.t)),
+        );
+        adds_ok += usize::from(adds < 0.1 * obj.diameter);
+        add_ok += usize::from(add < 0.1 * obj.diameter);
+        terr += ((p.t[0] - t[0]).powi(2) + (p.t[1] - t[1]).powi(2) + (p.t[2] - t[2]).powi(2)).sqrt();
+    }
+    let mut m = serde_json::Map::new();
+    let nf = n.max(1) as f64;
+    m.insert("add_s".into(), serde_json::json!(adds_ok as f64 / nf));
+    m.insert("add".into(), serde_json::json!(add_ok as f64 / nf));
+    m.insert("translation_error_mm".into(), serde_json::json!(terr / nf));
+    m.insert("images".into(), serde_json::json!(n));
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obj() -> Object {
+        // A rod along z with a hook at the tip towards +x, like the tool.
+        let mut vertices: Vec<[f64; 3]> = (0..=20).map(|i| [0.0, 0.0, 7.0 * f64::from(i)]).collect();
+        vertices.extend((0..5).map(|i| [3.0 * f64::from(i), 0.0, 140.0]));
+        Object { centre: [6.0, 0.0, 70.0], size: [12.0, 1.0, 140.0], diameter: 141.0, vertices }
+    }
+
+    #[test]
+    fn the_transformation_loss_grows_with_a_roll_about_the_handle() {
+        let d = Device::flex();
+        let o = obj();
+        let local = local_points(&o.vertices, o.centre, &d);
+        let m = o.vertices.len();
+        let k = [300.0f32, 300.0, 160.0, 120.0];
+        // The true pose: the tool's axis along the camera's x, 400 mm away, centred.
+        let r = models::pose::rotation_of([0.0, std::f32::consts::FRAC_PI_2, 0.0]);
+        let c = [0.0f64, 0.0, 400.0];
+        let t: [f64; 3] = std::array::from_fn(|i| c[i] - (0..3).map(|j| r[i][j] * o.centre[j]).sum::<f64>());
+        let mut truth = Vec::new();
+        let pts: Vec<[f64; 3]> = o.vertices.iter().map(|p| apply(&r, &t, p)).collect();
+        for axis in 0..3 {
+            truth.extend(pts.iter().map(|p| p[axis] as f32));
+        }
+        let loss_for = |roll: f64| {
+            // Roll about the model's own z (the handle's axis) before the pose.
+            let rr = models::pose::rotation_of([0.0, 0.0, roll as f32]);
+            let mut comp = [[0.0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    comp[i][j] = (0..3).map(|q| r[i][q] * rr[q][j]).sum();
+                }
+            }
+            let aa = axis_angle_of(&comp);
+            let rot = Tensor::<4>::from_data(TensorData::new(aa.to_vec(), [1, 3, 1, 1]), &d);
+            // The head's translation: the centre exactly on the anchor at 400 mm.
+            let tr = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0], [1, 3, 1, 1]), &d);
+            let out = PoseOutput { objectness: vec![], rotation: vec![rot], translation: vec![tr] };
+            let pos = [Positive { level: 0, row: 0, anchor: [160.0, 120.0], stride: 8.0, k }];
+            let truth = Tensor::<3>::from_data(TensorData::new(truth.clone(), [1, 3, m]), &d);
+            scalar(&transformation_loss(&out, &pos, truth, local.clone(), (o.diameter, 300.0), &d))
+        };
+        let (l0, l1, l2) = (loss_for(0.0), loss_for(0.5), loss_for(std::f64::consts::PI));
+        assert!(l0 < 1e-4, "{l0}");
+        assert!(l1 > l0 + 1e-3 && l2 > l1, "{l0} {l1} {l2}");
+    }
+
+    /// Axis-angle of a rotation matrix (for angles below pi).
+    fn axis_angle_of(r: &[[f64; 3]; 3]) -> [f32; 3] {
+        let c = ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0);
+        let a = c.acos();
+        if a < 1e-9 {
+            return [0.0; 3];
+        }
+        let s = 2.0 * a.sin();
+        let axis = [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s];
+        axis.map(|x| (x * a) as f32)
+    }
+
+    #[test]
+    fn the_committed_recipes_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
+        for scale in ["cpu", "paper"] {
+            let r: PoseRecipe = crate::recipe::read(&dir.join(format!("pose-{scale}.toml"))).expect("parses");
+            let cfg = config_of(&r.model, &obj(), 615.0, (640, 480));
+            cfg.check().expect("valid sizes");
+        }
+    }
+
+    #[test]
+    fn an_object_is_assigned_to_the_cells_round_its_centre() {
+        let o = obj();
+        let spec = ModelSpec {
+            input: [320, 320],
+            stem: 8,
+            stages: PoseConfig::phi0().stages,
+            bifpn_width: 8,
+            bifpn_depth: 1,
+            head_depth: 2,
+            refine: 1,
+            passes: 2,
+        };
+        let cfg = config_of(&spec, &o, 615.0, (640, 480));
+        assert_eq!(cfg.object.focal_ref, 307.5);
+        let r = models::pose::rotation_of([0.0, std::f32::consts::FRAC_PI_2, 0.0]);
+        let c = [0.0f64, 0.0, 400.0];
+        let t: [f64; 3] = std::array::from_fn(|i| c[i] - (0..3).map(|j| r[i][j] * o.centre[j]).sum::<f64>());
+        let s = Sample { x: vec![], r, t, k: [307.5, 307.5, 159.75, 119.75] };
+        let (level, cells) = assign(&cfg, &o, &s);
+        // 140 mm at 400 mm and f 307.5: about 108 px, nearest anchor 128 (P5, stride 32).
+        assert_eq!(level, 2);
+        assert_eq!(cells.len(), 9);
+        // The centre (159.75, 119.75) lies in cell (3, 5) of stride 32.
+        assert!(cells.contains(&(3, 5)) && cells.contains(&(2, 4)) && cells.contains(&(4, 6)));
+    }
+}

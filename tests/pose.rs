@@ -1,0 +1,178 @@
+//! `toolchain train pose`, `predict-pose` and `eval --metric add-s` (issue 8) on a tiny
+//! render-tool dataset and a tiny network: the transformation loss falls, a resumed run
+//! repeats the uninterrupted one, the predictions are read back by the eval (from the
+//! file and straight from the checkpoint alike); bad input is named and writes nothing.
+
+use crate::util::{self, fails_with, ok, toolchain};
+use std::path::Path;
+
+const RECIPE: &str = r#"seed = 2
+
+[data]
+dir = "unused: --data overrides it"
+train = "train_pbr"
+val = "val"
+
+[model]
+input = [64, 64]
+stem = 8
+bifpn_width = 8
+bifpn_depth = 1
+head_depth = 2
+refine = 1
+passes = 2
+stages = [
+  { expand = 1, kernel = 3, stride = 2, channels = 8, repeats = 1 },
+  { expand = 2, kernel = 3, stride = 2, channels = 8, repeats = 1 },
+  { expand = 2, kernel = 5, stride = 2, channels = 16, repeats = 1 },
+  { expand = 2, kernel = 3, stride = 2, channels = 16, repeats = 1 },
+]
+
+[optim]
+lr = 3e-3
+
+[schedule]
+steps = 16
+batch = 2
+checkpoint_every = 8
+log_every = 4
+val_images = 2
+
+[loss]
+objectness = 1.0
+transformation = 1.0
+points = 64
+
+[augment]
+brightness = 0.2
+contrast = 0.2
+colour = 0.05
+gamma = 0.2
+blur = 0.2
+noise = 0.02
+rotate = 0.5
+rotate_deg = 180.0
+full_frame = 0.3
+shift = 0.1
+"#;
+
+fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &[&str]) {
+    ok(toolchain()
+        .args(["train", "pose", "--quiet", "--data"])
+        .arg(data)
+        .arg("--recipe")
+        .arg(recipe)
+        .arg("--runs")
+        .arg(dir.join(runs))
+        .arg("--out")
+        .arg(dir.join(out))
+        .args(extra));
+}
+
+#[test]
+fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
+    let dir = util::tempdir();
+    let data = dir.path().join("tool");
+    ok(toolchain()
+        .args(["render-tool", "--quiet", "--n", "40", "--size", "160x120", "--seed", "6", "--out"])
+        .arg(&data));
+    let recipe = dir.path().join("pose-test.toml");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    train(dir.path(), &data, &recipe, "runs-a", "ck-a", &[]);
+    train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]);
+    assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
+    train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
+    let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
+    assert_eq!(a.len(), 4);
+    for key in ["total", "objectness", "transformation"] {
+        let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
+        let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
+        for (x, y) in la.iter().zip(&lb) {
+            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
+        }
+    }
+    let tr: Vec<f64> = a.iter().map(|l| l["losses"]["transformation"].as_f64().unwrap()).collect();
+    assert!(tr[3] < tr[0], "the transformation loss falls: {tr:?}");
+    assert!(a[3]["val"]["add_s"].is_number());
+    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
+        assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
+    }
+    assert_eq!(util::json(&dir.path().join("ck-a/config.json"))["model"], "pose");
+
+    // predict-pose writes one result a test frame, as JSON and BOP19 CSV; eval reads it.
+    let (pred, csv) = (dir.path().join("pred.json"), dir.path().join("pred.csv"));
+    ok(toolchain()
+        .args(["predict-pose", "--quiet", "--checkpoint"])
+        .arg(dir.path().join("ck-a"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&pred)
+        .arg("--csv")
+        .arg(&csv));
+    let list = util::json(&pred);
+    let list = list.as_array().unwrap();
+    assert_eq!(list.len(), 4);
+    assert_eq!(list[0]["R"].as_array().unwrap().len(), 9);
+    assert!(std::fs::read_to_string(&csv).unwrap().starts_with("scene_id,im_id,obj_id,score,R,t,time\n"));
+    let score = |extra: &[&str], poses: Option<&Path>| {
+        let jf = dir.path().join("adds.json");
+        let mut c = toolchain();
+        c.args(["eval", "--metric", "add-s", "--data"]).arg(&data).arg("--json").arg(&jf).args(extra);
+        if let Some(p) = poses {
+            c.arg("--poses").arg(p);
+        }
+        ok(&mut c);
+        util::json(&jf)
+    };
+    let from_file = score(&[], Some(&pred));
+    assert_eq!(from_file["n"], 4);
+    assert!(from_file["by"]["by_distance_mm"]["<350"]["n"].is_number());
+    let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
+    assert_eq!(direct["value"], from_file["value"]);
+    assert_eq!(direct["by"]["mean_add_mm"], from_file["by"]["mean_add_mm"]);
+
+    // A checkpoint of another model, and a corrupt frame, are named; no result is written.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::copy(dir.path().join("ck-a/model.bpk"), other.join("model.bpk")).unwrap();
+    let cfg = std::fs::read_to_string(dir.path().join("ck-a/config.json")).unwrap();
+    std::fs::write(other.join("config.json"), cfg.replace("\"pose\"", "\"seg\"")).unwrap();
+    let out2 = dir.path().join("pred2.json");
+    let predict = |ck: &Path| {
+        let mut c = toolchain();
+        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(ck).arg("--data").arg(&data).arg("--out").arg(&out2);
+        c
+    };
+    fails_with(&mut predict(&other), "not of pose");
+    let frame = data.join("test/000000/rgb/000000.png");
+    let bytes = std::fs::read(&frame).unwrap();
+    std::fs::write(&frame, &bytes[..bytes.len() / 2]).unwrap();
+    fails_with(&mut predict(&dir.path().join("ck-a")), "000000.png");
+    assert!(!out2.exists(), "nothing written for bad input");
+}
+
+#[test]
+fn bad_pose_recipes_and_data_are_named() {
+    let dir = util::tempdir();
+    let recipe = dir.path().join("bad.toml");
+    let cmd = |data: &Path| {
+        let mut c = toolchain();
+        c.args(["train", "pose", "--quiet", "--data"]).arg(data).arg("--recipe").arg(&recipe);
+        c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
+        c
+    };
+    let data = dir.path().join("tool");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "10", "--size", "160x120", "--out"]).arg(&data));
+    std::fs::write(
+        &recipe,
+        RECIPE.replace("stride = 2, channels = 16, repeats = 1 },\n]", "stride = 1, channels = 16, repeats = 1 },\n]"),
+    )
+    .unwrap();
+    fails_with(&mut cmd(&data), "stride 16");
+    std::fs::write(&recipe, RECIPE.replace("points = 64", "points = 64\nweight = 2")).unwrap();
+    fails_with(&mut cmd(&data), "weight");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    fails_with(&mut cmd(dir.path()), "not a BOP split");
+    assert!(!dir.path().join("ck").exists());
+}

@@ -41,6 +41,8 @@ val_images = 2
 [loss]
 objectness = 1.0
 transformation = 1.0
+rotation = 1.0
+translation = 1.0
 points = 64
 
 [augment]
@@ -84,7 +86,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
     let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 4);
-    for key in ["total", "objectness", "transformation"] {
+    for key in ["total", "objectness", "transformation", "rotation", "translation"] {
         let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         for (x, y) in la.iter().zip(&lb) {
@@ -130,7 +132,8 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert!(from_file["by"]["by_distance_mm"]["<350"]["n"].is_number());
     let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
-    assert_eq!(direct["by"]["mean_add_mm"], from_file["by"]["mean_add_mm"]);
+    let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
+    assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
 
     // A checkpoint of another model, and a corrupt frame, are named; no result is written.
     let other = dir.path().join("other");

@@ -213,6 +213,9 @@ pub struct SplitImage {
 /// an error naming the file.
 pub fn read_split(dir: &Path, split: &str) -> Result<Vec<SplitImage>, FormatError> {
     let part = dir.join(split);
+    if !part.is_dir() {
+        return Err(FormatError::invalid(&part, "not a BOP split: no such folder"));
+    }
     let entries = std::fs::read_dir(&part).map_err(|e| FormatError::io(&part, e))?;
     let mut scenes: Vec<(u32, PathBuf)> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))

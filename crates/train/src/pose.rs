@@ -87,6 +87,10 @@ pub struct LossWeights {
     pub objectness: f32,
     /// Transformation (ADD) loss, in diameters.
     pub transformation: f32,
+    /// The ADD loss with the true translation (the rotation's part).
+    pub rotation: f32,
+    /// L1 on the translation head's targets.
+    pub translation: f32,
     /// Model points the transformation loss averages over (an even subsample of the
     /// vertices).
     pub points: usize,
@@ -292,6 +296,9 @@ struct Batch {
     positives: Vec<Positive>,
     /// Per positive, the model points under the true pose, `[P, 3, M]`.
     truth: Vec<f32>,
+    /// Per positive, the translation head's targets `[dx, dy, z]` and the centre's true
+    /// camera point, `[P, 6]`.
+    centres: Vec<f32>,
 }
 
 fn make_batch(
@@ -322,14 +329,19 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
     let mut targets: Vec<Vec<f32>> = sizes.iter().map(|s| vec![0f32; n * s[0] * s[1]]).collect();
     let mut positives = Vec::new();
     let mut truth = Vec::new();
+    let mut centres = Vec::new();
     let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
-    let _ = obj;
     let m = points.len();
     for (b, s) in samples.into_iter().enumerate() {
         let (level, cells) = assign(cfg, obj, &s);
         let [h, w] = sizes[level];
         let stride = PoseConfig::STRIDES[level];
         let pts: Vec<[f64; 3]> = points.iter().map(|p| apply(&s.r, &s.t, p)).collect();
+        let c = apply(&s.r, &s.t, &obj.centre);
+        let k = s.k.map(f64::from);
+        let z = c[2].max(1.0);
+        let (cu, cv) = (k[0] * c[0] / z + k[2], k[1] * c[1] / z + k[3]);
+        let depth = (z * f64::from(cfg.object.focal_ref) / (400.0 * k[0])).ln();
         for (row, col) in cells {
             let flat = b * h * w + row * w + col;
             targets[level][flat] = 1.0;
@@ -343,11 +355,16 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
             for axis in 0..3 {
                 truth.extend(pts.iter().map(|p| p[axis] as f32));
             }
+            let a = models::pose::anchor(row, col, stride);
+            let st = stride as f64;
+            centres.extend(
+                [(cu - f64::from(a[0])) / st, (cv - f64::from(a[1])) / st, depth, c[0], c[1], c[2]].map(|v| v as f32),
+            );
         }
         debug_assert_eq!(truth.len() % (3 * m), 0);
         images.extend(s.x);
     }
-    Ok(Batch { images, n, targets, positives, truth })
+    Ok(Batch { images, n, targets, positives, truth, centres })
 }
 
 /// Focal loss with logits (alpha 0.25, gamma 2), summed.
@@ -383,16 +400,20 @@ fn by_level(mut p: Vec<Positive>) -> Vec<Positive> {
     p
 }
 
-/// The transformation (ADD) loss of the positives, in diameters: the mean over
-/// positives and points of `|R p + t - (R* p + t*)|`.
-fn transformation_loss(
+/// The pose losses of the positives: the transformation (ADD) loss in diameters, the
+/// mean over positives and points of `|R p + t - (R* p + t*)|`; the same with the true
+/// translation (the rotation's part: while the translation is far off, the ADD's
+/// gradient on the rotation averages out over the centred points); and the L1 error of
+/// the translation head against its targets (`dx`, `dy` in strides, `z` x 10, so 0.1 is
+/// a 1 % depth error). `centres` holds `[dx*, dy*, z*, c*]` a positive.
+fn pose_losses(
     out: &PoseOutput,
     positives: &[Positive],
-    truth: Tensor<3>,
+    (truth, centres): (Tensor<3>, Tensor<2>),
     local: Tensor<2>,
     (diameter, focal_ref): (f64, f32),
     device: &Device,
-) -> Tensor<1> {
+) -> [Tensor<1>; 3] {
     let p = positives.len();
     let rot = gather(&out.rotation, positives, device);
     let tr = gather(&out.translation, positives, device);
@@ -403,7 +424,7 @@ fn transformation_loss(
     };
     let dx = tr.clone().slice([0..p, 0..1]);
     let dy = tr.clone().slice([0..p, 1..2]);
-    let dz = tr.slice([0..p, 2..3]);
+    let dz = tr.clone().slice([0..p, 2..3]);
     let u = col(&|q| q.anchor[0]) + dx * col(&|q| q.stride);
     let v = col(&|q| q.anchor[1]) + dy * col(&|q| q.stride);
     let tz = dz.exp().mul_scalar(400.0 / focal_ref) * col(&|q| q.k[0]);
@@ -411,9 +432,24 @@ fn transformation_loss(
     let y = (v - col(&|q| q.k[3])) * tz.clone() / col(&|q| q.k[1]);
     let c = Tensor::cat(vec![x, y, tz], 1); // [P, 3]
     let m = local.dims()[1];
-    let pts = r.matmul(local.unsqueeze::<3>().repeat_dim(0, p)) + c.unsqueeze_dim::<3>(2); // [P, 3, M]
-    let d = (pts - truth).powi_scalar(2).sum_dim(1).add_scalar(1e-6).sqrt(); // [P, 1, M]
-    d.reshape([p * m]).mean().div_scalar(diameter as f32)
+    let rotated = r.matmul(local.unsqueeze::<3>().repeat_dim(0, p)); // [P, 3, M]
+    let dist = |pts: Tensor<3>| {
+        (pts - truth.clone())
+            .powi_scalar(2)
+            .sum_dim(1)
+            .add_scalar(1e-6)
+            .sqrt()
+            .reshape([p * m])
+            .mean()
+            .div_scalar(diameter as f32)
+    };
+    let full = dist(rotated.clone() + c.unsqueeze_dim::<3>(2));
+    let c_true = centres.clone().slice([0..p, 3..6]);
+    let rotation = dist(rotated + c_true.unsqueeze_dim::<3>(2));
+    let target = centres.slice([0..p, 0..3]);
+    let scale = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 1.0, 10.0], [3]), device).reshape([1, 3]);
+    let translation = ((tr - target).abs() * scale).sum_dim(1).mean();
+    [full, rotation, translation]
 }
 
 fn losses(
@@ -447,13 +483,21 @@ fn losses(
         o
     };
     let mut truth = Vec::with_capacity(b.truth.len());
+    let mut centres = Vec::with_capacity(b.centres.len());
     for &i in &order {
         truth.extend_from_slice(&b.truth[i * 3 * m..(i + 1) * 3 * m]);
+        centres.extend_from_slice(&b.centres[i * 6..(i + 1) * 6]);
     }
-    let truth = Tensor::<3>::from_data(TensorData::new(truth, [positives.len(), 3, m]), device);
-    let l_tr = transformation_loss(out, &positives, truth, local.clone(), (diameter, cfg.object.focal_ref), device);
-    let total = l_obj.clone().mul_scalar(lw.objectness) + l_tr.clone().mul_scalar(lw.transformation);
-    (total, vec![("objectness", l_obj), ("transformation", l_tr)])
+    let np = positives.len();
+    let truth = Tensor::<3>::from_data(TensorData::new(truth, [np, 3, m]), device);
+    let centres = Tensor::<2>::from_data(TensorData::new(centres, [np, 6]), device);
+    let [l_tr, l_rot, l_xyz] =
+        pose_losses(out, &positives, (truth, centres), local.clone(), (diameter, cfg.object.focal_ref), device);
+    let total = l_obj.clone().mul_scalar(lw.objectness)
+        + l_tr.clone().mul_scalar(lw.transformation)
+        + l_rot.clone().mul_scalar(lw.rotation)
+        + l_xyz.clone().mul_scalar(lw.translation);
+    (total, vec![("objectness", l_obj), ("transformation", l_tr), ("rotation", l_rot), ("translation", l_xyz)])
 }
 
 /// The model points relative to the centre, `[3, M]`.
@@ -490,7 +534,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let recipe: PoseRecipe = crate::recipe::read(&job.recipe_path)?;
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
-    let obj = Object::read(&data)?;
     let items: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.train)?
         .into_iter()
         .filter(|i| i.gt.iter().any(|g| g.obj_id == 1))
@@ -505,6 +548,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             data.join(&recipe.data.train).display()
         )));
     }
+    let obj = Object::read(&data)?;
     let first = &items[0];
     let cam: formats::bop::BopCamera = formats::io::read_json(&data.join("camera.json"))?;
     let cfg = config_of(&recipe.model, &obj, first.k[0], (cam.width as usize, cam.height as usize));
@@ -653,7 +697,13 @@ mod tests {
             let out = PoseOutput { objectness: vec![], rotation: vec![rot], translation: vec![tr] };
             let pos = [Positive { level: 0, row: 0, anchor: [160.0, 120.0], stride: 8.0, k }];
             let truth = Tensor::<3>::from_data(TensorData::new(truth.clone(), [1, 3, m]), &d);
-            scalar(&transformation_loss(&out, &pos, truth, local.clone(), (o.diameter, 300.0), &d))
+            let centres = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0, 0.0, 0.0, 400.0], [1, 6]), &d);
+            let [full, rotation, translation] =
+                pose_losses(&out, &pos, (truth, centres), local.clone(), (o.diameter, 300.0), &d);
+            // The translation is right: the rotation's part is the whole loss.
+            assert!(scalar(&translation) < 1e-6);
+            assert!((scalar(&full) - scalar(&rotation)).abs() < 1e-5);
+            scalar(&full)
         };
         let (l0, l1, l2) = (loss_for(0.0), loss_for(0.5), loss_for(std::f64::consts::PI));
         assert!(l0 < 1e-4, "{l0}");

@@ -85,8 +85,39 @@ pub struct PoseConfig {
     pub refine: usize,
     /// Passes of [`PoseNet::estimate`]: the whole frame, then windows round the tool.
     pub passes: usize,
+    /// How the rotation head parametrises a rotation: `axis_angle` (the reference's, 3
+    /// numbers) or `six_d` (two columns of the matrix, orthonormalised: Zhou et al. 2019,
+    /// continuous where axis-angle is not).
+    #[serde(default)]
+    pub rotation: RotationRepr,
     /// The object: its box in its own frame and the reference focal length.
     pub object: ObjectFrame,
+}
+
+/// The rotation head's parametrisation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RotationRepr {
+    /// Axis times angle (the reference's).
+    #[default]
+    AxisAngle,
+    /// The first two columns, Gram-Schmidt orthonormalised; all zeros is the identity.
+    SixD,
+}
+
+impl RotationRepr {
+    /// Whether it is the reference's axis-angle.
+    pub fn is_default(&self) -> bool {
+        *self == Self::AxisAngle
+    }
+
+    /// Channels of the head.
+    pub fn channels(self) -> usize {
+        match self {
+            Self::AxisAngle => 3,
+            Self::SixD => 6,
+        }
+    }
 }
 
 /// What the network knows of the object and the camera it was trained with.
@@ -155,6 +186,7 @@ impl PoseConfig {
             head_depth: 3,
             refine: 1,
             passes: 2,
+            rotation: RotationRepr::AxisAngle,
             object: ObjectFrame::default(),
         }
     }
@@ -244,8 +276,8 @@ impl PoseConfig {
             ],
             bifpn: (0..self.bifpn_depth).map(|_| BiFpnLayer::new(w, device)).collect(),
             objectness: head(1),
-            rotation: head(3),
-            rotation_refine: (0..self.refine).map(|_| refine(3)).collect(),
+            rotation: head(self.rotation.channels()),
+            rotation_refine: (0..self.refine).map(|_| refine(self.rotation.channels())).collect(),
             translation: head(3),
             translation_refine: (0..self.refine).map(|_| refine(3)).collect(),
         }
@@ -577,6 +609,58 @@ pub fn anchor(row: usize, col: usize, stride: usize) -> [f32; 2] {
     [(col as f32 + 0.5) * stride as f32 - 0.5, (row as f32 + 0.5) * stride as f32 - 0.5]
 }
 
+/// Rotation matrices `[N, 3, 3]` from the rotation head's rows `[N, C]`: axis-angle
+/// when `C` is 3, the 6D parametrisation when it is 6.
+pub fn rotation_matrices(r: Tensor<2>) -> Tensor<3> {
+    if r.dims()[1] == 6 { six_d_to_matrix(r) } else { axis_angle_to_matrix(r) }
+}
+
+/// The 6D parametrisation `[N, 6]` (columns a1, a2, offset by the identity's) to
+/// rotation matrices `[N, 3, 3]`: `b1 = a1 / |a1|`, `b2` the unit part of `a2` normal to
+/// `b1`, `b3 = b1 x b2`, the matrix's columns.
+pub fn six_d_to_matrix(r: Tensor<2>) -> Tensor<3> {
+    let n = r.dims()[0];
+    let device = r.device();
+    let offset =
+        Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0], [6]), &device).reshape([1, 6]);
+    let r = r + offset;
+    let a1 = r.clone().slice([0..n, 0..3]);
+    let a2 = r.slice([0..n, 3..6]);
+    let unit = |v: Tensor<2>| v.clone() / v.powi_scalar(2).sum_dim(1).add_scalar(1e-8).sqrt();
+    let b1 = unit(a1);
+    let b2 = unit(a2.clone() - b1.clone() * (b1.clone() * a2).sum_dim(1));
+    let c = |v: &Tensor<2>, i: usize| v.clone().slice([0..n, i..i + 1]);
+    let b3 = Tensor::cat(
+        vec![
+            c(&b1, 1) * c(&b2, 2) - c(&b1, 2) * c(&b2, 1),
+            c(&b1, 2) * c(&b2, 0) - c(&b1, 0) * c(&b2, 2),
+            c(&b1, 0) * c(&b2, 1) - c(&b1, 1) * c(&b2, 0),
+        ],
+        1,
+    );
+    // Row i of the matrix is (b1_i, b2_i, b3_i).
+    Tensor::cat(
+        vec![c(&b1, 0), c(&b2, 0), c(&b3, 0), c(&b1, 1), c(&b2, 1), c(&b3, 1), c(&b1, 2), c(&b2, 2), c(&b3, 2)],
+        1,
+    )
+    .reshape([n, 3, 3])
+}
+
+/// [`six_d_to_matrix`] on the host.
+pub fn six_d_of(v: [f32; 6]) -> [[f64; 3]; 3] {
+    let a1 = [f64::from(v[0]) + 1.0, f64::from(v[1]), f64::from(v[2])];
+    let a2 = [f64::from(v[3]), f64::from(v[4]) + 1.0, f64::from(v[5])];
+    let unit = |x: [f64; 3]| {
+        let n = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + 1e-8).sqrt();
+        x.map(|c| c / n)
+    };
+    let b1 = unit(a1);
+    let d = b1[0] * a2[0] + b1[1] * a2[1] + b1[2] * a2[2];
+    let b2 = unit([a2[0] - d * b1[0], a2[1] - d * b1[1], a2[2] - d * b1[2]]);
+    let b3 = [b1[1] * b2[2] - b1[2] * b2[1], b1[2] * b2[0] - b1[0] * b2[2], b1[0] * b2[1] - b1[1] * b2[0]];
+    [[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]], [b1[2], b2[2], b3[2]]]
+}
+
 /// Rotation matrix (row-major) from axis-angle, for decoding on the host.
 pub fn rotation_of(r: [f32; 3]) -> [[f64; 3]; 3] {
     let (x, y, z) = (f64::from(r[0]), f64::from(r[1]), f64::from(r[2]));
@@ -622,19 +706,30 @@ impl PoseNet {
             maps.push((h, w));
         }
         let (logit, l, row, col) = best;
-        let cell = |t: &Tensor<4>| -> [f32; 3] {
-            let v = t
-                .clone()
-                .slice([b..b + 1, 0..3, row..row + 1, col..col + 1])
+        let cell = |t: &Tensor<4>| -> Vec<f32> {
+            let c = t.dims()[1];
+            t.clone()
+                .slice([b..b + 1, 0..c, row..row + 1, col..col + 1])
                 .into_data()
                 .try_to_vec::<f32>()
-                .unwrap_or_default();
-            [v.first().copied().unwrap_or(0.0), v.get(1).copied().unwrap_or(0.0), v.get(2).copied().unwrap_or(0.0)]
+                .unwrap_or_default()
         };
+        let at = |v: &[f32], i: usize| v.get(i).copied().unwrap_or(0.0);
         let stride = PoseConfig::STRIDES[l.min(PoseConfig::LEVELS - 1)];
-        let r = rotation_of(cell(&out.rotation[l]));
-        let c =
-            decode_translation(cell(&out.translation[l]), anchor(row, col, stride), stride as f32, k, object.focal_ref);
+        let rv = cell(&out.rotation[l]);
+        let r = if rv.len() == 6 {
+            six_d_of(std::array::from_fn(|i| at(&rv, i)))
+        } else {
+            rotation_of([at(&rv, 0), at(&rv, 1), at(&rv, 2)])
+        };
+        let tv = cell(&out.translation[l]);
+        let c = decode_translation(
+            [at(&tv, 0), at(&tv, 1), at(&tv, 2)],
+            anchor(row, col, stride),
+            stride as f32,
+            k,
+            object.focal_ref,
+        );
         let m = object.centre_mm.map(f64::from);
         let mut t = [0.0; 3];
         for i in 0..3 {
@@ -817,6 +912,30 @@ mod tests {
     }
 
     #[test]
+    fn six_d_on_tensors_matches_the_host_is_orthonormal_and_zero_is_the_identity() {
+        let d = Device::flex();
+        let vs = [[0.0f32; 6], [0.3, -1.2, 2.0, 0.5, 0.1, -0.7], [-2.0, 0.0, 0.0, 0.0, -3.0, 0.2]];
+        let flat: Vec<f32> = vs.iter().flatten().copied().collect();
+        let m = six_d_to_matrix(Tensor::<2>::from_data(TensorData::new(flat, [3, 6]), &d));
+        let v = m.into_data().try_to_vec::<f32>().unwrap();
+        for (j, x) in vs.iter().enumerate() {
+            let h = six_d_of(*x);
+            for a in 0..3 {
+                for b in 0..3 {
+                    assert!((f64::from(v[j * 9 + a * 3 + b]) - h[a][b]).abs() < 1e-5, "{j} {a} {b}");
+                    let dot: f64 = (0..3).map(|k| h[k][a] * h[k][b]).sum();
+                    assert!((dot - f64::from(u8::from(a == b))).abs() < 1e-9);
+                }
+            }
+            let det = h[0][0] * (h[1][1] * h[2][2] - h[1][2] * h[2][1])
+                - h[0][1] * (h[1][0] * h[2][2] - h[1][2] * h[2][0])
+                + h[0][2] * (h[1][0] * h[2][1] - h[1][1] * h[2][0]);
+            assert!((det - 1.0).abs() < 1e-9);
+        }
+        assert_eq!(six_d_of([0.0; 6]), rotation_of([0.0; 3]));
+    }
+
+    #[test]
     fn rodrigues_on_tensors_matches_the_host_and_is_orthonormal() {
         let d = Device::flex();
         let rs = [[0.0f32, 0.0, 0.0], [0.3, -1.2, 2.0], [1e-5, 0.0, 0.0], [3.0, 0.1, -0.2]];
@@ -857,6 +976,7 @@ mod tests {
             head_depth: 2,
             refine: 1,
             passes: 2,
+            rotation: RotationRepr::SixD,
             object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref: 123.0 },
         };
         small.check().unwrap();

@@ -31,7 +31,7 @@ use burn::tensor::activation::log_sigmoid;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use formats::bop::{ModelInfo, SplitImage};
-use models::pose::{MbStage, ObjectFrame, PoseConfig, PoseNet, PoseOutput, Window, axis_angle_to_matrix};
+use models::pose::{MbStage, ObjectFrame, PoseConfig, PoseNet, PoseOutput, RotationRepr, Window, rotation_matrices};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -77,6 +77,9 @@ pub struct ModelSpec {
     pub refine: usize,
     /// Passes at inference (the whole frame, then windows round the tool).
     pub passes: usize,
+    /// The rotation head's parametrisation (`axis_angle`, the default, or `six_d`).
+    #[serde(default, skip_serializing_if = "RotationRepr::is_default")]
+    pub rotation: RotationRepr,
 }
 
 /// Loss weights.
@@ -417,7 +420,7 @@ fn pose_losses(
     let p = positives.len();
     let rot = gather(&out.rotation, positives, device);
     let tr = gather(&out.translation, positives, device);
-    let r = axis_angle_to_matrix(rot);
+    let r = rotation_matrices(rot);
     let col = |f: &dyn Fn(&Positive) -> f32| {
         let v: Vec<f32> = positives.iter().map(f).collect();
         Tensor::<2>::from_data(TensorData::new(v, [p, 1]), device)
@@ -521,6 +524,7 @@ pub fn config_of(spec: &ModelSpec, obj: &Object, fx: f64, frame: (usize, usize))
         head_depth: spec.head_depth,
         refine: spec.refine,
         passes: spec.passes,
+        rotation: spec.rotation,
         object: ObjectFrame {
             centre_mm: obj.centre.map(|c| c as f32),
             size_mm: obj.size.map(|c| c as f32),
@@ -744,6 +748,7 @@ mod tests {
             head_depth: 2,
             refine: 1,
             passes: 2,
+            rotation: RotationRepr::AxisAngle,
         };
         let cfg = config_of(&spec, &o, 615.0, (640, 480));
         assert_eq!(cfg.object.focal_ref, 307.5);

@@ -31,7 +31,7 @@ use burn::tensor::activation::log_sigmoid;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use formats::bop::{ModelInfo, SplitImage};
-use models::pose::{MbStage, ObjectFrame, PoseConfig, PoseNet, PoseOutput, RotationRepr, Window, rotation_matrices};
+use models::pose::{ObjectFrame, PoseConfig, PoseNet, PoseOutput, Window, rotation_matrices};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -45,8 +45,8 @@ pub struct PoseRecipe {
     pub seed: u64,
     /// Data: a render-tool BOP folder and its parts.
     pub data: DataSpec,
-    /// Network sizes (the model's centre comes from the data).
-    pub model: ModelSpec,
+    /// Network sizes; `object` is left out, it comes from the data.
+    pub model: PoseConfig,
     /// Optimiser and schedule.
     pub optim: Optim,
     /// Steps, batch, checkpoints.
@@ -55,31 +55,6 @@ pub struct PoseRecipe {
     pub loss: LossWeights,
     /// Augmentation.
     pub augment: Augment,
-}
-
-/// The network's sizes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelSpec {
-    /// `[width, height]` the frames are resized to.
-    pub input: [usize; 2],
-    /// Stem channels.
-    pub stem: usize,
-    /// MBConv stages.
-    pub stages: Vec<MbStage>,
-    /// BiFPN width.
-    pub bifpn_width: usize,
-    /// BiFPN layers.
-    pub bifpn_depth: usize,
-    /// Head layers.
-    pub head_depth: usize,
-    /// Refinement iterations.
-    pub refine: usize,
-    /// Passes at inference (the whole frame, then windows round the tool).
-    pub passes: usize,
-    /// The rotation head's parametrisation (`axis_angle`, the default, or `six_d`).
-    #[serde(default, skip_serializing_if = "RotationRepr::is_default")]
-    pub rotation: RotationRepr,
 }
 
 /// Loss weights.
@@ -189,8 +164,11 @@ struct Sample {
     k: [f32; 4],
 }
 
-/// The frame's pixels (interleaved RGB) and size, and the tool's pose.
-fn read_frame(im: &SplitImage) -> Result<(Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]), TrainError> {
+/// A frame's pixels (interleaved RGB), its size and the tool's pose `(R, t)`.
+type Frame = (Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]);
+
+/// The frame's pixels and size, and the tool's pose.
+fn read_frame(im: &SplitImage) -> Result<Frame, TrainError> {
     let img = formats::image::read_png(&im.rgb)?;
     let size = (img.width as usize, img.height as usize);
     let rgb: Vec<u8> = match img.channels {
@@ -309,9 +287,7 @@ fn make_batch(
     obj: &Object,
     points: &[[f64; 3]],
     items: &[SplitImage],
-    seed: u64,
-    batch: usize,
-    step: usize,
+    (seed, batch, step): (u64, usize, usize),
     aug: &Augment,
 ) -> Result<Batch, TrainError> {
     let samples: Vec<Sample> = (0..batch)
@@ -513,29 +489,28 @@ fn local_points(points: &[[f64; 3]], centre: [f64; 3], device: &Device) -> Tenso
     Tensor::<2>::from_data(TensorData::new(v, [3, m]), device)
 }
 
-/// The network's config for a recipe, an object and the frames' focal length and size.
-pub fn config_of(spec: &ModelSpec, obj: &Object, fx: f64, frame: (usize, usize)) -> PoseConfig {
+/// The network's config for a recipe's sizes, an object and the frames' focal length and
+/// size.
+pub fn config_of(spec: &PoseConfig, obj: &Object, fx: f64, frame: (usize, usize)) -> PoseConfig {
     PoseConfig {
-        input: spec.input,
-        stem: spec.stem,
-        stages: spec.stages.clone(),
-        bifpn_width: spec.bifpn_width,
-        bifpn_depth: spec.bifpn_depth,
-        head_depth: spec.head_depth,
-        refine: spec.refine,
-        passes: spec.passes,
-        rotation: spec.rotation,
         object: ObjectFrame {
             centre_mm: obj.centre.map(|c| c as f32),
             size_mm: obj.size.map(|c| c as f32),
             focal_ref: (fx * spec.input[0] as f64 / frame.0.max(frame.1) as f64) as f32,
         },
+        ..spec.clone()
     }
 }
 
 /// Trains (or resumes) the pose network.
 pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: PoseRecipe = crate::recipe::read(&job.recipe_path)?;
+    if recipe.model.object != ObjectFrame::default() {
+        return Err(TrainError::Recipe(
+            job.recipe_path.clone(),
+            "[model.object] comes from the data (models_info.json and the camera); leave it out".into(),
+        ));
+    }
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let items: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.train)?
@@ -582,7 +557,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let rx = {
         let (cfg, obj, points, items) = (cfg.clone(), obj.clone(), points.clone(), items.clone());
         let (aug, seed, batch) = (recipe.augment.clone(), recipe.seed, recipe.schedule.batch);
-        prefetch(start, end, 3, move |step| make_batch(&cfg, &obj, &points, &items, seed, batch, step, &aug))
+        prefetch(start, end, 3, move |step| make_batch(&cfg, &obj, &points, &items, (seed, batch, step), &aug))
     };
     let (w, h) = (cfg.input[0], cfg.input[1]);
     progress.start(start, total);
@@ -739,17 +714,7 @@ mod tests {
     #[test]
     fn an_object_is_assigned_to_the_cells_round_its_centre() {
         let o = obj();
-        let spec = ModelSpec {
-            input: [320, 320],
-            stem: 8,
-            stages: PoseConfig::phi0().stages,
-            bifpn_width: 8,
-            bifpn_depth: 1,
-            head_depth: 2,
-            refine: 1,
-            passes: 2,
-            rotation: RotationRepr::AxisAngle,
-        };
+        let spec = PoseConfig { input: [320, 320], bifpn_width: 8, ..PoseConfig::phi0() };
         let cfg = config_of(&spec, &o, 615.0, (640, 480));
         assert_eq!(cfg.object.focal_ref, 307.5);
         let r = models::pose::rotation_of([0.0, std::f32::consts::FRAC_PI_2, 0.0]);

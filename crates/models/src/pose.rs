@@ -701,7 +701,6 @@ impl PoseNet {
     /// decoded with the intrinsics `[fx, fy, cx, cy]` at the network's input resolution.
     pub fn decode(out: &PoseOutput, b: usize, k: [f32; 4], object: &ObjectFrame) -> Pose {
         let mut best = (f32::NEG_INFINITY, 0usize, 0usize, 0usize);
-        let mut maps = Vec::with_capacity(out.objectness.len());
         for (l, o) in out.objectness.iter().enumerate() {
             let [_, _, h, w] = o.dims();
             let v = o.clone().slice([b..b + 1, 0..1, 0..h, 0..w]).into_data().try_to_vec::<f32>().unwrap_or_default();
@@ -710,7 +709,6 @@ impl PoseNet {
                     best = (x, l, i / w, i % w);
                 }
             }
-            maps.push((h, w));
         }
         let (logit, l, row, col) = best;
         let cell = |t: &Tensor<4>| -> Vec<f32> {

@@ -83,6 +83,18 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-a", "ck-a", &[]);
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]);
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
+    fails_with(
+        toolchain()
+            .args(["train", "pose", "--quiet", "--resume", "--stop-after", "4", "--data"])
+            .arg(&data)
+            .arg("--recipe")
+            .arg(&recipe)
+            .arg("--runs")
+            .arg(dir.path().join("runs-b"))
+            .arg("--out")
+            .arg(dir.path().join("ck-b")),
+        "is at step 8 already",
+    );
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
     let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 4);
@@ -134,6 +146,27 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert_eq!(direct["value"], from_file["value"]);
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
     assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
+
+    // learn-orientation reads demonstration frames with the pose model (every frame
+    // kept here: the tiny model's poses are far from any path).
+    let demos = dir.path().join("demos");
+    ok(toolchain().args(["gen-demos", "--quiet", "--videos", "1", "--frames", "3", "--seed", "2", "--out"]).arg(&demos));
+    let learned = dir.path().join("orientation.json");
+    ok(toolchain()
+        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
+        .arg(&demos)
+        .arg("--pose")
+        .arg(dir.path().join("ck-a"))
+        .arg("--out")
+        .arg(&learned));
+    let l = util::json(&learned);
+    assert_eq!(l["frames_used"], 3, "{l}");
+    assert!(l["poses"].as_str().unwrap().ends_with("ck-a"));
+    fails_with(
+        toolchain().args(["learn-orientation", "--demos"]).arg(&demos).arg("--pose").arg(dir.path().join("none")).arg("--out").arg(dir.path().join("o2.json")),
+        "none",
+    );
+    assert!(!dir.path().join("o2.json").exists());
 
     // A checkpoint of another model, and a corrupt frame, are named; no result is written.
     let other = dir.path().join("other");

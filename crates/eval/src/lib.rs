@@ -79,11 +79,8 @@ pub(crate) fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>
 
 pub(crate) fn rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
     let img = formats::image::read_png(path)?;
-    let data = match img.channels {
-        formats::image::Channels::Rgb => img.data,
-        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
-    };
-    Ok((data, img.width, img.height))
+    let (w, h) = (img.width, img.height);
+    Ok((img.into_rgb(), w, h))
 }
 
 /// The sole's mask as the planner would segment it (before reconstruction): the model's
@@ -373,26 +370,11 @@ pub fn add_s_of(dir: &Path, split: &str, preds: &[formats::bop::PoseResult]) -> 
     })?;
     let vertices: Vec<Vector3<f64>> =
         mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
-    let part = dir.join(split);
-    let mut scenes: Vec<PathBuf> = std::fs::read_dir(&part)
-        .map_err(|e| formats::FormatError::io(&part, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("scene_gt.json").is_file())
-        .collect();
-    scenes.sort();
     // (scene, image, truth, visible fraction when known)
     let mut targets = Vec::new();
-    for s in &scenes {
-        let scene_id: u32 = s.file_name().and_then(|n| n.to_str()).and_then(|n| n.parse().ok()).unwrap_or(0);
-        let gt: formats::bop::SceneGt = read_json(&s.join("scene_gt.json"))?;
-        let info_path = s.join("scene_gt_info.json");
-        let info: formats::bop::SceneGtInfo =
-            if info_path.is_file() { read_json(&info_path)? } else { Default::default() };
-        for (im, list) in gt {
-            for (k, g) in list.into_iter().enumerate() {
-                let visib = info.get(&im).and_then(|v| v.get(k)).map(|i| i.visib_fract);
-                targets.push((scene_id, im.parse::<u32>().unwrap_or(0), g, visib));
-            }
+    for im in formats::bop::read_split(dir, split)? {
+        for (g, visib) in im.gt.into_iter().zip(im.visib_fract) {
+            targets.push((im.scene_id, im.im_id, g, visib));
         }
     }
     if targets.is_empty() {

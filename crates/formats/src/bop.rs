@@ -205,6 +205,9 @@ pub struct SplitImage {
     pub k: [f64; 4],
     /// The instances of `scene_gt.json` (empty when it has none for the image).
     pub gt: Vec<GtPose>,
+    /// Each instance's visible fraction from `scene_gt_info.json`, where the scene has
+    /// one (`None` otherwise); as long as `gt`.
+    pub visib_fract: Vec<Option<f64>>,
 }
 
 /// The images of `dir/<split>/<scene>/`, scenes and images in id order, with their
@@ -231,6 +234,9 @@ pub fn read_split(dir: &Path, split: &str) -> Result<Vec<SplitImage>, FormatErro
         let cams: SceneCameras = crate::io::read_json(&s.join("scene_camera.json"))?;
         let gt_path = s.join("scene_gt.json");
         let gt: SceneGt = if gt_path.is_file() { crate::io::read_json(&gt_path)? } else { SceneGt::new() };
+        let info_path = s.join("scene_gt_info.json");
+        let info: SceneGtInfo =
+            if info_path.is_file() { crate::io::read_json(&info_path)? } else { SceneGtInfo::new() };
         let mut ims = Vec::with_capacity(cams.len());
         for (key, cam) in &cams {
             let im_id: u32 = key.parse().map_err(|_| {
@@ -249,6 +255,9 @@ pub fn read_split(dir: &Path, split: &str) -> Result<Vec<SplitImage>, FormatErro
                 rgb: s.join("rgb").join(format!("{im_id:06}.png")),
                 k: [k[0], k[4], k[2], k[5]],
                 gt: gt.get(key).cloned().unwrap_or_default(),
+                visib_fract: (0..gt.get(key).map_or(0, Vec::len))
+                    .map(|i| info.get(key).and_then(|v| v.get(i)).map(|g| g.visib_fract))
+                    .collect(),
             });
         }
         if let Some(key) = gt.keys().find(|k| !cams.contains_key(*k)) {

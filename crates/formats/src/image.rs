@@ -39,6 +39,16 @@ pub struct Image8 {
     pub data: Vec<u8>,
 }
 
+impl Image8 {
+    /// The pixels as interleaved RGB (a grey image's byte repeated three times).
+    pub fn into_rgb(self) -> Vec<u8> {
+        match self.channels {
+            Channels::Rgb => self.data,
+            Channels::Grey => self.data.iter().flat_map(|&g| [g, g, g]).collect(),
+        }
+    }
+}
+
 /// Encodes an 8-bit image as PNG bytes with `Compression::Fast`.
 pub fn encode_png(width: u32, height: u32, channels: Channels, data: &[u8]) -> Vec<u8> {
     assert_eq!(data.len(), width as usize * height as usize * channels.count(), "buffer size");

@@ -29,8 +29,9 @@
 //!   lies on the tool and in the image more often. `t = c - R centre_mm`.
 //! - The network reads a square window of the frame resampled to `input`, with the
 //!   window's own intrinsics, and runs twice ([`PoseNet::estimate`]): on the whole frame
-//!   (a square round it, padded black) to find the tool, then on a window round the box
-//!   that first pose projects to, where the tool fills the input. On 2 cores a network
+//!   (a square round it, padded black) to find the tool, then on a window on the centre
+//!   that first pose puts it at, sized by the depth it reads ([`Window::on_centre`]), so
+//!   that the tool fills the input whatever the first rotation. On 2 cores a network
 //!   reading every pixel of a 640 x 480 frame is too slow to train (4.2 s a step of 8 at
 //!   320 x 240 with the CPU preset, against 1.0 s at 128 x 128), and a tool 140 mm long
 //!   seen from 600 mm is only 35 px long in a 160 x 120 resize of the frame, where depth
@@ -39,6 +40,9 @@
 //!   depth at the reference focal length `focal_ref` (the whole-frame window's):
 //!   `Tz = 400 exp(z) fx / focal_ref` mm (the reference predicts `Tz / 1000` m directly
 //!   from frames of one focal length).
+//! - Rotations are predicted relative to the ray through the window's middle
+//!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
+//!   in the frame it was cut, so an egocentric rotation could not be read from it.
 
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -103,7 +107,8 @@ pub enum RotationRepr {
     /// Axis times angle (the reference's).
     #[default]
     AxisAngle,
-    /// The first two columns, Gram-Schmidt orthonormalised; all zeros is the identity.
+    /// Two columns, Gram-Schmidt orthonormalised, the model's z axis first
+    /// ([`six_d_to_matrix`]); all zeros is the identity.
     SixD,
 }
 
@@ -149,6 +154,11 @@ impl ObjectFrame {
             let sign = |b: usize| if i >> b & 1 == 1 { 0.5 } else { -0.5 };
             [c[0] + sign(0) * s[0], c[1] + sign(1) * s[1], c[2] + sign(2) * s[2]]
         })
+    }
+
+    /// The diagonal of the model's bounding box, mm: the scale of the windows round it.
+    pub fn extent(&self) -> f64 {
+        self.size_mm.iter().map(|&s| f64::from(s).powi(2)).sum::<f64>().sqrt()
     }
 
     /// The box `[u0, v0, u1, v1]` (frame pixels) the model's bounding box projects to under
@@ -622,14 +632,18 @@ pub fn rotation_matrices(r: Tensor<2>) -> Tensor<3> {
     if r.dims()[1] == 6 { six_d_to_matrix(r) } else { axis_angle_to_matrix(r) }
 }
 
-/// The 6D parametrisation `[N, 6]` (columns a1, a2, offset by the identity's) to
-/// rotation matrices `[N, 3, 3]`: `b1 = a1 / |a1|`, `b2` the unit part of `a2` normal to
-/// `b1`, `b3 = b1 x b2`, the matrix's columns.
+/// The 6D parametrisation `[N, 6]` to rotation matrices `[N, 3, 3]`: `a1` stands for the
+/// matrix's third column (the model's z axis, the tool's handle) and `a2` for its first
+/// (the model's x, the way the blade points), each offset by the identity's; `b1 = a1 /
+/// |a1|` is the z column, `b2` the unit part of `a2` normal to it the x column, and
+/// `b3 = b1 x b2` the y column. Zhou et al. orthonormalise the first column first; here
+/// the axis that a view of the tool shows best goes first, so that the roll about the
+/// handle, which only the small blade shows, cannot pull the handle's axis with it.
 pub fn six_d_to_matrix(r: Tensor<2>) -> Tensor<3> {
     let n = r.dims()[0];
     let device = r.device();
     let offset =
-        Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0], [6]), &device).reshape([1, 6]);
+        Tensor::<1>::from_data(TensorData::new(vec![0.0f32, 0.0, 1.0, 1.0, 0.0, 0.0], [6]), &device).reshape([1, 6]);
     let r = r + offset;
     let a1 = r.clone().slice([0..n, 0..3]);
     let a2 = r.slice([0..n, 3..6]);
@@ -645,9 +659,9 @@ pub fn six_d_to_matrix(r: Tensor<2>) -> Tensor<3> {
         ],
         1,
     );
-    // Row i of the matrix is (b1_i, b2_i, b3_i).
+    // Row i of the matrix is (x_i, y_i, z_i) = (b2_i, b3_i, b1_i).
     Tensor::cat(
-        vec![c(&b1, 0), c(&b2, 0), c(&b3, 0), c(&b1, 1), c(&b2, 1), c(&b3, 1), c(&b1, 2), c(&b2, 2), c(&b3, 2)],
+        vec![c(&b2, 0), c(&b3, 0), c(&b1, 0), c(&b2, 1), c(&b3, 1), c(&b1, 1), c(&b2, 2), c(&b3, 2), c(&b1, 2)],
         1,
     )
     .reshape([n, 3, 3])
@@ -655,8 +669,8 @@ pub fn six_d_to_matrix(r: Tensor<2>) -> Tensor<3> {
 
 /// [`six_d_to_matrix`] on the host.
 pub fn six_d_of(v: [f32; 6]) -> [[f64; 3]; 3] {
-    let a1 = [f64::from(v[0]) + 1.0, f64::from(v[1]), f64::from(v[2])];
-    let a2 = [f64::from(v[3]), f64::from(v[4]) + 1.0, f64::from(v[5])];
+    let a1 = [f64::from(v[0]), f64::from(v[1]), f64::from(v[2]) + 1.0];
+    let a2 = [f64::from(v[3]) + 1.0, f64::from(v[4]), f64::from(v[5])];
     let unit = |x: [f64; 3]| {
         let n = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + 1e-8).sqrt();
         x.map(|c| c / n)
@@ -665,7 +679,7 @@ pub fn six_d_of(v: [f32; 6]) -> [[f64; 3]; 3] {
     let d = b1[0] * a2[0] + b1[1] * a2[1] + b1[2] * a2[2];
     let b2 = unit([a2[0] - d * b1[0], a2[1] - d * b1[1], a2[2] - d * b1[2]]);
     let b3 = [b1[1] * b2[2] - b1[2] * b2[1], b1[2] * b2[0] - b1[0] * b2[2], b1[0] * b2[1] - b1[1] * b2[0]];
-    [[b1[0], b2[0], b3[0]], [b1[1], b2[1], b3[1]], [b1[2], b2[2], b3[2]]]
+    [[b2[0], b3[0], b1[0]], [b2[1], b3[1], b1[1]], [b2[2], b3[2], b1[2]]]
 }
 
 /// Rotation matrix (row-major) from axis-angle, for decoding on the host.
@@ -696,10 +710,19 @@ pub struct Pose {
     pub t: [f64; 3],
 }
 
+impl Pose {
+    /// The camera point of the object's centre (`centre_mm`), mm.
+    pub fn centre(&self, object: &ObjectFrame) -> [f64; 3] {
+        let m = object.centre_mm.map(f64::from);
+        std::array::from_fn(|i| self.t[i] + (0..3).map(|j| self.r[i][j] * m[j]).sum::<f64>())
+    }
+}
+
 impl PoseNet {
     /// The pose of image `b` of a batch: the cell of highest objectness over all levels,
-    /// decoded with the intrinsics `[fx, fy, cx, cy]` at the network's input resolution.
-    pub fn decode(out: &PoseOutput, b: usize, k: [f32; 4], object: &ObjectFrame) -> Pose {
+    /// decoded with the window's intrinsics `[fx, fy, cx, cy]` at the network's input
+    /// resolution `size` (the rotation relative to the window's ray, [`window_ray`]).
+    pub fn decode(out: &PoseOutput, b: usize, k: [f32; 4], size: usize, object: &ObjectFrame) -> Pose {
         let mut best = (f32::NEG_INFINITY, 0usize, 0usize, 0usize);
         for (l, o) in out.objectness.iter().enumerate() {
             let [_, _, h, w] = o.dims();
@@ -722,11 +745,12 @@ impl PoseNet {
         let at = |v: &[f32], i: usize| v.get(i).copied().unwrap_or(0.0);
         let stride = PoseConfig::STRIDES[l.min(PoseConfig::LEVELS - 1)];
         let rv = cell(&out.rotation[l]);
-        let r = if rv.len() == 6 {
+        let r_net = if rv.len() == 6 {
             six_d_of(std::array::from_fn(|i| at(&rv, i)))
         } else {
             rotation_of([at(&rv, 0), at(&rv, 1), at(&rv, 2)])
         };
+        let r = matmul3(&window_ray(k, size), &r_net);
         let tv = cell(&out.translation[l]);
         let c = decode_translation(
             [at(&tv, 0), at(&tv, 1), at(&tv, 2)],
@@ -763,11 +787,15 @@ impl Window {
         Self { x0: (w as f64 - side) / 2.0 - 0.5, y0: (h as f64 - side) / 2.0 - 0.5, side }
     }
 
-    /// The square of side `factor` times the longer side of the box `[u0, v0, u1, v1]`,
-    /// on the box's centre (at least 16 px).
-    pub fn around(b: [f64; 4], factor: f64) -> Self {
-        let side = ((b[2] - b[0]).max(b[3] - b[1]) * factor).max(16.0);
-        Self { x0: (b[0] + b[2]) / 2.0 - side / 2.0, y0: (b[1] + b[3]) / 2.0 - side / 2.0, side }
+    /// The square on the projection of the camera point `c` (mm) with intrinsics
+    /// `[fx, fy, cx, cy]`, of side `factor` times the size an object of `extent` mm
+    /// appears at that depth (at least 16 px): a window that does not depend on the
+    /// object's orientation, only on where its centre is.
+    pub fn on_centre(c: [f64; 3], extent: f64, k: [f64; 4], factor: f64) -> Self {
+        let z = c[2].max(1.0);
+        let (u, v) = (k[0] * c[0] / z + k[2], k[1] * c[1] / z + k[3]);
+        let side = (factor * extent * k[0] / z).max(16.0);
+        Self { x0: u - side / 2.0, y0: v - side / 2.0, side }
     }
 
     /// The intrinsics `[fx, fy, cx, cy]` of this window resampled to `size x size`, from
@@ -776,6 +804,32 @@ impl Window {
         let s = self.side / size as f64;
         [(k[0] / s) as f32, (k[1] / s) as f32, ((k[2] - self.x0) / s - 0.5) as f32, ((k[3] - self.y0) / s - 0.5) as f32]
     }
+}
+
+/// The rotation taking the camera's optical axis onto the ray through the middle of a
+/// `size x size` window with intrinsics `[fx, fy, cx, cy]` (the shortest such rotation).
+/// The network predicts rotations relative to it (allocentric, as if the camera looked
+/// straight at the window), since a window does not show where in the frame it lies:
+/// the same view of the tool in a corner of the frame and in its middle belongs to
+/// rotations up to 30 degrees apart. The model-to-camera rotation is `ray * R_net`.
+pub fn window_ray(k: [f32; 4], size: usize) -> [[f64; 3]; 3] {
+    let m = size as f64 / 2.0 - 0.5;
+    let d = [(m - f64::from(k[2])) / f64::from(k[0]), (m - f64::from(k[3])) / f64::from(k[1]), 1.0];
+    let n = (d[0] * d[0] + d[1] * d[1] + 1.0).sqrt();
+    let d = d.map(|x| x / n);
+    // Axis z x d = (-d_y, d_x, 0), angle acos(d_z); Rodrigues with the unnormalised axis.
+    let (ax, ay) = (-d[1], d[0]);
+    let c = d[2];
+    let s2 = ax * ax + ay * ay;
+    if s2 < 1e-18 {
+        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    }
+    let f = (1.0 - c) / s2;
+    [[1.0 - f * ay * ay, f * ax * ay, ay], [f * ax * ay, 1.0 - f * ax * ax, -ax], [-ay, ax, c]]
+}
+
+fn matmul3(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|q| a[i][q] * b[q][j]).sum()))
 }
 
 /// Resamples a window of an interleaved RGB frame of `w0 x h0` to the network's planar
@@ -856,8 +910,9 @@ pub fn rotate_pose(r: [[f64; 3]; 3], t: [f64; 3], angle: f64) -> ([[f64; 3]; 3],
     (r2, t2)
 }
 
-/// The window of the second pass: this many times the longer side of the box the
-/// first pose projects to (the middle of the training windows' range).
+/// The window of the second pass: on the centre the first pose puts the object at, this
+/// many times the size the object's extent appears at its depth ([`Window::on_centre`];
+/// the middle of the training windows' range).
 pub const WINDOW_FACTOR: f64 = 1.3;
 /// The range of the training windows' factor, uniform.
 pub const WINDOW_FACTORS: std::ops::Range<f64> = 1.0..1.6;
@@ -881,8 +936,8 @@ impl PoseNet {
         for _ in 0..passes.max(1) {
             let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
             let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
-            let p = Self::decode(&out, 0, win.intrinsics(k, size), &cfg.object);
-            win = Window::around(cfg.object.projected_box(&p.r, &p.t, k), WINDOW_FACTOR);
+            let p = Self::decode(&out, 0, win.intrinsics(k, size), size, &cfg.object);
+            win = Window::on_centre(p.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
             pose = Some(p);
         }
         pose.expect("at least one pass")
@@ -942,6 +997,32 @@ mod tests {
     }
 
     #[test]
+    fn the_window_ray_turns_the_optical_axis_onto_the_windows_middle() {
+        let k = [615.0f64, 615.0, 320.0, 240.0];
+        for (c, f) in [([0.0, 0.0, 400.0], 1.3), ([-150.0, 90.0, 300.0], 1.0), ([200.0, -160.0, 550.0], 1.6)] {
+            let win = Window::on_centre(c, 150.0, k, f);
+            let kw = win.intrinsics(k, 128);
+            let r = window_ray(kw, 128);
+            // Orthonormal with determinant 1.
+            for i in 0..3 {
+                for j in 0..3 {
+                    let dot: f64 = (0..3).map(|q| r[q][i] * r[q][j]).sum();
+                    assert!((dot - f64::from(u8::from(i == j))).abs() < 1e-12);
+                }
+            }
+            // Its third column is the direction of the window's centre point `c`.
+            let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            for i in 0..3 {
+                assert!((r[i][2] - c[i] / n).abs() < 1e-6, "{c:?} {r:?}");
+            }
+            // The window's side is f times the extent's size at that depth.
+            assert!((win.side - f * 150.0 * 615.0 / c[2]).abs() < 1e-9);
+        }
+        let centred = window_ray(Window::on_centre([0.0, 0.0, 400.0], 150.0, k, 1.3).intrinsics(k, 128), 128);
+        assert!((0..9).all(|q| (centred[q / 3][q % 3] - f64::from(u8::from(q % 4 == 0))).abs() < 1e-12));
+    }
+
+    #[test]
     fn rodrigues_on_tensors_matches_the_host_and_is_orthonormal() {
         let d = Device::flex();
         let rs = [[0.0f32, 0.0, 0.0], [0.3, -1.2, 2.0], [1e-5, 0.0, 0.0], [3.0, 0.1, -0.2]];
@@ -993,7 +1074,7 @@ mod tests {
         assert_eq!(dims, vec![[1, 3, 16, 16], [1, 3, 8, 8], [1, 3, 4, 4], [1, 3, 2, 2], [1, 3, 1, 1]]);
         let sizes: Vec<[usize; 4]> = small.level_sizes().iter().map(|s| [1, 3, s[0], s[1]]).collect();
         assert_eq!(sizes, dims);
-        let p = PoseNet::decode(&out, 0, [100.0, 100.0, 64.0, 64.0], &small.object);
+        let p = PoseNet::decode(&out, 0, [100.0, 100.0, 64.0, 64.0], 128, &small.object);
         assert!(p.score > 0.0 && p.score < 1.0);
         let two = net.estimate(&small, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);
         assert!(two.t.iter().all(|v| v.is_finite()));

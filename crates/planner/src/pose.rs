@@ -41,11 +41,8 @@ impl PoseModel {
     /// The pose result of one image of a BOP split (object 1, the tool).
     pub fn predict_image(&self, im: &SplitImage) -> Result<PoseResult, PlanError> {
         let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
-        let rgb: Vec<u8> = match img.channels {
-            formats::image::Channels::Rgb => img.data,
-            formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
-        };
-        let p = self.predict(&rgb, (img.width as usize, img.height as usize), im.k)?;
+        let size = (img.width as usize, img.height as usize);
+        let p = self.predict(&img.into_rgb(), size, im.k)?;
         let r = p.r;
         Ok(PoseResult {
             scene_id: im.scene_id,

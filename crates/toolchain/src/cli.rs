@@ -373,9 +373,16 @@ pub struct LearnOrientationArgs {
     #[arg(long)]
     pub demos: PathBuf,
     /// Tool poses: `truth` (the demonstrations' true poses) or a pose-results JSON
-    /// (scene_id = video index, im_id = frame). The pose model comes with its issue.
+    /// (scene_id = video index, im_id = frame); without it, the pose model of `--pose`
+    /// reads every frame.
     #[arg(long)]
-    pub poses: String,
+    pub poses: Option<String>,
+    /// The pose checkpoint that reads the frames when `--poses` is not given.
+    #[arg(long, default_value = "checkpoints/pose")]
+    pub pose: PathBuf,
+    /// Frames whose pose scores below this (the pose model's objectness) are rejected.
+    #[arg(long, default_value_t = 0.0)]
+    pub min_score: f64,
     /// Where to write R'.
     #[arg(long)]
     pub out: PathBuf,

@@ -52,7 +52,7 @@ fn main() {
         let x = Tensor::<4>::random([1, 3, h, w], burn::tensor::Distribution::Uniform(0.0, 1.0), &device);
         let t0 = Instant::now();
         let out = inf.forward(x);
-        let _ = models::pose::PoseNet::decode(&out, 0, [307.5, 307.5, 160.0, 120.0], &cfg.object);
+        let _ = models::pose::PoseNet::decode(&out, 0, [307.5, 307.5, 160.0, 120.0], cfg.input[0], &cfg.object);
         if i >= 2 {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }

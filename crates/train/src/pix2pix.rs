@@ -322,7 +322,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         run.start(job.overwrite)?;
     }
     let total = recipe.schedule.steps;
-    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let end = crate::run::end_step(job, start, total)?;
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
     let seed = recipe.seed;

@@ -12,10 +12,16 @@
 //!
 //! Windows: the network reads square windows of the frame (see `models::pose`). A
 //! sample is the whole frame's window (with `augment.full_frame` probability, its scale
-//! and place jittered a little: the first pass at inference) or a window round the box
-//! the tool's bounding box projects to, `WINDOW_FACTORS` times its longer side, its
-//! centre moved by up to `augment.shift` of the side (the second pass, with the first
-//! pass's errors).
+//! and place jittered a little: the first pass at inference) or a window on the tool's
+//! projected centre, `WINDOW_FACTORS` times the size its extent appears at its depth
+//! (`Window::on_centre`), its centre moved by up to `augment.shift` of the side (the
+//! second pass, with the first pass's errors in place and depth).
+//!
+//! Rotation targets are the model-to-camera rotations; the head's output is taken
+//! relative to the window's ray (`models::pose::window_ray`) before every loss.
+//! `loss.matrix` adds the squared Frobenius distance of the rotation matrices, a direct
+//! supervision of the rotation beside the ADD, whose gradient fades while the handle's
+//! axis is right and the roll is not.
 //!
 //! Augmentation: photometric (as the segmentation's) and the reference's 6D
 //! augmentation in its exact part: the frame rotated about the principal point and the
@@ -72,6 +78,15 @@ pub struct LossWeights {
     /// Model points the transformation loss averages over (an even subsample of the
     /// vertices).
     pub points: usize,
+    /// Squared Frobenius distance between the predicted and the true rotation matrix:
+    /// direct supervision of the rotation, which, unlike the ADD, does not fade while the
+    /// handle's axis is right and the roll is not.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub matrix: f32,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 /// Augmentation.
@@ -171,10 +186,7 @@ type Frame = (Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]);
 fn read_frame(im: &SplitImage) -> Result<Frame, TrainError> {
     let img = formats::image::read_png(&im.rgb)?;
     let size = (img.width as usize, img.height as usize);
-    let rgb: Vec<u8> = match img.channels {
-        formats::image::Channels::Rgb => img.data,
-        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
-    };
+    let rgb = img.into_rgb();
     let g = im
         .gt
         .iter()
@@ -205,8 +217,10 @@ fn load_sample(
         let (dx, dy) = (rng.random_range(-0.05..0.05) * side, rng.random_range(-0.05..0.05) * side);
         Window { x0: full.x0 + (full.side - side) / 2.0 + dx, y0: full.y0 + (full.side - side) / 2.0 + dy, side }
     } else {
-        let b = cfg.object.projected_box(&r, &t, im.k);
-        let mut w = Window::around(b, rng.random_range(models::pose::WINDOW_FACTORS));
+        let m = cfg.object.centre_mm.map(f64::from);
+        let c: [f64; 3] = std::array::from_fn(|i| t[i] + (0..3).map(|j| r[i][j] * m[j]).sum::<f64>());
+        let factor = rng.random_range(models::pose::WINDOW_FACTORS);
+        let mut w = Window::on_centre(c, cfg.object.extent(), im.k, factor);
         let shift = f64::from(a.shift);
         if shift > 0.0 {
             w.x0 += rng.random_range(-shift..shift) * w.side;
@@ -231,9 +245,9 @@ fn apply(r: &[[f64; 3]; 3], t: &[f64; 3], p: &[f64; 3]) -> [f64; 3] {
 /// A positive cell.
 #[derive(Debug, Clone, Copy)]
 struct Positive {
-    level: usize,
-    /// Row in the level's `[B * H * W]` flattening.
-    row: usize,
+    /// Row in the flattening of every level's `[B * H * W]` after another (level 0
+    /// first).
+    global: usize,
     anchor: [f32; 2],
     stride: f32,
     k: [f32; 4],
@@ -280,6 +294,10 @@ struct Batch {
     /// Per positive, the translation head's targets `[dx, dy, z]` and the centre's true
     /// camera point, `[P, 6]`.
     centres: Vec<f32>,
+    /// Per positive, the true rotation row by row, `[P, 9]`.
+    rotations: Vec<f32>,
+    /// Per positive, its window's ray ([`models::pose::window_ray`]), `[P, 9]`.
+    rays: Vec<f32>,
 }
 
 fn make_batch(
@@ -309,8 +327,15 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
     let mut positives = Vec::new();
     let mut truth = Vec::new();
     let mut centres = Vec::new();
+    let mut rotations = Vec::new();
+    let mut rays = Vec::new();
     let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
     let m = points.len();
+    let offsets: Vec<usize> = sizes.iter().scan(0, |acc, s| {
+        let o = *acc;
+        *acc += n * s[0] * s[1];
+        Some(o)
+    }).collect();
     for (b, s) in samples.into_iter().enumerate() {
         let (level, cells) = assign(cfg, obj, &s);
         let [h, w] = sizes[level];
@@ -321,12 +346,12 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
         let z = c[2].max(1.0);
         let (cu, cv) = (k[0] * c[0] / z + k[2], k[1] * c[1] / z + k[3]);
         let depth = (z * f64::from(cfg.object.focal_ref) / (400.0 * k[0])).ln();
+        let ray: Vec<f32> = models::pose::window_ray(s.k, cfg.input[0]).iter().flatten().map(|&v| v as f32).collect();
         for (row, col) in cells {
             let flat = b * h * w + row * w + col;
             targets[level][flat] = 1.0;
             positives.push(Positive {
-                level,
-                row: flat,
+                global: offsets[level] + flat,
                 anchor: models::pose::anchor(row, col, stride),
                 stride: stride as f32,
                 k: s.k,
@@ -339,11 +364,13 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
             centres.extend(
                 [(cu - f64::from(a[0])) / st, (cv - f64::from(a[1])) / st, depth, c[0], c[1], c[2]].map(|v| v as f32),
             );
+            rotations.extend(s.r.iter().flatten().map(|&v| v as f32));
+            rays.extend_from_slice(&ray);
         }
         debug_assert_eq!(truth.len() % (3 * m), 0);
         images.extend(s.x);
     }
-    Ok(Batch { images, n, targets, positives, truth, centres })
+    Ok(Batch { images, n, targets, positives, truth, centres, rotations, rays })
 }
 
 /// Focal loss with logits (alpha 0.25, gamma 2), summed.
@@ -357,26 +384,20 @@ fn focal_sum(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     (fg + bg).sum().neg()
 }
 
-/// The rows of `[B, 3, H, W]` maps at the positives, `[P, 3]`, in the positives' order.
+/// The rows of per-level `[B, C, H, W]` maps at the positives, `[P, C]`, in the
+/// positives' order: every level flattened to `[B * H * W, C]`, one after another, and the
+/// positives' global rows selected.
 fn gather(maps: &[Tensor<4>], positives: &[Positive], device: &Device) -> Tensor<2> {
-    let mut parts = Vec::new();
-    for (l, m) in maps.iter().enumerate() {
-        let rows: Vec<i64> = positives.iter().filter(|p| p.level == l).map(|p| p.row as i64).collect();
-        if rows.is_empty() {
-            continue;
-        }
-        let [b, c, h, w] = m.dims();
-        let flat = m.clone().permute([0, 2, 3, 1]).reshape([b * h * w, c]);
-        let idx = Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), device);
-        parts.push(flat.select(0, idx));
-    }
-    Tensor::cat(parts, 0)
-}
-
-/// The positives sorted by level (the order [`gather`] returns them in).
-fn by_level(mut p: Vec<Positive>) -> Vec<Positive> {
-    p.sort_by_key(|q| q.level);
-    p
+    let flat: Vec<Tensor<2>> = maps
+        .iter()
+        .map(|m| {
+            let [b, c, h, w] = m.dims();
+            m.clone().permute([0, 2, 3, 1]).reshape([b * h * w, c])
+        })
+        .collect();
+    let rows: Vec<i64> = positives.iter().map(|p| p.global as i64).collect();
+    let idx = Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), device);
+    Tensor::cat(flat, 0).select(0, idx)
 }
 
 /// The pose losses of the positives: the transformation (ADD) loss in diameters, the
@@ -384,19 +405,22 @@ fn by_level(mut p: Vec<Positive>) -> Vec<Positive> {
 /// translation (the rotation's part: while the translation is far off, the ADD's
 /// gradient on the rotation averages out over the centred points); and the L1 error of
 /// the translation head against its targets (`dx`, `dy` in strides, `z` x 10, so 0.1 is
-/// a 1 % depth error). `centres` holds `[dx*, dy*, z*, c*]` a positive.
+/// a 1 % depth error); and the mean squared Frobenius distance of the rotation matrices.
+/// `centres` holds `[dx*, dy*, z*, c*]` a positive, `rotations` `R*`, `rays` the
+/// window's ray the head's rotation is relative to.
 fn pose_losses(
     out: &PoseOutput,
     positives: &[Positive],
-    (truth, centres): (Tensor<3>, Tensor<2>),
+    (truth, centres, rotations, rays): (Tensor<3>, Tensor<2>, Tensor<3>, Tensor<3>),
     local: Tensor<2>,
     (diameter, focal_ref): (f64, f32),
     device: &Device,
-) -> [Tensor<1>; 3] {
+) -> [Tensor<1>; 4] {
     let p = positives.len();
     let rot = gather(&out.rotation, positives, device);
     let tr = gather(&out.translation, positives, device);
-    let r = rotation_matrices(rot);
+    let r = rays.matmul(rotation_matrices(rot));
+    let matrix = (r.clone() - rotations).powi_scalar(2).sum().div_scalar(p.max(1) as f32);
     let col = |f: &dyn Fn(&Positive) -> f32| {
         let v: Vec<f32> = positives.iter().map(f).collect();
         Tensor::<2>::from_data(TensorData::new(v, [p, 1]), device)
@@ -428,7 +452,7 @@ fn pose_losses(
     let target = centres.slice([0..p, 0..3]);
     let scale = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 1.0, 10.0], [3]), device).reshape([1, 3]);
     let translation = ((tr - target).abs() * scale).sum_dim(1).mean();
-    [full, rotation, translation]
+    [full, rotation, translation, matrix]
 }
 
 fn losses(
@@ -453,30 +477,29 @@ fn losses(
     }
     let npos = b.positives.len().max(1) as f32;
     let l_obj = focal.expect("five levels").div_scalar(npos);
-    let positives = by_level(b.positives.clone());
-    // The truth rows follow the batch's positive order; reorder them to the levels'.
-    let m = local.dims()[1];
-    let order: Vec<usize> = {
-        let mut o: Vec<usize> = (0..b.positives.len()).collect();
-        o.sort_by_key(|&i| b.positives[i].level);
-        o
-    };
-    let mut truth = Vec::with_capacity(b.truth.len());
-    let mut centres = Vec::with_capacity(b.centres.len());
-    for &i in &order {
-        truth.extend_from_slice(&b.truth[i * 3 * m..(i + 1) * 3 * m]);
-        centres.extend_from_slice(&b.centres[i * 6..(i + 1) * 6]);
-    }
-    let np = positives.len();
-    let truth = Tensor::<3>::from_data(TensorData::new(truth, [np, 3, m]), device);
-    let centres = Tensor::<2>::from_data(TensorData::new(centres, [np, 6]), device);
-    let [l_tr, l_rot, l_xyz] =
-        pose_losses(out, &positives, (truth, centres), local.clone(), (diameter, cfg.object.focal_ref), device);
-    let total = l_obj.clone().mul_scalar(lw.objectness)
+    let (np, m) = (b.positives.len(), local.dims()[1]);
+    let truth = Tensor::<3>::from_data(TensorData::new(b.truth.clone(), [np, 3, m]), device);
+    let centres = Tensor::<2>::from_data(TensorData::new(b.centres.clone(), [np, 6]), device);
+    let rotations = Tensor::<3>::from_data(TensorData::new(b.rotations.clone(), [np, 3, 3]), device);
+    let rays = Tensor::<3>::from_data(TensorData::new(b.rays.clone(), [np, 3, 3]), device);
+    let [l_tr, l_rot, l_xyz, l_mat] = pose_losses(
+        out,
+        &b.positives,
+        (truth, centres, rotations, rays),
+        local.clone(),
+        (diameter, cfg.object.focal_ref),
+        device,
+    );
+    let mut total = l_obj.clone().mul_scalar(lw.objectness)
         + l_tr.clone().mul_scalar(lw.transformation)
         + l_rot.clone().mul_scalar(lw.rotation)
         + l_xyz.clone().mul_scalar(lw.translation);
-    (total, vec![("objectness", l_obj), ("transformation", l_tr), ("rotation", l_rot), ("translation", l_xyz)])
+    let mut parts = vec![("objectness", l_obj), ("transformation", l_tr), ("rotation", l_rot), ("translation", l_xyz)];
+    if lw.matrix > 0.0 {
+        total = total + l_mat.clone().mul_scalar(lw.matrix);
+        parts.push(("matrix", l_mat));
+    }
+    (total, parts)
 }
 
 /// The model points relative to the centre, `[3, M]`.
@@ -535,22 +558,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "pose");
-    let mut model = cfg.init(&ad);
-    let mut optim: ModuleOptimizer = recipe.optim.adam();
-    let mut start = 0;
-    let mut log = Vec::new();
-    let mut pending = crate::run::Pending::default();
-    if job.resume {
-        let latest = run.latest(&recipe_toml)?;
-        (model, optim) = run.load(&latest, model, optim, &ad)?;
-        start = latest.step;
-        log = run.log_until(start)?;
-        pending = latest.pending.clone();
-    } else {
-        run.start(job.overwrite)?;
-    }
+    let fresh: (_, ModuleOptimizer) = (cfg.init(&ad), recipe.optim.adam());
+    let (mut model, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
+    let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
     let total = recipe.schedule.steps;
-    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let end = crate::run::end_step(job, start, total)?;
     let points = obj.subsample(recipe.loss.points);
     let local = local_points(&points, obj.centre, &ad);
     let obj = std::sync::Arc::new(obj);
@@ -563,8 +575,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     progress.start(start, total);
     let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
-        let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
-        let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
+        let mut b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
+        let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(&mut b.images), [b.n, 3, h, w]), &ad);
         let out = model.forward(x);
         let (loss, parts) = losses(&out, &b, &cfg, &local, obj.diameter, &recipe.loss, &ad);
         let lr = recipe.optim.lr_at(step, total);
@@ -611,7 +623,7 @@ fn validate(
     let verts: Vec<nalgebra::Vector3<f64>> =
         obj.vertices.iter().step_by(step).map(|v| nalgebra::Vector3::from(*v)).collect();
     let mat = |r: &[[f64; 3]; 3]| nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
-    let (mut adds_ok, mut add_ok, mut terr) = (0usize, 0usize, 0.0);
+    let (mut adds_ok, mut add_ok, mut terr, mut rerr) = (0usize, 0usize, 0.0, 0.0);
     for im in val.iter().take(n) {
         let (rgb, size, r, t) = read_frame(im)?;
         let p = model.estimate(cfg, &rgb, size, im.k, cfg.passes, device);
@@ -623,12 +635,14 @@ fn validate(
         adds_ok += usize::from(adds < 0.1 * obj.diameter);
         add_ok += usize::from(add < 0.1 * obj.diameter);
         terr += ((p.t[0] - t[0]).powi(2) + (p.t[1] - t[1]).powi(2) + (p.t[2] - t[2]).powi(2)).sqrt();
+        rerr += geom::frames::angle_between_deg(&mat(&r), &mat(&p.r));
     }
     let mut m = serde_json::Map::new();
     let nf = n.max(1) as f64;
     m.insert("add_s".into(), serde_json::json!(adds_ok as f64 / nf));
     m.insert("add".into(), serde_json::json!(add_ok as f64 / nf));
     m.insert("translation_error_mm".into(), serde_json::json!(terr / nf));
+    m.insert("rotation_error_deg".into(), serde_json::json!(rerr / nf));
     m.insert("images".into(), serde_json::json!(n));
     Ok(m)
 }
@@ -674,11 +688,19 @@ mod tests {
             // The head's translation: the centre exactly on the anchor at 400 mm.
             let tr = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0], [1, 3, 1, 1]), &d);
             let out = PoseOutput { objectness: vec![], rotation: vec![rot], translation: vec![tr] };
-            let pos = [Positive { level: 0, row: 0, anchor: [160.0, 120.0], stride: 8.0, k }];
+            let pos = [Positive { global: 0, anchor: [160.0, 120.0], stride: 8.0, k }];
             let truth = Tensor::<3>::from_data(TensorData::new(truth.clone(), [1, 3, m]), &d);
             let centres = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0, 0.0, 0.0, 400.0], [1, 6]), &d);
-            let [full, rotation, translation] =
-                pose_losses(&out, &pos, (truth, centres), local.clone(), (o.diameter, 300.0), &d);
+            let rot_true: Vec<f32> = r.iter().flatten().map(|&v| v as f32).collect();
+            let rotations = Tensor::<3>::from_data(TensorData::new(rot_true, [1, 3, 3]), &d);
+            // The window is centred on the principal point: its ray is the optical axis.
+            let eye = vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+            let rays = Tensor::<3>::from_data(TensorData::new(eye, [1, 3, 3]), &d);
+            let [full, rotation, translation, matrix] =
+                pose_losses(&out, &pos, (truth, centres, rotations, rays), local.clone(), (o.diameter, 300.0), &d);
+            // A roll of a costs 4 (1 - cos a) in the Frobenius term.
+            let want = 4.0 * (1.0 - roll.cos());
+            assert!((scalar(&matrix) - want).abs() < 1e-3 * (1.0 + want), "{} {want}", scalar(&matrix));
             // The translation is right: the rotation's part is the whole loss.
             assert!(scalar(&translation) < 1e-6);
             assert!((scalar(&full) - scalar(&rotation)).abs() < 1e-5);

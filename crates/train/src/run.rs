@@ -126,6 +126,32 @@ pub struct LogLine {
     pub val: Option<serde_json::Map<String, serde_json::Value>>,
 }
 
+/// Where a run continues: its step, its log so far and the losses pending since the last
+/// log line (all empty for a fresh run).
+#[derive(Debug, Clone, Default)]
+pub struct Resumed {
+    /// Steps done.
+    pub step: usize,
+    /// The log lines so far.
+    pub log: Vec<LogLine>,
+    /// The losses since the last log line.
+    pub pending: Pending,
+}
+
+/// The last step of this invocation: the recipe's `total`, or `--stop-after` when it is
+/// lower; a `--stop-after` at or below the step a run resumes from is an error, not a
+/// run that does nothing.
+pub fn end_step(job: &crate::Job, start: usize, total: usize) -> Result<usize, TrainError> {
+    match job.stop_after {
+        Some(s) if s <= start && start < total => Err(TrainError::Invalid(format!(
+            "--stop-after {s}: the run in {} is at step {start} already",
+            job.runs.display()
+        ))),
+        Some(s) => Ok(s.min(total).max(start)),
+        None => Ok(total),
+    }
+}
+
 /// A run folder.
 #[derive(Debug, Clone)]
 pub struct Run {
@@ -238,6 +264,26 @@ impl Run {
             }
         }
         Ok(())
+    }
+
+    /// Starts the run afresh or, with `job.resume`, loads its current checkpoint into
+    /// `model` and `optim`; gives them back with where training continues: the step,
+    /// the log so far and the losses pending since the last log line.
+    pub fn begin<M: Module>(
+        &self,
+        job: &crate::Job,
+        recipe_toml: &str,
+        (model, optim): (M, ModuleOptimizer),
+        device: &Device,
+    ) -> Result<(M, ModuleOptimizer, Resumed), TrainError> {
+        if !job.resume {
+            self.start(job.overwrite)?;
+            return Ok((model, optim, Resumed::default()));
+        }
+        let latest = self.latest(recipe_toml)?;
+        let (model, optim) = self.load(&latest, model, optim, device)?;
+        let log = self.log_until(latest.step)?;
+        Ok((model, optim, Resumed { step: latest.step, log, pending: latest.pending }))
     }
 
     /// Loads the current checkpoint into `model` and `optim`.

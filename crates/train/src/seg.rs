@@ -182,10 +182,7 @@ fn load_item(
     if img.width as usize != w || img.height as usize != h {
         return Err(TrainError::Invalid(format!("{}: not {w}x{h}", it.path.display())));
     }
-    let rgb: Vec<u8> = match img.channels {
-        formats::image::Channels::Rgb => img.data,
-        formats::image::Channels::Grey => img.data.iter().flat_map(|&g| [g, g, g]).collect(),
-    };
+    let rgb = img.into_rgb();
     let mask = formats::rle::decode(&it.rle, w as u32, h as u32)
         .ok_or_else(|| TrainError::Invalid(format!("{}: bad RLE", it.path.display())))?;
     let plane = w * h;
@@ -369,22 +366,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "seg");
-    let mut model = cfg.init(&ad);
-    let mut optim: ModuleOptimizer = recipe.optim.adam();
-    let mut start = 0;
-    let mut log = Vec::new();
-    let mut pending = crate::run::Pending::default();
-    if job.resume {
-        let latest = run.latest(&recipe_toml)?;
-        (model, optim) = run.load(&latest, model, optim, &ad)?;
-        start = latest.step;
-        log = run.log_until(start)?;
-        pending = latest.pending.clone();
-    } else {
-        run.start(job.overwrite)?;
-    }
+    let fresh: (_, ModuleOptimizer) = (cfg.init(&ad), recipe.optim.adam());
+    let (mut model, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
+    let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
     let total = recipe.schedule.steps;
-    let end = job.stop_after.map_or(total, |s| s.min(total));
+    let end = crate::run::end_step(job, start, total)?;
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
     let seed = recipe.seed;
@@ -396,8 +382,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     progress.start(start, total);
     let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
-        let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
-        let x = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [b.n, 3, h, w]), &ad);
+        let mut b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
+        let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(&mut b.images), [b.n, 3, h, w]), &ad);
         let out = model.forward(x);
         let (loss, parts) = losses(out, &b, w, h, &recipe.loss, &ad);
         let lr = recipe.optim.lr_at(step, total);

@@ -13,10 +13,20 @@ use synth::demos::{DemoTruth, DemosFile};
 pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     let manifest: DemosFile = formats::io::read_json(&a.demos.join("demos.json"))?;
     let camera = formats::camera::read_camera(&a.demos.join("camera.json"), None)?;
-    let results: Option<Vec<formats::bop::PoseResult>> = match a.poses.as_str() {
-        "truth" => None,
-        path => Some(formats::io::read_json(std::path::Path::new(path))?),
+    // Where the poses come from: the truth, a results file, or the pose model.
+    enum Source {
+        Truth,
+        Results(Vec<formats::bop::PoseResult>),
+        Model(Box<planner::pose::PoseModel>),
+    }
+    let source = match a.poses.as_deref() {
+        Some("truth") => Source::Truth,
+        Some(path) => Source::Results(formats::io::read_json(std::path::Path::new(path))?),
+        None => Source::Model(Box::new(planner::pose::PoseModel::load(&a.pose).with_context(|| {
+            format!("the pose model {} (or give --poses truth|FILE)", a.pose.display())
+        })?)),
     };
+    let k = [camera.fx, camera.fy, camera.cx, camera.cy];
     let tool: serde_json::Value = serde_json::from_str(planner::bundled::TOOL_JSON)?;
     let tcp = Vector3::new(
         tool["tcp_in_model_mm"][0].as_f64().unwrap_or(0.0),
@@ -32,21 +42,34 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
             .plan_grey(&planner::template::grey_of(&img), img.width, img.height)
             .with_context(|| format!("planning {}", dir.join("sole.png").display()))?;
         let truth: DemoTruth = formats::io::read_json(&dir.join("truth.json"))?;
-        let poses: Vec<(Matrix3<f64>, Vector3<f64>)> = match &results {
-            None => truth
+        let poses: Vec<(Matrix3<f64>, Vector3<f64>)> = match &source {
+            Source::Truth => truth
                 .frames
                 .iter()
                 .map(|f| (Matrix3::from_row_slice(&f.cam_r_m2c), Vector3::from(f.cam_t_m2c)))
                 .collect(),
-            Some(list) => (0..truth.frames.len())
+            Source::Results(list) => (0..truth.frames.len())
                 .filter_map(|f| {
                     let p = list
                         .iter()
                         .filter(|p| p.scene_id as usize == v && p.im_id as usize == f)
                         .max_by(|x, y| x.score.total_cmp(&y.score))?;
-                    Some((Matrix3::from_row_slice(&p.r), Vector3::from(p.t)))
+                    (p.score >= a.min_score).then(|| (Matrix3::from_row_slice(&p.r), Vector3::from(p.t)))
                 })
                 .collect(),
+            Source::Model(model) => {
+                let mut out = Vec::with_capacity(truth.frames.len());
+                for f in &truth.frames {
+                    let path = dir.join(&f.file);
+                    let img = formats::image::read_png(&path)?;
+                    let size = (img.width as usize, img.height as usize);
+                    let p = model.predict(&img.into_rgb(), size, k).with_context(|| path.display().to_string())?;
+                    if f64::from(p.score) >= a.min_score {
+                        out.push((Matrix3::from_fn(|i, j| p.r[i][j]), Vector3::from(p.t)));
+                    }
+                }
+                out
+            }
         };
         rejected += truth.frames.len() - poses.len();
         let (q, r) = planner::lfd::local_orientations(&plan, &poses, &camera, &tcp, a.max_dist_mm);
@@ -63,7 +86,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         "frames_used": quats.len(),
         "frames_rejected": rejected,
         "spread_deg": spread,
-        "poses": a.poses,
+        "poses": a.poses.clone().unwrap_or_else(|| a.pose.display().to_string()),
         "frame": "local [t, n, z'] of the nearest waypoint; R_TCP = R_burr R' (eq. 7)",
     });
     formats::io::write_json(&a.out, &out)?;

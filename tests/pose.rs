@@ -150,7 +150,9 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     // learn-orientation reads demonstration frames with the pose model (every frame
     // kept here: the tiny model's poses are far from any path).
     let demos = dir.path().join("demos");
-    ok(toolchain().args(["gen-demos", "--quiet", "--videos", "1", "--frames", "3", "--seed", "2", "--out"]).arg(&demos));
+    ok(toolchain()
+        .args(["gen-demos", "--quiet", "--videos", "1", "--frames", "3", "--seed", "2", "--out"])
+        .arg(&demos));
     let learned = dir.path().join("orientation.json");
     ok(toolchain()
         .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
@@ -163,7 +165,13 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert_eq!(l["frames_used"], 3, "{l}");
     assert!(l["poses"].as_str().unwrap().ends_with("ck-a"));
     fails_with(
-        toolchain().args(["learn-orientation", "--demos"]).arg(&demos).arg("--pose").arg(dir.path().join("none")).arg("--out").arg(dir.path().join("o2.json")),
+        toolchain()
+            .args(["learn-orientation", "--demos"])
+            .arg(&demos)
+            .arg("--pose")
+            .arg(dir.path().join("none"))
+            .arg("--out")
+            .arg(dir.path().join("o2.json")),
         "none",
     );
     assert!(!dir.path().join("o2.json").exists());

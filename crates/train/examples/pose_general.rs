@@ -30,7 +30,12 @@ impl Plain {
         let mut cin = 3;
         let (mut convs, mut norms) = (Vec::new(), Vec::new());
         for &w in widths {
-            convs.push(Conv2dConfig::new([cin, w], [3, 3]).with_stride([2, 2]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device));
+            convs.push(
+                Conv2dConfig::new([cin, w], [3, 3])
+                    .with_stride([2, 2])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .init(device),
+            );
             norms.push(BatchNormConfig::new(w).init(device));
             cin = w;
         }
@@ -52,7 +57,8 @@ use rand::{RngExt, SeedableRng};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe = toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
+    let recipe: train::pose::PoseRecipe =
+        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = std::path::Path::new(&args[2]);
     let n_train: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let steps: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(600);
@@ -93,7 +99,14 @@ fn main() {
         for (i, (x, r)) in train.iter().take(6).enumerate() {
             let plane = size * size;
             let rgb: Vec<u8> = (0..plane).flat_map(|p| [0, 1, 2].map(|c| (x[c * plane + p] * 255.0) as u8)).collect();
-            formats::image::write_png(std::path::Path::new(&format!("/tmp/pg-{i}.png")), size as u32, size as u32, formats::image::Channels::Rgb, &rgb).unwrap();
+            formats::image::write_png(
+                std::path::Path::new(&format!("/tmp/pg-{i}.png")),
+                size as u32,
+                size as u32,
+                formats::image::Channels::Rgb,
+                &rgb,
+            )
+            .expect("png");
             println!("{i}: z column {:?}", [r[2], r[5], r[8]]);
         }
         return;
@@ -135,14 +148,26 @@ fn main() {
             for chunk in (0..held.len()).collect::<Vec<_>>().chunks(16) {
                 let (x, r) = batch_of(&held, chunk, &device);
                 let pred = if plain { pinf.forward(x) } else { cell(&inf.forward(x)) };
-                let d = (keep(pred) - keep(r)).powi_scalar(2).sum_dim(2).sum_dim(1).into_data().try_to_vec::<f32>().unwrap();
+                let d = (keep(pred) - keep(r))
+                    .powi_scalar(2)
+                    .sum_dim(2)
+                    .sum_dim(1)
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .expect("f32");
                 for v in d {
                     loss += f64::from(v);
                     ang += (1.0 - f64::from(v) / 4.0).clamp(-1.0, 1.0).acos().to_degrees();
                 }
             }
             let k = held.len() as f64;
-            println!("step {step}: train {:.3} held-out {:.3} ({:.1} deg) {:.0} s", run / 100.0, loss / k, ang / k, t0.elapsed().as_secs_f64());
+            println!(
+                "step {step}: train {:.3} held-out {:.3} ({:.1} deg) {:.0} s",
+                run / 100.0,
+                loss / k,
+                ang / k,
+                t0.elapsed().as_secs_f64()
+            );
             run = 0.0;
         }
         if step == steps {

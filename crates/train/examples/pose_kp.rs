@@ -31,7 +31,10 @@ struct Fcn {
 }
 
 fn conv(cin: usize, cout: usize, stride: usize, d: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [3, 3]).with_stride([stride, stride]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(d)
+    Conv2dConfig::new([cin, cout], [3, 3])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(d)
 }
 
 impl Fcn {
@@ -65,7 +68,8 @@ impl Fcn {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe = toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
+    let recipe: train::pose::PoseRecipe =
+        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = std::path::Path::new(&args[2]);
     let n_train: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let steps: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(600);
@@ -84,7 +88,8 @@ fn main() {
         let m = &gt.cam_r_m2c;
         let r = [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]];
         let t = gt.cam_t_m2c;
-        let cam = |p: [f64; 3]| -> [f64; 3] { std::array::from_fn(|q| t[q] + (0..3).map(|j| r[q][j] * p[j]).sum::<f64>()) };
+        let cam =
+            |p: [f64; 3]| -> [f64; 3] { std::array::from_fn(|q| t[q] + (0..3).map(|j| r[q][j] * p[j]).sum::<f64>()) };
         let c = cam(cfg.object.centre_mm.map(f64::from));
         let mut win = models::pose::Window::on_centre(c, cfg.object.extent(), im.k, rng.random_range(1.0..1.6));
         win.x0 += rng.random_range(-0.1..0.1) * win.side;
@@ -129,22 +134,28 @@ fn main() {
     for step in 0..=steps {
         if step % 100 == 0 {
             let inf = net.valid();
-            let mut err = vec![0.0; K];
+            let mut err = [0.0; K];
             for chunk in held.chunks(16) {
                 let x: Vec<f32> = chunk.iter().flat_map(|s| s.0.iter().copied()).collect();
                 let lp = inf.forward(Tensor::<4>::from_data(TensorData::new(x, [chunk.len(), 3, size, size]), &device));
-                let v = lp.into_data().try_to_vec::<f32>().unwrap();
+                let v = lp.into_data().try_to_vec::<f32>().expect("f32");
                 for (b, s) in chunk.iter().enumerate() {
                     for k in 0..K {
                         let row = &v[(b * K + k) * g * g..(b * K + k + 1) * g * g];
-                        let i = (0..g * g).max_by(|&a, &c| row[a].total_cmp(&row[c])).unwrap();
+                        let i = (0..g * g).max_by(|&a, &c| row[a].total_cmp(&row[c])).expect("a grid");
                         let (u, vv) = ((i % g) as f64 * 4.0 + 1.5, (i / g) as f64 * 4.0 + 1.5);
                         err[k] += ((u - s.1[k][0]).powi(2) + (vv - s.1[k][1]).powi(2)).sqrt();
                     }
                 }
             }
             let n = held.len() as f64;
-            println!("step {step}: train {:.3} held-out px error end {:.1} tip {:.1} ({:.0} s)", run / 100.0, err[0] / n, err[1] / n, t0.elapsed().as_secs_f64());
+            println!(
+                "step {step}: train {:.3} held-out px error end {:.1} tip {:.1} ({:.0} s)",
+                run / 100.0,
+                err[0] / n,
+                err[1] / n,
+                t0.elapsed().as_secs_f64()
+            );
             run = 0.0;
         }
         if step == steps {

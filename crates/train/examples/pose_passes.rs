@@ -9,7 +9,8 @@ use std::path::Path;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe = toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
+    let recipe: train::pose::PoseRecipe =
+        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = Path::new(&args[3]);
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(50);
     let obj = train::pose::Object::read(dir).expect("object");

@@ -331,11 +331,14 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
     let mut rays = Vec::new();
     let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
     let m = points.len();
-    let offsets: Vec<usize> = sizes.iter().scan(0, |acc, s| {
-        let o = *acc;
-        *acc += n * s[0] * s[1];
-        Some(o)
-    }).collect();
+    let offsets: Vec<usize> = sizes
+        .iter()
+        .scan(0, |acc, s| {
+            let o = *acc;
+            *acc += n * s[0] * s[1];
+            Some(o)
+        })
+        .collect();
     for (b, s) in samples.into_iter().enumerate() {
         let (level, cells) = assign(cfg, obj, &s);
         let [h, w] = sizes[level];

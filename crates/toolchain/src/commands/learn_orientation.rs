@@ -22,9 +22,10 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     let source = match a.poses.as_deref() {
         Some("truth") => Source::Truth,
         Some(path) => Source::Results(formats::io::read_json(std::path::Path::new(path))?),
-        None => Source::Model(Box::new(planner::pose::PoseModel::load(&a.pose).with_context(|| {
-            format!("the pose model {} (or give --poses truth|FILE)", a.pose.display())
-        })?)),
+        None => Source::Model(Box::new(
+            planner::pose::PoseModel::load(&a.pose)
+                .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", a.pose.display()))?,
+        )),
     };
     let k = [camera.fx, camera.fy, camera.cx, camera.cy];
     let tool: serde_json::Value = serde_json::from_str(planner::bundled::TOOL_JSON)?;

@@ -19,6 +19,7 @@ pub mod error;
 pub mod frames;
 pub mod mask;
 pub mod morph;
+pub mod pnp;
 pub mod polygon;
 pub mod raster;
 pub mod rect;

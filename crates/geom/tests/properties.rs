@@ -189,3 +189,48 @@ proptest! {
         prop_assert!((back - px).norm() < 1e-6, "{px} -> {base} -> {back}");
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, rng_seed: proptest::test_runner::RngSeed::Fixed(5), ..ProptestConfig::default() })]
+
+    /// PnP: a known pose is recovered from the exact projections of 5-9 points in a
+    /// tool-sized box, seen 250-600 mm away, and stays close with half a pixel of noise.
+    #[test]
+    fn pnp_recovers_a_known_pose(
+        euler in (-3.1f64..3.1, -1.5f64..1.5, -3.1f64..3.1),
+        at in (-0.3f64..0.3, -0.3f64..0.3, 250.0f64..600.0),
+        points in prop::collection::vec((-15.0f64..15.0, -15.0f64..15.0, 0.0f64..150.0), 5..10),
+        noise in prop::collection::vec((-0.5f64..0.5, -0.5f64..0.5), 10),
+    ) {
+        use nalgebra::{Rotation3, Vector3};
+        let r = Rotation3::from_euler_angles(euler.0, euler.1, euler.2).into_inner();
+        let model: Vec<Vector3<f64>> = points.iter().map(|p| Vector3::new(p.0, p.1, p.2)).collect();
+        // Spread enough to define a pose: not all on one line.
+        let c = model.iter().sum::<Vector3<f64>>() / model.len() as f64;
+        let cov = model.iter().fold(nalgebra::Matrix3::zeros(), |a, p| a + (p - c) * (p - c).transpose());
+        let ev = cov.symmetric_eigenvalues();
+        let mut ev: Vec<f64> = ev.iter().copied().collect();
+        ev.sort_by(f64::total_cmp);
+        prop_assume!(ev[1] > 40.0 * model.len() as f64);
+        let k = [615.0, 615.0, 320.0, 240.0];
+        let t = Vector3::new(at.0 * at.2, at.1 * at.2, at.2) - r * c;
+        let project = |p: &Vector3<f64>| {
+            let q = r * p + t;
+            [k[0] * q.x / q.z + k[2], k[1] * q.y / q.z + k[3]]
+        };
+        let px: Vec<[f64; 2]> = model.iter().map(project).collect();
+        let w = vec![1.0; model.len()];
+        let exact = geom::pnp::solve(&model, &px, &w, k).expect("solved");
+        prop_assert!(exact.rms_px < 1e-4, "{exact:?}");
+        prop_assert!(geom::frames::angle_between_deg(&exact.r, &r) < 1e-3, "{exact:?}");
+        prop_assert!((exact.t - t).norm() < 1e-2, "{exact:?} vs {t}");
+        let noisy: Vec<[f64; 2]> = px.iter().zip(&noise).map(|(p, n)| [p[0] + n.0, p[1] + n.1]).collect();
+        let sol = geom::pnp::solve(&model, &noisy, &w, k).expect("solved");
+        prop_assert!(sol.rms_px < 0.6, "{sol:?}");
+        // Its reprojection is at least as good as the truth's (the global minimum found).
+        let truth_rms = (noisy.iter().zip(&px).map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sum::<f64>()
+            / model.len() as f64)
+            .sqrt();
+        prop_assert!(sol.rms_px <= truth_rms + 1e-6, "{} vs truth {truth_rms}", sol.rms_px);
+    }
+}

@@ -21,6 +21,7 @@ bifpn_depth = 1
 head_depth = 2
 refine = 1
 passes = 2
+keypoints = true
 stages = [
   { expand = 1, kernel = 3, stride = 2, channels = 8, repeats = 1 },
   { expand = 2, kernel = 3, stride = 2, channels = 8, repeats = 1 },
@@ -44,6 +45,7 @@ transformation = 1.0
 rotation = 1.0
 translation = 1.0
 points = 64
+keypoints = 1.0
 
 [augment]
 brightness = 0.2
@@ -98,7 +100,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
     let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 4);
-    for key in ["total", "objectness", "transformation", "rotation", "translation"] {
+    for key in ["total", "objectness", "transformation", "rotation", "translation", "keypoints"] {
         let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         for (x, y) in la.iter().zip(&lb) {

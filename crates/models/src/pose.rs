@@ -40,6 +40,14 @@
 //!   depth at the reference focal length `focal_ref` (the whole-frame window's):
 //!   `Tz = 400 exp(z) fx / focal_ref` mm (the reference predicts `Tz / 1000` m directly
 //!   from frames of one focal length).
+//! - An optional keypoint head (`keypoints`, the CPU recipe's): heatmaps at stride 4 of
+//!   seven points of the object's box ([`ObjectFrame::keypoints`]) from P3 upsampled and
+//!   the backbone's stride-4 features, the pose from them by PnP
+//!   ([`PoseNet::decode_keypoints`], `geom::pnp`). Measured here, direct regression of
+//!   the rotation from scratch learns nothing on 2 cores in the time there is (neither
+//!   this network nor a plain CNN, not even the image-plane direction of the handle:
+//!   `train` examples `pose_general`), while dense heatmaps of keypoints do
+//!   (`pose_kp`); the heads of the reference stay, and give the pose where PnP fails.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.
@@ -94,10 +102,20 @@ pub struct PoseConfig {
     /// continuous where axis-angle is not).
     #[serde(default, skip_serializing_if = "RotationRepr::is_default")]
     pub rotation: RotationRepr,
+    /// A keypoint head: heatmaps at stride 4 of the object's [`ObjectFrame::keypoints`],
+    /// from P3 upsampled and the backbone's stride-4 features, and the pose from them by
+    /// PnP ([`PoseNet::decode_keypoints`]); without it the pose is the rotation and
+    /// translation heads' alone.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub keypoints: bool,
     /// The object: its box in its own frame and the reference focal length (filled in
     /// from the data by training; recipes leave it out).
     #[serde(default, skip_serializing_if = "ObjectFrame::is_default")]
     pub object: ObjectFrame,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// The rotation head's parametrisation.
@@ -127,6 +145,11 @@ impl RotationRepr {
     }
 }
 
+/// Keypoints of [`ObjectFrame::keypoints`].
+pub const KEYPOINTS: usize = 7;
+/// Stride of the keypoint heatmaps.
+pub const KEYPOINT_STRIDE: usize = 4;
+
 /// What the network knows of the object and the camera it was trained with.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -154,6 +177,20 @@ impl ObjectFrame {
             let sign = |b: usize| if i >> b & 1 == 1 { 0.5 } else { -0.5 };
             [c[0] + sign(0) * s[0], c[1] + sign(1) * s[1], c[2] + sign(2) * s[2]]
         })
+    }
+
+    /// Keypoints: the middle of the model's bounding box and the middles of its six
+    /// faces, mm (model frame). For an elongated object the two ends of its long axis and
+    /// the middle are well defined whatever the roll about it; the four side points carry
+    /// the roll.
+    pub fn keypoints(&self) -> [[f64; 3]; KEYPOINTS] {
+        let (c, s) = (self.centre_mm.map(f64::from), self.size_mm.map(f64::from));
+        let mut out = [c; KEYPOINTS];
+        for axis in 0..3 {
+            out[1 + 2 * axis][axis] -= s[axis] / 2.0;
+            out[2 + 2 * axis][axis] += s[axis] / 2.0;
+        }
+        out
     }
 
     /// The diagonal of the model's bounding box, mm: the scale of the windows round it.
@@ -204,6 +241,7 @@ impl PoseConfig {
             refine: 1,
             passes: 2,
             rotation: RotationRepr::AxisAngle,
+            keypoints: false,
             object: ObjectFrame::default(),
         }
     }
@@ -255,6 +293,7 @@ impl PoseConfig {
     pub fn init(&self, device: &Device) -> PoseNet {
         let mut blocks = Vec::new();
         let mut taps = Vec::new();
+        let mut tap2 = None;
         let mut cin = self.stem;
         let mut stride = 2;
         for st in &self.stages {
@@ -265,6 +304,9 @@ impl PoseConfig {
             }
             stride *= st.stride;
             let last = blocks.len() - 1;
+            if stride == 4 {
+                tap2 = Some((last, cin));
+            }
             match stride {
                 8 | 16 | 32 => {
                     // The last stage of each stride wins.
@@ -297,6 +339,9 @@ impl PoseConfig {
             rotation_refine: (0..self.refine).map(|_| refine(self.rotation.channels())).collect(),
             translation: head(3),
             translation_refine: (0..self.refine).map(|_| refine(3)).collect(),
+            keypoint_lateral: tap2.filter(|_| self.keypoints).map(|t| ConvNorm::new(t.1, w, 1, 1, 1, device)),
+            keypoint_head: self.keypoints.then(|| head(KEYPOINTS)),
+            tap2: tap2.filter(|_| self.keypoints).map(|t| t.0),
         }
     }
 }
@@ -520,6 +565,12 @@ pub struct PoseNet {
     rotation_refine: Vec<Head>,
     translation: Head,
     translation_refine: Vec<Head>,
+    /// 1x1 lateral of the backbone's stride-4 features for the keypoint head.
+    keypoint_lateral: Option<ConvNorm>,
+    keypoint_head: Option<Head>,
+    /// Block index of the stride-4 features.
+    #[module(skip)]
+    tap2: Option<usize>,
 }
 
 /// Per level, `[B, C, H, W]` maps.
@@ -532,6 +583,9 @@ pub struct PoseOutput {
     /// `[dx, dy, z]` per cell: the centre's offset from the cell's centre in strides,
     /// and `z` with `Tz = 400 exp(z) fx / focal_ref` mm, `[B, 3, H, W]` per level.
     pub translation: Vec<Tensor<4>>,
+    /// Keypoint heatmap logits at stride 4, `[B, KEYPOINTS, H/4, W/4]`, with a keypoint
+    /// head.
+    pub keypoints: Option<Tensor<4>>,
 }
 
 impl PoseNet {
@@ -545,10 +599,14 @@ impl PoseNet {
             Tensor::<1>::from_data(TensorData::new(vec![0.229f32, 0.224, 0.225], [3]), &device).reshape([1, 3, 1, 1]);
         let mut h = silu(self.stem.forward((x - mean) / std));
         let mut c = Vec::with_capacity(3);
+        let mut c2 = None;
         for (i, b) in self.blocks.iter().enumerate() {
             h = b.forward(h);
             if self.taps.contains(&i) {
                 c.push(h.clone());
+            }
+            if self.tap2 == Some(i) {
+                c2 = Some(h.clone());
             }
         }
         let p6 = downsample(self.lateral[3].forward(c[2].clone()));
@@ -563,7 +621,14 @@ impl PoseNet {
         for layer in &self.bifpn {
             p = layer.forward(p);
         }
-        let mut out = PoseOutput { objectness: Vec::new(), rotation: Vec::new(), translation: Vec::new() };
+        let keypoints = match (&self.keypoint_lateral, &self.keypoint_head, c2) {
+            (Some(lat), Some(head), Some(c2)) => {
+                let size = [c2.dims()[2], c2.dims()[3]];
+                Some(head.forward(upsample(p[0].clone(), size) + lat.forward(c2)).0)
+            }
+            _ => None,
+        };
+        let mut out = PoseOutput { objectness: Vec::new(), rotation: Vec::new(), translation: Vec::new(), keypoints };
         for f in p {
             out.objectness.push(self.objectness.forward(f.clone()).0);
             let (mut r, rf) = self.rotation.forward(f.clone());
@@ -768,6 +833,55 @@ impl PoseNet {
     }
 }
 
+impl PoseNet {
+    /// The keypoints of image `b` of a batch in window pixels, each with its confidence:
+    /// the heatmap's peak refined by the probability-weighted mean of the 3x3 cells round
+    /// it, the confidence the probability there. `None` without a keypoint head.
+    pub fn keypoint_pixels(out: &PoseOutput, b: usize) -> Option<Vec<([f64; 2], f64)>> {
+        let t = out.keypoints.as_ref()?;
+        let [_, k, h, w] = t.dims();
+        let v = t.clone().slice([b..b + 1, 0..k, 0..h, 0..w]).into_data().try_to_vec::<f32>().ok()?;
+        let s = KEYPOINT_STRIDE as f64;
+        Some(
+            v.chunks(h * w)
+                .map(|logits| {
+                    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let e: Vec<f64> = logits.iter().map(|&x| f64::from(x - m).exp()).collect();
+                    let z: f64 = e.iter().sum();
+                    let i = (0..h * w).max_by(|&a, &c| e[a].total_cmp(&e[c])).unwrap_or(0);
+                    let (r0, c0) = ((i / w) as i64, (i % w) as i64);
+                    let (mut acc, mut su, mut sv) = (0.0, 0.0, 0.0);
+                    for r in (r0 - 1).max(0)..=(r0 + 1).min(h as i64 - 1) {
+                        for c in (c0 - 1).max(0)..=(c0 + 1).min(w as i64 - 1) {
+                            let p = e[r as usize * w + c as usize] / z;
+                            acc += p;
+                            su += p * c as f64;
+                            sv += p * r as f64;
+                        }
+                    }
+                    let (cu, cv) = if acc > 0.0 { (su / acc, sv / acc) } else { (c0 as f64, r0 as f64) };
+                    // Cell i covers pixels [s i, s i + s): its centre is s i + (s - 1) / 2.
+                    ([s * cu + (s - 1.0) / 2.0, s * cv + (s - 1.0) / 2.0], acc)
+                })
+                .collect(),
+        )
+    }
+
+    /// The pose of image `b` from its keypoints by PnP ([`geom::pnp::solve`]) with the
+    /// window's intrinsics `[fx, fy, cx, cy]`, each keypoint weighted by its confidence;
+    /// the score is the mean confidence. `None` without a keypoint head or when PnP fails.
+    pub fn decode_keypoints(out: &PoseOutput, b: usize, k: [f32; 4], object: &ObjectFrame) -> Option<Pose> {
+        let kp = Self::keypoint_pixels(out, b)?;
+        let model: Vec<nalgebra::Vector3<f64>> =
+            object.keypoints().iter().map(|p| nalgebra::Vector3::from(*p)).collect();
+        let pixels: Vec<[f64; 2]> = kp.iter().map(|p| p.0).collect();
+        let weights: Vec<f64> = kp.iter().map(|p| p.1.max(1e-3)).collect();
+        let sol = geom::pnp::solve(&model, &pixels, &weights, k.map(f64::from))?;
+        let score = (weights.iter().sum::<f64>() / weights.len() as f64) as f32;
+        Some(Pose { score, r: std::array::from_fn(|i| std::array::from_fn(|j| sol.r[(i, j)])), t: sol.t.into() })
+    }
+}
+
 /// A square window of a frame that the network reads, resampled to its input size.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Window {
@@ -936,7 +1050,9 @@ impl PoseNet {
         for _ in 0..passes.max(1) {
             let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
             let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
-            let p = Self::decode(&out, 0, win.intrinsics(k, size), size, &cfg.object);
+            let kw = win.intrinsics(k, size);
+            let p = Self::decode_keypoints(&out, 0, kw, &cfg.object)
+                .unwrap_or_else(|| Self::decode(&out, 0, kw, size, &cfg.object));
             win = Window::on_centre(p.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
             pose = Some(p);
         }
@@ -994,6 +1110,41 @@ mod tests {
         }
         let (i6, i3) = (six_d_of([0.0; 6]), rotation_of([0.0; 3]));
         assert!((0..9).all(|q| (i6[q / 3][q % 3] - i3[q / 3][q % 3]).abs() < 1e-7), "{i6:?}");
+    }
+
+    #[test]
+    fn keypoint_heatmaps_decode_to_the_pose_they_were_drawn_from() {
+        let object = ObjectFrame { centre_mm: [0.0, 0.0, 76.0], size_mm: [26.0, 26.0, 152.0], focal_ref: 123.0 };
+        let k = [250.0f32, 250.0, 70.0, 60.0];
+        let (g, s) = (32usize, KEYPOINT_STRIDE as f64);
+        let r = nalgebra::Rotation3::from_euler_angles(0.3, -0.9, 1.7).into_inner();
+        let t = nalgebra::Vector3::new(10.0, -5.0, 420.0) - r * nalgebra::Vector3::new(0.0, 0.0, 76.0);
+        // Bilinear weights on the cells round each projection: the refined peak is exact.
+        let mut logits = vec![-40.0f32; KEYPOINTS * g * g];
+        for (j, p) in object.keypoints().iter().enumerate() {
+            let q = r * nalgebra::Vector3::from(*p) + t;
+            let (u, v) = (f64::from(k[0]) * q.x / q.z + f64::from(k[2]), f64::from(k[1]) * q.y / q.z + f64::from(k[3]));
+            let (cu, cv) = ((u - (s - 1.0) / 2.0) / s, (v - (s - 1.0) / 2.0) / s);
+            let (c0, r0) = (cu.floor() as usize, cv.floor() as usize);
+            let (fu, fv) = (cu - c0 as f64, cv - r0 as f64);
+            for (dr, wr) in [(0, 1.0 - fv), (1, fv)] {
+                for (dc, wc) in [(0, 1.0 - fu), (1, fu)] {
+                    logits[j * g * g + (r0 + dr) * g + c0 + dc] = ((wr * wc) as f32).max(1e-12).ln();
+                }
+            }
+        }
+        let d = Device::flex();
+        let out = PoseOutput {
+            objectness: vec![],
+            rotation: vec![],
+            translation: vec![],
+            keypoints: Some(Tensor::<4>::from_data(TensorData::new(logits, [1, KEYPOINTS, g, g]), &d)),
+        };
+        let p = PoseNet::decode_keypoints(&out, 0, k, &object).expect("a pose");
+        let rp = nalgebra::Matrix3::from_fn(|i, j| p.r[i][j]);
+        assert!(geom::frames::angle_between_deg(&rp, &r) < 0.05, "{rp} vs {r}");
+        assert!((nalgebra::Vector3::from(p.t) - t).norm() < 0.5, "{:?} vs {t}", p.t);
+        assert!(p.score > 0.99);
     }
 
     #[test]
@@ -1064,6 +1215,7 @@ mod tests {
             refine: 1,
             passes: 2,
             rotation: RotationRepr::SixD,
+            keypoints: true,
             object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref: 123.0 },
         };
         small.check().unwrap();
@@ -1074,6 +1226,9 @@ mod tests {
         assert_eq!(dims, vec![[1, 3, 16, 16], [1, 3, 8, 8], [1, 3, 4, 4], [1, 3, 2, 2], [1, 3, 1, 1]]);
         let sizes: Vec<[usize; 4]> = small.level_sizes().iter().map(|s| [1, 3, s[0], s[1]]).collect();
         assert_eq!(sizes, dims);
+        assert_eq!(out.keypoints.as_ref().map(Tensor::dims), Some([1, KEYPOINTS, 32, 32]));
+        let plain = PoseConfig { keypoints: false, ..small.clone() };
+        assert!(plain.init(&d).forward(Tensor::zeros([1, 3, 128, 128], &d)).keypoints.is_none());
         let p = PoseNet::decode(&out, 0, [100.0, 100.0, 64.0, 64.0], 128, &small.object);
         assert!(p.score > 0.0 && p.score < 1.0);
         let two = net.estimate(&small, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);

@@ -83,6 +83,11 @@ pub struct LossWeights {
     /// handle's axis is right and the roll is not.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub matrix: f32,
+    /// Softmax cross-entropy of the keypoint heatmaps (a network with `keypoints`)
+    /// against Gaussian soft labels (sigma one cell) round each keypoint's projection,
+    /// over the keypoints inside the window.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub keypoints: f32,
 }
 
 fn is_zero(v: &f32) -> bool {
@@ -298,6 +303,9 @@ struct Batch {
     rotations: Vec<f32>,
     /// Per positive, its window's ray ([`models::pose::window_ray`]), `[P, 9]`.
     rays: Vec<f32>,
+    /// Keypoint soft labels `[B, K, H/4 * W/4]` and weights `[B, K]` (1 inside the
+    /// window), with a keypoint head.
+    keypoints: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 fn make_batch(
@@ -329,6 +337,10 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
     let mut centres = Vec::new();
     let mut rotations = Vec::new();
     let mut rays = Vec::new();
+    let mut kp_labels = Vec::new();
+    let mut kp_weights = Vec::new();
+    let model_kp = cfg.object.keypoints();
+    let grid = cfg.input[0].div_ceil(models::pose::KEYPOINT_STRIDE);
     let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
     let m = points.len();
     let offsets: Vec<usize> = sizes
@@ -370,10 +382,31 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
             rotations.extend(s.r.iter().flatten().map(|&v| v as f32));
             rays.extend_from_slice(&ray);
         }
+        if cfg.keypoints {
+            let k = s.k.map(f64::from);
+            let st = models::pose::KEYPOINT_STRIDE as f64;
+            for p in &model_kp {
+                let q = apply(&s.r, &s.t, p);
+                let (u, v) = (k[0] * q[0] / q[2].max(1.0) + k[2], k[1] * q[1] / q[2].max(1.0) + k[3]);
+                let (cu, cv) = ((u - (st - 1.0) / 2.0) / st, (v - (st - 1.0) / 2.0) / st);
+                let inside =
+                    q[2] > 1.0 && (-0.5..grid as f64 - 0.5).contains(&cu) && (-0.5..grid as f64 - 0.5).contains(&cv);
+                kp_weights.push(if inside { 1.0f32 } else { 0.0 });
+                let w: Vec<f64> = (0..grid * grid)
+                    .map(|i| {
+                        let (x, y) = ((i % grid) as f64, (i / grid) as f64);
+                        (-((x - cu).powi(2) + (y - cv).powi(2)) / 2.0).exp()
+                    })
+                    .collect();
+                let z = w.iter().sum::<f64>().max(1e-12);
+                kp_labels.extend(w.iter().map(|x| (x / z) as f32));
+            }
+        }
         debug_assert_eq!(truth.len() % (3 * m), 0);
         images.extend(s.x);
     }
-    Ok(Batch { images, n, targets, positives, truth, centres, rotations, rays })
+    let keypoints = cfg.keypoints.then_some((kp_labels, kp_weights));
+    Ok(Batch { images, n, targets, positives, truth, centres, rotations, rays, keypoints })
 }
 
 /// Focal loss with logits (alpha 0.25, gamma 2), summed.
@@ -502,7 +535,23 @@ fn losses(
         total = total + l_mat.clone().mul_scalar(lw.matrix);
         parts.push(("matrix", l_mat));
     }
+    if let (Some(logits), Some((labels, weights)), true) = (&out.keypoints, &b.keypoints, lw.keypoints > 0.0) {
+        let l_kp = keypoint_loss(logits.clone(), labels, weights, device);
+        total = total + l_kp.clone().mul_scalar(lw.keypoints);
+        parts.push(("keypoints", l_kp));
+    }
     (total, parts)
+}
+
+/// The mean softmax cross-entropy of keypoint heatmap logits `[B, K, H, W]` against soft
+/// labels `[B, K, H * W]`, over the keypoints of weight 1.
+fn keypoint_loss(logits: Tensor<4>, labels: &[f32], weights: &[f32], device: &Device) -> Tensor<1> {
+    let [b, k, h, w] = logits.dims();
+    let logp = burn::tensor::activation::log_softmax(logits.reshape([b, k, h * w]), 2);
+    let y = Tensor::<3>::from_data(TensorData::new(labels.to_vec(), [b, k, h * w]), device);
+    let wt = Tensor::<2>::from_data(TensorData::new(weights.to_vec(), [b, k]), device);
+    let n = weights.iter().sum::<f32>().max(1.0);
+    ((logp * y).sum_dim(2).reshape([b, k]) * wt).sum().neg().div_scalar(n)
 }
 
 /// The model points relative to the centre, `[3, M]`.
@@ -690,7 +739,7 @@ mod tests {
             let rot = Tensor::<4>::from_data(TensorData::new(aa.to_vec(), [1, 3, 1, 1]), &d);
             // The head's translation: the centre exactly on the anchor at 400 mm.
             let tr = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0], [1, 3, 1, 1]), &d);
-            let out = PoseOutput { objectness: vec![], rotation: vec![rot], translation: vec![tr] };
+            let out = PoseOutput { objectness: vec![], rotation: vec![rot], translation: vec![tr], keypoints: None };
             let pos = [Positive { global: 0, anchor: [160.0, 120.0], stride: 8.0, k }];
             let truth = Tensor::<3>::from_data(TensorData::new(truth.clone(), [1, 3, m]), &d);
             let centres = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0, 0.0, 0.0, 0.0, 400.0], [1, 6]), &d);
@@ -724,6 +773,26 @@ mod tests {
         let s = 2.0 * a.sin();
         let axis = [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s];
         axis.map(|x| (x * a) as f32)
+    }
+
+    #[test]
+    fn the_keypoint_loss_is_least_at_the_labels_and_skips_keypoints_outside() {
+        let d = Device::flex();
+        // Two keypoints on a 2x2 grid; the second is outside the window (weight 0).
+        let labels = [0.7f32, 0.1, 0.1, 0.1, 0.25, 0.25, 0.25, 0.25];
+        let weights = [1.0f32, 0.0];
+        let at = |l: [f32; 8]| {
+            let t = Tensor::<4>::from_data(TensorData::new(l.to_vec(), [1, 2, 2, 2]), &d);
+            scalar(&keypoint_loss(t, &labels, &weights, &d))
+        };
+        let exact = at(labels.map(f32::ln));
+        let entropy: f64 = labels[..4].iter().map(|&p| -f64::from(p) * f64::from(p).ln()).sum();
+        assert!((exact - entropy).abs() < 1e-5, "{exact} vs {entropy}");
+        let shifted = at([0.1f32, 0.7, 0.1, 0.1, 0.25, 0.25, 0.25, 0.25].map(f32::ln));
+        assert!(shifted > exact + 0.5);
+        // Whatever the second keypoint's logits, the loss is the first's.
+        let other = at([0.7f32.ln(), 0.1f32.ln(), 0.1f32.ln(), 0.1f32.ln(), 9.0, -9.0, 0.0, 3.0]);
+        assert!((other - exact).abs() < 1e-6);
     }
 
     #[test]

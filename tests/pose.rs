@@ -60,9 +60,18 @@ full_frame = 0.3
 shift = 0.1
 "#;
 
-fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &[&str]) {
-    ok(toolchain()
-        .args(["train", "pose", "--quiet", "--data"])
+/// `toolchain train pose` on `data` with `recipe`, runs in `dir/runs`, the checkpoint to
+/// `dir/out`.
+fn train_command(
+    dir: &Path,
+    data: &Path,
+    recipe: &Path,
+    runs: &str,
+    out: &str,
+    extra: &[&str],
+) -> std::process::Command {
+    let mut c = toolchain();
+    c.args(["train", "pose", "--quiet", "--data"])
         .arg(data)
         .arg("--recipe")
         .arg(recipe)
@@ -70,7 +79,12 @@ fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &
         .arg(dir.join(runs))
         .arg("--out")
         .arg(dir.join(out))
-        .args(extra));
+        .args(extra);
+    c
+}
+
+fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &[&str]) {
+    ok(&mut train_command(dir, data, recipe, runs, out, extra));
 }
 
 #[test]
@@ -86,15 +100,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]);
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
     fails_with(
-        toolchain()
-            .args(["train", "pose", "--quiet", "--resume", "--stop-after", "4", "--data"])
-            .arg(&data)
-            .arg("--recipe")
-            .arg(&recipe)
-            .arg("--runs")
-            .arg(dir.path().join("runs-b"))
-            .arg("--out")
-            .arg(dir.path().join("ck-b")),
+        &mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume", "--stop-after", "4"]),
         "is at step 8 already",
     );
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);

@@ -150,6 +150,13 @@ pub const KEYPOINTS: usize = 7;
 /// Stride of the keypoint heatmaps.
 pub const KEYPOINT_STRIDE: usize = 4;
 
+/// The heatmap cell coordinate of an input pixel coordinate (cell `i` covers pixels
+/// `[s i, s i + s)`, its centre at `s i + (s - 1) / 2`, `s` = [`KEYPOINT_STRIDE`]).
+pub fn keypoint_cell(px: f64) -> f64 {
+    let s = KEYPOINT_STRIDE as f64;
+    (px - (s - 1.0) / 2.0) / s
+}
+
 /// What the network knows of the object and the camera it was trained with.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -1116,7 +1123,7 @@ mod tests {
     fn keypoint_heatmaps_decode_to_the_pose_they_were_drawn_from() {
         let object = ObjectFrame { centre_mm: [0.0, 0.0, 76.0], size_mm: [26.0, 26.0, 152.0], focal_ref: 123.0 };
         let k = [250.0f32, 250.0, 70.0, 60.0];
-        let (g, s) = (32usize, KEYPOINT_STRIDE as f64);
+        let g = 32usize;
         let r = nalgebra::Rotation3::from_euler_angles(0.3, -0.9, 1.7).into_inner();
         let t = nalgebra::Vector3::new(10.0, -5.0, 420.0) - r * nalgebra::Vector3::new(0.0, 0.0, 76.0);
         // Bilinear weights on the cells round each projection: the refined peak is exact.
@@ -1124,7 +1131,7 @@ mod tests {
         for (j, p) in object.keypoints().iter().enumerate() {
             let q = r * nalgebra::Vector3::from(*p) + t;
             let (u, v) = (f64::from(k[0]) * q.x / q.z + f64::from(k[2]), f64::from(k[1]) * q.y / q.z + f64::from(k[3]));
-            let (cu, cv) = ((u - (s - 1.0) / 2.0) / s, (v - (s - 1.0) / 2.0) / s);
+            let (cu, cv) = (keypoint_cell(u), keypoint_cell(v));
             let (c0, r0) = (cu.floor() as usize, cv.floor() as usize);
             let (fu, fv) = (cu - c0 as f64, cv - r0 as f64);
             for (dr, wr) in [(0, 1.0 - fv), (1, fv)] {

@@ -222,8 +222,7 @@ fn load_sample(
         let (dx, dy) = (rng.random_range(-0.05..0.05) * side, rng.random_range(-0.05..0.05) * side);
         Window { x0: full.x0 + (full.side - side) / 2.0 + dx, y0: full.y0 + (full.side - side) / 2.0 + dy, side }
     } else {
-        let m = cfg.object.centre_mm.map(f64::from);
-        let c: [f64; 3] = std::array::from_fn(|i| t[i] + (0..3).map(|j| r[i][j] * m[j]).sum::<f64>());
+        let c = apply(&r, &t, &cfg.object.centre_mm.map(f64::from));
         let factor = rng.random_range(models::pose::WINDOW_FACTORS);
         let mut w = Window::on_centre(c, cfg.object.extent(), im.k, factor);
         let shift = f64::from(a.shift);
@@ -384,11 +383,10 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
         }
         if cfg.keypoints {
             let k = s.k.map(f64::from);
-            let st = models::pose::KEYPOINT_STRIDE as f64;
             for p in &model_kp {
                 let q = apply(&s.r, &s.t, p);
                 let (u, v) = (k[0] * q[0] / q[2].max(1.0) + k[2], k[1] * q[1] / q[2].max(1.0) + k[3]);
-                let (cu, cv) = ((u - (st - 1.0) / 2.0) / st, (v - (st - 1.0) / 2.0) / st);
+                let (cu, cv) = (models::pose::keypoint_cell(u), models::pose::keypoint_cell(v));
                 let inside =
                     q[2] > 1.0 && (-0.5..grid as f64 - 0.5).contains(&cu) && (-0.5..grid as f64 - 0.5).contains(&cv);
                 kp_weights.push(if inside { 1.0f32 } else { 0.0 });

@@ -30,8 +30,9 @@
 //! - The network reads a square window of the frame resampled to `input`, with the
 //!   window's own intrinsics, and runs twice ([`PoseNet::estimate`]): on the whole frame
 //!   (a square round it, padded black) to find the tool, then on a window on the centre
-//!   that first pose puts it at, sized by the depth it reads ([`Window::on_centre`]), so
-//!   that the tool fills the input whatever the first rotation. On 2 cores a network
+//!   the first pass's translation head puts it at, sized by the depth it reads
+//!   ([`Window::on_centre`]), so that the tool fills the input whatever the first
+//!   rotation. On 2 cores a network
 //!   reading every pixel of a 640 x 480 frame is too slow to train (4.2 s a step of 8 at
 //!   320 x 240 with the CPU preset, against 1.0 s at 128 x 128), and a tool 140 mm long
 //!   seen from 600 mm is only 35 px long in a 160 x 120 resize of the frame, where depth
@@ -41,9 +42,11 @@
 //!   `Tz = 400 exp(z) fx / focal_ref` mm (the reference predicts `Tz / 1000` m directly
 //!   from frames of one focal length).
 //! - An optional keypoint head (`keypoints`, the CPU recipe's): heatmaps at stride 4 of
-//!   seven points of the object's box ([`ObjectFrame::keypoints`]) from P3 upsampled and
-//!   the backbone's stride-4 features, the pose from them by PnP
-//!   ([`PoseNet::decode_keypoints`], `geom::pnp`). Measured here, direct regression of
+//!   seven points (`keypoints_mm`, or the object's box: [`ObjectFrame::keypoints`])
+//!   from P3 upsampled and the backbone's stride-4 features, the rotation from them by
+//!   PnP ([`PoseNet::decode_keypoints`], `geom::pnp`), the centre from the translation
+//!   head: on held-out renders its centre is several times closer than PnP's, whose
+//!   depth a few pixels of error along a nearly straight tool throw far off. Measured here, direct regression of
 //!   the rotation from scratch learns nothing on 2 cores in the time there is (neither
 //!   this network nor a plain CNN, not even the image-plane direction of the handle:
 //!   `train` examples `pose_general`), while dense heatmaps of keypoints do
@@ -108,6 +111,12 @@ pub struct PoseConfig {
     /// translation heads' alone.
     #[serde(default, skip_serializing_if = "is_false")]
     pub keypoints: bool,
+    /// The keypoints, mm in the model's frame, exactly [`KEYPOINTS`] of them; empty:
+    /// the box's middle and face middles ([`ObjectFrame::keypoints`]). Points an image
+    /// shows (the ends of a handle, a blade's tip) are learnt faster than the box's,
+    /// and a symmetric handle cannot tell its box's side faces apart at all.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub keypoints_mm: Vec<[f32; 3]>,
     /// The object: its box in its own frame and the reference focal length (filled in
     /// from the data by training; recipes leave it out).
     #[serde(default, skip_serializing_if = "ObjectFrame::is_default")]
@@ -249,6 +258,7 @@ impl PoseConfig {
             passes: 2,
             rotation: RotationRepr::AxisAngle,
             keypoints: false,
+            keypoints_mm: Vec::new(),
             object: ObjectFrame::default(),
         }
     }
@@ -293,7 +303,23 @@ impl PoseConfig {
         if self.bifpn_width == 0 || self.bifpn_depth == 0 || self.head_depth < 2 {
             return Err("BiFPN width and depth must be positive and the heads at least 2 deep".into());
         }
+        if !self.keypoints_mm.is_empty() && self.keypoints_mm.len() != KEYPOINTS {
+            return Err(format!("keypoints_mm has {} points, not {KEYPOINTS}", self.keypoints_mm.len()));
+        }
+        if self.keypoints_mm.iter().flatten().any(|c| !c.is_finite()) {
+            return Err("keypoints_mm has a coordinate that is not a finite number".into());
+        }
         Ok(())
+    }
+
+    /// The keypoints the heatmaps stand for, mm in the model's frame: `keypoints_mm`, or
+    /// the box's ([`ObjectFrame::keypoints`]) without it.
+    pub fn keypoint_model(&self) -> [[f64; 3]; KEYPOINTS] {
+        if self.keypoints_mm.len() == KEYPOINTS {
+            std::array::from_fn(|i| self.keypoints_mm[i].map(f64::from))
+        } else {
+            self.object.keypoints()
+        }
     }
 
     /// Builds the network with freshly initialised weights.
@@ -788,6 +814,13 @@ impl Pose {
         let m = object.centre_mm.map(f64::from);
         std::array::from_fn(|i| self.t[i] + (0..3).map(|j| self.r[i][j] * m[j]).sum::<f64>())
     }
+
+    /// The same rotation with the object's centre moved to the camera point `c`, mm.
+    pub fn moved_to(self, c: [f64; 3], object: &ObjectFrame) -> Self {
+        let m = object.centre_mm.map(f64::from);
+        let t = std::array::from_fn(|i| c[i] - (0..3).map(|j| self.r[i][j] * m[j]).sum::<f64>());
+        Self { t, ..self }
+    }
 }
 
 impl PoseNet {
@@ -874,13 +907,13 @@ impl PoseNet {
         )
     }
 
-    /// The pose of image `b` from its keypoints by PnP ([`geom::pnp::solve`]) with the
-    /// window's intrinsics `[fx, fy, cx, cy]`, each keypoint weighted by its confidence;
-    /// the score is the mean confidence. `None` without a keypoint head or when PnP fails.
-    pub fn decode_keypoints(out: &PoseOutput, b: usize, k: [f32; 4], object: &ObjectFrame) -> Option<Pose> {
+    /// The pose of image `b` from its keypoints (`points`, mm in the model's frame:
+    /// [`PoseConfig::keypoint_model`]) by PnP ([`geom::pnp::solve`]) with the window's
+    /// intrinsics `[fx, fy, cx, cy]`, each keypoint weighted by its confidence; the score
+    /// is the mean confidence. `None` without a keypoint head or when PnP fails.
+    pub fn decode_keypoints(out: &PoseOutput, b: usize, k: [f32; 4], points: &[[f64; 3]]) -> Option<Pose> {
         let kp = Self::keypoint_pixels(out, b)?;
-        let model: Vec<nalgebra::Vector3<f64>> =
-            object.keypoints().iter().map(|p| nalgebra::Vector3::from(*p)).collect();
+        let model: Vec<nalgebra::Vector3<f64>> = points.iter().map(|p| nalgebra::Vector3::from(*p)).collect();
         let pixels: Vec<[f64; 2]> = kp.iter().map(|p| p.0).collect();
         let weights: Vec<f64> = kp.iter().map(|p| p.1.max(1e-3)).collect();
         let sol = geom::pnp::solve(&model, &pixels, &weights, k.map(f64::from))?;
@@ -1031,7 +1064,7 @@ pub fn rotate_pose(r: [[f64; 3]; 3], t: [f64; 3], angle: f64) -> ([[f64; 3]; 3],
     (r2, t2)
 }
 
-/// The window of the second pass: on the centre the first pose puts the object at, this
+/// The window of the second pass: on the centre the first pass's translation head puts the object at, this
 /// many times the size the object's extent appears at its depth ([`Window::on_centre`];
 /// the middle of the training windows' range).
 pub const WINDOW_FACTOR: f64 = 1.3;
@@ -1041,7 +1074,7 @@ pub const WINDOW_FACTORS: std::ops::Range<f64> = 1.0..1.6;
 impl PoseNet {
     /// The tool's pose in an interleaved RGB frame of `w0 x h0` pixels with intrinsics
     /// `[fx, fy, cx, cy]`: the network on the whole frame, then `passes - 1` times on
-    /// the window round the box the last pose projects to (see the module notes).
+    /// the window on the centre the last pass found (see the module notes).
     pub fn estimate(
         &self,
         cfg: &PoseConfig,
@@ -1058,9 +1091,16 @@ impl PoseNet {
             let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
             let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
             let kw = win.intrinsics(k, size);
-            let p = Self::decode_keypoints(&out, 0, kw, &cfg.object)
-                .unwrap_or_else(|| Self::decode(&out, 0, kw, size, &cfg.object));
-            win = Window::on_centre(p.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
+            // The next window sits on the translation head's centre: measured on held-out
+            // renders it is several times closer than the PnP centre, whose depth a
+            // few pixels of keypoint error along a nearly straight tool throw far off.
+            let heads = Self::decode(&out, 0, kw, size, &cfg.object);
+            let p = match Self::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
+                // The rotation from the keypoints, the centre from the translation head.
+                Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
+                None => heads,
+            };
+            win = Window::on_centre(heads.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
             pose = Some(p);
         }
         pose.expect("at least one pass")
@@ -1147,7 +1187,7 @@ mod tests {
             translation: vec![],
             keypoints: Some(Tensor::<4>::from_data(TensorData::new(logits, [1, KEYPOINTS, g, g]), &d)),
         };
-        let p = PoseNet::decode_keypoints(&out, 0, k, &object).expect("a pose");
+        let p = PoseNet::decode_keypoints(&out, 0, k, &object.keypoints()).expect("a pose");
         let rp = nalgebra::Matrix3::from_fn(|i, j| p.r[i][j]);
         assert!(geom::frames::angle_between_deg(&rp, &r) < 0.05, "{rp} vs {r}");
         assert!((nalgebra::Vector3::from(p.t) - t).norm() < 0.5, "{:?} vs {t}", p.t);
@@ -1223,6 +1263,7 @@ mod tests {
             passes: 2,
             rotation: RotationRepr::SixD,
             keypoints: true,
+            keypoints_mm: Vec::new(),
             object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref: 123.0 },
         };
         small.check().unwrap();

@@ -338,7 +338,7 @@ fn batch_of(cfg: &PoseConfig, obj: &Object, points: &[[f64; 3]], samples: Vec<Sa
     let mut rays = Vec::new();
     let mut kp_labels = Vec::new();
     let mut kp_weights = Vec::new();
-    let model_kp = cfg.object.keypoints();
+    let model_kp = cfg.keypoint_model();
     let grid = cfg.input[0].div_ceil(models::pose::KEYPOINT_STRIDE);
     let mut images = Vec::with_capacity(n * 3 * cfg.input[0] * cfg.input[1]);
     let m = points.len();

@@ -149,6 +149,59 @@ fn formats_and_empty_plans() {
 }
 
 #[test]
+fn a_batch_plans_every_photo_and_a_bad_one_only_fails_its_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let photos = dir.path().join("photos");
+    std::fs::create_dir(&photos).unwrap();
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let singles: Vec<PlanFile> = (1..=3)
+        .map(|i| {
+            let (path, _) = scene(&photos, &cfg, i);
+            serde_json::from_str(&run_ok(plan().args(["--segmenter", "otsu", "--image"]).arg(&path))).unwrap()
+        })
+        .collect();
+    let out = dir.path().join("plans");
+    let overlays = dir.path().join("overlays");
+    run_ok(plan().args(["--segmenter", "otsu", "--images"]).arg(&photos).arg("--out").arg(&out).arg("--overlay").arg(&overlays));
+    let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = summary.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3, "{summary}");
+    for (i, (row, single)) in rows.iter().zip(&singles).enumerate() {
+        assert!(row[0].ends_with(&format!("{}.png", i + 1)), "name order: {summary}");
+        assert_eq!((row[1], row[2]), ("ok", single.sole.class.as_str()));
+        // The batch plans what one photo at a time does.
+        let p: PlanFile = formats::io::read_json(&out.join(format!("{}.json", i + 1))).unwrap();
+        assert_eq!(p.burrs.len(), single.burrs.len());
+        let n: usize = p.burrs.iter().map(|b| b.waypoints.len()).sum();
+        assert_eq!(row[7], n.to_string());
+        for (a, b) in p.burrs.iter().flat_map(|b| &b.waypoints).zip(single.burrs.iter().flat_map(|b| &b.waypoints)) {
+            assert_eq!((a.p_mm, a.q_wxyz), (b.p_mm, b.q_wxyz));
+        }
+        assert!(overlays.join(format!("{}.png", i + 1)).is_file());
+    }
+    // A broken photo fails its row and the exit status, not the others, and its stale
+    // plan of an earlier run goes.
+    std::fs::write(photos.join("4.png"), "not an image").unwrap();
+    std::fs::write(out.join("4.json"), "{}").unwrap();
+    let o = plan().args(["--segmenter", "otsu", "--images"]).arg(&photos).arg("--out").arg(&out).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("1 of 4 photos failed"), "{err}");
+    let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let last = summary.lines().last().unwrap();
+    assert!(last.contains("4.png,error,") && last.contains("not a readable PNG or JPEG"), "{summary}");
+    assert_eq!(summary.lines().filter(|l| l.contains(",ok,")).count(), 3);
+    assert!(!out.join("4.json").exists());
+    // Two photos of one name, no --out, an empty folder: refused before anything runs.
+    std::fs::write(photos.join("1.jpg"), "x").unwrap();
+    fails_with(plan().arg("--images").arg(&photos).arg("--out").arg(&out), "would both write 1.json");
+    fails_with(plan().arg("--images").arg(&photos), "a batch needs --out DIR");
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    fails_with(plan().arg("--images").arg(&empty).arg("--out").arg(&out), "no PNG or JPEG photos");
+}
+
+#[test]
 fn bad_input_fails_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let blank = dir.path().join("blank.png");

@@ -8,9 +8,17 @@ use std::path::PathBuf;
 #[derive(Debug, Parser)]
 #[command(name = "plan", version, about)]
 pub struct Cli {
-    /// The photo (PNG or JPEG), top view of one sole on the working plane.
-    #[arg(long, required_unless_present = "demo")]
-    pub image: Option<PathBuf>,
+    /// The photo (PNG or JPEG), top view of one sole on the working plane. Given more
+    /// than once, a batch (see `--images`).
+    #[arg(long, required_unless_present_any = ["demo", "images"])]
+    pub image: Vec<PathBuf>,
+    /// A folder of photos (`*.png`, `*.jpg`, `*.jpeg`) to plan as a batch across cores:
+    /// `--out` is then a folder that gets `<name>.json` (or `.csv`, `.yaml`) for every
+    /// photo and `summary.csv`, and `--overlay` a folder for `<name>.png`. A photo that
+    /// fails does not stop the others; its row in the summary says why, and `plan`
+    /// exits non-zero.
+    #[arg(long, conflicts_with = "demo")]
+    pub images: Option<PathBuf>,
     /// Plan the bundled sample scene; writes plan.json and overlay.png here.
     #[arg(long, conflicts_with = "image")]
     pub demo: bool,
@@ -44,13 +52,15 @@ pub struct Cli {
     /// tool.json with T_flange_tcp (default: the bundled tool's).
     #[arg(long)]
     pub tool: Option<PathBuf>,
-    /// Write the plan here (default: standard output).
+    /// Write the plan here (default: standard output); for a batch, the folder of the
+    /// plans and `summary.csv` (required).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Json)]
     pub format: Format,
-    /// Draw the mask, the fitted template, the burrs, the path and some frames here.
+    /// Draw the mask, the fitted template, the burrs, the path and some frames here (for
+    /// a batch, a folder).
     #[arg(long)]
     pub overlay: Option<PathBuf>,
     /// Waypoint order: along the contour (default) or the paper's Alg. 2.
@@ -112,4 +122,15 @@ pub enum ReconstructArg {
     Closing,
     /// No reconstruction.
     None,
+}
+
+impl Format {
+    /// The file extension of a plan in this format.
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Json => "json",
+            Self::Csv => "csv",
+            Self::RosYaml => "yaml",
+        }
+    }
 }

@@ -103,22 +103,148 @@ fn default_checkpoints() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints")
 }
 
+/// What one photo's plan came to: a row of a batch's `summary.csv`.
+struct Outcome {
+    class: String,
+    mirrored: bool,
+    score: f64,
+    template_iou: f64,
+    burrs: usize,
+    waypoints: usize,
+    segment_ms: f64,
+    match_ms: f64,
+    total_ms: f64,
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     let t_load = Instant::now();
-    let (name, bytes, out, overlay) = if cli.demo {
-        (
-            "datasets/samples/sole/scene.png".to_owned(),
-            planner::bundled::DEMO_SCENE.to_vec(),
-            Some(PathBuf::from("plan.json")),
-            Some(PathBuf::from("overlay.png")),
-        )
-    } else {
-        let p = cli.image.clone().context("--image is required")?;
-        let bytes = std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
-        (p.display().to_string(), bytes, cli.out.clone(), cli.overlay.clone())
-    };
-    let img = image::load_from_memory(&bytes).with_context(|| format!("{name}: not a readable PNG or JPEG"))?.to_rgb8();
-    let (w, h) = img.dimensions();
+    if cli.demo {
+        let planner = setup(&cli)?;
+        let load = t_load.elapsed().as_secs_f64() * 1e3;
+        let (out, overlay) = (PathBuf::from("plan.json"), PathBuf::from("overlay.png"));
+        plan_one(&cli, &planner, "datasets/samples/sole/scene.png", planner::bundled::DEMO_SCENE, Some(&out), Some(&overlay), load)?;
+        return Ok(());
+    }
+    if cli.images.is_some() || cli.image.len() > 1 {
+        return batch(&cli, t_load);
+    }
+    let p = cli.image.first().context("--image is required")?;
+    let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+    let planner = setup(&cli)?;
+    let load = t_load.elapsed().as_secs_f64() * 1e3;
+    plan_one(&cli, &planner, &p.display().to_string(), &bytes, cli.out.as_deref(), cli.overlay.as_deref(), load)?;
+    Ok(())
+}
+
+/// The photos of a batch: every `--image`, then the PNG and JPEG files of `--images`
+/// in name order.
+fn batch_photos(cli: &Cli) -> anyhow::Result<Vec<PathBuf>> {
+    let mut photos = cli.image.clone();
+    if let Some(dir) = &cli.images {
+        let entries = std::fs::read_dir(dir).with_context(|| format!("reading the folder {}", dir.display()))?;
+        let mut found = Vec::new();
+        for e in entries {
+            let path = e.with_context(|| format!("reading the folder {}", dir.display()))?.path();
+            let ext = path.extension().map(|x| x.to_string_lossy().to_ascii_lowercase());
+            if path.is_file() && matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+                found.push(path);
+            }
+        }
+        if found.is_empty() {
+            bail!("{}: no PNG or JPEG photos in it", dir.display());
+        }
+        found.sort();
+        photos.extend(found);
+    }
+    Ok(photos)
+}
+
+/// Plans a batch across cores: one plan a photo in the `--out` folder and
+/// `summary.csv` beside them. A photo that fails leaves no plan (a stale one of an
+/// earlier run is removed) and its row gives the error.
+fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
+    use rayon::prelude::*;
+    let photos = batch_photos(cli)?;
+    let out_dir = cli.out.clone().context("a batch needs --out DIR: the folder for the plans and summary.csv")?;
+    let mut stems = std::collections::HashMap::new();
+    for p in &photos {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if let Some(other) = stems.insert(stem.clone(), p) {
+            bail!("{} and {} would both write {stem}.{}", other.display(), p.display(), cli.format.extension());
+        }
+    }
+    for d in std::iter::once(&out_dir).chain(cli.overlay.as_ref()) {
+        std::fs::create_dir_all(d).with_context(|| format!("creating the folder {}", d.display()))?;
+    }
+    let planner = setup(cli)?;
+    let load = t_load.elapsed().as_secs_f64() * 1e3;
+    let t0 = Instant::now();
+    let outcomes: Vec<(String, anyhow::Result<Outcome>)> = photos
+        .par_iter()
+        .map(|p| {
+            let name = p.display().to_string();
+            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let out = out_dir.join(format!("{stem}.{}", cli.format.extension()));
+            let overlay = cli.overlay.as_ref().map(|d| d.join(format!("{stem}.png")));
+            let r = std::fs::read(p)
+                .with_context(|| format!("reading {name}"))
+                .and_then(|bytes| plan_one(cli, &planner, &name, &bytes, Some(&out), overlay.as_deref(), load));
+            if let Err(e) = &r {
+                eprintln!("error: {e:#}");
+                for stale in std::iter::once(&out).chain(overlay.as_ref()) {
+                    let _ = std::fs::remove_file(stale);
+                }
+            }
+            (name, r)
+        })
+        .collect();
+    let secs = t0.elapsed().as_secs_f64();
+    let mut csv = String::from(
+        "image,status,class,mirrored,score,template_iou,burrs,waypoints,segment_ms,match_ms,total_ms,error\n",
+    );
+    for (name, r) in &outcomes {
+        let line = match r {
+            Ok(o) => format!(
+                "{},ok,{},{},{:.4},{:.4},{},{},{:.3},{:.3},{:.3},\n",
+                csv_field(name),
+                csv_field(&o.class),
+                o.mirrored,
+                o.score,
+                o.template_iou,
+                o.burrs,
+                o.waypoints,
+                o.segment_ms,
+                o.match_ms,
+                o.total_ms
+            ),
+            Err(e) => format!("{},error,,,,,,,,,,{}\n", csv_field(name), csv_field(&format!("{e:#}"))),
+        };
+        csv += &line;
+    }
+    let summary = out_dir.join("summary.csv");
+    formats::io::write_atomic(&summary, csv.as_bytes())?;
+    let failed = outcomes.iter().filter(|(_, r)| r.is_err()).count();
+    let n = outcomes.len();
+    eprintln!(
+        "planned {} of {n} photos in {secs:.2} s ({:.1} ms a photo, {} threads); wrote {}",
+        n - failed,
+        secs * 1e3 / n as f64,
+        rayon::current_num_threads(),
+        summary.display()
+    );
+    if failed > 0 {
+        bail!("{failed} of {n} photos failed (their rows in {} say why)", summary.display());
+    }
+    Ok(())
+}
+
+/// A CSV field, quoted when it holds a comma, a quote or a line break.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
+}
+
+/// The planner the command line asks for: templates, camera, models, order, R'.
+fn setup(cli: &Cli) -> anyhow::Result<Planner> {
     let templates = match &cli.templates {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display()))?,
         None => planner::bundled::templates().context("loading the bundled templates")?,
@@ -128,9 +254,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
         None => geom::Camera::default(),
     };
-    if (camera.width, camera.height) != (w, h) {
-        bail!("{name} is {w}x{h} but the camera is {}x{}", camera.width, camera.height);
-    }
     let mut planner = Planner::new(templates, camera);
     let checkpoints = cli.checkpoints.clone().unwrap_or_else(default_checkpoints);
     let seg_dir = checkpoints.join("seg");
@@ -186,10 +309,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         None if learned.is_file() => planner.tool_rotation = read_orientation(learned)?,
         None => {}
     }
-    let load = t_load.elapsed().as_secs_f64() * 1e3;
+    Ok(planner)
+}
+
+/// Plans one photo (`bytes`, called `name` in messages) and writes its plan to `out`
+/// (standard output without) and the overlay to `overlay`.
+fn plan_one(
+    cli: &Cli,
+    planner: &Planner,
+    name: &str,
+    bytes: &[u8],
+    out: Option<&Path>,
+    overlay: Option<&Path>,
+    load: f64,
+) -> anyhow::Result<Outcome> {
+    let img = image::load_from_memory(bytes).with_context(|| format!("{name}: not a readable PNG or JPEG"))?.to_rgb8();
+    let (w, h) = img.dimensions();
+    if (planner.camera.width, planner.camera.height) != (w, h) {
+        bail!("{name} is {w}x{h} but the camera is {}x{}", planner.camera.width, planner.camera.height);
+    }
 
     let plan = planner.plan_rgb(img.as_raw(), w, h).with_context(|| format!("planning {name}"))?;
-    let mut file = plan.to_file(&name, &planner.library);
+    let mut file = plan.to_file(name, &planner.library);
     if cli.flange {
         to_flange_poses(&mut file, cli.tool.as_deref())?;
     }
@@ -199,7 +340,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Format::Csv => file.to_csv(),
         Format::RosYaml => file.to_ros_yaml(),
     };
-    match &out {
+    match out {
         Some(p) => formats::io::write_atomic(p, text.as_bytes())?,
         // A reader that stops early (`| head`) is not an error.
         None => {
@@ -207,7 +348,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let _ = std::io::stdout().lock().write_all(text.as_bytes());
         }
     }
-    if let Some(p) = &overlay {
+    if let Some(p) = overlay {
         let pic = overlay::draw(img.as_raw(), w, h, &plan);
         formats::image::write_png(p, w, h, formats::image::Channels::Rgb, &pic)?;
     }
@@ -223,7 +364,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         if plan.score.is_some() { "model" } else { "classic" },
         file.timings_ms.match_,
         file.timings_ms.total,
-        out.as_ref().map_or(String::new(), |p| format!("; wrote {}", p.display()))
+        out.map_or(String::new(), |p| format!("; wrote {}", p.display()))
     );
-    Ok(())
+    Ok(Outcome {
+        class: file.sole.class.clone(),
+        mirrored: file.sole.mirrored,
+        score: file.sole.score,
+        template_iou: plan.matched.score.iou(),
+        burrs: file.burrs.len(),
+        waypoints: n,
+        segment_ms: file.timings_ms.segment,
+        match_ms: file.timings_ms.match_,
+        total_ms: file.timings_ms.total,
+    })
 }

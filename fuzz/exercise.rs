@@ -12,7 +12,11 @@ fn fuzz_planner() -> &'static planner::pipeline::Planner {
     static PLANNER: std::sync::OnceLock<planner::pipeline::Planner> = std::sync::OnceLock::new();
     PLANNER.get_or_init(|| {
         let templates = planner::bundled::templates().expect("the bundled templates load");
-        planner::pipeline::Planner::new(templates, fuzz_camera())
+        let mut p = planner::pipeline::Planner::new(templates, fuzz_camera());
+        // Every sole found goes on to the burrs and paths, however poorly it fits, so
+        // that those stages are fuzzed too.
+        p.matching.min_iou = 0.0;
+        p
     })
 }
 

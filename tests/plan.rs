@@ -242,6 +242,66 @@ fn bad_input_fails_clearly() {
 }
 
 #[test]
+fn broken_cameras_checkpoints_and_templates_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let scene = root.join("datasets/samples/sole/scene.png");
+    let camera: serde_json::Value = formats::io::read_json(&root.join("datasets/samples/sole/camera.json")).unwrap();
+    let otsu = || {
+        let mut c = plan();
+        c.args(["--segmenter", "otsu", "--image"]).arg(&scene);
+        c
+    };
+    // A singular K, a T_base_cam that scales.
+    let mut singular = camera.clone();
+    singular["K"][0][0] = 0.0.into();
+    let p = dir.path().join("singular.json");
+    std::fs::write(&p, singular.to_string()).unwrap();
+    fails_with(otsu().arg("--camera").arg(&p), "singular.json: invalid camera: focal lengths must be positive");
+    let mut scaled = camera.clone();
+    scaled["T_base_cam"][0][0] = 2.0.into();
+    let p = dir.path().join("scaled.json");
+    std::fs::write(&p, scaled.to_string()).unwrap();
+    fails_with(otsu().arg("--camera").arg(&p), "scaled.json: invalid camera: T_base_cam's rotation is not orthonormal");
+    // A truncated segmentation checkpoint, and one of another model in its place.
+    let seg = root.join("checkpoints/seg");
+    let truncated = dir.path().join("truncated/seg");
+    std::fs::create_dir_all(&truncated).unwrap();
+    std::fs::copy(seg.join("config.json"), truncated.join("config.json")).unwrap();
+    let bytes = std::fs::read(seg.join("model.bpk")).unwrap();
+    std::fs::write(truncated.join("model.bpk"), &bytes[..bytes.len() / 3]).unwrap();
+    let with = |ck: &Path| {
+        let mut c = plan();
+        c.arg("--image").arg(&scene).arg("--checkpoints").arg(ck);
+        c
+    };
+    fails_with(&mut with(&dir.path().join("truncated")), "model.bpk: Record I/O error");
+    let other = dir.path().join("other/seg");
+    std::fs::create_dir_all(&other).unwrap();
+    for f in ["config.json", "model.bpk"] {
+        std::fs::copy(root.join("checkpoints/pix2pix").join(f), other.join(f)).unwrap();
+    }
+    fails_with(&mut with(&dir.path().join("other")), "a checkpoint of pix2pix version 1, not of seg");
+    // Templates that hold no sole of this type: refused, not planned along a bad fit.
+    let blob = dir.path().join("blob");
+    std::fs::create_dir(&blob).unwrap();
+    let mut pic = vec![230u8; 300 * 200 * 3];
+    for y in 40..160 {
+        for x in 40..260 {
+            pic[(y * 300 + x) * 3..(y * 300 + x) * 3 + 3].fill(30);
+        }
+    }
+    write_png(&blob.join("brick.png"), 300, 200, Channels::Rgb, &pic).unwrap();
+    fails_with(otsu().arg("--templates").arg(&blob), "no template fits the sole: the best, \"brick\", overlaps it at IoU");
+    let out = dir.path().join("plan.json");
+    run_ok(otsu().arg("--templates").arg(&blob).args(["--min-template-iou", "0.3", "--out"]).arg(&out));
+    fails_with(otsu().args(["--min-template-iou", "1.5"]), "--min-template-iou must be between 0 and 1");
+    let empty = dir.path().join("none");
+    std::fs::create_dir(&empty).unwrap();
+    fails_with(otsu().arg("--templates").arg(&empty), "no <class>.png templates");
+}
+
+#[test]
 fn a_learned_orientation_is_imposed() {
     // Eq. (7): R_TCP = R_burr R'. With R' = identity the tool frame is the local frame;
     // the default turns it half a turn about t.

@@ -70,6 +70,10 @@ pub struct Cli {
     /// segmentation noise at the default).
     #[arg(long, default_value_t = 2.0)]
     pub min_burr_px: f64,
+    /// The least IoU of the fitted template with the sole's mask to plan from: below
+    /// it the sole is of a type the templates lack, and `plan` refuses it.
+    #[arg(long, default_value_t = 0.9)]
+    pub min_template_iou: f64,
     /// Waypoint spacing along the path, mm.
     #[arg(long, default_value_t = 1.0)]
     pub step_mm: f64,

@@ -295,6 +295,10 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         bail!("--step-mm must be positive, got {}", cli.step_mm);
     }
     planner.step_mm = cli.step_mm;
+    if !(0.0..=1.0).contains(&cli.min_template_iou) {
+        bail!("--min-template-iou must be between 0 and 1, got {}", cli.min_template_iou);
+    }
+    planner.matching.min_iou = cli.min_template_iou;
     if cli.min_burr_px.is_nan() || cli.min_burr_px <= 0.0 {
         bail!("--min-burr-px must be positive, got {}", cli.min_burr_px);
     }

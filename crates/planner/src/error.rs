@@ -22,6 +22,19 @@ pub enum PlanError {
         /// What is wrong.
         msg: String,
     },
+    /// The best template fits the sole too poorly to plan from: the sole is of a type
+    /// the templates do not hold, or the mask is not a sole.
+    #[error(
+        "no template fits the sole: the best, {class:?}, overlaps it at IoU {iou:.3} (at least {min} needed); add its type with `toolchain add-template`"
+    )]
+    NoMatch {
+        /// The best template's class.
+        class: String,
+        /// Its IoU with the mask.
+        iou: f64,
+        /// The least IoU accepted.
+        min: f64,
+    },
     /// No template to match against.
     #[error("no templates to match against")]
     NoTemplates,

@@ -35,11 +35,16 @@ pub struct MatchConfig {
     /// Hypotheses of other templates kept for the full search when they screen within
     /// 0.01 IoU of the best (all four readings of the best template always are).
     pub finalists: usize,
+    /// The least IoU of the fitted template with the mask that is planned from. Measured
+    /// on 60 test images of `gen-soles --n 200 --seed 11` (Otsu, clamps and all three
+    /// lights): the right class fits at 0.949 and more, the best of the wrong classes
+    /// alone at 0.803 and less.
+    pub min_iou: f64,
 }
 
 impl Default for MatchConfig {
     fn default() -> Self {
-        Self { eps: 0.006, finalists: 2 }
+        Self { eps: 0.006, finalists: 2, min_iou: 0.9 }
     }
 }
 

@@ -269,7 +269,18 @@ impl Planner {
     /// [`Planner::plan_mask`] against template `only` when the class is known.
     pub fn plan_mask_of(&self, mask: Mask, only: Option<usize>) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
-        let matched = match_templates_of(&mask, &self.library, &self.matching, only)?;
+        let mut matched = match_templates_of(&mask, &self.library, &self.matching, only)?;
+        if only.is_some() && matched.score.iou() < self.matching.min_iou {
+            // The model's class does not fit: every template gets its chance.
+            matched = match_templates_of(&mask, &self.library, &self.matching, None)?;
+        }
+        if matched.score.iou() < self.matching.min_iou {
+            return Err(PlanError::NoMatch {
+                class: self.library.templates[matched.template].class.clone(),
+                iou: matched.score.iou(),
+                min: self.matching.min_iou,
+            });
+        }
         let t_match = ms(t0);
         let t1 = Instant::now();
         let tpl = self.library.get(matched.template, matched.mirrored);

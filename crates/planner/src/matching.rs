@@ -89,6 +89,9 @@ pub fn lut(poa: f64) -> (f64, f64, f64) {
 /// Smallest translation step before a local search gives up while the scale is still
 /// coming down, and in the final refinement, pixels.
 const COARSE_STEP_PX: f64 = 0.5;
+/// How far below the other reading of its template and foot a reading may start and
+/// still descend.
+const FLIP_MARGIN: f64 = 0.06;
 const FINE_STEP_PX: f64 = 0.12;
 
 struct Searcher<'a> {
@@ -126,27 +129,35 @@ impl<'a> Searcher<'a> {
         let mut best = self.score(&pose);
         let (_, mut da, mut dt) = lut(best.poa());
         let mut spent = 1;
+        // The move just taken, whose reverse leads back to a worse pose while the steps
+        // stay the same: not evaluated again.
+        let mut back = None;
         while spent < budget {
             let moves =
                 [(da, 0.0, 0.0), (-da, 0.0, 0.0), (0.0, dt, 0.0), (0.0, -dt, 0.0), (0.0, 0.0, dt), (0.0, 0.0, -dt)];
             let mut improved = None;
-            for (a, x, y) in moves {
+            for (i, (a, x, y)) in moves.into_iter().enumerate() {
+                if back == Some(i) {
+                    continue;
+                }
                 let cand = Pose { angle: pose.angle + a, center: pose.center + Vector::new(x, y), ..pose };
                 let s = self.score(&cand);
                 spent += 1;
-                if s.poa() > improved.map_or(best.poa(), |(_, b): (Pose, Score)| b.poa()) + 1e-12 {
-                    improved = Some((cand, s));
+                if s.poa() > improved.map_or(best.poa(), |(_, _, b): (usize, Pose, Score)| b.poa()) + 1e-12 {
+                    improved = Some((i, cand, s));
                 }
             }
             match improved {
-                Some((p, s)) => {
+                Some((i, p, s)) => {
                     pose = p;
                     best = s;
                     let (_, a, t) = lut(best.poa());
+                    back = (a >= da && t >= dt).then_some(i ^ 1);
                     da = da.min(a);
                     dt = dt.min(t);
                 }
                 None => {
+                    back = None;
                     da /= 2.0;
                     dt /= 2.0;
                     if dt < min_step {
@@ -158,11 +169,12 @@ impl<'a> Searcher<'a> {
         (pose, best)
     }
 
-    /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps.
+    /// Lines 6-7: lower the scale from `start` until P.O.A. > 1 - eps on the coarse
+    /// outline, then on the `fine` one, and refine the pose at that scale.
     /// Gives up (returning what it has) once, near the scale `best.1` where the best so
     /// far stopped, the IoU is 0.05 below `best.0`, or 0.02 below it past that scale:
     /// a wrong hypothesis only shrinks towards the floor.
-    fn descend(&mut self, start: Pose, eps: f64, best: (f64, f64)) -> (Pose, Score) {
+    fn descend(&mut self, start: Pose, eps: f64, best: (f64, f64), fine: &'a [Point]) -> (Pose, Score) {
         let floor = start.scale * 0.7;
         let (mut pose, mut s) = self.local(start, 200, COARSE_STEP_PX);
         while s.poa() <= 1.0 - eps && pose.scale > floor {
@@ -177,14 +189,22 @@ impl<'a> Searcher<'a> {
             // Between scale steps a short walk suffices: the pose moves little.
             (pose, s) = self.local(next, 24, COARSE_STEP_PX);
         }
-        // Pixel-level refinement at the scale found.
+        // The coarse outline's chords cut inside the fine one, so its P.O.A. passes the
+        // threshold a little early: on the fine outline the scale may come down a step
+        // or two more, then the pixel-level refinement.
+        self.outline = fine;
+        (pose, s) = self.local(pose, 24, COARSE_STEP_PX);
+        while s.poa() <= 1.0 - eps && pose.scale > floor {
+            let (ds, _, _) = lut(s.poa());
+            (pose, s) = self.local(Pose { scale: pose.scale * (1.0 - ds), ..pose }, 24, COARSE_STEP_PX);
+        }
         self.local(pose, 200, FINE_STEP_PX)
     }
 }
 
-/// A reading of a template for one search: index, mirrored, the template, its coarse
-/// (screening) and fine (search) outlines.
-type Variant<'a> = (usize, bool, &'a Template, Vec<Point>, Vec<Point>);
+/// A reading of a template for one search: index, mirrored, the template, its
+/// screening (half resolution), coarse (search) and fine (final refinement) outlines.
+type Variant<'a> = (usize, bool, &'a Template, Vec<Point>, Vec<Point>, Vec<Point>);
 
 /// The templates with their mirror images, prepared once.
 #[derive(Debug, Clone)]
@@ -232,33 +252,35 @@ pub fn match_templates_of(
     let overlap = Overlap::new(mask);
     // Screening runs at half resolution: a quarter of the pixels, half the rows.
     let half = Overlap::new(&downsample(mask));
-    // The search runs on an outline with a vertex about every 3 pixels at the sole's
-    // scale (a chord error of a few hundredths of a pixel on a smooth sole).
+    // The search runs on an outline with a vertex about every 6 pixels at the sole's
+    // scale, its final pixel-level refinement on one every 3 pixels (a chord error of a
+    // few hundredths of a pixel on a smooth sole).
     let decimate = |t: &Template, px: f64| {
         let per_px = bb_burr.length / t.rect.length * geom::polygon::perimeter(&t.outline);
         let n = (per_px / px).round().max(16.0) as usize;
         geom::polygon::resample_closed(&t.outline, n).unwrap_or(t.outline.clone())
     };
-    // Per variant: the template, a coarse outline for screening (a vertex every 6 px,
-    // in half-resolution pixels) and a finer one for the search (every 3 px).
+    // Per variant: the template and its outline with a vertex every 12 full-resolution
+    // px for screening at half resolution, every 6 px for the search and every 3 px for
+    // the final refinement.
     let variants: Vec<Variant> = (0..library.templates.len())
         .filter(|i| only.is_none_or(|o| o == *i))
         .flat_map(|i| [(i, false), (i, true)])
         .map(|(i, m)| {
             let t = library.get(i, m);
-            (i, m, t, decimate(t, 6.0), decimate(t, 3.0))
+            (i, m, t, decimate(t, 12.0), decimate(t, 6.0), decimate(t, 3.0))
         })
         .collect();
     let mut evaluations = 0;
     // Screening: eq. (3) for both readings of each rectangle, a short search on the
     // coarse outline, ranked by IoU; the three best search on a while longer.
     let mut ranked: Vec<(f64, usize, Pose)> = Vec::new();
-    for (v, (_, _, t, coarse, _)) in variants.iter().enumerate() {
+    for (v, (_, _, t, screen, _, _)) in variants.iter().enumerate() {
         for flip in [0.0, std::f64::consts::PI] {
             let scale = bb_burr.length / t.rect.length;
             let pose =
                 Pose { scale: scale * 0.985, angle: bb_burr.angle - t.rect.angle + flip, center: bb_burr.center };
-            let mut s = Searcher::new(&half, coarse, t.rect.center);
+            let mut s = Searcher::new(&half, screen, t.rect.center);
             let (p, score) = s.local(to_half(pose), 13, COARSE_STEP_PX);
             evaluations += s.evaluations;
             ranked.push((score.iou(), v, p));
@@ -266,8 +288,8 @@ pub fn match_templates_of(
     }
     ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
     for r in ranked.iter_mut().take(3) {
-        let (_, _, t, coarse, _) = &variants[r.1];
-        let mut s = Searcher::new(&half, coarse, t.rect.center);
+        let (_, _, t, screen, _, _) = &variants[r.1];
+        let mut s = Searcher::new(&half, screen, t.rect.center);
         let (p, score) = s.local(r.2, 30, COARSE_STEP_PX);
         evaluations += s.evaluations;
         *r = (score.iou(), r.1, p);
@@ -290,24 +312,31 @@ pub fn match_templates_of(
     let mut starts: Vec<(f64, usize, Pose)> = finalists
         .into_iter()
         .map(|(v, pose)| {
-            let (_, _, t, _, fine) = &variants[v];
+            let (_, _, t, _, coarse, _) = &variants[v];
             let pose = from_half(pose);
             let start = Pose { scale: pose.scale / 0.985 * 1.03, ..pose };
-            let mut s = Searcher::new(&overlap, fine, t.rect.center);
+            let mut s = Searcher::new(&overlap, coarse, t.rect.center);
             let (p, score) = s.local(start, 25, COARSE_STEP_PX);
             evaluations += s.evaluations;
             (score.iou(), v, p)
         })
         .collect();
     starts.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // A reading that starts far below the other reading of the same template and foot
+    // (heel and toe swapped) does not descend: measured on the 49 unclamped standard-light
+    // test masks of gen-soles --seed 100, true and Otsu's, the rectangle's wrong reading
+    // starts 0.10-0.29 below the right one and never overtakes it, while the other foot
+    // may start 0.07 below the right one and overtake it, so feet are not compared here.
+    let flipped_far_below = |s: &(f64, usize, Pose)| starts.iter().any(|o| o.1 == s.1 && o.0 > s.0 + FLIP_MARGIN);
+    let starts: Vec<(f64, usize, Pose)> = starts.iter().filter(|s| !flipped_far_below(s)).copied().collect();
     let mut best_fit = 0.0;
     for (_, v, start) in starts {
-        let (template, mirrored, t, _, fine) = &variants[v];
-        let mut s = Searcher::new(&overlap, fine, t.rect.center);
+        let (template, mirrored, t, _, coarse, fine) = &variants[v];
+        let mut s = Searcher::new(&overlap, coarse, t.rect.center);
         // Sole lengths in pixels are comparable across templates (all are normalised to
         // a unit bounding box).
         let abort = best.as_ref().map_or((0.0, 0.0), |b| (b.score.iou(), b.pose.scale));
-        let (p, score) = s.descend(start, cfg.eps, abort);
+        let (p, score) = s.descend(start, cfg.eps, abort, fine);
         evaluations += s.evaluations;
         // The placed outline at full resolution.
         let mut f = Searcher::new(&overlap, &t.outline, t.rect.center);

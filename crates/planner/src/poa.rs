@@ -78,29 +78,44 @@ impl Overlap {
     pub fn score(&self, poly: &[Point]) -> Score {
         let [bx0, by0, bx1, by1] = self.bbox;
         let bw = (bx1 - bx0 + 2) as usize;
+        let last = bw as i64 - 1;
         let (mut inter, mut nom) = (0i64, 0i64);
-        let n = poly.len();
-        for i in 0..n {
-            let (a, b) = (poly[i], poly[(i + 1) % n]);
-            if a.y == b.y {
+        let Some(&first) = poly.last() else { return Score { inter: 0, nom: 0, burr: self.area } };
+        let mut a = first;
+        for &b in poly {
+            let (lo, hi, sign) = if a.y < b.y { (a, b, 1i64) } else { (b, a, -1i64) };
+            a = b;
+            if lo.y == hi.y {
                 continue;
             }
-            let (lo, hi, sign) = if a.y < b.y { (a, b, 1i64) } else { (b, a, -1i64) };
             let (r0, r1) = (ceil(lo.y) as i64, ceil(hi.y) as i64 - 1);
             if r1 < r0 {
                 continue;
             }
             let slope = (hi.x - lo.x) / (hi.y - lo.y);
             let mut x = lo.x + (r0 as f64 - lo.y) * slope;
-            for row in r0..=r1 {
-                let cx = ceil(x) as i64;
-                nom += sign * cx;
-                if row >= by0 && row <= by1 {
-                    let c = (cx - bx0).clamp(0, bw as i64 - 1) as usize;
-                    inter += sign * i64::from(self.prefix[(row - by0) as usize * bw + c]);
-                }
+            // Rows outside the mask's box count towards |A_nom| only.
+            let (m0, m1) = (r0.max(by0), r1.min(by1));
+            let (mut row_sum, mut hit) = (0i64, 0i64);
+            for _ in r0..m0.min(r1 + 1) {
+                row_sum += ceil(x) as i64;
                 x += slope;
             }
+            if m0 <= m1 {
+                let rows = &self.prefix[(m0 - by0) as usize * bw..(m1 - by0 + 1) as usize * bw];
+                for chunk in rows.chunks_exact(bw) {
+                    let cx = ceil(x) as i64;
+                    row_sum += cx;
+                    hit += i64::from(chunk[(cx - bx0).clamp(0, last) as usize]);
+                    x += slope;
+                }
+            }
+            for _ in m1.max(m0 - 1) + 1..=r1 {
+                row_sum += ceil(x) as i64;
+                x += slope;
+            }
+            nom += sign * row_sum;
+            inter += sign * hit;
         }
         Score { inter: inter.unsigned_abs(), nom: nom.unsigned_abs(), burr: self.area }
     }
@@ -130,5 +145,29 @@ mod tests {
         let mut rev = inside;
         rev.reverse();
         assert_eq!(o.score(&rev), o.score(&inside));
+    }
+
+    #[test]
+    fn rows_above_below_and_inside_a_small_masks_box_count_exactly() {
+        // A mask whose box covers rows 10-19 only; polygons reaching above, below and
+        // through it, each checked against drawing it.
+        let mut mask = Mask::new(40, 40);
+        for y in 10..20 {
+            for x in 5..30 {
+                mask.set(x, y, (x + 2 * y) % 3 != 0);
+            }
+        }
+        let o = Overlap::new(&mask);
+        let polys: [&[Point]; 4] = [
+            &[Point::new(1.3, 0.4), Point::new(35.2, 4.6), Point::new(20.7, 38.9)],
+            &[Point::new(2.5, 2.5), Point::new(30.5, 3.0), Point::new(31.0, 8.9), Point::new(2.0, 9.4)],
+            &[Point::new(3.1, 25.0), Point::new(33.3, 22.2), Point::new(18.0, 37.5)],
+            &[Point::new(8.2, 12.3), Point::new(26.6, 11.1), Point::new(25.0, 18.8), Point::new(6.0, 33.0)],
+        ];
+        for poly in polys {
+            let drawn = geom::raster::fill_polygon(poly, 40, 40);
+            let s = o.score(poly);
+            assert_eq!((s.inter, s.nom), (drawn.and(&mask).area(), drawn.area()), "{poly:?}");
+        }
     }
 }

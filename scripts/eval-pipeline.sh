@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The whole pipeline against the classic one (issue 10), on the 100-scene test split
+# of scripts/eval-planner.sh (gen-soles --n 1000 --seed 100: clamps and all three
+# lights): burr precision / recall / pixel IoU for burrs >= 2 mm and the path error
+# (Table III), with the bundled checkpoints (segmentation network, Pix2Pix: what `plan`
+# uses by default) and with Otsu and no reconstruction; all images, then with and
+# without clamps.
+# usage: scripts/eval-pipeline.sh [DATASET_DIR] (generated there if missing)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+data=${1:-datasets/generated/eval-1000-seed100}
+cargo build --release --locked -q -p toolchain
+[ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
+out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
+ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" "$@" > /dev/null; }
+for sel in all with without; do
+  c=(); [ "$sel" = all ] || c=(--clamps "$sel")
+  for m in burrs path-error; do
+    ev "$m-full-$sel" --metric "$m" "${c[@]}"
+    ev "$m-classic-$sel" --metric "$m" --segmenter otsu --reconstruct none "${c[@]}"
+  done
+done
+python3 - "$out" <<'PY'
+import json, sys
+d = sys.argv[1]
+j = lambda n: json.load(open(f"{d}/{n}.json"))
+print("burrs >= 2 mm: precision / recall / pixel IoU; path error mm; template IoU; images planned")
+for sel, label in [("all", "all test images"), ("with", "clamped scenes"), ("without", "unclamped scenes")]:
+    for p, name in [("full", "learned (model, pix2pix)"), ("classic", "classic (Otsu, none)")]:
+        b, e = j(f"burrs-{p}-{sel}"), j(f"path-error-{p}-{sel}")
+        print(f"  {label:<17} {name:<26} {b['precision']:.3f} / {b['recall']:.3f} / {b['pixel_iou']:.3f}   {e['value']:5.2f}   {b['by']['template_iou_mean']:.4f}  (n {b['n']})")
+PY

@@ -1195,6 +1195,31 @@ mod tests {
     }
 
     #[test]
+    fn named_keypoints_replace_the_boxs_and_a_moved_pose_keeps_its_rotation() {
+        let mut cfg = PoseConfig::phi0();
+        cfg.object = ObjectFrame { centre_mm: [0.0, 0.0, 76.0], size_mm: [26.0, 26.0, 152.0], focal_ref: 123.0 };
+        assert_eq!(cfg.keypoint_model(), cfg.object.keypoints());
+        let named: Vec<[f32; 3]> = (0..KEYPOINTS).map(|i| [i as f32, 0.5, 20.0 * i as f32]).collect();
+        cfg.keypoints_mm = named.clone();
+        cfg.check().unwrap();
+        assert_eq!(cfg.keypoint_model()[3], [3.0, 0.5, 60.0]);
+        cfg.keypoints_mm.pop();
+        assert!(cfg.check().unwrap_err().contains("keypoints_mm has 6 points, not 7"));
+        cfg.keypoints_mm = named;
+        cfg.keypoints_mm[2][1] = f32::NAN;
+        assert!(cfg.check().is_err());
+
+        let r = nalgebra::Rotation3::from_euler_angles(0.4, -1.1, 2.0).into_inner();
+        let pose = Pose { score: 0.7, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: [5.0, 6.0, 300.0] };
+        let moved = pose.moved_to([-20.0, 14.0, 410.0], &cfg.object);
+        assert_eq!((moved.r, moved.score), (pose.r, pose.score));
+        let c = moved.centre(&cfg.object);
+        for (a, b) in c.iter().zip([-20.0, 14.0, 410.0]) {
+            assert!((a - b).abs() < 1e-9, "{c:?}");
+        }
+    }
+
+    #[test]
     fn the_window_ray_turns_the_optical_axis_onto_the_windows_middle() {
         let k = [615.0f64, 615.0, 320.0, 240.0];
         for (c, f) in [([0.0, 0.0, 400.0], 1.3), ([-150.0, 90.0, 300.0], 1.0), ([200.0, -160.0, 550.0], 1.6)] {

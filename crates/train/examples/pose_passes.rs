@@ -3,6 +3,7 @@
 //! ray and along it) and of the rotation, from the keypoints by PnP where the network
 //! has a keypoint head, and each keypoint's error in window pixels with its confidence.
 //!   cargo run --release -p train --example pose_passes -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
+//! `PASSES=K` runs K passes instead of the recipe's; `HEADS=1` scores the heads alone.
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -18,7 +19,10 @@ fn main() {
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(50);
     let split = args.get(5).map_or("val", String::as_str);
     let obj = train::pose::Object::read(dir).expect("object");
-    let cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
+    let mut cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
+    if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
+        cfg.passes = p;
+    }
     let device = Device::flex();
     let net: PoseNet = cfg.init(&device).try_load_file(&args[2]).expect("weights");
     let items = formats::bop::read_split(dir, split).expect("split");

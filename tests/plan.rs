@@ -405,7 +405,10 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
     let (image, _) = scene(dir.path(), &cfg, 3);
     let out = dir.path().join("p.json");
-    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).arg("--out").arg(&out));
+    // The untrained generator adds whatever its random weights say, so the fit may be
+    // poor: the threshold is off for this wiring check.
+    let any_fit = ["--min-template-iou", "0"];
+    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(any_fit).arg("--out").arg(&out));
     let with: PlanFile = formats::io::read_json(&out).unwrap();
     run_ok(
         plan()
@@ -413,6 +416,7 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
             .arg(&image)
             .arg("--checkpoints")
             .arg(&ck)
+            .args(any_fit)
             .args(["--reconstruct", "none", "--out"])
             .arg(&out),
     );

@@ -166,10 +166,14 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     use rayon::prelude::*;
     let photos = batch_photos(cli)?;
     let out_dir = cli.out.clone().context("a batch needs --out DIR: the folder for the plans and summary.csv")?;
-    let mut stems = std::collections::HashMap::new();
-    for p in &photos {
-        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        if let Some(other) = stems.insert(stem.clone(), p) {
+    // Each photo with the name its outputs take.
+    let named: Vec<(&PathBuf, String)> = photos
+        .iter()
+        .map(|p| (p, p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()))
+        .collect();
+    let mut seen = std::collections::HashMap::new();
+    for (p, stem) in &named {
+        if let Some(other) = seen.insert(stem, p) {
             bail!("{} and {} would both write {stem}.{}", other.display(), p.display(), cli.format.extension());
         }
     }
@@ -179,11 +183,10 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     let planner = setup(cli)?;
     let load = t_load.elapsed().as_secs_f64() * 1e3;
     let t0 = Instant::now();
-    let outcomes: Vec<(String, anyhow::Result<Outcome>)> = photos
+    let outcomes: Vec<(String, anyhow::Result<Outcome>)> = named
         .par_iter()
-        .map(|p| {
+        .map(|(p, stem)| {
             let name = p.display().to_string();
-            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
             let out = out_dir.join(format!("{stem}.{}", cli.format.extension()));
             let overlay = cli.overlay.as_ref().map(|d| d.join(format!("{stem}.png")));
             let r = std::fs::read(p)

@@ -162,7 +162,15 @@ fn a_batch_plans_every_photo_and_a_bad_one_only_fails_its_row() {
         .collect();
     let out = dir.path().join("plans");
     let overlays = dir.path().join("overlays");
-    run_ok(plan().args(["--segmenter", "otsu", "--images"]).arg(&photos).arg("--out").arg(&out).arg("--overlay").arg(&overlays));
+    run_ok(
+        plan()
+            .args(["--segmenter", "otsu", "--images"])
+            .arg(&photos)
+            .arg("--out")
+            .arg(&out)
+            .arg("--overlay")
+            .arg(&overlays),
+    );
     let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
     let rows: Vec<Vec<&str>> = summary.lines().skip(1).map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 3, "{summary}");
@@ -292,7 +300,10 @@ fn broken_cameras_checkpoints_and_templates_are_named() {
         }
     }
     write_png(&blob.join("brick.png"), 300, 200, Channels::Rgb, &pic).unwrap();
-    fails_with(otsu().arg("--templates").arg(&blob), "no template fits the sole: the best, \"brick\", overlaps it at IoU");
+    fails_with(
+        otsu().arg("--templates").arg(&blob),
+        "no template fits the sole: the best, \"brick\", overlaps it at IoU",
+    );
     let out = dir.path().join("plan.json");
     run_ok(otsu().arg("--templates").arg(&blob).args(["--min-template-iou", "0.3", "--out"]).arg(&out));
     fails_with(otsu().args(["--min-template-iou", "1.5"]), "--min-template-iou must be between 0 and 1");

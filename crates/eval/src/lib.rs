@@ -84,25 +84,18 @@ pub(crate) fn rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
 }
 
 /// The sole's mask as the planner would segment it (before reconstruction): the model's
-/// when the planner has one, else the classic segmenter's; a photo the one-sole
-/// clean-up refuses scores its raw mask.
+/// when the planner has one, else the classic segmenter's, with the planner's edge
+/// refinement; a photo the one-sole clean-up refuses scores its raw mask.
 fn segment(planner: &Planner, path: &Path) -> Result<Mask, EvalError> {
+    let (c, w, h) = rgb(path)?;
     let raw = match &planner.model {
-        Some(m) => {
-            let (c, w, h) = rgb(path)?;
-            m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw
-        }
-        None => {
-            let (g, w, h) = grey(path)?;
-            planner.segmenter.raw(&g, w, h)
-        }
+        Some(m) => m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw,
+        None => planner.segmenter.raw(&geom::threshold::rgb_to_grey(&c), w, h),
     };
-    Ok(single_sole(&raw).unwrap_or_else(|_| planner::segment::clean_up(&raw)))
-}
-
-fn grey(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
-    let img = formats::image::read_png(path)?;
-    Ok((planner::template::grey_of(&img), img.width, img.height))
+    Ok(match single_sole(&raw) {
+        Ok(m) => planner.refine_edges(m, &c, 3),
+        Err(_) => planner::segment::clean_up(&raw),
+    })
 }
 
 /// `{"metric", "value", "n", "by"}` and extra top-level keys.
@@ -256,7 +249,7 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
         .par_iter()
         .map(|it| {
             let plan = if sel.oracle_mask {
-                planner.reconstruct(it.visible.clone()).and_then(|m| planner.plan_mask(m)).ok()
+                planner.plan_observed(it.visible.clone()).ok()
             } else {
                 let (c, w, h) = rgb(&it.path)?;
                 planner.plan_rgb(&c, w, h).ok()

@@ -26,6 +26,7 @@ pub mod rect;
 pub mod threshold;
 pub mod transform;
 pub mod types;
+pub mod watershed;
 
 pub use camera::Camera;
 pub use error::GeomError;

@@ -1210,7 +1210,8 @@ mod tests {
         assert!(cfg.check().is_err());
 
         let r = nalgebra::Rotation3::from_euler_angles(0.4, -1.1, 2.0).into_inner();
-        let pose = Pose { score: 0.7, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: [5.0, 6.0, 300.0] };
+        let pose =
+            Pose { score: 0.7, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: [5.0, 6.0, 300.0] };
         let moved = pose.moved_to([-20.0, 14.0, 410.0], &cfg.object);
         assert_eq!((moved.r, moved.score), (pose.r, pose.score));
         let c = moved.centre(&cfg.object);

@@ -35,6 +35,11 @@ pub struct Cli {
     /// (the default otherwise) or none.
     #[arg(long, value_enum)]
     pub reconstruct: Option<ReconstructArg>,
+    /// Move the segmented outline to the strongest colour edge within 10 px inside and
+    /// 2 px outside it (a marker-controlled watershed: a soft shadow a threshold takes
+    /// for sole is cut off at the sole's sharp edge), or keep the segmentation as it is.
+    #[arg(long, value_enum, default_value = "watershed")]
+    pub edges: EdgesArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -115,6 +120,15 @@ pub enum OrderArg {
     Contour,
     /// Alg. 2 of the paper.
     Alg2,
+}
+
+/// `--edges`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EdgesArg {
+    /// Marker-controlled watershed on the colour gradient.
+    Watershed,
+    /// The segmentation as it is.
+    None,
 }
 
 /// `--reconstruct`.

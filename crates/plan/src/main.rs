@@ -7,7 +7,7 @@ mod overlay;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use cli::{Cli, Format, OrderArg, ReconstructArg, SegmenterArg};
+use cli::{Cli, EdgesArg, Format, OrderArg, ReconstructArg, SegmenterArg};
 use nalgebra::{Matrix3, Matrix4};
 use planner::path::Order;
 use planner::pipeline::Planner;
@@ -122,7 +122,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         let planner = setup(&cli)?;
         let load = t_load.elapsed().as_secs_f64() * 1e3;
         let (out, overlay) = (PathBuf::from("plan.json"), PathBuf::from("overlay.png"));
-        plan_one(&cli, &planner, "datasets/samples/sole/scene.png", planner::bundled::DEMO_SCENE, Some(&out), Some(&overlay), load)?;
+        plan_one(
+            &cli,
+            &planner,
+            "datasets/samples/sole/scene.png",
+            planner::bundled::DEMO_SCENE,
+            Some(&out),
+            Some(&overlay),
+            load,
+        )?;
         return Ok(());
     }
     if cli.images.is_some() || cli.image.len() > 1 {
@@ -289,6 +297,9 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
                 .with_context(|| format!("loading the pix2pix model from {}", p2p_dir.display()))?;
             planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
         }
+    }
+    if cli.edges == EdgesArg::None {
+        planner.edge_refine = None;
     }
     planner.order = match cli.order {
         OrderArg::Contour => Order::Contour,

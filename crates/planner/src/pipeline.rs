@@ -32,6 +32,15 @@ pub enum Reconstruct {
 /// at 30 mm, 0.977 at 20 mm and 0.869 without reconstruction).
 pub const CLOSING_RADIUS_MM: f64 = 25.0;
 
+/// How far from the observed mask a reconstructed pixel may still belong to a burr,
+/// pixels (a square's half side). Measured on the train split of `gen-soles --n 1000
+/// --seed 100`, Otsu and Pix2Pix: burr precision on clamped scenes 0.759 without the
+/// rule, 0.863 / 0.874 / 0.876 at 0 / 2 / 4 px, unclamped 0.903 at 2 and 4 px, 0.895 at 0.
+pub const OBSERVED_TOLERANCE_PX: u32 = 2;
+
+/// Default band of the edge refinement, pixels.
+pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 10.0, outside_px: 2.0 };
+
 /// Everything the planner needs besides the image.
 #[derive(Debug, Clone)]
 pub struct Planner {
@@ -63,6 +72,10 @@ pub struct Planner {
     /// this share of the way from the sole's median grey to the background's (a shadow or
     /// a screw head lies farther). `None` keeps every burr.
     pub material_check: Option<f64>,
+    /// Moves the segmented outline to the strongest image edge within this band
+    /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
+    /// sole's sharp edge. `None` keeps the mask as segmented.
+    pub edge_refine: Option<geom::watershed::Band>,
 }
 
 impl Planner {
@@ -85,6 +98,7 @@ impl Planner {
             fit_spacing_px: 3.0,
             tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
             material_check: Some(0.4),
+            edge_refine: Some(EDGE_BAND),
         }
     }
 }
@@ -201,27 +215,37 @@ fn ms(t: Instant) -> f64 {
 impl Planner {
     /// Plans from a grey image.
     pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
+        self.plan_classic(grey, (grey, 1), width, height)
+    }
+
+    /// Classic segmentation of `grey`, the edges refined on `edges` (`(values,
+    /// channels)`: the grey image or the colour one).
+    fn plan_classic(&self, grey: &[u8], edges: (&[u8], usize), width: u32, height: u32) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let mask = single_sole(&self.segmenter.raw(grey, width, height))?;
-        self.plan_segmented(mask, None, None, grey, t0)
+        self.plan_segmented(mask, None, None, grey, edges, t0)
     }
 
     /// The stages after segmentation, shared by both segmenters: reconstruction, the
     /// match (against template `only` when the class is known), the material check and
-    /// the timings, counted from `t0`, the start of segmentation.
+    /// the timings, counted from `t0`, the start of segmentation. The edge refinement
+    /// reads `edges`, the material check `grey`.
     fn plan_segmented(
         &self,
         mask: Mask,
         only: Option<usize>,
         score: Option<f64>,
         grey: &[u8],
+        edges: (&[u8], usize),
         t0: Instant,
     ) -> Result<Plan, PlanError> {
+        let mask = self.refine_edges(mask, edges.0, edges.1);
         let segment = ms(t0);
         let t1 = Instant::now();
+        let observed = mask.clone();
         let mask = self.reconstruct(mask)?;
         let reconstruct = ms(t1);
-        let mut plan = self.plan_mask_of(mask, only)?;
+        let mut plan = self.plan_match(mask, Some(&observed), only)?;
         plan.score = score;
         if let Some(alpha) = self.material_check {
             let t2 = Instant::now();
@@ -239,7 +263,7 @@ impl Planner {
     /// from the grey image.
     pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
         let grey = geom::threshold::rgb_to_grey(rgb);
-        let Some(model) = &self.model else { return self.plan_grey(&grey, width, height) };
+        let Some(model) = &self.model else { return self.plan_classic(&grey, (rgb, 3), width, height) };
         let t0 = Instant::now();
         let pred = model.predict(rgb, width, height)?;
         let mask = single_sole(&pred.raw)?;
@@ -249,7 +273,26 @@ impl Planner {
         // than the network's heatmaps (checkpoints/seg/eval-segm-ap.json has both errors).
         let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
         let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
-        self.plan_segmented(mask, only, Some(pred.score()), &grey, t0)
+        self.plan_segmented(mask, only, Some(pred.score()), &grey, (rgb, 3), t0)
+    }
+
+    /// The edge refinement as configured, on an image of `channels` interleaved values a
+    /// pixel, the largest component kept and holes filled.
+    pub fn refine_edges(&self, mask: Mask, image: &[u8], channels: usize) -> Mask {
+        match self.edge_refine {
+            Some(band) => {
+                let refined = geom::watershed::refine(image, channels, &mask, band);
+                geom::morph::fill_holes(&geom::morph::largest_component(&refined))
+            }
+            None => mask,
+        }
+    }
+
+    /// Reconstructs the occluded profile of an observed mask and plans from it: the
+    /// template is matched to the reconstruction, burrs are sought in what was observed.
+    pub fn plan_observed(&self, observed: Mask) -> Result<Plan, PlanError> {
+        let mask = self.reconstruct(observed.clone())?;
+        self.plan_match(mask, Some(&observed), None)
     }
 
     /// Restores the occluded profile as configured.
@@ -268,6 +311,14 @@ impl Planner {
 
     /// [`Planner::plan_mask`] against template `only` when the class is known.
     pub fn plan_mask_of(&self, mask: Mask, only: Option<usize>) -> Result<Plan, PlanError> {
+        self.plan_match(mask, None, only)
+    }
+
+    /// The match on `mask`; burrs in what of it lies within [`OBSERVED_TOLERANCE_PX`] of
+    /// `observed`, the mask before reconstruction (material a reconstruction invents over
+    /// a clamp is no burr to cut, a gap of a pixel or two it closes is), or in all of
+    /// `mask` without it.
+    fn plan_match(&self, mask: Mask, observed: Option<&Mask>, only: Option<usize>) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let mut matched = match_templates_of(&mask, &self.library, &self.matching, only)?;
         if only.is_some() && matched.score.iou() < self.matching.min_iou {
@@ -294,7 +345,8 @@ impl Planner {
         // About one outline vertex a pixel.
         let per = polygon::perimeter(&matched.outline).round().max(8.0) as usize;
         let outline = polygon::resample_closed(&matched.outline, per)?;
-        let (found, nominal) = find_burrs(&mask, &outline, &self.burrs);
+        let near_observed = observed.map(|o| mask.and(&geom::morph::dilate_square(o, OBSERVED_TOLERANCE_PX)));
+        let (found, nominal) = find_burrs(near_observed.as_ref().unwrap_or(&mask), &outline, &self.burrs);
         let cam = &self.camera;
         let kp1 = cam.pixel_to_base(center_px)?.coords;
         let up = -cam.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned();

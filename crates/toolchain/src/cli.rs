@@ -287,6 +287,10 @@ pub struct EvalArgs {
     /// closing (as `plan`).
     #[arg(long)]
     pub reconstruct: Option<String>,
+    /// watershed (move the segmented outline to the strongest colour edge within 10 px
+    /// inside and 2 px outside it, as `plan`) or none (the segmentation as it is).
+    #[arg(long, default_value = "watershed")]
+    pub edges: String,
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,

@@ -97,7 +97,13 @@ fn main() {
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
         };
-        println!("pass {p}: medians: centre {:.1} mm, rotation {:.1} deg, axis {:.1} deg (heads' axis {:.1})", med(0), med(2), med(3), med(4));
+        println!(
+            "pass {p}: medians: centre {:.1} mm, rotation {:.1} deg, axis {:.1} deg (heads' axis {:.1})",
+            med(0),
+            med(2),
+            med(3),
+            med(4)
+        );
         println!("pass {p}: mean xy {:.1} mm, z {:.1} mm, rotation {:.1} deg", s[0] / k, s[1] / k, s[2] / k);
         let errs: Vec<String> = (0..KEYPOINTS)
             .map(|j| {
@@ -108,11 +114,17 @@ fn main() {
         println!("  keypoint error (window px) @ confidence: {}", errs.join(" "));
         let a = &mut kp_all[p];
         a.sort_by(f64::total_cmp);
-        let q = |f: f64| a.get(((a.len() as f64 * f) as usize).min(a.len().saturating_sub(1))).copied().unwrap_or(f64::NAN);
+        let q =
+            |f: f64| a.get(((a.len() as f64 * f) as usize).min(a.len().saturating_sub(1))).copied().unwrap_or(f64::NAN);
         let within = |d: f64| a.iter().filter(|&&e| e < d).count() as f64 / a.len().max(1) as f64;
         println!(
             "  keypoint error quartiles {:.1} / {:.1} / {:.1} px, within 2 / 4 / 8 px: {:.2} / {:.2} / {:.2}",
-            q(0.25), q(0.5), q(0.75), within(2.0), within(4.0), within(8.0)
+            q(0.25),
+            q(0.5),
+            q(0.75),
+            within(2.0),
+            within(4.0),
+            within(8.0)
         );
     }
 }

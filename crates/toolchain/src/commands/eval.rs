@@ -108,6 +108,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         )),
         other => bail!("--reconstruct must be pix2pix, closing or none, got {other:?}"),
     };
+    planner.edge_refine = match a.edges.as_str() {
+        "watershed" => planner.edge_refine,
+        "none" => None,
+        other => bail!("--edges must be watershed or none, got {other:?}"),
+    };
     planner.order = match a.order.as_str() {
         "contour" => Order::Contour,
         "alg2" => Order::Alg2,

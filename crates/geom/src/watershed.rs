@@ -1,0 +1,304 @@
+//! Boundary refinement of a thresholded mask by a marker-controlled watershed on the
+//! image gradient (Meyer's flooding, as `cv2.watershed` or `skimage.segmentation.
+//! watershed` with markers do it).
+//!
+//! A global threshold puts the outline wherever the grey level crosses one value: a soft
+//! shadow next to a dark sole is dark enough to join it, so the mask grows a band of
+//! shadow on one side. The sole's own edge is sharp (lens blur only) and the shadow's
+//! is soft, so the strongest gradient between the sole and the plane is the sole's edge.
+//! Markers: the mask eroded by `band_in` pixels is surely sole, the background farther
+//! than `band_out` from the mask surely plane; the band between is flooded from both in
+//! order of gradient magnitude, and the two floods meet on the gradient's ridge.
+
+use crate::{Mask, morph};
+
+/// Which pixels a refinement may change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Band {
+    /// Pixels farther than this inside the mask stay foreground, pixels.
+    pub inside_px: f64,
+    /// Pixels farther than this outside the mask stay background, pixels.
+    pub outside_px: f64,
+}
+
+/// Weight of the chromaticity against the brightness, and the share of the plane's
+/// brightness added to a pixel's channel sum before dividing (so the chromaticity of
+/// dark, noisy pixels does not swing). Chosen on the train split of `gen-soles --n 1000
+/// --seed 100` (weights 0-16, shares 0.02-0.1; burr precision and recall under all
+/// three lights): 4 leaves a dark green sole's grey shadow on, 12 lets noise in under the
+/// darker exposure.
+const CHROMA_WEIGHT: f32 = 8.0;
+const CHROMA_DARK: f32 = 0.05;
+
+const UNKNOWN: u8 = 0;
+const FG: u8 = 1;
+const BG: u8 = 2;
+
+/// Moves the outline of `mask` to the strongest edge of `image` (row-major, the mask's
+/// size, `channels` interleaved values a pixel: 1 for grey, 3 for RGB) within `band` of
+/// it. In colour the edge strength is the root of the summed squared channel gradients,
+/// so a brown sole next to a grey shadow of the same brightness still has an edge. A
+/// mask of another size than the image comes back unchanged.
+pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let Some([bx0, by0, bx1, by1]) = mask.bounds() else { return mask.clone() };
+    if channels == 0 || image.len() != w * h * channels {
+        return mask.clone();
+    }
+    // A window around the mask, one pixel wider than the outside band.
+    let pad = band.outside_px.ceil().max(0.0) as usize + 2;
+    let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
+    let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
+    let (ww, wh) = (x1 - x0, y1 - y0);
+    let mut win = Mask::new(ww as u32, wh as u32);
+    let mut outside = Mask::new(ww as u32, wh as u32);
+    for y in 0..wh {
+        for x in 0..ww {
+            let on = mask.get((x + x0) as i64, (y + y0) as i64);
+            win.set(x as u32, y as u32, on);
+            outside.set(x as u32, y as u32, !on);
+        }
+    }
+    let to_fg = morph::distance_sq_to_foreground(&win);
+    let to_bg = morph::distance_sq_to_foreground(&outside);
+    let (ri, ro) = (band.inside_px * band.inside_px, band.outside_px * band.outside_px);
+    let mut label = vec![UNKNOWN; ww * wh];
+    for (i, l) in label.iter_mut().enumerate() {
+        let (x, y) = (i % ww, i / ww);
+        // The window's own border counts as plane so every flood is bounded.
+        if x == 0 || y == 0 || x + 1 == ww || y + 1 == wh {
+            *l = BG;
+        } else if win.as_raw()[i] == 1 {
+            if to_bg[i] > ri {
+                *l = FG;
+            }
+        } else if to_fg[i] > ro {
+            *l = BG;
+        }
+    }
+    // The features the edge is sought in, per window pixel: the values, and in colour
+    // also the chromaticity (each channel over their sum), which a shadow leaves as the
+    // plane's while a coloured sole differs from it.
+    let nf = if channels == 3 { 6 } else { channels };
+    let px = |x: usize, y: usize| &image[((y + y0).min(h - 1) * w + (x + x0).min(w - 1)) * channels..][..channels];
+    // The plane's brightness (mean over the surely-plane pixels): the chromaticity is
+    // scaled by it, so its edges weigh the same against the brightness edges under every
+    // exposure, and the dark offset is a share of it.
+    let (mut plane_sum, mut plane_n) = (0u64, 0u64);
+    for (i, &l) in label.iter().enumerate() {
+        if l == BG {
+            plane_sum += px(i % ww, i / ww).iter().map(|&v| u64::from(v)).sum::<u64>();
+            plane_n += 1;
+        }
+    }
+    let plane = (plane_sum as f32 / plane_n.max(1) as f32).max(1.0);
+    let (scale, offset) = (CHROMA_WEIGHT * plane / channels as f32, CHROMA_DARK * plane);
+    let mut feat = vec![0f32; ww * wh * nf];
+    for y in 0..wh {
+        for x in 0..ww {
+            let src = px(x, y);
+            let f = &mut feat[(y * ww + x) * nf..][..nf];
+            for c in 0..channels {
+                f[c] = f32::from(src[c]);
+            }
+            if channels == 3 {
+                let sum = f32::from(src[0]) + f32::from(src[1]) + f32::from(src[2]) + offset;
+                for c in 0..3 {
+                    f[3 + c] = scale * f32::from(src[c]) / sum;
+                }
+            }
+        }
+    }
+    let fv = |x: usize, y: usize, c: usize| feat[(y * ww + x) * nf + c];
+    let mut grad = vec![0u16; ww * wh];
+    for y in 1..wh - 1 {
+        for x in 1..ww - 1 {
+            if label[y * ww + x] != UNKNOWN {
+                continue;
+            }
+            let mut sq = 0f32;
+            for c in 0..nf {
+                let gx = fv(x + 1, y - 1, c) + 2.0 * fv(x + 1, y, c) + fv(x + 1, y + 1, c)
+                    - fv(x - 1, y - 1, c)
+                    - 2.0 * fv(x - 1, y, c)
+                    - fv(x - 1, y + 1, c);
+                let gy = fv(x - 1, y + 1, c) + 2.0 * fv(x, y + 1, c) + fv(x + 1, y + 1, c)
+                    - fv(x - 1, y - 1, c)
+                    - 2.0 * fv(x, y - 1, c)
+                    - fv(x + 1, y - 1, c);
+                sq += gx * gx + gy * gy;
+            }
+            grad[y * ww + x] = sq.sqrt().round().min(f32::from(u16::MAX)) as u16;
+        }
+    }
+    // Distance between two pixels' features.
+    let dist = |a: usize, b: usize| (0..nf).map(|c| (fv(a % ww, a / ww, c) - fv(b % ww, b / ww, c)).abs()).sum::<f32>();
+    // Hierarchical queue: one FIFO per gradient level, so ties go in arrival order and
+    // the result is deterministic.
+    let levels = usize::from(grad.iter().copied().max().unwrap_or(0)) + 1;
+    let mut queue: Vec<Vec<u32>> = vec![Vec::new(); levels];
+    let mut heads = vec![0usize; levels];
+    let mut queued = vec![false; ww * wh];
+    let neighbours = |i: usize| [i - 1, i + 1, i - ww, i + ww];
+    for i in 0..ww * wh {
+        if label[i] == UNKNOWN {
+            continue;
+        }
+        let (x, y) = (i % ww, i / ww);
+        if x == 0 || y == 0 || x + 1 == ww || y + 1 == wh {
+            continue;
+        }
+        for n in neighbours(i) {
+            if label[n] == UNKNOWN && !queued[n] {
+                queued[n] = true;
+                queue[usize::from(grad[n])].push(n as u32);
+            }
+        }
+    }
+    let mut level = 0;
+    while level < levels {
+        if heads[level] == queue[level].len() {
+            level += 1;
+            continue;
+        }
+        let i = queue[level][heads[level]] as usize;
+        heads[level] += 1;
+        // The label of the labelled neighbours; where both floods meet, the side whose
+        // grey the pixel is closer to.
+        let (mut fg, mut bg) = (None, None);
+        for n in neighbours(i) {
+            match label[n] {
+                FG => fg = Some(n),
+                BG => bg = Some(n),
+                _ => {}
+            }
+        }
+        label[i] = match (fg, bg) {
+            (Some(f), Some(b)) => {
+                if dist(i, f) <= dist(i, b) {
+                    FG
+                } else {
+                    BG
+                }
+            }
+            (Some(_), None) => FG,
+            _ => BG,
+        };
+        for n in neighbours(i) {
+            if label[n] == UNKNOWN && !queued[n] {
+                queued[n] = true;
+                // Never below the current level: the flood only rises.
+                let l = usize::from(grad[n]).max(level);
+                queue[l].push(n as u32);
+            }
+        }
+    }
+    let mut out = Mask::new(mask.width(), mask.height());
+    for y in 0..wh {
+        for x in 0..ww {
+            if label[y * ww + x] == FG {
+                out.set((x + x0) as u32, (y + y0) as u32, true);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dark disc on a light plane with a soft dark band (a shadow) beside it on the right.
+    fn scene(w: usize, h: usize, shadow: bool) -> (Vec<u8>, Mask) {
+        let (cx, cy, r) = (40.0, 30.0, 15.0);
+        let mut grey = vec![200u8; w * h];
+        let mut truth = Mask::new(w as u32, h as u32);
+        for y in 0..h {
+            for x in 0..w {
+                let d = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)).sqrt();
+                if d <= r {
+                    grey[y * w + x] = 40;
+                    truth.set(x as u32, y as u32, true);
+                } else if shadow && x as f64 > cx {
+                    // Darkest at the edge, fading over 8 px.
+                    let t = ((d - r) / 8.0).min(1.0);
+                    grey[y * w + x] = (90.0 + 110.0 * t) as u8;
+                }
+            }
+        }
+        (grey, truth)
+    }
+
+    #[test]
+    fn a_shadow_band_is_cut_off_at_the_sharp_edge() {
+        let (w, h) = (80, 60);
+        let (grey, truth) = scene(w, h, true);
+        // A threshold at 128 takes the darker half of the shadow.
+        let thresholded =
+            Mask::from_raw(w as u32, h as u32, grey.iter().map(|&g| u8::from(g <= 128)).collect()).unwrap();
+        assert!(thresholded.and_not(&truth).area() > 40, "the shadow leaks in");
+        let refined = refine(&grey, 1, &thresholded, Band { inside_px: 6.0, outside_px: 2.0 });
+        assert!(refined.xor(&truth).area() <= 4, "{} pixels off", refined.xor(&truth).area());
+    }
+
+    #[test]
+    fn in_colour_a_grey_shadow_as_dark_as_a_brown_sole_is_cut_off() {
+        // A brown disc (grey level about 60) on a grey plane with a sharp-edged grey
+        // shadow band of the same brightness on its right: in grey the strongest edge is
+        // the shadow's outer one, in colour the sole's own.
+        let (w, h, cx, cy, r) = (80usize, 60usize, 40.0, 30.0, 15.0);
+        let mut rgb = vec![190u8; w * h * 3];
+        let mut truth = Mask::new(w as u32, h as u32);
+        let mut with_shadow = Mask::new(w as u32, h as u32);
+        for y in 0..h {
+            for x in 0..w {
+                let d = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)).sqrt();
+                let px = &mut rgb[(y * w + x) * 3..][..3];
+                if d <= r {
+                    px.copy_from_slice(&[90, 55, 30]);
+                    truth.set(x as u32, y as u32, true);
+                    with_shadow.set(x as u32, y as u32, true);
+                } else if x as f64 > cx && d <= r + 5.0 {
+                    px.copy_from_slice(&[60, 60, 60]);
+                    with_shadow.set(x as u32, y as u32, true);
+                }
+            }
+        }
+        let grey: Vec<u8> =
+            rgb.chunks(3).map(|p| ((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8).collect();
+        let band = Band { inside_px: 8.0, outside_px: 2.0 };
+        let in_grey = refine(&grey, 1, &with_shadow, band);
+        assert!(in_grey.and_not(&truth).area() > 40, "grey alone keeps the shadow");
+        let in_colour = refine(&rgb, 3, &with_shadow, band);
+        assert!(in_colour.xor(&truth).area() <= 4, "{} pixels off", in_colour.xor(&truth).area());
+    }
+
+    #[test]
+    fn the_same_input_gives_the_same_mask() {
+        let (w, h) = (80, 60);
+        let (grey, truth) = scene(w, h, true);
+        let grown = morph::dilate_square(&truth, 4);
+        let band = Band { inside_px: 6.0, outside_px: 2.0 };
+        assert_eq!(refine(&grey, 1, &grown, band), refine(&grey, 1, &grown, band));
+    }
+
+    #[test]
+    fn a_clean_mask_stays_put() {
+        let (w, h) = (80, 60);
+        let (grey, truth) = scene(w, h, false);
+        let refined = refine(&grey, 1, &truth, Band { inside_px: 6.0, outside_px: 2.0 });
+        assert_eq!(refined, truth);
+        // A mask one pixel too small or too large moves back to the edge.
+        let grown = morph::dilate_square(&truth, 1);
+        assert_eq!(refine(&grey, 1, &grown, Band { inside_px: 6.0, outside_px: 2.0 }), truth);
+    }
+
+    #[test]
+    fn an_empty_mask_or_wrong_size_comes_back() {
+        let m = Mask::new(10, 10);
+        assert_eq!(refine(&[0; 100], 1, &m, Band { inside_px: 3.0, outside_px: 2.0 }), m);
+        let mut one = Mask::new(10, 10);
+        one.set(5, 5, true);
+        assert_eq!(refine(&[0; 7], 1, &one, Band { inside_px: 3.0, outside_px: 2.0 }), one);
+    }
+}

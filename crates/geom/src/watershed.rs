@@ -10,7 +10,7 @@
 //! than `band_out` from the mask surely plane; the band between is flooded from both in
 //! order of gradient magnitude, and the two floods meet on the gradient's ridge.
 
-use crate::{Mask, morph};
+use crate::Mask;
 
 /// Which pixels a refinement may change.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,61 +50,107 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
     let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
     let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
     let (ww, wh) = (x1 - x0, y1 - y0);
-    let mut win = Mask::new(ww as u32, wh as u32);
-    let mut outside = Mask::new(ww as u32, wh as u32);
-    for y in 0..wh {
-        for x in 0..ww {
-            let on = mask.get((x + x0) as i64, (y + y0) as i64);
-            win.set(x as u32, y as u32, on);
-            outside.set(x as u32, y as u32, !on);
-        }
-    }
-    let to_fg = morph::distance_sq_to_foreground(&win);
-    let to_bg = morph::distance_sq_to_foreground(&outside);
-    let (ri, ro) = (band.inside_px * band.inside_px, band.outside_px * band.outside_px);
-    let mut label = vec![UNKNOWN; ww * wh];
-    for (i, l) in label.iter_mut().enumerate() {
-        let (x, y) = (i % ww, i / ww);
-        // The window's own border counts as plane so every flood is bounded.
-        if x == 0 || y == 0 || x + 1 == ww || y + 1 == wh {
-            *l = BG;
-        } else if win.as_raw()[i] == 1 {
-            if to_bg[i] > ri {
-                *l = FG;
+    let src = mask.as_raw();
+    let on = |x: usize, y: usize| src[(y + y0) * w + x + x0] == 1;
+    let mut label: Vec<u8> = (0..ww * wh).map(|i| if on(i % ww, i / ww) { FG } else { BG }).collect();
+    // The band: a disc of the inside radius stamped on the sole's side round every
+    // plane pixel next to it, and one of the outside radius on the plane's side round
+    // every sole pixel next to it.
+    let disc = |r: f64| {
+        let k = r.floor().max(0.0) as i64;
+        let mut v = Vec::new();
+        for dy in -k..=k {
+            for dx in -k..=k {
+                if ((dx * dx + dy * dy) as f64) <= r * r {
+                    v.push((dx, dy));
+                }
             }
-        } else if to_fg[i] > ro {
-            *l = BG;
+        }
+        v
+    };
+    let (disc_in, disc_out) = (disc(band.inside_px), disc(band.outside_px));
+    for y in 1..wh - 1 {
+        for x in 1..ww - 1 {
+            let here = on(x, y);
+            if on(x - 1, y) == here && on(x + 1, y) == here && on(x, y - 1) == here && on(x, y + 1) == here {
+                continue;
+            }
+            // Stamp onto the other side: sole pixels near this plane pixel, or plane
+            // pixels near this sole pixel.
+            let stamp = if here { &disc_out } else { &disc_in };
+            for &(dx, dy) in stamp {
+                let (qx, qy) = (x as i64 + dx, y as i64 + dy);
+                if qx < 0 || qy < 0 || qx >= ww as i64 || qy >= wh as i64 {
+                    continue;
+                }
+                let (qx, qy) = (qx as usize, qy as usize);
+                if on(qx, qy) != here {
+                    label[qy * ww + qx] = UNKNOWN;
+                }
+            }
         }
     }
-    // The features the edge is sought in, per window pixel: the values, and in colour
-    // also the chromaticity (each channel over their sum), which a shadow leaves as the
-    // plane's while a coloured sole differs from it.
+    // The window's own border counts as plane so every flood is bounded.
+    for x in 0..ww {
+        label[x] = BG;
+        label[(wh - 1) * ww + x] = BG;
+    }
+    for y in 0..wh {
+        label[y * ww] = BG;
+        label[y * ww + ww - 1] = BG;
+    }
+    // The features the edge is sought in, per pixel of the band and its neighbours: the
+    // values, and in colour also the chromaticity (each channel over their sum), which a
+    // shadow leaves as the plane's while a coloured sole differs from it.
     let nf = if channels == 3 { 6 } else { channels };
     let px = |x: usize, y: usize| &image[((y + y0).min(h - 1) * w + (x + x0).min(w - 1)) * channels..][..channels];
-    // The plane's brightness (mean over the surely-plane pixels): the chromaticity is
-    // scaled by it, so its edges weigh the same against the brightness edges under every
-    // exposure, and the dark offset is a share of it.
+    // The plane's brightness (mean over the surely-plane pixels, every fourth row and
+    // column): the chromaticity is scaled by it, so its edges weigh the same against the
+    // brightness edges under every exposure, and the dark offset is a share of it.
     let (mut plane_sum, mut plane_n) = (0u64, 0u64);
-    for (i, &l) in label.iter().enumerate() {
-        if l == BG {
-            plane_sum += px(i % ww, i / ww).iter().map(|&v| u64::from(v)).sum::<u64>();
-            plane_n += 1;
+    for y in (0..wh).step_by(4) {
+        for x in (0..ww).step_by(4) {
+            if label[y * ww + x] == BG {
+                plane_sum += px(x, y).iter().map(|&v| u64::from(v)).sum::<u64>();
+                plane_n += 1;
+            }
         }
     }
     let plane = (plane_sum as f32 / plane_n.max(1) as f32).max(1.0);
     let (scale, offset) = (CHROMA_WEIGHT * plane / channels as f32, CHROMA_DARK * plane);
     let mut feat = vec![0f32; ww * wh * nf];
-    for y in 0..wh {
-        for x in 0..ww {
-            let src = px(x, y);
-            let f = &mut feat[(y * ww + x) * nf..][..nf];
-            for c in 0..channels {
-                f[c] = f32::from(src[c]);
+    let mut have = vec![false; ww * wh];
+    for y in 1..wh - 1 {
+        for x in 1..ww - 1 {
+            if label[y * ww + x] != UNKNOWN {
+                continue;
             }
-            if channels == 3 {
-                let sum = f32::from(src[0]) + f32::from(src[1]) + f32::from(src[2]) + offset;
-                for c in 0..3 {
-                    f[3 + c] = scale * f32::from(src[c]) / sum;
+            for (qx, qy) in [
+                (x - 1, y - 1),
+                (x, y - 1),
+                (x + 1, y - 1),
+                (x - 1, y),
+                (x, y),
+                (x + 1, y),
+                (x - 1, y + 1),
+                (x, y + 1),
+                (x + 1, y + 1),
+            ] {
+                let q = qy * ww + qx;
+                if have[q] {
+                    continue;
+                }
+                have[q] = true;
+                let v = px(qx, qy);
+                let f = &mut feat[q * nf..][..nf];
+                for c in 0..channels {
+                    f[c] = f32::from(v[c]);
+                }
+                if channels == 3 {
+                    let sum = f32::from(v[0]) + f32::from(v[1]) + f32::from(v[2]) + offset;
+                    for c in 0..3 {
+                        f[3 + c] = scale * f32::from(v[c]) / sum;
+                    }
                 }
             }
         }
@@ -194,10 +240,11 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
         }
     }
     let mut out = Mask::new(mask.width(), mask.height());
+    let dst = out.as_raw_mut();
     for y in 0..wh {
         for x in 0..ww {
             if label[y * ww + x] == FG {
-                out.set((x + x0) as u32, (y + y0) as u32, true);
+                dst[(y + y0) * w + x + x0] = 1;
             }
         }
     }
@@ -207,6 +254,7 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::morph;
 
     /// A dark disc on a light plane with a soft dark band (a shadow) beside it on the right.
     fn scene(w: usize, h: usize, shadow: bool) -> (Vec<u8>, Mask) {

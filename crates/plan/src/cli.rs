@@ -36,7 +36,7 @@ pub struct Cli {
     #[arg(long, value_enum)]
     pub reconstruct: Option<ReconstructArg>,
     /// Move the segmented outline to the strongest colour edge within 10 px inside and
-    /// 2 px outside it (a marker-controlled watershed: a soft shadow a threshold takes
+    /// 5 px outside it (a marker-controlled watershed: a soft shadow a threshold takes
     /// for sole is cut off at the sole's sharp edge), or keep the segmentation as it is.
     #[arg(long, value_enum, default_value = "watershed")]
     pub edges: EdgesArg,

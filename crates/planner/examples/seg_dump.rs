@@ -12,7 +12,18 @@ fn main() {
         inside_px: args.get(3).map_or(10.0, |v| v.parse().expect("inside")),
         outside_px: args.get(4).map_or(2.0, |v| v.parse().expect("outside")),
     };
-    let refined = geom::watershed::refine(&img.clone().into_rgb(), 3, &otsu, band);
+    let rgb_in = img.clone().into_rgb();
+    let t = std::time::Instant::now();
+    let mut refined = geom::watershed::refine(&rgb_in, 3, &otsu, band);
+    for _ in 0..19 {
+        refined = geom::watershed::refine(&rgb_in, 3, &otsu, band);
+    }
+    let t_refine = t.elapsed().as_secs_f64() * 1e3 / 20.0;
+    let t = std::time::Instant::now();
+    for _ in 0..20 {
+        let _ = geom::morph::fill_holes(&geom::morph::largest_component(&refined));
+    }
+    eprintln!("refine {t_refine:.2} ms, clean-up {:.2} ms", t.elapsed().as_secs_f64() * 1e3 / 20.0);
     // With a truth mask: red the refined mask's extra pixels, blue those it misses.
     let (otsu, refined) = match args.get(5) {
         Some(t) => {

@@ -38,8 +38,13 @@ pub const CLOSING_RADIUS_MM: f64 = 25.0;
 /// rule, 0.863 / 0.874 / 0.876 at 0 / 2 / 4 px, unclamped 0.903 at 2 and 4 px, 0.895 at 0.
 pub const OBSERVED_TOLERANCE_PX: u32 = 2;
 
-/// Default band of the edge refinement, pixels.
-pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 10.0, outside_px: 2.0 };
+/// Default band of the edge refinement, pixels. Measured on the train split of
+/// `gen-soles --n 1000 --seed 100` (burr precision / recall, Pix2Pix): Otsu unclamped
+/// 0.903 / 0.974 at 10 px in and 2 out, 0.900 / 0.971 at 10 and 5 (a shadow reaches
+/// 3-9 px past the sole; 6 px in leaves some); the segmentation network, whose outline
+/// can stop short of a thin burr, 0.872 / 0.951 at 10 and 2, 0.891 / 0.971 at 10 and 5,
+/// 0.889 / 0.971 at 10 and 8.
+pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 10.0, outside_px: 5.0 };
 
 /// Everything the planner needs besides the image.
 #[derive(Debug, Clone)]

@@ -113,12 +113,14 @@ struct CocoResult {
 }
 
 /// Table I on a split, with the model's predictions written as COCO results to
-/// `predictions_out` when given.
+/// `predictions_out` when given. The masks get `planner`'s edge refinement (none when
+/// its `edge_refine` is `None`), as in `plan`.
 pub fn segm_ap(
     dir: &Path,
     split: &str,
     sel: &Selection,
     model: &SegModel,
+    planner: &planner::pipeline::Planner,
     predictions_out: Option<&Path>,
 ) -> Result<Report, EvalError> {
     let ann_path = dir.join(format!("annotations/{split}.json"));
@@ -151,7 +153,10 @@ pub fn segm_ap(
             let (c, w, h) = rgb(&it.path)?;
             let pred =
                 model.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
-            let mask = single_sole(&pred.raw).unwrap_or_else(|_| planner::segment::clean_up(&pred.raw));
+            let mask = match single_sole(&pred.raw) {
+                Ok(m) => planner.refine_edges(m, &c, 3),
+                Err(_) => planner::segment::clean_up(&pred.raw),
+            };
             let gt_class = cats.iter().position(|c| c.id == ann.category_id).unwrap_or(usize::MAX);
             let class = class_of[pred.class_index].unwrap_or(usize::MAX);
             let k = &ann.keypoints;

@@ -138,7 +138,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let report = match a.metric.as_str() {
         "segm-iou" => eval::segm_iou(&data, &a.split, &sel, &planner),
         "segm-ap" => match &model {
-            Some(m) => eval::segm_ap::segm_ap(&data, &a.split, &sel, m, a.predictions_out.as_deref()),
+            Some(m) => eval::segm_ap::segm_ap(&data, &a.split, &sel, m, &planner, a.predictions_out.as_deref()),
             None => bail!("--metric segm-ap needs a segmentation checkpoint"),
         },
         "recon-ap" => eval::recon::recon_ap(&data, &a.split, &sel, &planner, a.predictions_out.as_deref()),

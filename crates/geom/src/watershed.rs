@@ -53,15 +53,21 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
     let src = mask.as_raw();
     let on = |x: usize, y: usize| src[(y + y0) * w + x + x0] == 1;
     let mut label: Vec<u8> = (0..ww * wh).map(|i| if on(i % ww, i / ww) { FG } else { BG }).collect();
-    // The band: a disc of the inside radius stamped on the sole's side round every
-    // plane pixel next to it, and one of the outside radius on the plane's side round
-    // every sole pixel next to it.
+    // The band: the pixels on the sole's side within the inside radius of a plane pixel
+    // next to it, and those on the plane's side within the outside radius of a sole
+    // pixel next to it. Those pixels form chains with steps under 1.5 px, so stamping
+    // the ring of offsets between r - 1.5 and r from each covers every disc's inside
+    // too (walking the chain away, the distance crosses the ring), at a third of the
+    // work; only a part smaller than the disc (a speck, a pinhole) is not banded, and it
+    // keeps its label.
     let disc = |r: f64| {
         let k = r.floor().max(0.0) as i64;
+        let inner = (r - 1.5).max(0.0);
         let mut v = Vec::new();
         for dy in -k..=k {
             for dx in -k..=k {
-                if ((dx * dx + dy * dy) as f64) <= r * r {
+                let d2 = (dx * dx + dy * dy) as f64;
+                if d2 <= r * r && (inner == 0.0 || d2 > inner * inner) {
                     v.push((dx, dy));
                 }
             }

@@ -9,8 +9,9 @@
 //! The crate is used by the synthetic data generator and by the planner: masks and
 //! their rasterisation ([`raster`]), outer contours ([`contour`]), polygon measures
 //! ([`polygon`]), minimum-area rectangles ([`rect`]), similarity transforms
-//! ([`transform`]), distances to polylines ([`distance`]), thresholds ([`threshold`]) and
-//! the pinhole camera over the working plane ([`camera`]).
+//! ([`transform`]), distances to polylines ([`distance`]), thresholds ([`threshold`]), the
+//! watershed edge refinement of a thresholded mask ([`watershed`]) and the pinhole camera
+//! over the working plane ([`camera`]).
 
 pub mod camera;
 pub mod contour;

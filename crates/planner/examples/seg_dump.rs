@@ -1,6 +1,8 @@
-//! Writes the classic segmentation of one photo before and after the edge refinement
-//! as an RGB picture: white both, red Otsu only, blue refinement only.
-//! usage: seg_dump IMG OUT.png [INSIDE OUTSIDE]
+//! Writes Otsu's segmentation of one photo before and after the edge refinement as an
+//! RGB picture: white both, red Otsu only, blue refinement only; with a truth mask (the
+//! scene's `masks/<split>/<id>_full.png`), the refined mask against it instead (red too
+//! much, blue too little) and the two pixel counts, plus the refinement's time.
+//! usage: seg_dump IMG OUT.png [INSIDE_PX OUTSIDE_PX [TRUTH.png]]
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let img = formats::image::read_png(std::path::Path::new(&args[1])).expect("image");
@@ -10,20 +12,12 @@ fn main() {
     let otsu = planner::template::single_sole(&raw).expect("one sole");
     let band = geom::watershed::Band {
         inside_px: args.get(3).map_or(10.0, |v| v.parse().expect("inside")),
-        outside_px: args.get(4).map_or(2.0, |v| v.parse().expect("outside")),
+        outside_px: args.get(4).map_or(5.0, |v| v.parse().expect("outside")),
     };
     let rgb_in = img.clone().into_rgb();
     let t = std::time::Instant::now();
-    let mut refined = geom::watershed::refine(&rgb_in, 3, &otsu, band);
-    for _ in 0..19 {
-        refined = geom::watershed::refine(&rgb_in, 3, &otsu, band);
-    }
-    let t_refine = t.elapsed().as_secs_f64() * 1e3 / 20.0;
-    let t = std::time::Instant::now();
-    for _ in 0..20 {
-        let _ = geom::morph::fill_holes(&geom::morph::largest_component(&refined));
-    }
-    eprintln!("refine {t_refine:.2} ms, clean-up {:.2} ms", t.elapsed().as_secs_f64() * 1e3 / 20.0);
+    let refined = geom::watershed::refine(&rgb_in, 3, &otsu, band);
+    eprintln!("refinement {:.2} ms", t.elapsed().as_secs_f64() * 1e3);
     // With a truth mask: red the refined mask's extra pixels, blue those it misses.
     let (otsu, refined) = match args.get(5) {
         Some(t) => {

@@ -1,5 +1,5 @@
-//! The template match's time on one thread: Otsu masks (with the planner's clean-up and
-//! closing) of the unclamped, standard-light test images of a gen-soles folder, each
+//! The template match's time on one thread: Otsu masks (with the planner's clean-up,
+//! edge refinement and closing) of the unclamped, standard-light test images of a gen-soles folder, each
 //! matched against every bundled template and its mirror image `REPEAT` times; the
 //! median per mask, the overlap evaluations and the IoU with the mask.
 //!
@@ -29,14 +29,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if !t.clamps.is_empty() || t.lighting != Lighting::Standard {
             continue;
         }
-        let raw = if truth {
-            formats::rle::decode(&ann.segmentation.counts, img.width, img.height).ok_or("bad RLE")?
+        let seen = if truth {
+            let raw = formats::rle::decode(&ann.segmentation.counts, img.width, img.height).ok_or("bad RLE")?;
+            planner::template::single_sole(&raw)?
         } else {
             let rgb = formats::image::read_png(&data.join("images/test").join(&img.file_name))?.into_rgb();
             let grey = geom::threshold::rgb_to_grey(&rgb);
-            planner.segmenter.raw(&grey, img.width, img.height)
+            let raw = planner.segmenter.raw(&grey, img.width, img.height);
+            planner.refine_edges(planner::template::single_sole(&raw)?, &rgb, 3)
         };
-        let mask = planner.reconstruct(planner::template::single_sole(&raw)?)?;
+        let mask = planner.reconstruct(seen)?;
         masks.push(mask);
         if masks.len() == n {
             break;

@@ -14,7 +14,6 @@ use formats::io::read_json;
 use formats::truth::Truth;
 use geom::{Mask, Point, distance, raster};
 use planner::pipeline::{Plan, Planner};
-use planner::template::single_sole;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Value, json};
@@ -92,10 +91,7 @@ fn segment(planner: &Planner, path: &Path) -> Result<Mask, EvalError> {
         Some(m) => m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw,
         None => planner.segmenter.raw(&geom::threshold::rgb_to_grey(&c), w, h),
     };
-    Ok(match single_sole(&raw) {
-        Ok(m) => planner.refine_edges(m, &c, 3),
-        Err(_) => planner::segment::clean_up(&raw),
-    })
+    Ok(planner.sole_mask(&raw, &c, 3).unwrap_or_else(|_| planner::segment::clean_up(&raw)))
 }
 
 /// `{"metric", "value", "n", "by"}` and extra top-level keys.

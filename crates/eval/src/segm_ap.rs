@@ -21,7 +21,6 @@
 
 use crate::{EvalError, Report, Selection, load, rgb};
 use planner::model::SegModel;
-use planner::template::single_sole;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Value, json};
@@ -153,10 +152,7 @@ pub fn segm_ap(
             let (c, w, h) = rgb(&it.path)?;
             let pred =
                 model.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", it.path.display())))?;
-            let mask = match single_sole(&pred.raw) {
-                Ok(m) => planner.refine_edges(m, &c, 3),
-                Err(_) => planner::segment::clean_up(&pred.raw),
-            };
+            let mask = planner.sole_mask(&pred.raw, &c, 3).unwrap_or_else(|_| planner::segment::clean_up(&pred.raw));
             let gt_class = cats.iter().position(|c| c.id == ann.category_id).unwrap_or(usize::MAX);
             let class = class_of[pred.class_index].unwrap_or(usize::MAX);
             let k = &ann.keypoints;

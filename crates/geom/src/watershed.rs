@@ -6,8 +6,8 @@
 //! shadow next to a dark sole is dark enough to join it, so the mask grows a band of
 //! shadow on one side. The sole's own edge is sharp (lens blur only) and the shadow's
 //! is soft, so the strongest gradient between the sole and the plane is the sole's edge.
-//! Markers: the mask eroded by `band_in` pixels is surely sole, the background farther
-//! than `band_out` from the mask surely plane; the band between is flooded from both in
+//! Markers: the mask eroded by [`Band::inside_px`] is surely sole, the background
+//! farther than [`Band::outside_px`] from the mask surely plane; the band between is flooded from both in
 //! order of gradient magnitude, and the two floods meet on the gradient's ridge.
 
 use crate::Mask;
@@ -45,7 +45,8 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
     if channels == 0 || image.len() != w * h * channels {
         return mask.clone();
     }
-    // A window around the mask, one pixel wider than the outside band.
+    // A window around the mask, two pixels wider than the outside band (inside the
+    // image, so no index below needs clamping).
     let pad = band.outside_px.ceil().max(0.0) as usize + 2;
     let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
     let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
@@ -109,7 +110,7 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
     // values, and in colour also the chromaticity (each channel over their sum), which a
     // shadow leaves as the plane's while a coloured sole differs from it.
     let nf = if channels == 3 { 6 } else { channels };
-    let px = |x: usize, y: usize| &image[((y + y0).min(h - 1) * w + (x + x0).min(w - 1)) * channels..][..channels];
+    let px = |x: usize, y: usize| &image[((y + y0) * w + x + x0) * channels..][..channels];
     // The plane's brightness (mean over the surely-plane pixels, every fourth row and
     // column): the chromaticity is scaled by it, so its edges weigh the same against the
     // brightness edges under every exposure, and the dark offset is a share of it.
@@ -216,7 +217,7 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
         let i = queue[level][heads[level]] as usize;
         heads[level] += 1;
         // The label of the labelled neighbours; where both floods meet, the side whose
-        // grey the pixel is closer to.
+        // features the pixel's are closer to.
         let (mut fg, mut bg) = (None, None);
         for n in neighbours(i) {
             match label[n] {

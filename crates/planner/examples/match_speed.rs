@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let rgb = formats::image::read_png(&data.join("images/test").join(&img.file_name))?.into_rgb();
             let grey = geom::threshold::rgb_to_grey(&rgb);
             let raw = planner.segmenter.raw(&grey, img.width, img.height);
-            planner.refine_edges(planner::template::single_sole(&raw)?, &rgb, 3)
+            planner.sole_mask(&raw, &rgb, 3)?
         };
         let mask = planner.reconstruct(seen)?;
         masks.push(mask);

@@ -242,37 +242,37 @@ fn ms(t: Instant) -> f64 {
 impl Planner {
     /// Plans from a grey image.
     pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
-        self.plan_classic(grey, (grey, 1), width, height)
+        self.plan_classic(grey, grey, 1, width, height)
     }
 
-    /// Classic segmentation of `grey`, the edges refined on `edges` (`(values,
-    /// channels)`: the grey image or the colour one).
-    fn plan_classic(&self, grey: &[u8], edges: (&[u8], usize), width: u32, height: u32) -> Result<Plan, PlanError> {
+    /// Classic segmentation of `grey`, the edges refined on `image` (`channels` values a
+    /// pixel: the grey image itself or the colour one).
+    fn plan_classic(
+        &self,
+        grey: &[u8],
+        image: &[u8],
+        channels: usize,
+        width: u32,
+        height: u32,
+    ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
-        let mask = single_sole(&self.segmenter.raw(grey, width, height))?;
-        self.plan_segmented(mask, None, None, grey, edges, t0)
+        let mask = self.sole_mask(&self.segmenter.raw(grey, width, height), image, channels)?;
+        self.plan_segmented(mask, None, None, grey, t0)
     }
 
     /// The stages after segmentation, shared by both segmenters: reconstruction, the
-    /// match (against template `only` when the class is known), the material check and
-    /// the timings, counted from `t0`, the start of segmentation. The edge refinement
-    /// reads `edges`, the material check `grey`.
+    /// match (against template `only` when the class is known), the material check on
+    /// `grey` and the timings, counted from `t0`, the start of segmentation.
     fn plan_segmented(
         &self,
         mask: Mask,
         only: Option<usize>,
         score: Option<f64>,
         grey: &[u8],
-        edges: (&[u8], usize),
         t0: Instant,
     ) -> Result<Plan, PlanError> {
-        let mask = self.refine_edges(mask, edges.0, edges.1);
         let segment = ms(t0);
-        let t1 = Instant::now();
-        let observed = mask.clone();
-        let mask = self.reconstruct(mask)?;
-        let reconstruct = ms(t1);
-        let mut plan = self.plan_match(mask, Some(&observed), only)?;
+        let (mut plan, reconstruct) = self.plan_observed_of(mask, only)?;
         plan.score = score;
         if let Some(alpha) = self.material_check {
             let t2 = Instant::now();
@@ -290,33 +290,48 @@ impl Planner {
     /// from the grey image.
     pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
         let grey = geom::threshold::rgb_to_grey(rgb);
-        let Some(model) = &self.model else { return self.plan_classic(&grey, (rgb, 3), width, height) };
+        let Some(model) = &self.model else { return self.plan_classic(&grey, rgb, 3, width, height) };
         let t0 = Instant::now();
         let pred = model.predict(rgb, width, height)?;
-        let mask = single_sole(&pred.raw)?;
+        let mask = self.sole_mask(&pred.raw, rgb, 3)?;
         // The model's class picks the template when it is sure; otherwise every template
         // is tried, as without a model. KP1 and KP2 stay those of the placed template:
         // exact on the matched outline, and at the shipped training scale more precise
         // than the network's heatmaps (checkpoints/seg/eval-segm-ap.json has both errors).
         let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
         let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
-        self.plan_segmented(mask, only, Some(pred.score()), &grey, (rgb, 3), t0)
+        self.plan_segmented(mask, only, Some(pred.score()), &grey, t0)
     }
 
-    /// The edge refinement as configured, on an image of `channels` interleaved values a
-    /// pixel, the largest component kept and holes filled.
-    pub fn refine_edges(&self, mask: Mask, image: &[u8], channels: usize) -> Mask {
-        match self.edge_refine {
+    /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up
+    /// ([`single_sole`]: an error for no sole, two soles or a sole cut by the border),
+    /// then the edge refinement as configured on `image` (`channels` interleaved values
+    /// a pixel), the largest component kept and holes filled.
+    pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
+        let mask = single_sole(raw)?;
+        Ok(match self.edge_refine {
             Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
             None => mask,
-        }
+        })
     }
 
     /// Reconstructs the occluded profile of an observed mask and plans from it: the
     /// template is matched to the reconstruction, burrs are sought in what was observed.
     pub fn plan_observed(&self, observed: Mask) -> Result<Plan, PlanError> {
+        self.plan_observed_of(observed, None).map(|(plan, _)| plan)
+    }
+
+    /// [`Planner::plan_observed`] against template `only` when the class is known, with
+    /// the reconstruction's time, ms.
+    fn plan_observed_of(&self, observed: Mask, only: Option<usize>) -> Result<(Plan, f64), PlanError> {
+        let t0 = Instant::now();
+        if matches!(self.reconstruct, Reconstruct::None) {
+            // Nothing is invented: burrs are sought in the mask itself.
+            return Ok((self.plan_match(observed, None, only)?, ms(t0)));
+        }
         let mask = self.reconstruct(observed.clone())?;
-        self.plan_match(mask, Some(&observed), None)
+        let reconstruct = ms(t0);
+        Ok((self.plan_match(mask, Some(&observed), only)?, reconstruct))
     }
 
     /// Restores the occluded profile as configured.

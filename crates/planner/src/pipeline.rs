@@ -324,11 +324,11 @@ impl Planner {
     /// [`Planner::plan_observed`] against template `only` when the class is known, with
     /// the reconstruction's time, ms.
     fn plan_observed_of(&self, observed: Mask, only: Option<usize>) -> Result<(Plan, f64), PlanError> {
-        let t0 = Instant::now();
         if matches!(self.reconstruct, Reconstruct::None) {
             // Nothing is invented: burrs are sought in the mask itself.
-            return Ok((self.plan_match(observed, None, only)?, ms(t0)));
+            return Ok((self.plan_match(observed, None, only)?, 0.0));
         }
+        let t0 = Instant::now();
         let mask = self.reconstruct(observed.clone())?;
         let reconstruct = ms(t0);
         Ok((self.plan_match(mask, Some(&observed), only)?, reconstruct))

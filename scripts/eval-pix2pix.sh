@@ -12,7 +12,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pix2pix}
 data=datasets/generated/eval-1000
-cargo build --release --locked -q -p toolchain -p planner --example recon_speed
+# (two commands: with --example, cargo builds the example alone)
+cargo build --release --locked -q -p toolchain
+cargo build --release --locked -q -p planner --example recon_speed
 [ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
 tc=target/release/toolchain
 $tc eval --metric recon-ap --data "$data" --reconstruct pix2pix --checkpoint "$ck" --json "$ck/eval.json"

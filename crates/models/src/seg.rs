@@ -25,6 +25,17 @@
 //!   residual on the bilinearly upsampled coarse logits, one logit per input pixel.
 //! - GroupNorm instead of BatchNorm: training batches on a CPU are a few images, and the
 //!   network must behave the same in training and at inference.
+//! - The shipped CPU checkpoint reads the photo at half resolution
+//!   ([`SegConfig::input_downsample`]): once the planner's watershed refinement moves the
+//!   outline to the photo's strongest edge, the network's own boundary precision buys
+//!   little (Table II on 100 validation images: 99.07 % at full resolution, 99.09 % at
+//!   half), and a quarter of the pixels costs a quarter of the time (about 30 ms instead
+//!   of 120 on one core).
+//! - The keypoints are read at the peaks of their heatmaps ([`SegConfig::keypoint_peak`]):
+//!   a soft-argmax trained with L1 learnt the centre (2 px) but never the tip (101 px: the
+//!   average of toe and heel while the two cannot be told apart); cross-entropy against
+//!   Gaussian labels lets the map hold both ends until it learns which is which (tip 7 px,
+//!   centre 6 px at half resolution, on the same 100 images).
 //!
 //! The input is RGB scaled to [0, 1] with height and width multiples of 32
 //! ([`SegConfig::STRIDE`]); [`SegNet::forward`] takes `[B, 3, H, W]`.
@@ -63,6 +74,23 @@ pub struct SegConfig {
     /// maximum keeps where a shape cue is, not only how much of it there is).
     #[serde(default)]
     pub max_pool: bool,
+    /// The network reads the photo averaged over blocks of this many pixels a side (1:
+    /// the photo itself), padded to multiples of [`SegConfig::STRIDE`] ([`prepare`]); the
+    /// mask logits come back at that resolution and the planner upsamples them. Half
+    /// resolution costs a quarter of the time, and the edge refinement that follows
+    /// (`geom::watershed`) puts the outline back on the photo's pixels.
+    #[serde(default = "one")]
+    pub input_downsample: usize,
+    /// The keypoints are read at the peak of their heatmaps ([`peak_keypoints`]; trained
+    /// with cross-entropy against Gaussian soft labels) instead of as the soft-argmax of
+    /// the whole map (trained with L1). A soft-argmax averages the two ends of a sole it
+    /// cannot yet tell apart into the middle, so an L1 loss on it never learns the tip.
+    #[serde(default)]
+    pub keypoint_peak: bool,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl SegConfig {
@@ -83,6 +111,8 @@ impl SegConfig {
             threshold: 0.0,
             input_skip: true,
             max_pool: true,
+            input_downsample: 2,
+            keypoint_peak: true,
         }
     }
 
@@ -178,8 +208,11 @@ pub struct SegOutput {
     pub coarse: Tensor<4>,
     /// Class logits `[B, C]`.
     pub class: Tensor<2>,
-    /// Keypoints `[B, 2, 2]`: (centre, tip) x (u, v) in input pixels.
+    /// Keypoints `[B, 2, 2]`: (centre, tip) x (u, v) in input pixels, the soft-argmax of
+    /// `heat`.
     pub keypoints: Tensor<3>,
+    /// Keypoint heatmap logits `[B, 2, H/4, W/4]`.
+    pub heat: Tensor<4>,
 }
 
 fn resize(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> {
@@ -232,8 +265,8 @@ impl SegNet {
             pooled = Tensor::cat(vec![pooled, max], 1);
         }
         let class = self.class_head.forward(pooled);
-        let keypoints = soft_argmax(heat, h, w, &device);
-        SegOutput { mask, coarse, class, keypoints }
+        let keypoints = soft_argmax(heat.clone(), h, w, &device);
+        SegOutput { mask, coarse, class, keypoints, heat }
     }
 }
 
@@ -267,6 +300,65 @@ fn soft_argmax(heat: Tensor<4>, h: usize, w: usize, device: &Device) -> Tensor<3
     Tensor::cat(vec![u, v], 2)
 }
 
+/// The network's input from planar channels `[c, h, w]`: averaged over `ds x ds` blocks
+/// (a partial block at the right or bottom edge averages what it has), then padded to
+/// multiples of [`SegConfig::STRIDE`] by repeating the last row and column. Returns the
+/// planes and their width and height.
+pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
+    let ds = ds.max(1);
+    let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
+    let s = SegConfig::STRIDE;
+    let (pw, ph) = (dw.div_ceil(s) * s, dh.div_ceil(s) * s);
+    let mut out = vec![0f32; c * pw * ph];
+    let mut row = vec![0f32; dw];
+    for ch in 0..c {
+        let src = &planar[ch * w * h..(ch + 1) * w * h];
+        let dst = &mut out[ch * pw * ph..(ch + 1) * pw * ph];
+        for y in 0..dh {
+            let (y0, y1) = (y * ds, ((y + 1) * ds).min(h));
+            for (x, r) in row.iter_mut().enumerate() {
+                let (x0, x1) = (x * ds, ((x + 1) * ds).min(w));
+                let sum: f32 = (y0..y1).map(|yy| src[yy * w + x0..yy * w + x1].iter().sum::<f32>()).sum();
+                *r = sum / ((y1 - y0) * (x1 - x0)) as f32;
+            }
+            let line = &mut dst[y * pw..(y + 1) * pw];
+            line[..dw].copy_from_slice(&row);
+            let last = row[dw - 1];
+            line[dw..].fill(last);
+        }
+        for y in dh..ph {
+            dst.copy_within((dh - 1) * pw..dh * pw, y * pw);
+        }
+    }
+    (out, pw, ph)
+}
+
+/// The keypoints `[B, K, 2]` (u, v in input pixels of an `in_w x in_h` input) at the
+/// peaks of heatmap logits `[B, K, hh, ww]`: the best cell, moved to the vertex of the
+/// parabola through it and its two neighbours along each axis (the logits of a map
+/// trained against Gaussian labels are a paraboloid near the peak, so this is exact for
+/// them: the quadratic step of DARK, Zhang et al. 2020), by at most half a cell. Cell i of
+/// stride s is centred on input pixel `s i + (s - 1) / 2`, as in the soft-argmax.
+pub fn peak_keypoints(heat: &[f32], [b, k, hh, ww]: [usize; 4], in_w: usize, in_h: usize) -> Vec<f32> {
+    let (sx, sy) = (in_w as f32 / ww as f32, in_h as f32 / hh as f32);
+    // The vertex offset of the parabola through (-1, l), (0, c), (1, r).
+    let vertex = |l: f32, c: f32, r: f32| {
+        let curv = l - 2.0 * c + r;
+        if curv < 0.0 { (0.5 * (l - r) / curv).clamp(-0.5, 0.5) } else { 0.0 }
+    };
+    let mut out = Vec::with_capacity(b * k * 2);
+    for map in heat.chunks_exact(hh * ww).take(b * k) {
+        let best = map.iter().enumerate().max_by(|a, c| a.1.total_cmp(c.1)).map_or(0, |m| m.0);
+        let (x, y) = (best % ww, best / ww);
+        let at = |x: usize, y: usize| map[y * ww + x];
+        let dx = if x > 0 && x + 1 < ww { vertex(at(x - 1, y), at(x, y), at(x + 1, y)) } else { 0.0 };
+        let dy = if y > 0 && y + 1 < hh { vertex(at(x, y - 1), at(x, y), at(x, y + 1)) } else { 0.0 };
+        out.push((x as f32 + dx) * sx + (sx - 1.0) / 2.0);
+        out.push((y as f32 + dy) * sy + (sy - 1.0) / 2.0);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -285,7 +377,45 @@ mod tests {
             threshold: 0.0,
             input_skip: true,
             max_pool: true,
+            input_downsample: 1,
+            keypoint_peak: false,
         }
+    }
+
+    #[test]
+    fn prepare_averages_blocks_and_pads_by_repeating_the_edge() {
+        // One channel, 5 x 3, values x + 10 y; halved: 3 x 2 blocks, padded to 32 x 32.
+        let v: Vec<f32> = (0..15).map(|i| (i % 5) as f32 + 10.0 * (i / 5) as f32).collect();
+        let (p, pw, ph) = prepare(&v, 1, 5, 3, 2);
+        assert_eq!((pw, ph), (32, 32));
+        // Block (0, 0): 0, 1, 10, 11; block (2, 0): the lone column 4, 14; block (1, 1): 22, 23.
+        assert_eq!(p[0], 5.5);
+        assert_eq!(p[2], 9.0);
+        assert_eq!(p[32 + 1], 22.5);
+        assert_eq!(p[31], p[2], "the last column repeats");
+        assert_eq!(&p[31 * 32..32 * 32], &p[32..64], "the last row repeats");
+        let (same, w1, h1) = prepare(&v, 1, 5, 3, 1);
+        assert_eq!((w1, h1, same[32 + 2], same[32 + 7]), (32, 32, 12.0, 14.0));
+    }
+
+    #[test]
+    fn peak_keypoints_recover_the_centre_of_a_log_gaussian() {
+        // Two maps of 8 x 6 cells over a 32 x 24 input (stride 4): log-Gaussian logits
+        // centred between cells read their centre back exactly; a lone peak reads its cell.
+        let (hh, ww) = (6, 8);
+        let centre = (3.3f32, 2.8f32);
+        let mut heat: Vec<f32> = (0..hh * ww)
+            .map(|i| {
+                let (x, y) = ((i % ww) as f32, (i / ww) as f32);
+                -((x - centre.0).powi(2) + (y - centre.1).powi(2)) / 2.0 + 7.0
+            })
+            .collect();
+        let mut lone = vec![0f32; hh * ww];
+        lone[2 * ww + 5] = 20.0;
+        heat.extend(lone);
+        let k = peak_keypoints(&heat, [1, 2, hh, ww], 32, 24);
+        assert!((k[0] - (3.3 * 4.0 + 1.5)).abs() < 1e-4 && (k[1] - (2.8 * 4.0 + 1.5)).abs() < 1e-4, "{k:?}");
+        assert!((k[2] - 21.5).abs() < 1e-4 && (k[3] - 9.5).abs() < 1e-4, "{k:?}");
     }
 
     #[test]
@@ -297,6 +427,7 @@ mod tests {
         assert_eq!(out.coarse.dims(), [2, 1, 16, 24]);
         assert_eq!(out.class.dims(), [2, 3]);
         assert_eq!(out.keypoints.dims(), [2, 2, 2]);
+        assert_eq!(out.heat.dims(), [2, 2, 16, 24]);
     }
 
     #[test]

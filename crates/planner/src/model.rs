@@ -76,33 +76,35 @@ impl SegModel {
         if rgb.len() != w * h * 3 || w == 0 || h == 0 {
             return Err(PlanError::File(format!("an RGB image of {width}x{height} needs {} bytes", w * h * 3)));
         }
-        let s = SegConfig::STRIDE;
-        let (pw, ph) = (w.div_ceil(s) * s, h.div_ceil(s) * s);
-        let plane = pw * ph;
-        let mut x = vec![0f32; 3 * plane];
-        for y in 0..ph {
-            let sy = y.min(h - 1);
-            for xx in 0..pw {
-                let sx = xx.min(w - 1);
-                let i = (sy * w + sx) * 3;
-                for c in 0..3 {
-                    x[c * plane + y * pw + xx] = f32::from(rgb[i + c]) / 255.0;
-                }
+        let plane = w * h;
+        let mut planar = vec![0f32; 3 * plane];
+        for (i, px) in rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                planar[c * plane + i] = f32::from(px[c]) / 255.0;
             }
         }
+        let ds = self.config.input_downsample.max(1);
+        let (x, pw, ph) = models::seg::prepare(&planar, 3, w, h, ds);
         let input = Tensor::<4>::from_data(TensorData::new(x, [1, 3, ph, pw]), &self.device);
         let out = self.net.forward(input);
         let bad = |what: &str| PlanError::File(format!("segmentation model: {what}"));
         let logits = out.mask.into_data().try_to_vec::<f32>().map_err(|_| bad("mask is not f32"))?;
         let cls = out.class.into_data().try_to_vec::<f32>().map_err(|_| bad("class is not f32"))?;
-        let kp = out.keypoints.into_data().try_to_vec::<f32>().map_err(|_| bad("keypoints are not f32"))?;
+        let kp = if self.config.keypoint_peak {
+            let dims = out.heat.dims();
+            let heat = out.heat.into_data().try_to_vec::<f32>().map_err(|_| bad("heatmaps are not f32"))?;
+            models::seg::peak_keypoints(&heat, dims, pw, ph)
+        } else {
+            out.keypoints.into_data().try_to_vec::<f32>().map_err(|_| bad("keypoints are not f32"))?
+        };
+        // Back to the photo's pixels: u at the network's resolution is ds (u + 0.5) - 0.5.
+        let kp: Vec<f32> = kp.iter().map(|u| (u + 0.5) * ds as f32 - 0.5).collect();
+        let logits = upsample(&logits, pw, ph, ds, w, h);
         let mut prob = Vec::with_capacity(w * h);
         let mut on = Vec::with_capacity(w * h);
-        for y in 0..h {
-            for l in &logits[y * pw..y * pw + w] {
-                prob.push(1.0 / (1.0 + (-l).exp()));
-                on.push(u8::from(*l > self.config.threshold));
-            }
+        for l in &logits {
+            prob.push(1.0 / (1.0 + (-l).exp()));
+            on.push(u8::from(*l > self.config.threshold));
         }
         let raw = Mask::from_raw(width, height, on)?;
         let m = cls.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -120,5 +122,47 @@ impl SegModel {
             center_px: Point::new(f64::from(kp[0]), f64::from(kp[1])),
             tip_px: Point::new(f64::from(kp[2]), f64::from(kp[3])),
         })
+    }
+}
+
+/// The `w x h` photo's logits from the network's `pw x ph` ones at `1 / ds` of its
+/// resolution: bilinear between block centres (photo pixel x lies at (x + 0.5) / ds - 0.5),
+/// clamped at the edges; with `ds` 1 the crop of the padded map.
+fn upsample(logits: &[f32], pw: usize, ph: usize, ds: usize, w: usize, h: usize) -> Vec<f32> {
+    if ds == 1 {
+        return (0..h).flat_map(|y| logits[y * pw..y * pw + w].iter().copied()).collect();
+    }
+    // Per column: the left block and the weight of the right one (the same for every row).
+    let coord = |x: usize, n: usize| {
+        let t = ((x as f32 + 0.5) / ds as f32 - 0.5).clamp(0.0, (n - 1) as f32);
+        let i = (t.floor() as usize).min(n.saturating_sub(2));
+        (i, t - i as f32)
+    };
+    let cols: Vec<(usize, f32)> = (0..w).map(|x| coord(x, pw)).collect();
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let (j, fy) = coord(y, ph);
+        let (r0, r1) = (&logits[j * pw..(j + 1) * pw], &logits[(j + 1).min(ph - 1) * pw..]);
+        for &(i, fx) in &cols {
+            let top = r0[i] + (r0[(i + 1).min(pw - 1)] - r0[i]) * fx;
+            let bottom = r1[i] + (r1[(i + 1).min(pw - 1)] - r1[i]) * fx;
+            out.push(top + (bottom - top) * fy);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod upsample_tests {
+    use super::upsample;
+
+    #[test]
+    fn upsampling_interpolates_between_block_centres_and_clamps_at_the_edges() {
+        // A 2 x 1 map (values 0 and 4) to 4 x 2 pixels at ds 2: pixel x sits at
+        // (x + 0.5) / 2 - 0.5 = -0.25, 0.25, 0.75, 1.25 -> clamped 0, 1, 3, 4.
+        let out = upsample(&[0.0, 4.0], 2, 1, 2, 4, 2);
+        assert_eq!(out, vec![0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0]);
+        // ds 1 crops the padding.
+        assert_eq!(upsample(&[1.0, 2.0, 9.0, 3.0, 4.0, 9.0], 3, 2, 1, 2, 2), vec![1.0, 2.0, 3.0, 4.0]);
     }
 }

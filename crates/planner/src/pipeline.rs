@@ -19,7 +19,16 @@ pub enum Reconstruct {
     /// Not at all.
     None,
     /// The pix2pix generator of `checkpoints/pix2pix` (Sec. IV-2), pasted back near the
-    /// occlusions only ([`crate::reconstruct`]).
+    /// occlusions only ([`crate::reconstruct`]), united with the closing by a disc of
+    /// [`CLOSING_RADIUS_MM`]. The closing fills the notches a segmentation leaves along a
+    /// soft edge, which the network's paste-back keeps: Alg. 1 fits the template inside
+    /// the mask, so a notch at the toe shrinks the whole template and the strip between
+    /// it and the outline turns into false burrs. Measured on the train split of
+    /// `gen-soles --n 1000 --seed 100` (network segmentation): burr precision clamped /
+    /// unclamped 0.860 / 0.891 with Pix2Pix alone, 0.879 / 0.901, 0.891 / 0.914, 0.912 /
+    /// 0.949, 0.925 / 0.950 and 0.925 / 0.949 with a closing of 4, 8, 25, 38 and 50 px
+    /// (38 px = 25 mm), recall 0.982 / 0.971 alone, 0.986 / 0.963 at 38 px, 0.979 / 0.965
+    /// at 50 px; recon-ap 0.821 alone, 0.860 at 38 px, 0.873 at 50 px.
     Pix2pix(std::sync::Arc<crate::reconstruct::Pix2pixModel>),
     /// A morphological closing with a disc of this radius, pixels: fills a clamp's bite
     /// (leaving a dent of about r^2 / 2R for a bite of half-width r) and leaves convex
@@ -339,8 +348,13 @@ impl Planner {
         Ok(match &self.reconstruct {
             Reconstruct::None => mask,
             Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
-            Reconstruct::Pix2pix(m) => m.reconstruct(&mask)?,
+            Reconstruct::Pix2pix(m) => m.reconstruct(&mask)?.or(&geom::morph::close_disc(&mask, self.closing_px())),
         })
+    }
+
+    /// [`CLOSING_RADIUS_MM`] in pixels on the working plane.
+    pub fn closing_px(&self) -> f64 {
+        CLOSING_RADIUS_MM * self.camera.fx / self.camera.z_c_mm
     }
 
     /// Plans from the sole's mask (segmented by any means).

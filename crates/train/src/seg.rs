@@ -3,8 +3,14 @@
 //! Losses: binary cross-entropy on the full-resolution mask logits and on the coarse
 //! (1/4) logits against the area-averaged target, a soft Dice term on the full mask (the
 //! metric is IoU, and a sole is a large object: Dice keeps the boundary honest where BCE
-//! is dominated by easy pixels), cross-entropy on the class, and L1 on the keypoints in
-//! units of 16 px.
+//! is dominated by easy pixels), cross-entropy on the class, and on the keypoints either
+//! L1 on their soft-argmax in units of 16 px or, with `keypoint_peak`, cross-entropy of
+//! their heatmaps against Gaussian soft labels (sigma one cell), which lets a map hold
+//! both ends of a sole while it learns which is the tip.
+//!
+//! With `input_downsample`, images and masks are augmented at full resolution and then
+//! averaged to the network's resolution ([`models::seg::prepare`]): the mask target is
+//! the share of each block that is sole.
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
@@ -59,7 +65,20 @@ pub struct ModelSpec {
     /// See [`SegConfig::max_pool`].
     #[serde(default)]
     pub max_pool: bool,
+    /// See [`SegConfig::input_downsample`].
+    #[serde(default = "one")]
+    pub input_downsample: usize,
+    /// See [`SegConfig::keypoint_peak`].
+    #[serde(default)]
+    pub keypoint_peak: bool,
 }
+
+fn one() -> usize {
+    1
+}
+
+/// The Gaussian soft labels' sigma, heatmap cells.
+const KEYPOINT_SIGMA: f32 = 1.0;
 
 /// Loss weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,7 +92,7 @@ pub struct LossWeights {
     pub dice: f32,
     /// Class cross-entropy.
     pub class: f32,
-    /// Keypoint L1 (per 16 px).
+    /// Keypoint L1 (per 16 px), or the heatmaps' cross-entropy with `keypoint_peak`.
     pub keypoints: f32,
 }
 
@@ -130,13 +149,6 @@ fn index(dir: &Path, split: &str) -> Result<Index, TrainError> {
         return Err(TrainError::Invalid(format!("{}: expected one annotation per image, and images", ann.display())));
     };
     let (width, height) = (first.width as usize, first.height as usize);
-    if width % SegConfig::STRIDE != 0 || height % SegConfig::STRIDE != 0 {
-        return Err(TrainError::Invalid(format!(
-            "{}: images of {width}x{height}; the network needs multiples of {}",
-            ann.display(),
-            SegConfig::STRIDE
-        )));
-    }
     let mut items = Vec::with_capacity(coco.images.len());
     for (img, a) in coco.images.iter().zip(&coco.annotations) {
         let class = cats.iter().position(|c| c.id == a.category_id);
@@ -165,17 +177,26 @@ struct Batch {
     masks: Vec<f32>,
     classes: Vec<i64>,
     keypoints: Vec<f32>,
+    /// Keypoint soft labels `[B, 2, H/4 * W/4]` with `keypoint_peak`, else empty.
+    labels: Vec<f32>,
     n: usize,
 }
 
-/// One image decoded: planar RGB in [0, 1], the 0/1 mask, KP1 and KP2 `[u1, v1, u2, v2]`.
+/// One image decoded at the network's resolution: planar RGB in [0, 1], the mask (the
+/// share of each pixel that is sole), KP1 and KP2 `[u1, v1, u2, v2]` in its pixels.
 type Decoded = (Vec<f32>, Vec<f32>, [f32; 4]);
 
-/// Decodes and augments one image: planar RGB in [0, 1], the mask, the keypoints.
+/// The network's input size for `w x h` photos averaged over `ds`-pixel blocks.
+fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
+    let s = SegConfig::STRIDE;
+    (w.div_ceil(ds).div_ceil(s) * s, h.div_ceil(ds).div_ceil(s) * s)
+}
+
+/// Decodes and augments one `w x h` image, then brings it to the network's resolution.
 fn load_item(
     it: &Item,
-    w: usize,
-    h: usize,
+    (w, h): (usize, usize),
+    ds: usize,
     aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>,
 ) -> Result<Decoded, TrainError> {
     let img = formats::image::read_png(&it.path)?;
@@ -211,7 +232,37 @@ fn load_item(
             }
         }
     }
+    if ds == 1 && w.is_multiple_of(SegConfig::STRIDE) && h.is_multiple_of(SegConfig::STRIDE) {
+        return Ok((x, m, kp));
+    }
+    let (x, _, _) = models::seg::prepare(&x, 3, w, h, ds);
+    let (m, _, _) = models::seg::prepare(&m, 1, w, h, ds);
+    // Pixel centres: full-resolution u lies at (u + 0.5) / ds - 0.5 in the blocks.
+    let kp = kp.map(|u| (u + 0.5) / ds as f32 - 0.5);
     Ok((x, m, kp))
+}
+
+/// Soft labels `[K, hh * ww]` for keypoints `[u1, v1, u2, v2]` (input pixels) on a
+/// heatmap of stride `stride`: a Gaussian of [`KEYPOINT_SIGMA`] cells round each, summing
+/// to one.
+fn soft_labels(kp: &[f32; 4], hh: usize, ww: usize, stride: f32) -> Vec<f32> {
+    let mut out = Vec::with_capacity(2 * hh * ww);
+    for j in 0..2 {
+        // Cell i is centred on input pixel stride i + (stride - 1) / 2.
+        let (gx, gy) = ((kp[2 * j] - (stride - 1.0) / 2.0) / stride, (kp[2 * j + 1] - (stride - 1.0) / 2.0) / stride);
+        let start = out.len();
+        for y in 0..hh {
+            for x in 0..ww {
+                let d2 = (x as f32 - gx).powi(2) + (y as f32 - gy).powi(2);
+                out.push((-d2 / (2.0 * KEYPOINT_SIGMA * KEYPOINT_SIGMA)).exp());
+            }
+        }
+        let z: f32 = out[start..].iter().sum();
+        if z > 0.0 {
+            out[start..].iter_mut().for_each(|v| *v /= z);
+        }
+    }
+    out
 }
 
 fn flip(v: &mut [f32], planes: usize, w: usize, h: usize, horizontal: bool) {
@@ -280,8 +331,15 @@ fn binomial_blur(p: &mut [f32], w: usize, h: usize) {
     }
 }
 
-fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, aug: &Augment) -> Result<Batch, TrainError> {
+fn make_batch(
+    idx: &Index,
+    model: &ModelSpec,
+    (seed, batch, step): (u64, usize, usize),
+    aug: &Augment,
+) -> Result<Batch, TrainError> {
     let (w, h) = (idx.width, idx.height);
+    let ds = model.input_downsample;
+    let (nw, nh) = net_size(w, h, ds);
     let n = idx.items.len();
     let parts: Vec<_> = (0..batch)
         .into_par_iter()
@@ -289,15 +347,24 @@ fn make_batch(idx: &Index, seed: u64, batch: usize, step: usize, aug: &Augment) 
             let p = (step * batch + j) as u64;
             let it = &idx.items[index_of(seed, n, p)];
             let mut rng = sample_rng(seed, p);
-            let (x, m, kp) = load_item(it, w, h, Some((aug, &mut rng)))?;
-            Ok((x, m, kp, it.class))
+            let (x, m, kp) = load_item(it, (w, h), ds, Some((aug, &mut rng)))?;
+            let labels = model.keypoint_peak.then(|| soft_labels(&kp, nh / 4, nw / 4, 4.0));
+            Ok((x, m, kp, labels, it.class))
         })
         .collect::<Result<_, TrainError>>()?;
-    let mut b = Batch { images: Vec::new(), masks: Vec::new(), classes: Vec::new(), keypoints: Vec::new(), n: batch };
-    for (x, m, kp, c) in parts {
+    let mut b = Batch {
+        images: Vec::new(),
+        masks: Vec::new(),
+        classes: Vec::new(),
+        keypoints: Vec::new(),
+        labels: Vec::new(),
+        n: batch,
+    };
+    for (x, m, kp, labels, c) in parts {
         b.images.extend(x);
         b.masks.extend(m);
         b.keypoints.extend(kp);
+        b.labels.extend(labels.unwrap_or_default());
         b.classes.push(c as i64);
     }
     Ok(b)
@@ -333,8 +400,14 @@ fn losses(
     let k = out.class.dims()[1];
     let onehot = classes.one_hot::<2>(k).float();
     let l_class = (log_softmax(out.class, 1) * onehot).sum_dim(1).neg().mean();
-    let kt = Tensor::<3>::from_data(TensorData::new(b.keypoints.clone(), [n, 2, 2]), device);
-    let l_kp = (out.keypoints - kt).abs().mean().div_scalar(16.0);
+    let l_kp = if b.labels.is_empty() {
+        let kt = Tensor::<3>::from_data(TensorData::new(b.keypoints.clone(), [n, 2, 2]), device);
+        (out.keypoints - kt).abs().mean().div_scalar(16.0)
+    } else {
+        let [_, k, hh, ww] = out.heat.dims();
+        let labels = Tensor::<3>::from_data(TensorData::new(b.labels.clone(), [n, k, hh * ww]), device);
+        (log_softmax(out.heat.reshape([n, k, hh * ww]), 2) * labels).sum_dim(2).neg().mean()
+    };
     let total = l_mask.clone().mul_scalar(lw.mask)
         + l_coarse.clone().mul_scalar(lw.coarse)
         + l_dice.clone().mul_scalar(lw.dice)
@@ -353,7 +426,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     if val.classes != idx.classes {
         return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));
     }
-    let (w, h) = (idx.width, idx.height);
+    let (w, h) = net_size(idx.width, idx.height, recipe.model.input_downsample);
     let cfg = SegConfig {
         widths: recipe.model.widths,
         fpn: recipe.model.fpn,
@@ -362,7 +435,16 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         threshold: 0.0,
         input_skip: recipe.model.input_skip,
         max_pool: recipe.model.max_pool,
+        input_downsample: recipe.model.input_downsample,
+        keypoint_peak: recipe.model.keypoint_peak,
     };
+    if !(1..=4).contains(&cfg.input_downsample) {
+        return Err(TrainError::Invalid(format!(
+            "{}: model.input_downsample must be 1 to 4, not {}",
+            job.recipe_path.display(),
+            cfg.input_downsample
+        )));
+    }
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "seg");
@@ -373,11 +455,12 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let end = crate::run::end_step(job, start, total)?;
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
+    let spec = recipe.model.clone();
     let seed = recipe.seed;
     let idx = std::sync::Arc::new(idx);
     let rx = {
         let idx = idx.clone();
-        prefetch(start, end, 3, move |step| make_batch(&idx, seed, sched.batch, step, &aug))
+        prefetch(start, end, 3, move |step| make_batch(&idx, &spec, (seed, sched.batch, step), &aug))
     };
     progress.start(start, total);
     let mut ledger = crate::run::Ledger::new(&pending);
@@ -400,7 +483,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         if done % recipe.schedule.log_every == 0 || done == total {
             let line = ledger.line(done, lr, recipe.schedule.batch, || {
                 ((checkpoint || done == total) && recipe.schedule.val_images > 0)
-                    .then(|| validate(&model.valid(), &val, recipe.schedule.val_images, device))
+                    .then(|| validate(&model.valid(), &cfg, &val, recipe.schedule.val_images, device))
                     .transpose()
             })?;
             run.append_log(&line)?;
@@ -414,35 +497,44 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let finished = end == total;
     if finished {
         let net = model.valid();
-        let cfg = SegConfig { threshold: calibrate(&net, &val, device)?, ..cfg };
+        let cfg = SegConfig { threshold: calibrate(&net, &cfg, &val, device)?, ..cfg };
         crate::write_checkpoint(&job.out, "seg", &cfg, &net, &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
 }
 
-/// Mean IoU and class accuracy on the first `n` validation images.
+/// Mean IoU (at the network's resolution), class accuracy and keypoint error (photo
+/// pixels) on the first `n` validation images.
 fn validate(
     model: &SegNet,
+    cfg: &SegConfig,
     val: &Index,
     n: usize,
     device: &Device,
 ) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
-    let (w, h) = (val.width, val.height);
+    let ds = cfg.input_downsample;
+    let (w, h) = net_size(val.width, val.height, ds);
     let mut iou = 0.0;
     let mut right = 0usize;
     let mut kp_err = 0.0;
     let n = n.min(val.items.len());
     for it in val.items.iter().take(n) {
-        let (x, m, kp) = load_item(it, w, h, None)?;
+        let (x, m, kp) = load_item(it, (val.width, val.height), ds, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
         iou += iou_at(&logits, &m, 0.0);
         let cls = out.class.into_data().try_to_vec::<f32>().unwrap_or_default();
         let best = cls.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
         right += usize::from(best == it.class);
-        let k = out.keypoints.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let k = if cfg.keypoint_peak {
+            let dims = out.heat.dims();
+            models::seg::peak_keypoints(&out.heat.into_data().try_to_vec::<f32>().unwrap_or_default(), dims, w, h)
+        } else {
+            out.keypoints.into_data().try_to_vec::<f32>().unwrap_or_default()
+        };
         for j in 0..2 {
-            kp_err += f64::from(((k[2 * j] - kp[2 * j]).powi(2) + (k[2 * j + 1] - kp[2 * j + 1]).powi(2)).sqrt());
+            let d = ((k[2 * j] - kp[2 * j]).powi(2) + (k[2 * j + 1] - kp[2 * j + 1]).powi(2)).sqrt();
+            kp_err += f64::from(d) * ds as f64;
         }
     }
     let mut m = serde_json::Map::new();
@@ -467,12 +559,13 @@ fn iou_at(logits: &[f32], target: &[f32], t: f32) -> f64 {
 /// The mask logit threshold with the best mean IoU over the validation split, from -3
 /// to 1 in steps of 0.25 (0 is p = 0.5; a lower level takes in more of the partly
 /// covered boundary pixels the centre-rule truth counts as sole).
-fn calibrate(model: &SegNet, val: &Index, device: &Device) -> Result<f32, TrainError> {
-    let (w, h) = (val.width, val.height);
+fn calibrate(model: &SegNet, cfg: &SegConfig, val: &Index, device: &Device) -> Result<f32, TrainError> {
+    let ds = cfg.input_downsample;
+    let (w, h) = net_size(val.width, val.height, ds);
     let levels: Vec<f32> = (0..=16).map(|i| -3.0 + 0.25 * i as f32).collect();
     let mut sums = vec![0.0f64; levels.len()];
     for it in &val.items {
-        let (x, m, _) = load_item(it, w, h, None)?;
+        let (x, m, _) = load_item(it, (val.width, val.height), ds, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
         for (k, &t) in levels.iter().enumerate() {
@@ -510,6 +603,30 @@ mod tests {
         assert_eq!(a[5], 5.0);
         flip(&mut a, 1, w, h, false);
         assert_eq!(a, v);
+    }
+
+    #[test]
+    fn soft_labels_sum_to_one_and_their_peak_reads_the_keypoint_back() {
+        // A 64 x 48 input, stride 4: 16 x 12 cells.
+        let kp = [21.0f32, 13.0, 50.25, 30.5];
+        let labels = soft_labels(&kp, 12, 16, 4.0);
+        assert_eq!(labels.len(), 2 * 12 * 16);
+        for map in labels.chunks_exact(12 * 16) {
+            assert!((map.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+        // Log-labels as logits: the peak decode lands within a fraction of a pixel.
+        let logits: Vec<f32> = labels.iter().map(|v| v.max(1e-30).ln()).collect();
+        let back = models::seg::peak_keypoints(&logits, [1, 2, 12, 16], 64, 48);
+        for (b, k) in back.iter().zip(kp) {
+            assert!((b - k).abs() < 0.75, "{back:?} vs {kp:?}");
+        }
+    }
+
+    #[test]
+    fn net_size_pads_the_downsampled_photo_to_the_stride() {
+        assert_eq!(net_size(640, 480, 1), (640, 480));
+        assert_eq!(net_size(640, 480, 2), (320, 256));
+        assert_eq!(net_size(100, 30, 1), (128, 32));
     }
 
     #[test]

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Speed of the segmentation network on this machine: inference on one 640x480 image and
+# Speed of the segmentation network on this machine: inference on one 640x480 photo (the
+# seg-cpu recipe's network reads it at half resolution, 320x256 once padded) and
 # a training step (forward, backward, Adam) at the CPU recipe's batch, on Burn's flex
 # backend with the threads rayon gives it (all cores), and the end-to-end `plan` timings
 # (segment = the network plus the one-sole clean-up) over generated test images.
@@ -9,7 +10,7 @@ cd "$(dirname "$0")/.."
 b=${1:-4}
 cargo build --release --locked -q -p train --example seg_speed
 cargo build --release --locked -q -p toolchain -p plan
-target/release/examples/seg_speed "$b" 480 640
+target/release/examples/seg_speed "$b" 256 320
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 target/release/toolchain gen-soles --quiet --n 100 --seed 7 --out "$tmp/d"

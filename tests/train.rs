@@ -163,7 +163,63 @@ fn bad_recipes_and_data_are_named() {
     assert!(e.contains("fnp"), "{e}");
     std::fs::write(&recipe, RECIPE.replace("steps = 12", "steps = \"twelve\"")).unwrap();
     fails_with(&mut cmd(&data), "steps");
+    std::fs::write(&recipe, RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 0")).unwrap();
+    fails_with(&mut cmd(&data), "input_downsample must be 1 to 4, not 0");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a gen-soles folder");
     assert!(!dir.path().join("ck").exists());
+}
+
+/// The shipped recipe's kind of network: the photo read at half resolution, keypoints from
+/// heatmap peaks. It trains (the loss falls), its checkpoint says so, and eval reads
+/// photos at full resolution through it.
+#[test]
+fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
+    let dir = util::tempdir();
+    let data = dir.path().join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let recipe = dir.path().join("half.toml");
+    let text = RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 2\nkeypoint_peak = true");
+    std::fs::write(&recipe, text).unwrap();
+    let ck = dir.path().join("ck");
+    ok(toolchain()
+        .args(["train", "seg", "--quiet", "--data"])
+        .arg(&data)
+        .arg("--recipe")
+        .arg(&recipe)
+        .arg("--runs")
+        .arg(dir.path().join("runs"))
+        .arg("--out")
+        .arg(&ck));
+    let log = util::jsonl(&ck.join("log.jsonl"));
+    let la = losses(&log);
+    assert!(la[2] < la[0], "the loss falls: {la:?}");
+    let cfg = util::json(&ck.join("config.json"));
+    assert_eq!(
+        (cfg["config"]["input_downsample"].as_u64(), cfg["config"]["keypoint_peak"].as_bool()),
+        (Some(2), Some(true))
+    );
+    let json = dir.path().join("ap.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-ap", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--json")
+        .arg(&json));
+    let v = util::json(&json);
+    let tip = v["by"]["tip_px_mean"].as_f64().unwrap();
+    assert!(tip.is_finite() && tip >= 0.0, "{v}");
+    // The planner's path (full-resolution photo in, the network at half, the logits
+    // upsampled, the edge refinement): every test photo is planned or counted as failed.
+    let burrs = dir.path().join("burrs.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "burrs", "--reconstruct", "closing", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ck)
+        .arg("--json")
+        .arg(&burrs));
+    let v = util::json(&burrs);
+    assert_eq!(v["n"], 3, "{v}");
 }

@@ -61,6 +61,13 @@ impl SegModel {
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
         let device = Device::flex();
         let (config, net) = models::checkpoint::load_seg(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
+        if !(1..=4).contains(&config.input_downsample) {
+            return Err(PlanError::File(format!(
+                "{}: input_downsample must be 1 to 4, not {}",
+                dir.join("config.json").display(),
+                config.input_downsample
+            )));
+        }
         Ok(Self { config, net, device })
     }
 
@@ -83,7 +90,7 @@ impl SegModel {
                 planar[c * plane + i] = f32::from(px[c]) / 255.0;
             }
         }
-        let ds = self.config.input_downsample.max(1);
+        let ds = self.config.input_downsample;
         let (x, pw, ph) = models::seg::prepare(&planar, 3, w, h, ds);
         let input = Tensor::<4>::from_data(TensorData::new(x, [1, 3, ph, pw]), &self.device);
         let out = self.net.forward(input);

@@ -426,6 +426,13 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     if val.classes != idx.classes {
         return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));
     }
+    if !(1..=4).contains(&recipe.model.input_downsample) {
+        return Err(TrainError::Invalid(format!(
+            "{}: model.input_downsample must be 1 to 4, not {}",
+            job.recipe_path.display(),
+            recipe.model.input_downsample
+        )));
+    }
     let (w, h) = net_size(idx.width, idx.height, recipe.model.input_downsample);
     let cfg = SegConfig {
         widths: recipe.model.widths,
@@ -438,13 +445,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         input_downsample: recipe.model.input_downsample,
         keypoint_peak: recipe.model.keypoint_peak,
     };
-    if !(1..=4).contains(&cfg.input_downsample) {
-        return Err(TrainError::Invalid(format!(
-            "{}: model.input_downsample must be 1 to 4, not {}",
-            job.recipe_path.display(),
-            cfg.input_downsample
-        )));
-    }
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "seg");

@@ -45,6 +45,12 @@ noise = 0.02
 flip = true
 "#;
 
+/// `toolchain eval ARGS --data DATA --checkpoint CK --json JSON`, which must succeed; the JSON.
+fn eval_with(data: &Path, ck: &Path, args: &[&str], json: &Path) -> Value {
+    ok(toolchain().arg("eval").args(args).arg("--data").arg(data).arg("--checkpoint").arg(ck).arg("--json").arg(json));
+    util::json(json)
+}
+
 fn losses(lines: &[Value]) -> Vec<f64> {
     lines.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect()
 }
@@ -122,15 +128,7 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
             .arg(&json),
     );
     assert!(py.status.success(), "{}{}", String::from_utf8_lossy(&py.stdout), String::from_utf8_lossy(&py.stderr));
-    let iou = dir.path().join("iou.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&ck)
-        .arg("--json")
-        .arg(&iou));
-    let v = util::json(&iou);
+    let v = eval_with(&data, &ck, &["--metric", "segm-iou", "--segmenter", "model"], &dir.path().join("iou.json"));
     assert!((0.0..=1.0).contains(&v["value"].as_f64().unwrap()));
 
     // Another model's checkpoint is named as such.
@@ -199,27 +197,11 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
         (cfg["config"]["input_downsample"].as_u64(), cfg["config"]["keypoint_peak"].as_bool()),
         (Some(2), Some(true))
     );
-    let json = dir.path().join("ap.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-ap", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&ck)
-        .arg("--json")
-        .arg(&json));
-    let v = util::json(&json);
+    let v = eval_with(&data, &ck, &["--metric", "segm-ap"], &dir.path().join("ap.json"));
     let tip = v["by"]["tip_px_mean"].as_f64().unwrap();
     assert!(tip.is_finite() && tip >= 0.0, "{v}");
     // The planner's path (full-resolution photo in, the network at half, the logits
     // upsampled, the edge refinement): every test photo is planned or counted as failed.
-    let burrs = dir.path().join("burrs.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "burrs", "--reconstruct", "closing", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&ck)
-        .arg("--json")
-        .arg(&burrs));
-    let v = util::json(&burrs);
+    let v = eval_with(&data, &ck, &["--metric", "burrs", "--reconstruct", "closing"], &dir.path().join("burrs.json"));
     assert_eq!(v["n"], 3, "{v}");
 }

@@ -19,7 +19,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = Pix2pixModel::load(&ck)?;
     let cam: formats::camera::CameraFile = formats::io::read_json(&data.join("camera.json"))?;
     let cam = cam.to_camera(&data.join("camera.json"), None)?;
-    let closing_px = planner::pipeline::CLOSING_RADIUS_MM * cam.fx / cam.z_c_mm;
+    let closing_px = planner::pipeline::closing_px_of(&cam);
     let coco: Coco = formats::io::read_json(&data.join("annotations/test.json"))?;
     let mut masks = Vec::new();
     for (img, ann) in coco.images.iter().zip(&coco.annotations) {

@@ -24,7 +24,8 @@ pub enum Reconstruct {
     /// soft edge, which the network's paste-back keeps: Alg. 1 fits the template inside
     /// the mask, so a notch at the toe shrinks the whole template and the strip between
     /// it and the outline turns into false burrs. Measured on the train split of
-    /// `gen-soles --n 1000 --seed 100` (network segmentation): burr precision clamped /
+    /// `gen-soles --n 1000 --seed 100` (the full-resolution segmentation network of the
+    /// time, [`crate::reconstruct::LEVEL`] then 0): burr precision clamped /
     /// unclamped 0.860 / 0.891 with Pix2Pix alone, 0.879 / 0.901, 0.891 / 0.914, 0.912 /
     /// 0.949, 0.925 / 0.950 and 0.925 / 0.949 with a closing of 4, 8, 25, 38 and 50 px
     /// (38 px = 25 mm), recall 0.982 / 0.971 alone, 0.986 / 0.963 at 38 px, 0.979 / 0.965
@@ -40,6 +41,11 @@ pub enum Reconstruct {
 /// (measured on gen-soles scenes with clamps: template IoU median 0.995 against 0.993
 /// at 30 mm, 0.977 at 20 mm and 0.869 without reconstruction).
 pub const CLOSING_RADIUS_MM: f64 = 25.0;
+
+/// [`CLOSING_RADIUS_MM`] in pixels on the working plane of `camera`.
+pub fn closing_px_of(camera: &Camera) -> f64 {
+    CLOSING_RADIUS_MM * camera.fx / camera.z_c_mm
+}
 
 /// How far from the observed mask a reconstructed pixel may still belong to a burr,
 /// pixels (a square's half side). Measured on the train split of `gen-soles --n 1000
@@ -97,7 +103,7 @@ impl Planner {
     /// turned half a turn about `t` (its z axis pointing down into the plane, x along the
     /// cut) until a learned R' replaces it.
     pub fn new(templates: Vec<Template>, camera: Camera) -> Self {
-        let closing_px = CLOSING_RADIUS_MM * camera.fx / camera.z_c_mm;
+        let closing_px = closing_px_of(&camera);
         Self {
             library: Library::new(templates),
             camera,
@@ -348,13 +354,10 @@ impl Planner {
         Ok(match &self.reconstruct {
             Reconstruct::None => mask,
             Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
-            Reconstruct::Pix2pix(m) => m.reconstruct(&mask)?.or(&geom::morph::close_disc(&mask, self.closing_px())),
+            Reconstruct::Pix2pix(m) => {
+                m.reconstruct(&mask)?.or(&geom::morph::close_disc(&mask, closing_px_of(&self.camera)))
+            }
         })
-    }
-
-    /// [`CLOSING_RADIUS_MM`] in pixels on the working plane.
-    pub fn closing_px(&self) -> f64 {
-        CLOSING_RADIUS_MM * self.camera.fx / self.camera.z_c_mm
     }
 
     /// Plans from the sole's mask (segmented by any means).

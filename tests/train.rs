@@ -51,6 +51,28 @@ fn eval_with(data: &Path, ck: &Path, args: &[&str], json: &Path) -> Value {
     util::json(json)
 }
 
+/// A tiny gen-soles folder `dir/d` (10 scenes, seed 3).
+fn soles(dir: &Path) -> std::path::PathBuf {
+    let data = dir.join("d");
+    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    data
+}
+
+/// `toolchain train seg` on `data` with `recipe`, runs in `dir/runs`, checkpoint `dir/out`,
+/// which must succeed.
+fn train_seg(data: &Path, recipe: &Path, dir: &Path, (runs, out): (&str, &str), extra: &[&str]) {
+    ok(toolchain()
+        .args(["train", "seg", "--quiet", "--data"])
+        .arg(data)
+        .arg("--recipe")
+        .arg(recipe)
+        .arg("--runs")
+        .arg(dir.join(runs))
+        .arg("--out")
+        .arg(dir.join(out))
+        .args(extra));
+}
+
 fn losses(lines: &[Value]) -> Vec<f64> {
     lines.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect()
 }
@@ -58,22 +80,10 @@ fn losses(lines: &[Value]) -> Vec<f64> {
 #[test]
 fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     let dir = util::tempdir();
-    let data = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let data = soles(dir.path());
     let recipe = dir.path().join("seg-test.toml");
     std::fs::write(&recipe, RECIPE).unwrap();
-    let train = |runs: &str, out: &str, extra: &[&str]| {
-        ok(toolchain()
-            .args(["train", "seg", "--quiet", "--data"])
-            .arg(&data)
-            .arg("--recipe")
-            .arg(&recipe)
-            .arg("--runs")
-            .arg(dir.path().join(runs))
-            .arg("--out")
-            .arg(dir.path().join(out))
-            .args(extra));
-    };
+    let train = |runs: &str, out: &str, extra: &[&str]| train_seg(&data, &recipe, dir.path(), (runs, out), extra);
     // Uninterrupted.
     train("runs-a", "ck-a", &[]);
     // Stopped after 4 steps (a checkpoint), then resumed.
@@ -147,8 +157,7 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
 #[test]
 fn bad_recipes_and_data_are_named() {
     let dir = util::tempdir();
-    let data = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let data = soles(dir.path());
     let recipe = dir.path().join("bad.toml");
     let cmd = |data: &Path| {
         let mut c = toolchain();
@@ -174,21 +183,12 @@ fn bad_recipes_and_data_are_named() {
 #[test]
 fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     let dir = util::tempdir();
-    let data = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    let data = soles(dir.path());
     let recipe = dir.path().join("half.toml");
     let text = RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 2\nkeypoint_peak = true");
     std::fs::write(&recipe, text).unwrap();
+    train_seg(&data, &recipe, dir.path(), ("runs", "ck"), &[]);
     let ck = dir.path().join("ck");
-    ok(toolchain()
-        .args(["train", "seg", "--quiet", "--data"])
-        .arg(&data)
-        .arg("--recipe")
-        .arg(&recipe)
-        .arg("--runs")
-        .arg(dir.path().join("runs"))
-        .arg("--out")
-        .arg(&ck));
     let log = util::jsonl(&ck.join("log.jsonl"));
     let la = losses(&log);
     assert!(la[2] < la[0], "the loss falls: {la:?}");
@@ -204,4 +204,11 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     // upsampled, the edge refinement): every test photo is planned or counted as failed.
     let v = eval_with(&data, &ck, &["--metric", "burrs", "--reconstruct", "closing"], &dir.path().join("burrs.json"));
     assert_eq!(v["n"], 3, "{v}");
+    // A config.json whose input_downsample the network cannot read is refused by name.
+    let text = std::fs::read_to_string(ck.join("config.json")).unwrap();
+    std::fs::write(ck.join("config.json"), text.replace("\"input_downsample\": 2", "\"input_downsample\": 0")).unwrap();
+    let mut e = toolchain();
+    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"]).arg(&data).arg("--checkpoint").arg(&ck);
+    let err = fails_with(&mut e, "config.json");
+    assert!(err.contains("input_downsample must be 1 to 4, not 0"), "{err}");
 }

@@ -79,6 +79,7 @@ pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result
 /// The segmentation network of a checkpoint folder, ready for inference.
 pub fn load_seg(dir: &Path, device: &Device) -> Result<(crate::seg::SegConfig, crate::seg::SegNet), CheckpointError> {
     let meta: Meta<crate::seg::SegConfig> = read_meta(dir, "seg")?;
+    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))
 }

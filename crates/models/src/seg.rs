@@ -116,6 +116,14 @@ impl SegConfig {
         }
     }
 
+    /// The sizes' constraints a config file may break: `input_downsample` is 1 to 4.
+    pub fn check(&self) -> Result<(), String> {
+        if !(1..=4).contains(&self.input_downsample) {
+            return Err(format!("input_downsample must be 1 to 4, not {}", self.input_downsample));
+        }
+        Ok(())
+    }
+
     /// Builds the network with freshly initialised weights.
     pub fn init(&self, device: &Device) -> SegNet {
         let w = self.widths;
@@ -300,15 +308,49 @@ fn soft_argmax(heat: Tensor<4>, h: usize, w: usize, device: &Device) -> Tensor<3
     Tensor::cat(vec![u, v], 2)
 }
 
+impl SegOutput {
+    /// The keypoints `[B, 2, 2]` (u, v in input pixels) as `config` reads them: at the
+    /// heatmaps' peaks ([`peak_keypoints`]) with `keypoint_peak`, else the soft-argmax.
+    /// `None` when the backend's values are not f32.
+    pub fn read_keypoints(&self, config: &SegConfig) -> Option<Vec<f32>> {
+        if config.keypoint_peak {
+            let [_, _, h, w] = self.mask.dims();
+            let heat = self.heat.clone().into_data().try_to_vec::<f32>().ok()?;
+            Some(peak_keypoints(&heat, self.heat.dims(), w, h))
+        } else {
+            self.keypoints.clone().into_data().try_to_vec::<f32>().ok()
+        }
+    }
+}
+
+/// Interleaved RGB bytes as the network's planar `[3, h, w]` values in [0, 1].
+pub fn planar_rgb(rgb: &[u8]) -> Vec<f32> {
+    let plane = rgb.len() / 3;
+    let mut x = vec![0f32; 3 * plane];
+    for (i, px) in rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            x[c * plane + i] = f32::from(px[c]) / 255.0;
+        }
+    }
+    x
+}
+
+/// The network's input size for a `w x h` photo averaged over `ds x ds` blocks: the
+/// blocks padded to multiples of [`SegConfig::STRIDE`].
+pub fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
+    let s = SegConfig::STRIDE;
+    let ds = ds.max(1);
+    (w.div_ceil(ds).div_ceil(s) * s, h.div_ceil(ds).div_ceil(s) * s)
+}
+
 /// The network's input from planar channels `[c, h, w]`: averaged over `ds x ds` blocks
 /// (a partial block at the right or bottom edge averages what it has), then padded to
-/// multiples of [`SegConfig::STRIDE`] by repeating the last row and column. Returns the
-/// planes and their width and height.
+/// [`net_size`] by repeating the last row and column. Returns the planes and their width
+/// and height.
 pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
     let ds = ds.max(1);
     let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
-    let s = SegConfig::STRIDE;
-    let (pw, ph) = (dw.div_ceil(s) * s, dh.div_ceil(s) * s);
+    let (pw, ph) = net_size(w, h, ds);
     let mut out = vec![0f32; c * pw * ph];
     let mut row = vec![0f32; dw];
     for ch in 0..c {

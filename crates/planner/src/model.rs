@@ -61,13 +61,6 @@ impl SegModel {
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
         let device = Device::flex();
         let (config, net) = models::checkpoint::load_seg(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
-        if !(1..=4).contains(&config.input_downsample) {
-            return Err(PlanError::File(format!(
-                "{}: input_downsample must be 1 to 4, not {}",
-                dir.join("config.json").display(),
-                config.input_downsample
-            )));
-        }
         Ok(Self { config, net, device })
     }
 
@@ -83,27 +76,14 @@ impl SegModel {
         if rgb.len() != w * h * 3 || w == 0 || h == 0 {
             return Err(PlanError::File(format!("an RGB image of {width}x{height} needs {} bytes", w * h * 3)));
         }
-        let plane = w * h;
-        let mut planar = vec![0f32; 3 * plane];
-        for (i, px) in rgb.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                planar[c * plane + i] = f32::from(px[c]) / 255.0;
-            }
-        }
         let ds = self.config.input_downsample;
-        let (x, pw, ph) = models::seg::prepare(&planar, 3, w, h, ds);
+        let (x, pw, ph) = models::seg::prepare(&models::seg::planar_rgb(rgb), 3, w, h, ds);
         let input = Tensor::<4>::from_data(TensorData::new(x, [1, 3, ph, pw]), &self.device);
         let out = self.net.forward(input);
         let bad = |what: &str| PlanError::File(format!("segmentation model: {what}"));
+        let kp = out.read_keypoints(&self.config).ok_or_else(|| bad("keypoints are not f32"))?;
         let logits = out.mask.into_data().try_to_vec::<f32>().map_err(|_| bad("mask is not f32"))?;
         let cls = out.class.into_data().try_to_vec::<f32>().map_err(|_| bad("class is not f32"))?;
-        let kp = if self.config.keypoint_peak {
-            let dims = out.heat.dims();
-            let heat = out.heat.into_data().try_to_vec::<f32>().map_err(|_| bad("heatmaps are not f32"))?;
-            models::seg::peak_keypoints(&heat, dims, pw, ph)
-        } else {
-            out.keypoints.into_data().try_to_vec::<f32>().map_err(|_| bad("keypoints are not f32"))?
-        };
         // Back to the photo's pixels: u at the network's resolution is ds (u + 0.5) - 0.5.
         let kp: Vec<f32> = kp.iter().map(|u| (u + 0.5) * ds as f32 - 0.5).collect();
         let logits = upsample(&logits, pw, ph, ds, w, h);

@@ -23,7 +23,7 @@ use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use formats::coco::Coco;
-use models::seg::{SegConfig, SegNet, SegOutput};
+use models::seg::{SegConfig, SegNet, SegOutput, net_size};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -186,12 +186,6 @@ struct Batch {
 /// share of each pixel that is sole), KP1 and KP2 `[u1, v1, u2, v2]` in its pixels.
 type Decoded = (Vec<f32>, Vec<f32>, [f32; 4]);
 
-/// The network's input size for `w x h` photos averaged over `ds`-pixel blocks.
-fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
-    let s = SegConfig::STRIDE;
-    (w.div_ceil(ds).div_ceil(s) * s, h.div_ceil(ds).div_ceil(s) * s)
-}
-
 /// Decodes and augments one `w x h` image, then brings it to the network's resolution.
 fn load_item(
     it: &Item,
@@ -206,13 +200,7 @@ fn load_item(
     let rgb = img.into_rgb();
     let mask = formats::rle::decode(&it.rle, w as u32, h as u32)
         .ok_or_else(|| TrainError::Invalid(format!("{}: bad RLE", it.path.display())))?;
-    let plane = w * h;
-    let mut x = vec![0f32; 3 * plane];
-    for (i, px) in rgb.chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            x[c * plane + i] = f32::from(px[c]) / 255.0;
-        }
-    }
+    let mut x = models::seg::planar_rgb(&rgb);
     let mut m: Vec<f32> = mask.as_raw().iter().map(|&b| f32::from(b)).collect();
     let mut kp = it.keypoints;
     if let Some((a, rng)) = aug {
@@ -426,14 +414,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     if val.classes != idx.classes {
         return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));
     }
-    if !(1..=4).contains(&recipe.model.input_downsample) {
-        return Err(TrainError::Invalid(format!(
-            "{}: model.input_downsample must be 1 to 4, not {}",
-            job.recipe_path.display(),
-            recipe.model.input_downsample
-        )));
-    }
-    let (w, h) = net_size(idx.width, idx.height, recipe.model.input_downsample);
     let cfg = SegConfig {
         widths: recipe.model.widths,
         fpn: recipe.model.fpn,
@@ -445,6 +425,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         input_downsample: recipe.model.input_downsample,
         keypoint_peak: recipe.model.keypoint_peak,
     };
+    cfg.check().map_err(|e| TrainError::Invalid(format!("{}: model.{e}", job.recipe_path.display())))?;
+    let (w, h) = net_size(idx.width, idx.height, cfg.input_downsample);
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "seg");
@@ -521,17 +503,12 @@ fn validate(
     for it in val.items.iter().take(n) {
         let (x, m, kp) = load_item(it, (val.width, val.height), ds, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
+        let k = out.read_keypoints(cfg).unwrap_or_default();
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
         iou += iou_at(&logits, &m, 0.0);
         let cls = out.class.into_data().try_to_vec::<f32>().unwrap_or_default();
         let best = cls.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |b| b.0);
         right += usize::from(best == it.class);
-        let k = if cfg.keypoint_peak {
-            let dims = out.heat.dims();
-            models::seg::peak_keypoints(&out.heat.into_data().try_to_vec::<f32>().unwrap_or_default(), dims, w, h)
-        } else {
-            out.keypoints.into_data().try_to_vec::<f32>().unwrap_or_default()
-        };
         for j in 0..2 {
             let d = ((k[2 * j] - kp[2 * j]).powi(2) + (k[2 * j + 1] - kp[2 * j + 1]).powi(2)).sqrt();
             kp_err += f64::from(d) * ds as f64;

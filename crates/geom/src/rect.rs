@@ -69,6 +69,27 @@ pub fn convex_hull(points: &[Point]) -> Vec<Point> {
     hull
 }
 
+/// Whether `p` lies inside the convex polygon `hull` (vertices in [`convex_hull`]'s
+/// order) or within `margin` of its outline. A hull of one or two points is a point or a
+/// segment; an empty one holds nothing.
+pub fn near_convex(hull: &[Point], p: Point, margin: f64) -> bool {
+    let n = hull.len();
+    if n == 0 {
+        return false;
+    }
+    let seg_dist_sq = |a: Point, b: Point| {
+        let (ab, ap) = (b - a, p - a);
+        let len_sq = ab.norm_squared();
+        let t = if len_sq > 0.0 { (ap.dot(&ab) / len_sq).clamp(0.0, 1.0) } else { 0.0 };
+        (ap - ab * t).norm_squared()
+    };
+    if n >= 3 && (0..n).all(|i| (hull[(i + 1) % n] - hull[i]).perp(&(p - hull[i])) >= 0.0) {
+        return true;
+    }
+    let m2 = margin * margin;
+    (0..n).any(|i| seg_dist_sq(hull[i], hull[(i + 1) % n]) <= m2)
+}
+
 /// Minimum-area rectangle around the points (rotating calipers over the hull's edges).
 pub fn min_area_rect(points: &[Point]) -> Result<RotatedRect, GeomError> {
     let hull = convex_hull(points);
@@ -135,6 +156,21 @@ mod tests {
         let h = convex_hull(&pts);
         assert_eq!(h.len(), 4);
         assert!(crate::polygon::is_clockwise(&h));
+    }
+
+    #[test]
+    fn near_a_convex_polygon_is_inside_or_within_the_margin_of_its_outline() {
+        let sq: Vec<Point> = [(0., 0.), (4., 0.), (4., 4.), (0., 4.)].iter().map(|&(x, y)| Point::new(x, y)).collect();
+        let h = convex_hull(&sq);
+        let near = |x: f64, y: f64, m: f64| near_convex(&h, Point::new(x, y), m);
+        assert!(near(2.0, 2.0, 0.0) && near(0.0, 2.0, 0.0) && near(4.0, 4.0, 0.0));
+        assert!(near(4.9, 2.0, 1.0) && !near(5.1, 2.0, 1.0) && !near(4.1, 2.0, 0.0));
+        // Round the corner, not mitred: (5, 5) is sqrt 2 from (4, 4).
+        assert!(!near(5.0, 5.0, 1.3) && near(5.0, 5.0, 1.5));
+        // Degenerate hulls: a point, a segment, nothing.
+        assert!(near_convex(&[Point::new(1.0, 1.0)], Point::new(1.5, 1.0), 0.6));
+        assert!(near_convex(&h[..2], Point::new(2.0, -0.5), 0.6) || near_convex(&h[..2], Point::new(4.5, 2.0), 0.6));
+        assert!(!near_convex(&[], Point::new(0.0, 0.0), 10.0));
     }
 
     #[test]

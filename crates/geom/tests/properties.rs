@@ -167,6 +167,31 @@ proptest! {
         prop_assert!(got.axis().dot(&r.axis()).abs() > 1.0 - 1e-9);
     }
 
+    /// Every point lies inside its convex hull; a point pushed out of a hull's edge by
+    /// more than the margin is not near it, by less it is.
+    #[test]
+    fn points_lie_in_their_hull_and_the_margin_is_a_distance(
+        pts in prop::collection::vec((0.0f64..300.0, 0.0f64..300.0), 3..60), edge in 0usize..1000,
+        along in 0.05f64..0.95, margin in 0.5f64..20.0, over in 0.01f64..0.99,
+    ) {
+        let pts: Vec<Point> = pts.iter().map(|&(x, y)| Point::new(x, y)).collect();
+        let hull = rect::convex_hull(&pts);
+        prop_assume!(hull.len() >= 3);
+        for &p in &pts {
+            prop_assert!(rect::near_convex(&hull, p, 1e-9));
+        }
+        // Out of an edge's middle along its outward normal.
+        let (a, b) = (hull[edge % hull.len()], hull[(edge + 1) % hull.len()]);
+        let e = (b - a).normalize();
+        let q = a + (b - a) * along;
+        let out = geom::Vector::new(e.y, -e.x);
+        let inside = q - out * 1e-6;
+        prop_assert!(rect::near_convex(&hull, inside, 0.0), "the normal points inwards");
+        prop_assert!(rect::near_convex(&hull, q + out * (margin * over), margin));
+        // Past the margin: farther than it from this edge, and the hull is on the other side.
+        prop_assert!(!rect::near_convex(&hull, q + out * (margin * (1.0 + over)), margin));
+    }
+
     /// pixel -> base mm -> pixel round-trips, with distortion and any camera pose.
     #[test]
     fn pixel_mm_pixel_round_trips(

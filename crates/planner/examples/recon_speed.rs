@@ -20,6 +20,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cam: formats::camera::CameraFile = formats::io::read_json(&data.join("camera.json"))?;
     let cam = cam.to_camera(&data.join("camera.json"), None)?;
     let closing_px = planner::pipeline::closing_px_of(&cam);
+    let hull_px = planner::pipeline::hull_margin_px_of(&cam);
     let coco: Coco = formats::io::read_json(&data.join("annotations/test.json"))?;
     let mut masks = Vec::new();
     for (img, ann) in coco.images.iter().zip(&coco.annotations) {
@@ -33,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     // One warm-up.
     let first = masks.first().ok_or("no clamped test image")?;
-    model.reconstruct(first)?;
+    model.reconstruct(first, hull_px)?;
     let mut ms: Vec<f64> = Vec::with_capacity(masks.len());
     let mut net_ms: Vec<f64> = Vec::with_capacity(masks.len());
     let mut stage_ms: Vec<f64> = Vec::with_capacity(masks.len());
@@ -44,7 +45,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t_net = Instant::now();
         let out = model.run(input.clone())?;
         net_ms.push(t_net.elapsed().as_secs_f64() * 1e3);
-        let pasted = planner::reconstruct::paste(m, &input, &out, model.size(), win);
+        let pasted = planner::reconstruct::near_hull(
+            &planner::reconstruct::paste(m, &input, &out, model.size(), win),
+            m,
+            hull_px,
+        );
         ms.push(t.elapsed().as_secs_f64() * 1e3);
         let _ = pasted.or(&geom::morph::close_disc(m, closing_px));
         stage_ms.push(t.elapsed().as_secs_f64() * 1e3);

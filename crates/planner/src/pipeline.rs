@@ -19,7 +19,8 @@ pub enum Reconstruct {
     /// Not at all.
     None,
     /// The pix2pix generator of `checkpoints/pix2pix` (Sec. IV-2), pasted back near the
-    /// occlusions only ([`crate::reconstruct`]), united with the closing by a disc of
+    /// occlusions only and no farther than [`HULL_MARGIN_MM`] past the visible sole's
+    /// convex hull ([`crate::reconstruct`]), united with the closing by a disc of
     /// [`CLOSING_RADIUS_MM`]. The closing fills the notches a segmentation leaves along a
     /// soft edge, which the network's paste-back keeps: Alg. 1 fits the template inside
     /// the mask, so a notch at the toe shrinks the whole template and the strip between
@@ -45,6 +46,22 @@ pub const CLOSING_RADIUS_MM: f64 = 25.0;
 /// [`CLOSING_RADIUS_MM`] in pixels on the working plane of `camera`.
 pub fn closing_px_of(camera: &Camera) -> f64 {
     CLOSING_RADIUS_MM * camera.fx / camera.z_c_mm
+}
+
+/// How far past the visible sole's convex hull the Pix2Pix reconstruction may add, mm on
+/// the working plane ([`crate::reconstruct::near_hull`]). Measured on the 408 clamped
+/// train images of `gen-soles --n 1000 --seed 100` (margins of 0, 1, 2, 3, 4, 4.6, 5, 6,
+/// 8 and 12 px at 1.54 px/mm; none): recon-ap after the segmentation network 0.851,
+/// 0.927, 0.949, 0.961, 0.968, 0.968, 0.968, 0.956, 0.944, 0.931 and 0.931 without the
+/// limit, hidden-pixel recall 0.864 at 0, 0.946 at 3 mm, 0.950 without; on the true
+/// visible masks 0.956 / 0.980 / 0.990 / 0.995 at 0 / 1 / 2 / 4 px and 0.976 without.
+/// Clamped burr precision / recall / path error 0.914 / 0.984 / 0.30 mm with it, 0.918 /
+/// 0.986 / 0.29 mm without.
+pub const HULL_MARGIN_MM: f64 = 3.0;
+
+/// [`HULL_MARGIN_MM`] in pixels on the working plane of `camera`.
+pub fn hull_margin_px_of(camera: &Camera) -> f64 {
+    HULL_MARGIN_MM * camera.fx / camera.z_c_mm
 }
 
 /// How far from the observed mask a reconstructed pixel may still belong to a burr,
@@ -354,9 +371,9 @@ impl Planner {
         Ok(match &self.reconstruct {
             Reconstruct::None => mask,
             Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
-            Reconstruct::Pix2pix(m) => {
-                m.reconstruct(&mask)?.or(&geom::morph::close_disc(&mask, closing_px_of(&self.camera)))
-            }
+            Reconstruct::Pix2pix(m) => m
+                .reconstruct(&mask, hull_margin_px_of(&self.camera))?
+                .or(&geom::morph::close_disc(&mask, closing_px_of(&self.camera))),
         })
     }
 

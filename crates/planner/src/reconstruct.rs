@@ -19,6 +19,12 @@
 //! - Those pixels are set at full resolution where the bilinearly upsampled output says
 //!   sole; nothing is ever taken away, so every visible part of the profile keeps its
 //!   full-resolution outline.
+//! - Additions farther than a margin from the visible sole's convex hull are dropped
+//!   ([`near_hull`]): a clamp on a convex rim hides an arc that bulges past the chord of
+//!   its bite by only about `c^2 / 8R` (chord c, rim radius R: 1.4 px for a 34 px bite on
+//!   a 100 px rim), while the generator, seeing the bite's two corners, often
+//!   extrapolates them into a wedge several pixels beyond the true outline. A concave
+//!   part (the waist) lies inside the hull, so its fills are untouched.
 
 use crate::PlanError;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -107,12 +113,13 @@ impl Pix2pixModel {
         y.into_data().try_to_vec::<f32>().map_err(|_| PlanError::File("pix2pix output is not f32".into()))
     }
 
-    /// The mask with its occluded parts restored.
-    pub fn reconstruct(&self, mask: &Mask) -> Result<Mask, PlanError> {
+    /// The mask with its occluded parts restored, no addition farther than
+    /// `hull_margin_px` from the mask's convex hull ([`near_hull`]).
+    pub fn reconstruct(&self, mask: &Mask, hull_margin_px: f64) -> Result<Mask, PlanError> {
         let Some(win) = Self::window(mask) else { return Ok(mask.clone()) };
         let input = self.input(mask, win);
         let out = self.run(input.clone())?;
-        Ok(paste(mask, &input, &out, self.config.size, win))
+        Ok(near_hull(&paste(mask, &input, &out, self.config.size, win), mask, hull_margin_px))
     }
 }
 
@@ -138,6 +145,29 @@ pub const NEAR_PX: f64 = 2.0;
 /// Additions inside the visible sole's closing by a disc of this radius (network
 /// pixels) are pasted too: notches too narrow to hold a deep addition.
 pub const NOTCH_PX: f64 = 3.0;
+
+/// `rec` without its additions to `visible` that lie farther than `margin_px` from the
+/// convex hull of `visible`'s outline (the module documentation says why). Only the
+/// added pixels are tested, each against the hull's few dozen edges.
+pub fn near_hull(rec: &Mask, visible: &Mask, margin_px: f64) -> Mask {
+    // Every component's outline: a clamp may cut the visible sole in two.
+    let outline: Vec<geom::Point> = geom::contour::outer_contours(visible).concat();
+    let hull = geom::rect::convex_hull(&outline);
+    let Some([x0, y0, x1, y1]) = rec.bounds() else { return rec.clone() };
+    let mut out = rec.clone();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let (xi, yi) = (i64::from(x), i64::from(y));
+            if rec.get(xi, yi)
+                && !visible.get(xi, yi)
+                && !geom::rect::near_convex(&hull, geom::Point::new(f64::from(x), f64::from(y)), margin_px)
+            {
+                out.set(x, y, false);
+            }
+        }
+    }
+    out
+}
 
 /// Pastes the generator's output `out` for `input` (both `s x s`, seen through `win`)
 /// into `mask` where it restores occluded parts (see the module documentation). The
@@ -269,6 +299,29 @@ mod tests {
             **v != 0 && ((x - 160.0).powi(2) + (y - 80.0).powi(2)).sqrt() > 30.0
         });
         assert_eq!(far.count(), 0);
+    }
+
+    #[test]
+    fn additions_past_the_hull_margin_are_dropped_and_a_bite_fill_kept() {
+        // A 60 x 40 sole with a bite of radius 8 out of its top edge (y = 20).
+        let full = rect_mask(120, 100, 30, 20, 90, 60);
+        let mut visible = full.clone();
+        visible.clear_disc(Point::new(60.0, 20.0), 8.0);
+        // The generator fills the bite and pushes a wedge 10 px above the edge.
+        let mut rec = full.clone();
+        for y in 10..20 {
+            for x in 55 + (20 - y) / 2..65 - (20 - y) / 2 {
+                rec.set(x, y, true);
+            }
+        }
+        let kept = near_hull(&rec, &visible, 3.0);
+        // The bite's fill lies inside the hull (the chord of the top edge): all kept.
+        assert_eq!(full.and_not(&kept).area(), 0);
+        // Of the wedge only the rows within 3 px of the edge remain.
+        assert!(kept.get(60, 17) && !kept.get(60, 16) && !kept.get(60, 11));
+        // Nothing visible is ever taken away, and nothing is added.
+        assert_eq!(visible.and_not(&kept).area(), 0);
+        assert_eq!(kept.and_not(&rec).area(), 0);
     }
 
     #[test]

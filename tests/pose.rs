@@ -148,12 +148,52 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         util::json(&jf)
     };
     let from_file = score(&[], Some(&pred));
-    assert_eq!(from_file["n"], 4);
+    // Every frame is predicted; those with the tool under 10 % visible are no targets.
+    let excluded = from_file["by"]["excluded_low_visibility"].as_u64().unwrap();
+    assert_eq!(from_file["n"].as_u64().unwrap() + excluded, 4);
+    assert_eq!(score(&["--visib-gt-min", "0"], Some(&pred))["n"], 4);
     assert!(from_file["by"]["by_distance_mm"]["<350"]["n"].is_number());
     let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
     assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
+
+    // A recipe's `init` starts from a checkpoint's weights: at learning rate 0 they come
+    // out unchanged, so the rotations predicted are ck-a's; the closer last pass
+    // (depth_pass) moves only the centre.
+    let tune = dir.path().join("tune.toml");
+    let init_line = format!("seed = 2\ninit = {:?}\n", dir.path().join("ck-a").display().to_string());
+    let tuned = RECIPE
+        .replacen("seed = 2\n", &init_line, 1)
+        .replace("lr = 3e-3", "lr = 0.0")
+        .replace("steps = 16", "steps = 4")
+        .replace("passes = 2\n", "passes = 2\ndepth_pass = 0.6\n")
+        .replace("shift = 0.1", "shift = 0.1\nwindow_factors = [0.5, 1.6]");
+    std::fs::write(&tune, &tuned).unwrap();
+    train(dir.path(), &data, &tune, "runs-t", "ck-t", &[]);
+    let pred_t = dir.path().join("pred-t.json");
+    ok(toolchain()
+        .args(["predict-pose", "--quiet", "--checkpoint"])
+        .arg(dir.path().join("ck-t"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&pred_t));
+    let (base, closer) = (util::json(&pred), util::json(&pred_t));
+    let (base, closer) = (base.as_array().unwrap(), closer.as_array().unwrap());
+    assert_eq!(base.len(), closer.len());
+    assert!(base.iter().zip(closer).all(|(a, b)| a["R"] == b["R"]), "the same weights, the same rotations");
+    assert!(base.iter().zip(closer).any(|(a, b)| a["t"] != b["t"]), "the closer pass moves the centre");
+    // An init that is no pose checkpoint, or holds another network, is named.
+    std::fs::write(&tune, tuned.replace(&*dir.path().join("ck-a").display().to_string(), "/no/such/ck")).unwrap();
+    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "/no/such/ck");
+    std::fs::write(&tune, tuned.replace("bifpn_width = 8", "bifpn_width = 16")).unwrap();
+    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "another network");
+    std::fs::write(&tune, tuned.replace("[0.5, 1.6]", "[1.6, 0.5]")).unwrap();
+    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "window_factors");
+    std::fs::write(&tune, tuned.replace("depth_pass = 0.6", "depth_pass = 5.0")).unwrap();
+    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "depth_pass");
+    assert!(!dir.path().join("ck-u").exists());
 
     // learn-orientation reads demonstration frames with the pose model (every frame
     // kept here: the tiny model's poses are far from any path).

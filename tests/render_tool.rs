@@ -135,6 +135,26 @@ fn frames_masks_depth_and_poses_agree() {
         let v: serde_json::Value = read_json(&jf).unwrap();
         assert_eq!((v["metric"].as_str(), v["value"].as_f64(), v["n"].as_u64()), (Some("add-s"), Some(want), Some(1)));
     }
+    // A tool all but hidden (5 % visible) is no target by default, as bop_toolkit's
+    // visib_gt_min = 0.1 has it; --visib-gt-min 0 scores it.
+    let info_path = out.join("test/000000/scene_gt_info.json");
+    let mut info: serde_json::Value = read_json(&info_path).unwrap();
+    for (_, v) in info.as_object_mut().unwrap() {
+        v[0]["visib_fract"] = serde_json::json!(0.05);
+    }
+    std::fs::write(&info_path, serde_json::to_string(&info).unwrap()).unwrap();
+    let pf = dir.path().join("pred.json");
+    let eval = || {
+        let mut c = toolchain();
+        c.args(["eval", "--metric", "add-s", "--data"]).arg(&out).arg("--poses").arg(&pf);
+        c
+    };
+    fails_with(&mut eval(), "at least 0.1 visible (1 less)");
+    let jf = dir.path().join("adds.json");
+    ok(eval().args(["--visib-gt-min", "0", "--json"]).arg(&jf));
+    let v: serde_json::Value = read_json(&jf).unwrap();
+    assert_eq!((v["n"].as_u64(), v["by"]["excluded_low_visibility"].as_u64()), (Some(1), Some(0)));
+    fails_with(eval().args(["--visib-gt-min", "1.5"]), "--visib-gt-min");
 }
 
 #[test]

@@ -225,6 +225,36 @@ fn score(it: &Item, plan: Option<&Plan>) -> Scored {
         let share = if steps == 0 { 1.0 } else { forward as f64 / steps as f64 };
         paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share));
     }
+    if std::env::var_os("FP_DUMP").is_some() {
+        for (j, p) in preds.iter().enumerate() {
+            let b = &plan.burrs[j].found;
+            let n = b.pixels.len() as f64;
+            let (cx, cy) =
+                b.pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x) / n, a.1 + f64::from(y) / n));
+            let clamp_d = it
+                .truth
+                .clamps
+                .iter()
+                .map(|c| ((cx - c.center_px[0]).powi(2) + (cy - c.center_px[1]).powi(2)).sqrt() - c.r_px)
+                .fold(f64::INFINITY, f64::min);
+            let overlap = pred_masks[j].and(&all_truth).area();
+            let best_iou = truth_masks.iter().map(|t| t.iou(&pred_masks[j])).fold(0.0, f64::max);
+            println!(
+                "FPDUMP {} {} matched={} h_px={:.2} area={} cx={:.0} cy={:.0} clamp_d={:.1} overlap={} best_iou={:.2} light={:?}",
+                it.path.display(),
+                j,
+                p.is_some(),
+                b.height_px,
+                b.pixels.len(),
+                cx,
+                cy,
+                clamp_d,
+                overlap,
+                best_iou,
+                it.truth.lighting
+            );
+        }
+    }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
     Scored {
@@ -338,18 +368,30 @@ pub use geom::frames::add_errors;
 /// ADD, ADD-S (mm), rotation error (degrees) and translation error (mm) of one pose.
 type PoseErrors = (f64, f64, f64, f64);
 
+/// bop_toolkit's default least visible fraction of a ground-truth instance that is a
+/// target (`visib_gt_min` of `eval_bop19_pose.py`): a tool out of view or all but hidden
+/// is not scored.
+pub const VISIB_GT_MIN: f64 = 0.1;
+
 /// `eval --metric add-s` on the pose results of a file (DESIGN.md's JSON list).
-pub fn add_s(dir: &Path, split: &str, poses: &Path) -> Result<Report, EvalError> {
+pub fn add_s(dir: &Path, split: &str, poses: &Path, visib_gt_min: f64) -> Result<Report, EvalError> {
     let preds: Vec<formats::bop::PoseResult> = read_json(poses)?;
-    add_s_of(dir, split, &preds)
+    add_s_of(dir, split, &preds, visib_gt_min)
 }
 
-/// `eval --metric add-s`: every ground-truth instance of the BOP split is a target; the
-/// best-scored prediction for its (scene, image, object) is scored, a missing one fails.
+/// `eval --metric add-s`: every ground-truth instance of the BOP split at least
+/// `visib_gt_min` visible (`scene_gt_info.json`; all when it is missing) is a target, as
+/// bop_toolkit counts them ([`VISIB_GT_MIN`]; 0 keeps every one); the best-scored
+/// prediction for its (scene, image, object) is scored, a missing one fails.
 /// `value` is the ADD-S recall at 10 % of the diameter over every model vertex (the
 /// paper's ADD(-S) for this tool); `by` has the ADD recall, the mean errors, and both
 /// recalls by distance (`Tz` bands) and by visible fraction (`scene_gt_info.json`).
-pub fn add_s_of(dir: &Path, split: &str, preds: &[formats::bop::PoseResult]) -> Result<Report, EvalError> {
+pub fn add_s_of(
+    dir: &Path,
+    split: &str,
+    preds: &[formats::bop::PoseResult],
+    visib_gt_min: f64,
+) -> Result<Report, EvalError> {
     use nalgebra::{Matrix3, Vector3};
     let mesh = formats::bop::read_ply(&dir.join("models/obj_000001.ply"))?;
     let infos: std::collections::BTreeMap<String, formats::bop::ModelInfo> =
@@ -361,13 +403,21 @@ pub fn add_s_of(dir: &Path, split: &str, preds: &[formats::bop::PoseResult]) -> 
         mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
     // (scene, image, truth, visible fraction when known)
     let mut targets = Vec::new();
+    let mut excluded = 0usize;
     for im in formats::bop::read_split(dir, split)? {
         for (g, visib) in im.gt.into_iter().zip(im.visib_fract) {
-            targets.push((im.scene_id, im.im_id, g, visib));
+            if visib.is_some_and(|v| v < visib_gt_min) {
+                excluded += 1;
+            } else {
+                targets.push((im.scene_id, im.im_id, g, visib));
+            }
         }
     }
     if targets.is_empty() {
-        return Err(EvalError::Invalid(format!("{}: no ground truth in {split}", dir.display())));
+        return Err(EvalError::Invalid(format!(
+            "{}: no ground truth in {split} at least {visib_gt_min} visible ({excluded} less)",
+            dir.display()
+        )));
     }
     let mat = |r: &[f64; 9]| Matrix3::from_row_slice(r);
     let scored: Vec<Option<PoseErrors>> = targets
@@ -411,6 +461,8 @@ pub fn add_s_of(dir: &Path, split: &str, preds: &[formats::bop::PoseResult]) -> 
         "rotation_error_deg": mean(&|v| v.2),
         "translation_error_mm": mean(&|v| v.3),
         "missing": n - found.len(),
+        "visib_gt_min": visib_gt_min,
+        "excluded_low_visibility": excluded,
         "by_distance_mm": {
             "<350": band(&|i| tz(i) < 350.0),
             "350-450": band(&|i| (350.0..450.0).contains(&tz(i))),

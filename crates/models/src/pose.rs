@@ -51,6 +51,15 @@
 //!   this network nor a plain CNN, not even the image-plane direction of the handle:
 //!   `train` examples `pose_general`), while dense heatmaps of keypoints do
 //!   (`pose_kp`); the heads of the reference stay, and give the pose where PnP fails.
+//! - With [`PoseConfig::depth_pass`] (the CPU recipe's fine-tuning), one more pass on a
+//!   closer window round the centre found (0.65 times the extent instead of
+//!   [`WINDOW_FACTOR`]'s 1.3: the handle twice as many pixels wide) gives the centre,
+//!   its depth above all; the rotation stays the previous pass's, since a window that
+//!   shows only the handle shows little of the blade. Its training windows come from
+//!   `augment.window_factors`, and an object larger than the window is assigned to the
+//!   level whose anchor is the window's side. Measured on the base checkpoint
+//!   (`train` example `pose_oracle`): the true depth alone would take held-out ADD-S
+//!   from 22 to 55 %, the true rotation alone to 32 %.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.
@@ -100,6 +109,13 @@ pub struct PoseConfig {
     pub refine: usize,
     /// Passes of [`PoseNet::estimate`]: the whole frame, then windows round the tool.
     pub passes: usize,
+    /// A last pass of [`PoseNet::estimate`] on a closer window round the centre found,
+    /// this factor times the extent the object appears at its depth (the other passes use
+    /// [`WINDOW_FACTOR`]): only its translation head's centre is taken, its depth read
+    /// where the handle is twice as many pixels wide; the rotation stays the previous
+    /// passes'. `None`: no such pass.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_pass: Option<f64>,
     /// How the rotation head parametrises a rotation: `axis_angle` (the reference's, 3
     /// numbers) or `six_d` (two columns of the matrix, orthonormalised: Zhou et al. 2019,
     /// continuous where axis-angle is not).
@@ -256,6 +272,7 @@ impl PoseConfig {
             head_depth: 3,
             refine: 1,
             passes: 2,
+            depth_pass: None,
             rotation: RotationRepr::AxisAngle,
             keypoints: false,
             keypoints_mm: Vec::new(),
@@ -299,6 +316,11 @@ impl PoseConfig {
         }
         if self.input[0] != self.input[1] {
             return Err(format!("input {:?} is not square: the network reads square windows", self.input));
+        }
+        if let Some(f) = self.depth_pass
+            && !(0.2..=2.0).contains(&f)
+        {
+            return Err(format!("depth_pass {f}: a window factor between 0.2 and 2"));
         }
         if self.bifpn_width == 0 || self.bifpn_depth == 0 || self.head_depth < 2 {
             return Err("BiFPN width and depth must be positive and the heads at least 2 deep".into());
@@ -1103,7 +1125,17 @@ impl PoseNet {
             win = Window::on_centre(heads.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
             pose = Some(p);
         }
-        pose.expect("at least one pass")
+        let pose = pose.expect("at least one pass");
+        match cfg.depth_pass {
+            Some(factor) => {
+                let win = Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor);
+                let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
+                let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
+                let heads = Self::decode(&out, 0, win.intrinsics(k, size), size, &cfg.object);
+                pose.moved_to(heads.centre(&cfg.object), &cfg.object)
+            }
+            None => pose,
+        }
     }
 }
 
@@ -1287,6 +1319,7 @@ mod tests {
             head_depth: 2,
             refine: 1,
             passes: 2,
+            depth_pass: None,
             rotation: RotationRepr::SixD,
             keypoints: true,
             keypoints_mm: Vec::new(),
@@ -1309,6 +1342,14 @@ mod tests {
         assert!(two.t.iter().all(|v| v.is_finite()));
         let bad = PoseConfig { stages: small.stages[..3].to_vec(), ..small.clone() };
         assert!(bad.check().unwrap_err().contains("stride"));
+        // The closer last pass keeps the rotation and moves the centre.
+        let closer = PoseConfig { depth_pass: Some(0.6), ..small.clone() };
+        assert!(closer.check().is_ok());
+        let three = net.estimate(&closer, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);
+        assert_eq!(three.r, two.r);
+        assert!(three.t.iter().all(|v| v.is_finite()) && three.t != two.t);
+        let bad = PoseConfig { depth_pass: Some(3.0), ..small.clone() };
+        assert!(bad.check().unwrap_err().contains("depth_pass"));
         let bad = PoseConfig { input: [128, 96], ..small };
         assert!(bad.check().unwrap_err().contains("square"));
     }

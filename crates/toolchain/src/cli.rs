@@ -261,6 +261,10 @@ pub struct EvalArgs {
     /// R (9, row-major), t (mm)}.
     #[arg(long)]
     pub poses: Option<PathBuf>,
+    /// add-s: ground-truth instances less visible than this share (scene_gt_info.json)
+    /// are not targets, as bop_toolkit's `visib_gt_min`; 0 scores every one.
+    #[arg(long, default_value_t = eval::VISIB_GT_MIN)]
+    pub visib_gt_min: f64,
     /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]
     pub data: Option<PathBuf>,

@@ -61,6 +61,10 @@ pub struct PoseRecipe {
     pub loss: LossWeights,
     /// Augmentation.
     pub augment: Augment,
+    /// A pose checkpoint folder whose weights start the run instead of random ones (its
+    /// network must be this recipe's; `passes` and `depth_pass` may differ).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<std::path::PathBuf>,
 }
 
 /// Loss weights.
@@ -118,6 +122,11 @@ pub struct Augment {
     pub full_frame: f32,
     /// The largest shift of a tool window's centre, as a share of its side.
     pub shift: f32,
+    /// The range a tool window's factor is drawn from, uniformly (times the extent the
+    /// tool appears at its depth); default [`models::pose::WINDOW_FACTORS`]. Down to 0.5
+    /// it trains the closer window of [`PoseConfig::depth_pass`] too.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window_factors: Option<[f64; 2]>,
 }
 
 impl Augment {
@@ -223,7 +232,10 @@ fn load_sample(
         Window { x0: full.x0 + (full.side - side) / 2.0 + dx, y0: full.y0 + (full.side - side) / 2.0 + dy, side }
     } else {
         let c = apply(&r, &t, &cfg.object.centre_mm.map(f64::from));
-        let factor = rng.random_range(models::pose::WINDOW_FACTORS);
+        let factor = match a.window_factors {
+            Some([lo, hi]) => rng.random_range(lo..hi),
+            None => rng.random_range(models::pose::WINDOW_FACTORS),
+        };
         let mut w = Window::on_centre(c, cfg.object.extent(), im.k, factor);
         let shift = f64::from(a.shift);
         if shift > 0.0 {
@@ -268,7 +280,11 @@ fn assign(cfg: &PoseConfig, obj: &Object, s: &Sample) -> (usize, Vec<(usize, usi
     };
     let [u0, v0, u1, v1] = cfg.object.projected_box(&s.r, &s.t, k);
     let size = (u1 - u0).max(v1 - v0).max(1.0);
-    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(PoseConfig::LEVELS - 1);
+    // Nearest anchor in log scale, but no coarser than the level whose anchor is the
+    // window's side: a closer window (`PoseConfig::depth_pass`) sees the tool larger
+    // than itself, and its centre is read where a tool window's is.
+    let window_level = ((cfg.input[0] as f64 / 32.0).log2().round().max(0.0) as usize).min(PoseConfig::LEVELS - 1);
+    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(window_level);
     let (cu, cv) = proj(apply(&s.r, &s.t, &obj.centre));
     let stride = PoseConfig::STRIDES[level] as f64;
     let [h, w] = cfg.level_sizes()[level];
@@ -584,6 +600,14 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             "[model.object] comes from the data (models_info.json and the camera); leave it out".into(),
         ));
     }
+    if let Some([lo, hi]) = recipe.augment.window_factors
+        && !(lo > 0.0 && lo < hi && hi.is_finite())
+    {
+        return Err(TrainError::Recipe(
+            job.recipe_path.clone(),
+            format!("augment.window_factors [{lo}, {hi}]: needs 0 < low < high"),
+        ));
+    }
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let items: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.train)?
@@ -608,7 +632,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "pose");
-    let fresh: (_, ModuleOptimizer) = (cfg.init(&ad), recipe.optim.adam());
+    let start_model = match &recipe.init {
+        Some(dir) => init_from(dir, &cfg, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
+        None => cfg.init(&ad),
+    };
+    let fresh: (_, ModuleOptimizer) = (start_model, recipe.optim.adam());
     let (mut model, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
     let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
     let total = recipe.schedule.steps;
@@ -657,6 +685,28 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         crate::write_checkpoint(&job.out, "pose", &cfg, &model.valid(), &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
+}
+
+/// The weights of the pose checkpoint in `dir` for a run of `cfg`: an error naming the
+/// folder when it is not a pose checkpoint or its network differs from `cfg`'s (the
+/// passes of inference aside).
+fn init_from(dir: &std::path::Path, cfg: &PoseConfig, device: &Device) -> Result<PoseNet, String> {
+    let meta: models::checkpoint::Meta<PoseConfig> =
+        models::checkpoint::read_meta(dir, "pose").map_err(|e| format!("init: {e}"))?;
+    let have = meta.config;
+    let same = PoseConfig { passes: cfg.passes, depth_pass: cfg.depth_pass, ..have.clone() };
+    if same != *cfg {
+        return Err(format!(
+            "init: {} holds another network than this recipe's ({:?} against {:?})",
+            dir.display(),
+            have,
+            cfg
+        ));
+    }
+    // Loaded into the autodiff device's fresh parameters, as leaves (no `to_device`,
+    // which would make them outputs of a graph; as `Run::load`).
+    let p = dir.join("model.bpk");
+    cfg.init(device).try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))
 }
 
 /// ADD-S and ADD recall at 0.1 d and the mean errors on the first `n` validation frames.

@@ -34,16 +34,19 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     let data = a.data.clone().with_context(|| format!("--metric {} needs --data DIR", a.metric))?;
     if a.metric == "add-s" {
+        if !(0.0..=1.0).contains(&a.visib_gt_min) {
+            bail!("--visib-gt-min {}: a visible share between 0 and 1", a.visib_gt_min);
+        }
         // Pose results from --poses, or predicted here by --checkpoint (checkpoints/pose).
         let report = match &a.poses {
-            Some(poses) => eval::add_s(&data, &a.split, poses).with_context(|| {
+            Some(poses) => eval::add_s(&data, &a.split, poses, a.visib_gt_min).with_context(|| {
                 format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split)
             })?,
             None => {
                 let ckpt = a.checkpoint.clone().unwrap_or_else(|| a.checkpoints.join("pose"));
                 let results = super::predict_pose::predict(&ckpt, &data, &a.split, false)?;
                 let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
-                let mut report = eval::add_s_of(&data, &a.split, &poses).with_context(|| {
+                let mut report = eval::add_s_of(&data, &a.split, &poses, a.visib_gt_min).with_context(|| {
                     format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)
                 })?;
                 let ms = results.iter().map(|r| r.1).sum::<f64>() * 1e3 / results.len().max(1) as f64;

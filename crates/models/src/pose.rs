@@ -292,6 +292,13 @@ impl PoseConfig {
         out
     }
 
+    /// The level whose anchor (4 strides) is the input's side: where an object as large
+    /// as the window or larger is assigned in training (the closer pass of
+    /// [`PoseConfig::depth_pass`] sees the tool so), and where that pass reads it.
+    pub fn window_level(&self) -> usize {
+        ((self.input[0] as f64 / 32.0).log2().round().max(0.0) as usize).min(Self::LEVELS - 1)
+    }
+
     /// Checks the sizes: a stage of stride 8, 16 and 32 each, positive widths.
     pub fn check(&self) -> Result<(), String> {
         if self.input.iter().any(|&d| d < 64) {
@@ -850,8 +857,23 @@ impl PoseNet {
     /// decoded with the window's intrinsics `[fx, fy, cx, cy]` at the network's input
     /// resolution `size` (the rotation relative to the window's ray, [`window_ray`]).
     pub fn decode(out: &PoseOutput, b: usize, k: [f32; 4], size: usize, object: &ObjectFrame) -> Pose {
+        Self::decode_levels(out, b, k, size, object, 0..PoseConfig::LEVELS)
+    }
+
+    /// [`PoseNet::decode`] at the best cell of the `levels` only.
+    pub fn decode_levels(
+        out: &PoseOutput,
+        b: usize,
+        k: [f32; 4],
+        size: usize,
+        object: &ObjectFrame,
+        levels: std::ops::Range<usize>,
+    ) -> Pose {
         let mut best = (f32::NEG_INFINITY, 0usize, 0usize, 0usize);
         for (l, o) in out.objectness.iter().enumerate() {
+            if !levels.contains(&l) {
+                continue;
+            }
             let [_, _, h, w] = o.dims();
             let v = o.clone().slice([b..b + 1, 0..1, 0..h, 0..w]).into_data().try_to_vec::<f32>().unwrap_or_default();
             for (i, &x) in v.iter().enumerate() {
@@ -1131,7 +1153,11 @@ impl PoseNet {
                 let win = Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor);
                 let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
                 let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
-                let heads = Self::decode(&out, 0, win.intrinsics(k, size), size, &cfg.object);
+                // At the level the window's own size is assigned to in training: the
+                // finer levels' detectors take a part of a tool seen this close for a
+                // whole one.
+                let l = cfg.window_level();
+                let heads = Self::decode_levels(&out, 0, win.intrinsics(k, size), size, &cfg.object, l..l + 1);
                 pose.moved_to(heads.centre(&cfg.object), &cfg.object)
             }
             None => pose,

@@ -3,7 +3,8 @@
 //! the centre, or only the centre's depth along its ray).
 //!   cargo run --release -p train --example pose_oracle -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
 //! `PASSES=K` runs K passes of `PoseNet::estimate` instead of the recipe's; `DEPTH_PASS=F`
-//! adds its closer last pass at window factor F (0: none).
+//! adds its closer last pass at window factor F (0: none); `TTA=F1,F2,..` takes the centre as
+//! the mean of the translation heads' on windows of those factors round the estimate.
 use burn::module::Module;
 use burn::tensor::Device;
 use models::pose::PoseNet;
@@ -48,7 +49,28 @@ fn main() {
         let rgb = img.into_rgb();
         let g = &im.gt[0];
         let (r, t) = (Matrix3::from_row_slice(&g.cam_r_m2c), Vector3::from(g.cam_t_m2c));
-        let p = net.estimate(&cfg, &rgb, size, im.k, cfg.passes, &device);
+        let mut p = net.estimate(&cfg, &rgb, size, im.k, cfg.passes, &device);
+        // `TTA=F1,F2,..`: the centre as the mean of the translation heads' over windows of
+        // these factors round the estimated centre (test-time augmentation).
+        if let Ok(list) = std::env::var("TTA") {
+            let c0 = p.centre(&cfg.object);
+            let s = cfg.input[0];
+            let mut acc = [0.0f64; 3];
+            let fs: Vec<f64> = list.split(',').filter_map(|x| x.parse().ok()).collect();
+            for &f in &fs {
+                let win = models::pose::Window::on_centre(c0, cfg.object.extent(), im.k, f);
+                let x = models::pose::warp_frame(&rgb, size, win, s, (im.k[2], im.k[3]), 0.0);
+                let out = net.forward(burn::tensor::Tensor::<4>::from_data(
+                    burn::tensor::TensorData::new(x, [1, 3, s, s]),
+                    &device,
+                ));
+                let c = PoseNet::decode(&out, 0, win.intrinsics(im.k, s), s, &cfg.object).centre(&cfg.object);
+                for i in 0..3 {
+                    acc[i] += c[i] / fs.len() as f64;
+                }
+            }
+            p = p.moved_to(acc, &cfg.object);
+        }
         let rp = Matrix3::from_fn(|i, j| p.r[i][j]);
         let tp = Vector3::from(p.t);
         let (c_true, c_pred) = (r * m + t, rp * m + tp);

@@ -283,8 +283,7 @@ fn assign(cfg: &PoseConfig, obj: &Object, s: &Sample) -> (usize, Vec<(usize, usi
     // Nearest anchor in log scale, but no coarser than the level whose anchor is the
     // window's side: a closer window (`PoseConfig::depth_pass`) sees the tool larger
     // than itself, and its centre is read where a tool window's is.
-    let window_level = ((cfg.input[0] as f64 / 32.0).log2().round().max(0.0) as usize).min(PoseConfig::LEVELS - 1);
-    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(window_level);
+    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(cfg.window_level());
     let (cu, cv) = proj(apply(&s.r, &s.t, &obj.centre));
     let stride = PoseConfig::STRIDES[level] as f64;
     let [h, w] = cfg.level_sizes()[level];

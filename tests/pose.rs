@@ -70,17 +70,7 @@ fn train_command(
     out: &str,
     extra: &[&str],
 ) -> std::process::Command {
-    let mut c = toolchain();
-    c.args(["train", "pose", "--quiet", "--data"])
-        .arg(data)
-        .arg("--recipe")
-        .arg(recipe)
-        .arg("--runs")
-        .arg(dir.join(runs))
-        .arg("--out")
-        .arg(dir.join(out))
-        .args(extra);
-    c
+    util::train_command("pose", data, recipe, (&dir.join(runs), &dir.join(out)), extra)
 }
 
 fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &[&str]) {

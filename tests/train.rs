@@ -61,16 +61,7 @@ fn soles(dir: &Path) -> std::path::PathBuf {
 /// `toolchain train seg` on `data` with `recipe`, runs in `dir/runs`, checkpoint `dir/out`,
 /// which must succeed.
 fn train_seg(data: &Path, recipe: &Path, dir: &Path, (runs, out): (&str, &str), extra: &[&str]) {
-    ok(toolchain()
-        .args(["train", "seg", "--quiet", "--data"])
-        .arg(data)
-        .arg("--recipe")
-        .arg(recipe)
-        .arg("--runs")
-        .arg(dir.join(runs))
-        .arg("--out")
-        .arg(dir.join(out))
-        .args(extra));
+    ok(&mut util::train_command("seg", data, recipe, (&dir.join(runs), &dir.join(out)), extra));
 }
 
 fn losses(lines: &[Value]) -> Vec<f64> {

@@ -10,6 +10,21 @@ pub fn toolchain() -> Command {
     c
 }
 
+/// `toolchain train MODEL --quiet --data DATA --recipe RECIPE --runs RUNS --out OUT EXTRA..`.
+pub fn train_command(model: &str, data: &Path, recipe: &Path, (runs, out): (&Path, &Path), extra: &[&str]) -> Command {
+    let mut c = toolchain();
+    c.args(["train", model, "--quiet", "--data"])
+        .arg(data)
+        .arg("--recipe")
+        .arg(recipe)
+        .arg("--runs")
+        .arg(runs)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    c
+}
+
 /// Runs a command and returns its output, whatever its status.
 pub fn run(cmd: &mut Command) -> Output {
     cmd.output().expect("the binary runs")

@@ -225,36 +225,6 @@ fn score(it: &Item, plan: Option<&Plan>) -> Scored {
         let share = if steps == 0 { 1.0 } else { forward as f64 / steps as f64 };
         paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share));
     }
-    if std::env::var_os("FP_DUMP").is_some() {
-        for (j, p) in preds.iter().enumerate() {
-            let b = &plan.burrs[j].found;
-            let n = b.pixels.len() as f64;
-            let (cx, cy) =
-                b.pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x) / n, a.1 + f64::from(y) / n));
-            let clamp_d = it
-                .truth
-                .clamps
-                .iter()
-                .map(|c| ((cx - c.center_px[0]).powi(2) + (cy - c.center_px[1]).powi(2)).sqrt() - c.r_px)
-                .fold(f64::INFINITY, f64::min);
-            let overlap = pred_masks[j].and(&all_truth).area();
-            let best_iou = truth_masks.iter().map(|t| t.iou(&pred_masks[j])).fold(0.0, f64::max);
-            println!(
-                "FPDUMP {} {} matched={} h_px={:.2} area={} cx={:.0} cy={:.0} clamp_d={:.1} overlap={} best_iou={:.2} light={:?}",
-                it.path.display(),
-                j,
-                p.is_some(),
-                b.height_px,
-                b.pixels.len(),
-                cx,
-                cy,
-                clamp_d,
-                overlap,
-                best_iou,
-                it.truth.lighting
-            );
-        }
-    }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
     Scored {

@@ -51,15 +51,17 @@
 //!   this network nor a plain CNN, not even the image-plane direction of the handle:
 //!   `train` examples `pose_general`), while dense heatmaps of keypoints do
 //!   (`pose_kp`); the heads of the reference stay, and give the pose where PnP fails.
-//! - With [`PoseConfig::depth_pass`] (the CPU recipe's fine-tuning), one more pass on a
-//!   closer window round the centre found (0.65 times the extent instead of
+//! - With [`PoseConfig::depth_pass`] (measured, not used by the shipped recipes), one
+//!   more pass on a closer window round the centre found (0.65 times the extent instead of
 //!   [`WINDOW_FACTOR`]'s 1.3: the handle twice as many pixels wide) gives the centre,
 //!   its depth above all; the rotation stays the previous pass's, since a window that
 //!   shows only the handle shows little of the blade. Its training windows come from
 //!   `augment.window_factors`, and an object larger than the window is assigned to the
 //!   level whose anchor is the window's side. Measured on the base checkpoint
 //!   (`train` example `pose_oracle`): the true depth alone would take held-out ADD-S
-//!   from 22 to 55 %, the true rotation alone to 32 %.
+//!   from 22 to 55 %, the true rotation alone to 32 %; but 3000 steps of fine-tuning
+//!   with windows of 0.5-1.6 left the closer pass's centre 33 mm off against 27 mm
+//!   without it (validation renders), so the CPU recipe reads three passes instead.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.
@@ -292,11 +294,16 @@ impl PoseConfig {
         out
     }
 
-    /// The level whose anchor (4 strides) is the input's side: where an object as large
-    /// as the window or larger is assigned in training (the closer pass of
-    /// [`PoseConfig::depth_pass`] sees the tool so), and where that pass reads it.
+    /// The level whose anchor (4 strides: 32 px at P3) is nearest `size_px` in log scale.
+    pub fn level_of(size_px: f64) -> usize {
+        ((size_px / 32.0).log2().round().max(0.0) as usize).min(Self::LEVELS - 1)
+    }
+
+    /// The level whose anchor is the input's side: where an object as large as the window
+    /// or larger is assigned in training (the closer pass of [`PoseConfig::depth_pass`]
+    /// sees the tool so), and where that pass reads it.
     pub fn window_level(&self) -> usize {
-        ((self.input[0] as f64 / 32.0).log2().round().max(0.0) as usize).min(Self::LEVELS - 1)
+        Self::level_of(self.input[0] as f64)
     }
 
     /// Checks the sizes: a stage of stride 8, 16 and 32 each, positive widths.
@@ -1129,12 +1136,18 @@ impl PoseNet {
         device: &Device,
     ) -> Pose {
         let size = cfg.input[0];
+        // The network on one window, and that window's intrinsics.
+        let run = |win: Window| {
+            let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
+            (
+                self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device)),
+                win.intrinsics(k, size),
+            )
+        };
         let mut win = Window::full((w0, h0));
         let mut pose = None;
         for _ in 0..passes.max(1) {
-            let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
-            let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
-            let kw = win.intrinsics(k, size);
+            let (out, kw) = run(win);
             // The next window sits on the translation head's centre: measured on held-out
             // renders it is several times closer than the PnP centre, whose depth a
             // few pixels of keypoint error along a nearly straight tool throw far off.
@@ -1148,20 +1161,13 @@ impl PoseNet {
             pose = Some(p);
         }
         let pose = pose.expect("at least one pass");
-        match cfg.depth_pass {
-            Some(factor) => {
-                let win = Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor);
-                let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
-                let out = self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device));
-                // At the level the window's own size is assigned to in training: the
-                // finer levels' detectors take a part of a tool seen this close for a
-                // whole one.
-                let l = cfg.window_level();
-                let heads = Self::decode_levels(&out, 0, win.intrinsics(k, size), size, &cfg.object, l..l + 1);
-                pose.moved_to(heads.centre(&cfg.object), &cfg.object)
-            }
-            None => pose,
-        }
+        let Some(factor) = cfg.depth_pass else { return pose };
+        let (out, kw) = run(Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor));
+        // At the level the window's own size is assigned to in training: the finer
+        // levels' detectors take a part of a tool seen this close for a whole one.
+        let l = cfg.window_level();
+        let heads = Self::decode_levels(&out, 0, kw, size, &cfg.object, l..l + 1);
+        pose.moved_to(heads.centre(&cfg.object), &cfg.object)
     }
 }
 

@@ -123,8 +123,8 @@ pub struct Augment {
     /// The largest shift of a tool window's centre, as a share of its side.
     pub shift: f32,
     /// The range a tool window's factor is drawn from, uniformly (times the extent the
-    /// tool appears at its depth); default [`models::pose::WINDOW_FACTORS`]. Down to 0.5
-    /// it trains the closer window of [`PoseConfig::depth_pass`] too.
+    /// tool appears at its depth); default [`models::pose::WINDOW_FACTORS`]. Below 1 it
+    /// trains the closer window of [`PoseConfig::depth_pass`] too.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window_factors: Option<[f64; 2]>,
 }
@@ -283,7 +283,7 @@ fn assign(cfg: &PoseConfig, obj: &Object, s: &Sample) -> (usize, Vec<(usize, usi
     // Nearest anchor in log scale, but no coarser than the level whose anchor is the
     // window's side: a closer window (`PoseConfig::depth_pass`) sees the tool larger
     // than itself, and its centre is read where a tool window's is.
-    let level = ((size / 32.0).log2().round().max(0.0) as usize).min(cfg.window_level());
+    let level = PoseConfig::level_of(size).min(cfg.window_level());
     let (cu, cv) = proj(apply(&s.r, &s.t, &obj.centre));
     let stride = PoseConfig::STRIDES[level] as f64;
     let [h, w] = cfg.level_sizes()[level];

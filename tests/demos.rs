@@ -1,5 +1,5 @@
 //! `gen-demos`, `learn-orientation` and `eval --metric orientation` (issue 9, without the
-//! pose model yet): learned from the true poses, R' comes back within half a degree.
+//! pose model yet): learned from the true poses, R' comes back within the frames' spread.
 
 use crate::util::{self, fails_with, ok, toolchain};
 use serde_json::Value;
@@ -27,7 +27,11 @@ fn orientation_is_learned_back_from_true_poses() {
         .arg("--json")
         .arg(&json));
     let e: Value = formats::io::read_json(&json).unwrap();
-    assert!(e["value"].as_f64().unwrap() < 0.5, "{e}");
+    // The mean of 24 frames whose R' spreads about 4 degrees (the tremor, and the vision
+    // module's burr frames, one per video): measured 0.2-1.4 degrees over seeds 1-8 of
+    // this size, so half a degree (the issue's target, for the committed 348-frame set:
+    // 0.44 there) is not this sample's to meet; a wrong frame or sign is tens of degrees.
+    assert!(e["value"].as_f64().unwrap() < 2.0, "{e}");
     // Poses from a results file: the truth rewritten as BOP results gives the same R'.
     let mut results = Vec::new();
     for (v, name) in ["video_00", "video_01"].iter().enumerate() {

@@ -9,6 +9,8 @@
 //! Markers: the mask eroded by [`Band::inside_px`] is surely sole, the background
 //! farther than [`Band::outside_px`] from the mask surely plane; the band between is flooded from both in
 //! order of gradient magnitude, and the two floods meet on the gradient's ridge.
+//! Last, each pixel on the new outline takes the side its colour is nearer
+//! ([`snap_outline`]): the ridge pixel is itself part sole, part plane.
 
 use crate::Mask;
 
@@ -255,6 +257,109 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
             }
         }
     }
+    snap_outline(image, channels, &out)
+}
+
+/// Where between the plane's local colour (0) and the sole's (1) a pixel on the outline
+/// must lie to count as sole. The image mixes the two by the pixel's coverage (then a
+/// 3x3 lens blur, symmetric about a straight edge), and a mask takes a pixel whose centre
+/// is inside, about coverage 0.5; a little more, because the plane next to a sole is
+/// darkened by its shadow, which pulls its local colour towards the sole's. Swept on the
+/// train split of `gen-soles --n 1000 --seed 100` (0.4-0.7): 0.55 gives the best mask
+/// IoU, path error (0.34 mm against 0.38 at 0.5), burr pixel IoU and template IoU;
+/// 0.5 the best burr precision (0.937 against 0.928; 0.930 with no snap).
+const SNAP_MIDPOINT: f32 = 0.55;
+/// The local colours: the means of the pixels at least 3 px (chessboard) inside and
+/// outside the outline within this radius (chessboard) of the pixel.
+const SNAP_RADIUS: usize = 3;
+/// Least distance between the two local colours (summed over the channels' differences
+/// in quadrature, grey levels) for the rule to apply; below it the pixel keeps its side.
+const SNAP_MIN_CONTRAST: f32 = 10.0;
+
+/// Sets each pixel on the outline of `mask` (one with an 8-neighbour on the other side)
+/// by its colour: sole when it lies [`SNAP_MIDPOINT`] or more of the way from the plane's
+/// local colour to the sole's, projected on the line between them. A watershed puts the
+/// outline on the gradient's ridge, and the ridge pixel is itself half sole, so which
+/// side it joins is a coin toss of the flood; its colour says to a fraction of a pixel.
+/// Every pixel is decided from `mask` as given (the order does not matter). A mask of
+/// another size than the image comes back unchanged.
+pub fn snap_outline(image: &[u8], channels: usize, mask: &Mask) -> Mask {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let Some([bx0, by0, bx1, by1]) = mask.bounds() else { return mask.clone() };
+    if channels == 0 || image.len() != w * h * channels {
+        return mask.clone();
+    }
+    let pad = SNAP_RADIUS + 4;
+    let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
+    let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
+    let (ww, wh) = (x1 - x0, y1 - y0);
+    if ww < 3 || wh < 3 {
+        return mask.clone();
+    }
+    let src = mask.as_raw();
+    let on = |x: usize, y: usize| src[(y + y0) * w + x + x0] == 1;
+    // Summed-area tables, (ww + 1) x (wh + 1), of a per-pixel value.
+    let table = |f: &dyn Fn(usize, usize) -> u32| {
+        let mut t = vec![0u32; (ww + 1) * (wh + 1)];
+        for y in 0..wh {
+            let mut row = 0u32;
+            for x in 0..ww {
+                row += f(x, y);
+                t[(y + 1) * (ww + 1) + x + 1] = t[y * (ww + 1) + x + 1] + row;
+            }
+        }
+        t
+    };
+    // Sum of a table over the box of chessboard radius r round (x, y), clipped.
+    let boxed = |t: &[u32], x: usize, y: usize, r: usize| {
+        let (xa, ya, xb, yb) = (x.saturating_sub(r), y.saturating_sub(r), (x + r + 1).min(ww), (y + r + 1).min(wh));
+        t[yb * (ww + 1) + xb] + t[ya * (ww + 1) + xa] - t[ya * (ww + 1) + xb] - t[yb * (ww + 1) + xa]
+    };
+    let fg = table(&|x, y| u32::from(on(x, y)));
+    // Pixels at least 3 px (chessboard) from the other side: every pixel within 2 alike.
+    let core = |x: usize, y: usize| match boxed(&fg, x, y, 2) {
+        0 => Some(false),
+        n if n as usize == (x.min(2) + 1 + (ww - 1 - x).min(2)) * (y.min(2) + 1 + (wh - 1 - y).min(2)) => Some(true),
+        _ => None,
+    };
+    let cores: Vec<Option<bool>> = (0..ww * wh).map(|i| core(i % ww, i / ww)).collect();
+    let value = |x: usize, y: usize, c: usize| u32::from(image[((y + y0) * w + x + x0) * channels + c]);
+    let side_tables = |side: bool| {
+        let count = table(&|x, y| u32::from(cores[y * ww + x] == Some(side)));
+        let sums: Vec<Vec<u32>> = (0..channels)
+            .map(|c| table(&|x, y| if cores[y * ww + x] == Some(side) { value(x, y, c) } else { 0 }))
+            .collect();
+        (count, sums)
+    };
+    let (in_n, in_sum) = side_tables(true);
+    let (out_n, out_sum) = side_tables(false);
+    let mut out = mask.clone();
+    let dst = out.as_raw_mut();
+    for y in 1..wh - 1 {
+        for x in 1..ww - 1 {
+            let here = on(x, y);
+            let edge = (y - 1..=y + 1).any(|qy| (x - 1..=x + 1).any(|qx| on(qx, qy) != here));
+            if !edge {
+                continue;
+            }
+            let (ni, no) = (boxed(&in_n, x, y, SNAP_RADIUS), boxed(&out_n, x, y, SNAP_RADIUS));
+            if ni == 0 || no == 0 {
+                continue;
+            }
+            let (mut dot, mut norm) = (0f32, 0f32);
+            for c in 0..channels {
+                let sole = boxed(&in_sum[c], x, y, SNAP_RADIUS) as f32 / ni as f32;
+                let plane = boxed(&out_sum[c], x, y, SNAP_RADIUS) as f32 / no as f32;
+                let d = sole - plane;
+                dot += (value(x, y, c) as f32 - plane) * d;
+                norm += d * d;
+            }
+            if norm < SNAP_MIN_CONTRAST * SNAP_MIN_CONTRAST {
+                continue;
+            }
+            dst[(y + y0) * w + x + x0] = u8::from(dot >= SNAP_MIDPOINT * norm);
+        }
+    }
     out
 }
 
@@ -282,6 +387,56 @@ mod tests {
             }
         }
         (grey, truth)
+    }
+
+    /// A dark disc on a light plane, each pixel the mix of the two by its coverage (8 x 8
+    /// samples), and the mask of the pixels whose centre is inside.
+    fn antialiased_disc(w: usize, h: usize) -> (Vec<u8>, Mask) {
+        let (cx, cy, r) = (40.3, 30.6, 15.4);
+        let mut grey = vec![0u8; w * h];
+        let mut truth = Mask::new(w as u32, h as u32);
+        for y in 0..h {
+            for x in 0..w {
+                let mut cov = 0.0;
+                for k in 0..64 {
+                    let (sx, sy) = (
+                        x as f64 - 0.5 + (k % 8) as f64 / 8.0 + 1.0 / 16.0,
+                        y as f64 - 0.5 + (k / 8) as f64 / 8.0 + 1.0 / 16.0,
+                    );
+                    cov += f64::from(u8::from((sx - cx).powi(2) + (sy - cy).powi(2) <= r * r)) / 64.0;
+                }
+                grey[y * w + x] = (200.0 - 150.0 * cov).round() as u8;
+                truth.set(x as u32, y as u32, (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r);
+            }
+        }
+        (grey, truth)
+    }
+
+    #[test]
+    fn the_outline_snaps_to_the_pixels_whose_centre_is_inside() {
+        let (w, h) = (80, 60);
+        let (grey, truth) = antialiased_disc(w, h);
+        // One pixel too small and one too large all round.
+        let small = morph::erode_square(&truth, 1);
+        let large = morph::dilate_square(&truth, 1);
+        for (name, m) in [("eroded", small), ("dilated", large)] {
+            assert!(m.xor(&truth).area() > 60, "{name}: the test needs an outline that is off");
+            let snapped = snap_outline(&grey, 1, &m);
+            // Only pixels within a few hundredths of coverage 0.5-0.55 may differ.
+            assert!(snapped.xor(&truth).area() <= 8, "{name}: {} pixels off", snapped.xor(&truth).area());
+        }
+    }
+
+    #[test]
+    fn without_contrast_the_outline_stays() {
+        let (w, h) = (80, 60);
+        let (_, truth) = antialiased_disc(w, h);
+        let flat = vec![120u8; w * h];
+        assert_eq!(snap_outline(&flat, 1, &truth), truth);
+        // Another size than the image, or an empty mask: unchanged.
+        assert_eq!(snap_outline(&flat[..10], 1, &truth), truth);
+        let empty = Mask::new(w as u32, h as u32);
+        assert_eq!(snap_outline(&flat, 1, &empty), empty);
     }
 
     #[test]

@@ -37,7 +37,8 @@ pub struct Cli {
     pub reconstruct: Option<ReconstructArg>,
     /// Move the segmented outline to the strongest colour edge within 10 px inside and
     /// 5 px outside it (a marker-controlled watershed: a soft shadow a threshold takes
-    /// for sole is cut off at the sole's sharp edge), or keep the segmentation as it is.
+    /// for sole is cut off at the sole's sharp edge), then set each outline pixel by
+    /// the side its colour is nearer; or keep the segmentation as it is.
     #[arg(long, value_enum, default_value = "watershed")]
     pub edges: EdgesArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).

@@ -292,7 +292,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub reconstruct: Option<String>,
     /// watershed (move the segmented outline to the strongest colour edge within 10 px
-    /// inside and 5 px outside it, as `plan`) or none (the segmentation as it is).
+    /// inside and 5 px outside it, then each outline pixel to the side its colour is
+    /// nearer, as `plan`) or none (the segmentation as it is).
     #[arg(long, default_value = "watershed")]
     pub edges: String,
     /// contour or alg2.

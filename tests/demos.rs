@@ -27,10 +27,11 @@ fn orientation_is_learned_back_from_true_poses() {
         .arg("--json")
         .arg(&json));
     let e: Value = formats::io::read_json(&json).unwrap();
-    // The mean of 24 frames whose R' spreads about 4 degrees (the tremor, and the vision
-    // module's burr frames, one per video): measured 0.2-1.4 degrees over seeds 1-8 of
-    // this size, so half a degree (the target, for the committed 348-frame set:
-    // 0.44 there) is not this sample's to meet; a wrong frame or sign is tens of degrees.
+    // The mean of 24 frames whose R' spreads about 3-4 degrees (the tremor, and the
+    // vision module's burr frames, one per video): measured 0.17-0.97 degrees over seeds
+    // 1-8 of this size (0.2-1.4 before the chord tangents), so half a degree (the issue's
+    // target, for the 348-frame set: 0.23 there) is not this sample's to meet; a wrong
+    // frame or sign is tens of degrees.
     assert!(e["value"].as_f64().unwrap() < 2.0, "{e}");
     // Poses from a results file: the truth rewritten as BOP results gives the same R'.
     let mut results = Vec::new();

@@ -13,7 +13,8 @@ use formats::coco::Coco;
 use formats::io::read_json;
 use formats::truth::Truth;
 use geom::{Mask, Point, distance, raster};
-use planner::pipeline::{Plan, Planner};
+use nalgebra::Vector3;
+use planner::pipeline::{Plan, Planner, Waypoint};
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Value, json};
@@ -142,13 +143,38 @@ struct Scored {
     union: u64,
     template_iou: f64,
     /// Per matched burr: (truth height, mean waypoint distance mm, symmetric mm, share
-    /// of waypoint steps that advance along the true, clockwise path).
-    paths: Vec<(f64, f64, f64, f64)>,
+    /// of waypoint steps that advance along the true, clockwise path, mean angle of the
+    /// waypoints' local frames from the true ones in degrees).
+    paths: Vec<(f64, f64, f64, f64, f64)>,
     scene: u64,
     failed: bool,
 }
 
-fn score(it: &Item, plan: Option<&Plan>) -> Scored {
+/// The mean angle, degrees, between the planned waypoints' local frames `[t, n, z']` and
+/// the true frames at the nearest points of the true path (base frame, mm): the same
+/// construction (`geom::frames::frame`) on the true tangent and the true KP1. `R_TCP =
+/// R_burr R'` with one R' for both, so this is also the angle of the planned tool
+/// orientation from the true one, whatever R'. `None` without a waypoint.
+fn frame_error_deg(
+    waypoints: &[Waypoint],
+    true_path: &[Vector3<f64>],
+    kp1: &Vector3<f64>,
+    up: &Vector3<f64>,
+) -> Option<f64> {
+    let flat: Vec<Point> = true_path.iter().map(|p| Point::new(p.x, p.y)).collect();
+    let angles: Vec<f64> = waypoints
+        .iter()
+        .filter_map(|w| {
+            let (_, seg, t) = distance::point_polyline(Point::new(w.p_mm.x, w.p_mm.y), &flat, false)?;
+            let (a, b) = (true_path[seg], true_path[(seg + 1).min(true_path.len() - 1)]);
+            let truth = geom::frames::frame(&(a + (b - a) * t), &(b - a), kp1, up);
+            Some(geom::frames::angle_between_deg(&w.frame, &truth))
+        })
+        .collect();
+    (!angles.is_empty()).then(|| angles.iter().sum::<f64>() / angles.len() as f64)
+}
+
+fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     let (w, h) = (it.visible.width(), it.visible.height());
     let truth_masks: Vec<Mask> = it
         .truth
@@ -187,6 +213,8 @@ fn score(it: &Item, plan: Option<&Plan>) -> Scored {
     for m in &pred_masks {
         all_pred = all_pred.or(m);
     }
+    let [cx, cy] = it.truth.keypoints.center_px;
+    let kp1 = cam.pixel_to_base(Point::new(cx, cy)).ok().map(|p| p.coords);
     // One-to-one matching, best IoU first.
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, t) in truth_masks.iter().enumerate() {
@@ -223,7 +251,9 @@ fn score(it: &Item, plan: Option<&Plan>) -> Scored {
         let steps = pos.windows(2).filter(|w| (w[1] - w[0]).abs() > 1e-9).count();
         let forward = pos.windows(2).filter(|w| w[1] - w[0] > 1e-9).count();
         let share = if steps == 0 { 1.0 } else { forward as f64 / steps as f64 };
-        paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share));
+        let true3: Vec<Vector3<f64>> = it.truth.burrs[i].path_mm.iter().map(|p| Vector3::from(*p)).collect();
+        let frame = kp1.and_then(|k| frame_error_deg(&plan.burrs[j].waypoints, &true3, &k, &cam.up_base()));
+        paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share, frame.unwrap_or(f64::NAN)));
     }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
@@ -250,7 +280,7 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
                 let (c, w, h) = rgb(&it.path)?;
                 planner.plan_rgb(&c, w, h).ok()
             };
-            Ok(score(it, plan.as_ref()))
+            Ok(score(it, plan.as_ref(), &planner.camera))
         })
         .collect::<Result<_, EvalError>>()?;
     let n = scored.len();
@@ -309,13 +339,17 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
 /// Table III: mean distance between planned and true paths over matched burrs, mm.
 pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
     let (scored, n) = run_planner(dir, split, sel, planner)?;
-    let all: Vec<(u64, f64, f64, f64, f64)> =
-        scored.iter().flat_map(|s| s.paths.iter().map(move |&(h, f, sym, o)| (s.scene, h, f, sym, o))).collect();
+    let all: Vec<(u64, f64, f64, f64, f64, f64)> = scored
+        .iter()
+        .flat_map(|s| s.paths.iter().map(move |&(h, f, sym, o, fr)| (s.scene, h, f, sym, o, fr)))
+        .collect();
     if all.is_empty() {
         return Err(EvalError::Invalid("no planned burr matched a true one: no path to compare".into()));
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let value = mean(&all.iter().map(|a| a.2).collect::<Vec<_>>());
+    let mut frames: Vec<f64> = all.iter().map(|a| a.5).filter(|f| f.is_finite()).collect();
+    frames.sort_by(f64::total_cmp);
     let mut per_scene = serde_json::Map::new();
     for s in &scored {
         if !s.paths.is_empty() {
@@ -323,12 +357,14 @@ pub fn path_error(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -
         }
     }
     let by = json!({
-        "per_burr": all.iter().map(|a| json!({"scene": a.0, "height_mm": a.1, "mm": a.2})).collect::<Vec<_>>(),
+        "per_burr": all.iter().map(|a| json!({"scene": a.0, "height_mm": a.1, "mm": a.2, "frame_deg": a.5})).collect::<Vec<_>>(),
         "per_scene": per_scene,
         "symmetric_mm": mean(&all.iter().map(|a| a.3).collect::<Vec<_>>()),
         "clockwise_steps": mean(&all.iter().map(|a| a.4).collect::<Vec<_>>()),
         "clockwise_burrs": all.iter().filter(|a| a.4 >= 0.9).count() as f64 / all.len() as f64,
         "matched_burrs": all.len(),
+        "frame_error_deg": mean(&frames),
+        "frame_error_deg_p95": frames.get((frames.len() * 95 / 100).min(frames.len().saturating_sub(1))).copied(),
     });
     Ok(Report { metric: "path-error".into(), value, n, by, extra: Default::default() })
 }
@@ -362,7 +398,7 @@ pub fn add_s_of(
     preds: &[formats::bop::PoseResult],
     visib_gt_min: f64,
 ) -> Result<Report, EvalError> {
-    use nalgebra::{Matrix3, Vector3};
+    use nalgebra::Matrix3;
     let mesh = formats::bop::read_ply(&dir.join("models/obj_000001.ply"))?;
     let infos: std::collections::BTreeMap<String, formats::bop::ModelInfo> =
         read_json(&dir.join("models/models_info.json"))?;
@@ -451,6 +487,37 @@ pub fn add_s_of(
 mod tests {
     use super::*;
     use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    #[test]
+    fn frames_on_the_true_path_score_zero_and_a_turn_scores_its_angle() {
+        // A quarter circle of radius 100 mm on the plane z = 0, clockwise seen from +z
+        // (x towards y negative), KP1 at its centre; waypoints between its vertices.
+        let (up, kp1) = (Vector3::z(), Vector3::zeros());
+        let path: Vec<Vector3<f64>> = (0..=90)
+            .map(|i| {
+                let a = -f64::from(i).to_radians();
+                Vector3::new(100.0 * a.cos(), 100.0 * a.sin(), 0.0)
+            })
+            .collect();
+        let waypoints = |turn: f64| -> Vec<Waypoint> {
+            (0..30)
+                .map(|k| {
+                    let a = -(f64::from(k) * 3.0 + 1.5).to_radians();
+                    let p = Vector3::new(100.0 * a.cos(), 100.0 * a.sin(), 0.0);
+                    let tangent = Vector3::new(a.sin(), -a.cos(), 0.0);
+                    let f = geom::frames::frame(&p, &tangent, &kp1, &up);
+                    let frame = f * Rotation3::from_axis_angle(&Vector3::z_axis(), turn.to_radians()).into_inner();
+                    Waypoint { px: Point::origin(), p_mm: p, frame, rotation: frame }
+                })
+                .collect()
+        };
+        let exact = frame_error_deg(&waypoints(0.0), &path, &kp1, &up).unwrap();
+        // The true path is a polyline of 1-degree chords: its tangent is off by at most half a degree.
+        assert!(exact < 0.5, "{exact}");
+        let turned = frame_error_deg(&waypoints(10.0), &path, &kp1, &up).unwrap();
+        assert!((turned - 10.0).abs() < 0.5, "{turned}");
+        assert!(frame_error_deg(&[], &path, &kp1, &up).is_none());
+    }
 
     /// The real tool model's vertices and diameter.
     fn tool() -> (Vec<Vector3<f64>>, f64) {

@@ -141,6 +141,12 @@ impl Camera {
         Ok(self.t_base_cam.transform_point(&self.pixel_to_cam(px)?))
     }
 
+    /// The working plane's up direction in the base frame: towards the camera, the
+    /// camera's optical axis reversed (the plane is `z = z_c_mm` in the camera frame).
+    pub fn up_base(&self) -> nalgebra::Vector3<f64> {
+        -self.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned()
+    }
+
     /// Base-frame point (mm) to pixel. `None` when it is behind the camera.
     pub fn base_to_pixel(&self, p: Point3) -> Option<Point> {
         let inv = self.t_base_cam.try_inverse()?;

@@ -70,6 +70,17 @@ pub fn hull_margin_px_of(camera: &Camera) -> f64 {
 /// rule, 0.863 / 0.874 / 0.876 at 0 / 2 / 4 px, unclamped 0.903 at 2 and 4 px, 0.895 at 0.
 pub const OBSERVED_TOLERANCE_PX: u32 = 2;
 
+/// A waypoint's tangent, which sets its frame and so the tool's orientation, is the
+/// chord of the path from this far before it to this far after it, mm (clamped at the
+/// path's ends), not the NURBS's derivative: the curve interpolates outline points a few
+/// pixels apart, and their sub-pixel wobble turned its derivative by up to 10 degrees
+/// from one waypoint to the next. Measured on the train split of `gen-soles --n 1000
+/// --seed 100` (800 images, learned pipeline; `eval --metric path-error`'s
+/// `frame_error_deg`, mean / 95th percentile): the derivative 2.59 / 4.09 degrees; half
+/// chords of 1 / 2 / 3 / 4 / 5 / 6 / 8 / 10 / 15 mm 2.23 / 1.56 / 1.12 / 0.92 / 0.81 /
+/// 0.74 / 0.75 / 0.86 / 1.34 (p95 1.36 at 6 mm). The positions stay the curve's.
+pub const TANGENT_HALF_SPAN_MM: f64 = 6.0;
+
 /// Default band of the edge refinement, pixels. Measured on the train split of
 /// `gen-soles --n 1000 --seed 100` (burr precision / recall, Pix2Pix): Otsu unclamped
 /// 0.903 / 0.974 at 10 px in and 2 out, 0.900 / 0.971 at 10 and 5 (a shadow reaches
@@ -267,6 +278,22 @@ fn clean_in_window(m: &Mask) -> Mask {
     out
 }
 
+/// [`TANGENT_HALF_SPAN_MM`] in samples `step_mm` apart, at least one.
+fn tangent_span(step_mm: f64) -> usize {
+    ((TANGENT_HALF_SPAN_MM / step_mm.max(1e-6)).round() as usize).max(1)
+}
+
+/// The direction from sample `k - span` to `k + span` (clamped to the path's ends), or
+/// `None` for a zero span or a chord of no length.
+fn chord_tangent(samples: &[(Vector3<f64>, Vector3<f64>)], k: usize, span: usize) -> Option<Vector3<f64>> {
+    if span == 0 || samples.len() < 2 {
+        return None;
+    }
+    let (a, b) = (samples[k.saturating_sub(span)].0, samples[(k + span).min(samples.len() - 1)].0);
+    let d = b - a;
+    (d.norm() > 1e-9).then_some(d)
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -422,7 +449,7 @@ impl Planner {
         let (found, nominal) = find_burrs(near_observed.as_ref().unwrap_or(&mask), &outline, &self.burrs);
         let cam = &self.camera;
         let kp1 = cam.pixel_to_base(center_px)?.coords;
-        let up = -cam.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned();
+        let up = cam.up_base();
         let mut burrs = Vec::with_capacity(found.len());
         for (id, f) in found.into_iter().enumerate() {
             let path_px: Vec<Point> = f.under.iter().map(|&i| outline[i]).collect();
@@ -447,11 +474,12 @@ impl Planner {
                     path::alg2_permutation(&pts, &matched.burr_rect, &px)
                 }
             };
+            let span = tangent_span(self.step_mm);
             let waypoints = order
                 .iter()
                 .map(|&k| {
                     let (p, t) = samples[k];
-                    let frame = path::frame(&p, &t, &kp1, &up);
+                    let frame = path::frame(&p, &chord_tangent(&samples, k, span).unwrap_or(t), &kp1, &up);
                     let px = cam.base_to_pixel(geom::types::Point3::from(p)).unwrap_or(Point::origin());
                     Waypoint { px, p_mm: p, frame, rotation: frame * self.tool_rotation }
                 })
@@ -537,6 +565,30 @@ impl Plan {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_chord_tangent_ignores_a_wobble_the_derivative_follows() {
+        // Samples 1 mm apart along x, wobbling 0.1 mm across; the local derivative
+        // swings by about 11 degrees, the chord over 6 mm either side by at most
+        // atan(0.2 / 7) = 1.6 (next to an end, where the chord is shortest).
+        let samples: Vec<(Vector3<f64>, Vector3<f64>)> = (0..40)
+            .map(|i| {
+                let y = if i % 2 == 0 { 0.1 } else { -0.1 };
+                (Vector3::new(f64::from(i), y, 0.0), Vector3::new(1.0, if i % 2 == 0 { -0.2 } else { 0.2 }, 0.0))
+            })
+            .collect();
+        let span = tangent_span(1.0);
+        assert_eq!(span, 6);
+        let angle = |v: Vector3<f64>| v.y.atan2(v.x).to_degrees().abs();
+        for k in [0, 1, 10, 20, 39] {
+            let t = chord_tangent(&samples, k, span).unwrap();
+            assert!(angle(t) < 1.7, "{k}: {}", angle(t));
+            assert!(angle(samples[k].1) > 10.0);
+        }
+        // A single sample, or a zero span: no chord, the caller keeps the derivative.
+        assert!(chord_tangent(&samples[..1], 0, span).is_none());
+        assert!(chord_tangent(&samples, 5, 0).is_none());
+    }
 
     #[test]
     fn the_windowed_clean_up_is_the_whole_image_one() {

@@ -126,7 +126,7 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
     let inv =
         cam.t_base_cam.try_inverse().ok_or_else(|| SynthError::InvalidArgument("camera pose not invertible".into()))?;
     let (r_cb, t_cb) = (inv.fixed_view::<3, 3>(0, 0).into_owned(), inv.fixed_view::<3, 1>(0, 3).into_owned());
-    let up = -cam.t_base_cam.fixed_view::<3, 1>(0, 2).into_owned();
+    let up = cam.up_base();
     let mut names = Vec::new();
     let mut next_scene = 0u64;
     for v in 0..cfg.videos {

@@ -282,11 +282,12 @@ const SNAP_MIN_CONTRAST: f32 = 10.0;
 /// outline on the gradient's ridge, and the ridge pixel is itself half sole, so which
 /// side it joins is a coin toss of the flood; its colour says to a fraction of a pixel.
 /// Every pixel is decided from `mask` as given (the order does not matter). A mask of
-/// another size than the image comes back unchanged.
+/// another size than the image, or an image of more than 4 channels, comes back
+/// unchanged.
 pub fn snap_outline(image: &[u8], channels: usize, mask: &Mask) -> Mask {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
     let Some([bx0, by0, bx1, by1]) = mask.bounds() else { return mask.clone() };
-    if channels == 0 || image.len() != w * h * channels {
+    if channels == 0 || channels > 4 || image.len() != w * h * channels {
         return mask.clone();
     }
     let pad = SNAP_RADIUS + 4;
@@ -297,61 +298,65 @@ pub fn snap_outline(image: &[u8], channels: usize, mask: &Mask) -> Mask {
         return mask.clone();
     }
     let src = mask.as_raw();
-    let on = |x: usize, y: usize| src[(y + y0) * w + x + x0] == 1;
-    // Summed-area tables, (ww + 1) x (wh + 1), of a per-pixel value.
-    let table = |f: &dyn Fn(usize, usize) -> u32| {
-        let mut t = vec![0u32; (ww + 1) * (wh + 1)];
-        for y in 0..wh {
-            let mut row = 0u32;
-            for x in 0..ww {
-                row += f(x, y);
-                t[(y + 1) * (ww + 1) + x + 1] = t[y * (ww + 1) + x + 1] + row;
-            }
+    // The summed-area table of the mask over the window, (ww + 1) x (wh + 1): one table
+    // answers which pixels are on the outline (a 3x3 box neither empty nor full) and which
+    // are at least 3 px from it (a 5x5 box all alike).
+    let stride = ww + 1;
+    let mut fg = vec![0u32; stride * (wh + 1)];
+    for y in 0..wh {
+        let mut row = 0u32;
+        for x in 0..ww {
+            row += u32::from(src[(y + y0) * w + x + x0]);
+            fg[(y + 1) * stride + x + 1] = fg[y * stride + x + 1] + row;
         }
-        t
-    };
-    // Sum of a table over the box of chessboard radius r round (x, y), clipped.
-    let boxed = |t: &[u32], x: usize, y: usize, r: usize| {
+    }
+    // The mask's pixels in the box of chessboard radius r round (x, y), clipped to the
+    // window, and the box's size.
+    let boxed = |x: usize, y: usize, r: usize| {
         let (xa, ya, xb, yb) = (x.saturating_sub(r), y.saturating_sub(r), (x + r + 1).min(ww), (y + r + 1).min(wh));
-        t[yb * (ww + 1) + xb] + t[ya * (ww + 1) + xa] - t[ya * (ww + 1) + xb] - t[yb * (ww + 1) + xa]
+        let n = fg[yb * stride + xb] + fg[ya * stride + xa] - fg[ya * stride + xb] - fg[yb * stride + xa];
+        (n, ((xb - xa) * (yb - ya)) as u32)
     };
-    let fg = table(&|x, y| u32::from(on(x, y)));
-    // Pixels at least 3 px (chessboard) from the other side: every pixel within 2 alike.
-    let core = |x: usize, y: usize| match boxed(&fg, x, y, 2) {
-        0 => Some(false),
-        n if n as usize == (x.min(2) + 1 + (ww - 1 - x).min(2)) * (y.min(2) + 1 + (wh - 1 - y).min(2)) => Some(true),
-        _ => None,
-    };
-    let cores: Vec<Option<bool>> = (0..ww * wh).map(|i| core(i % ww, i / ww)).collect();
-    let value = |x: usize, y: usize, c: usize| u32::from(image[((y + y0) * w + x + x0) * channels + c]);
-    let side_tables = |side: bool| {
-        let count = table(&|x, y| u32::from(cores[y * ww + x] == Some(side)));
-        let sums: Vec<Vec<u32>> = (0..channels)
-            .map(|c| table(&|x, y| if cores[y * ww + x] == Some(side) { value(x, y, c) } else { 0 }))
-            .collect();
-        (count, sums)
-    };
-    let (in_n, in_sum) = side_tables(true);
-    let (out_n, out_sum) = side_tables(false);
+    let value = |x: usize, y: usize, c: usize| f32::from(image[((y + y0) * w + x + x0) * channels + c]);
     let mut out = mask.clone();
     let dst = out.as_raw_mut();
+    let (mut sole, mut plane) = ([0f32; 4], [0f32; 4]);
     for y in 1..wh - 1 {
         for x in 1..ww - 1 {
-            let here = on(x, y);
-            let edge = (y - 1..=y + 1).any(|qy| (x - 1..=x + 1).any(|qx| on(qx, qy) != here));
-            if !edge {
+            let (n3, _) = boxed(x, y, 1);
+            if n3 == 0 || n3 == 9 {
                 continue;
             }
-            let (ni, no) = (boxed(&in_n, x, y, SNAP_RADIUS), boxed(&out_n, x, y, SNAP_RADIUS));
+            // The local colours: the means of the pixels within SNAP_RADIUS whose 5x5
+            // box is all sole, or all plane.
+            sole[..channels].fill(0.0);
+            plane[..channels].fill(0.0);
+            let (mut ni, mut no) = (0u32, 0u32);
+            for qy in y.saturating_sub(SNAP_RADIUS)..(y + SNAP_RADIUS + 1).min(wh) {
+                for qx in x.saturating_sub(SNAP_RADIUS)..(x + SNAP_RADIUS + 1).min(ww) {
+                    let (n5, size) = boxed(qx, qy, 2);
+                    let acc = if n5 == 0 {
+                        no += 1;
+                        &mut plane
+                    } else if n5 == size {
+                        ni += 1;
+                        &mut sole
+                    } else {
+                        continue;
+                    };
+                    for c in 0..channels {
+                        acc[c] += value(qx, qy, c);
+                    }
+                }
+            }
             if ni == 0 || no == 0 {
                 continue;
             }
             let (mut dot, mut norm) = (0f32, 0f32);
             for c in 0..channels {
-                let sole = boxed(&in_sum[c], x, y, SNAP_RADIUS) as f32 / ni as f32;
-                let plane = boxed(&out_sum[c], x, y, SNAP_RADIUS) as f32 / no as f32;
-                let d = sole - plane;
-                dot += (value(x, y, c) as f32 - plane) * d;
+                let (s, p) = (sole[c] / ni as f32, plane[c] / no as f32);
+                let d = s - p;
+                dot += (value(x, y, c) - p) * d;
                 norm += d * d;
             }
             if norm < SNAP_MIN_CONTRAST * SNAP_MIN_CONTRAST {

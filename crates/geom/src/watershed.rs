@@ -440,6 +440,7 @@ mod tests {
         assert_eq!(snap_outline(&flat, 1, &truth), truth);
         // Another size than the image, or an empty mask: unchanged.
         assert_eq!(snap_outline(&flat[..10], 1, &truth), truth);
+        assert_eq!(snap_outline(&vec![0u8; w * h * 5], 5, &truth), truth);
         let empty = Mask::new(w as u32, h as u32);
         assert_eq!(snap_outline(&flat, 1, &empty), empty);
     }

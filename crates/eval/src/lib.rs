@@ -154,18 +154,21 @@ struct Scored {
 /// the true frames at the nearest points of the true path (base frame, mm): the same
 /// construction (`geom::frames::frame`) on the true tangent and the true KP1. `R_TCP =
 /// R_burr R'` with one R' for both, so this is also the angle of the planned tool
-/// orientation from the true one, whatever R'. `None` without a waypoint.
+/// orientation from the true one, whatever R'. `nearest` is each waypoint's
+/// `distance::point_polyline` on the true path seen from above. `None` without a
+/// waypoint.
 fn frame_error_deg(
     waypoints: &[Waypoint],
+    nearest: &[Option<(f64, usize, f64)>],
     true_path: &[Vector3<f64>],
     kp1: &Vector3<f64>,
     up: &Vector3<f64>,
 ) -> Option<f64> {
-    let flat: Vec<Point> = true_path.iter().map(|p| Point::new(p.x, p.y)).collect();
     let angles: Vec<f64> = waypoints
         .iter()
-        .filter_map(|w| {
-            let (_, seg, t) = distance::point_polyline(Point::new(w.p_mm.x, w.p_mm.y), &flat, false)?;
+        .zip(nearest)
+        .filter_map(|(w, near)| {
+            let (_, seg, t) = (*near)?;
             let (a, b) = (true_path[seg], true_path[(seg + 1).min(true_path.len() - 1)]);
             let truth = geom::frames::frame(&(a + (b - a) * t), &(b - a), kp1, up);
             Some(geom::frames::angle_between_deg(&w.frame, &truth))
@@ -215,6 +218,7 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     }
     let [cx, cy] = it.truth.keypoints.center_px;
     let kp1 = cam.pixel_to_base(Point::new(cx, cy)).ok().map(|p| p.coords);
+    let up = cam.up_base();
     // One-to-one matching, best IoU first.
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
     for (i, t) in truth_masks.iter().enumerate() {
@@ -237,22 +241,25 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         preds[j] = Some(it.truth.burrs[i].height_mm);
         let true_path: Vec<Point> = it.truth.burrs[i].path_mm.iter().map(|p| Point::new(p[0], p[1])).collect();
         let planned: Vec<Point> = plan.burrs[j].waypoints.iter().map(|w| Point::new(w.p_mm.x, w.p_mm.y)).collect();
-        let fwd = planned.iter().map(|&p| distance::distance_to_polyline(p, &true_path, false)).sum::<f64>()
-            / planned.len().max(1) as f64;
+        // Each waypoint's nearest point on the true path, for the distance, the order and
+        // the frames.
+        let nearest: Vec<Option<(f64, usize, f64)>> =
+            planned.iter().map(|&p| distance::point_polyline(p, &true_path, false)).collect();
+        let fwd = nearest.iter().map(|n| n.map_or(f64::INFINITY, |n| n.0)).sum::<f64>() / planned.len().max(1) as f64;
         let back = true_path.iter().map(|&p| distance::distance_to_polyline(p, &planned, false)).sum::<f64>()
             / true_path.len().max(1) as f64;
         // Order: how many steps advance along the true path (clockwise by construction).
         let (arcs, _) = geom::polygon::arc_lengths(&true_path);
-        let pos: Vec<f64> = planned
+        let pos: Vec<f64> = nearest
             .iter()
-            .filter_map(|&p| distance::point_polyline(p, &true_path, false))
-            .map(|(_, seg, t)| arcs[seg] + t * (true_path[(seg + 1).min(true_path.len() - 1)] - true_path[seg]).norm())
+            .flatten()
+            .map(|&(_, seg, t)| arcs[seg] + t * (true_path[(seg + 1).min(true_path.len() - 1)] - true_path[seg]).norm())
             .collect();
         let steps = pos.windows(2).filter(|w| (w[1] - w[0]).abs() > 1e-9).count();
         let forward = pos.windows(2).filter(|w| w[1] - w[0] > 1e-9).count();
         let share = if steps == 0 { 1.0 } else { forward as f64 / steps as f64 };
         let true3: Vec<Vector3<f64>> = it.truth.burrs[i].path_mm.iter().map(|p| Vector3::from(*p)).collect();
-        let frame = kp1.and_then(|k| frame_error_deg(&plan.burrs[j].waypoints, &true3, &k, &cam.up_base()));
+        let frame = kp1.and_then(|k| frame_error_deg(&plan.burrs[j].waypoints, &nearest, &true3, &k, &up));
         paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share, frame.unwrap_or(f64::NAN)));
     }
     let nominal =
@@ -511,12 +518,17 @@ mod tests {
                 })
                 .collect()
         };
-        let exact = frame_error_deg(&waypoints(0.0), &path, &kp1, &up).unwrap();
+        let flat: Vec<Point> = path.iter().map(|p| Point::new(p.x, p.y)).collect();
+        let nearest = |w: &[Waypoint]| -> Vec<_> {
+            w.iter().map(|w| distance::point_polyline(Point::new(w.p_mm.x, w.p_mm.y), &flat, false)).collect()
+        };
+        let score = |w: &[Waypoint]| frame_error_deg(w, &nearest(w), &path, &kp1, &up);
+        let exact = score(&waypoints(0.0)).unwrap();
         // The true path is a polyline of 1-degree chords: its tangent is off by at most half a degree.
         assert!(exact < 0.5, "{exact}");
-        let turned = frame_error_deg(&waypoints(10.0), &path, &kp1, &up).unwrap();
+        let turned = score(&waypoints(10.0)).unwrap();
         assert!((turned - 10.0).abs() < 0.5, "{turned}");
-        assert!(frame_error_deg(&[], &path, &kp1, &up).is_none());
+        assert!(score(&[]).is_none());
     }
 
     /// The real tool model's vertices and diameter.

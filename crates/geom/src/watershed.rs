@@ -36,23 +36,33 @@ const UNKNOWN: u8 = 0;
 const FG: u8 = 1;
 const BG: u8 = 2;
 
+/// The mask's bounding box grown by `pad` on every side and clipped to the mask, as
+/// `(x0, y0, width, height)`; `None` for an empty mask or a window under 3 x 3 (no
+/// pixel with all its neighbours inside).
+fn window(mask: &Mask, pad: usize) -> Option<(usize, usize, usize, usize)> {
+    let [bx0, by0, bx1, by1] = mask.bounds()?;
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
+    let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
+    (x1 - x0 >= 3 && y1 - y0 >= 3).then_some((x0, y0, x1 - x0, y1 - y0))
+}
+
 /// Moves the outline of `mask` to the strongest edge of `image` (row-major, the mask's
 /// size, `channels` interleaved values a pixel: 1 for grey, 3 for RGB) within `band` of
 /// it. In colour the edge strength is the root of the summed squared channel gradients,
 /// so a brown sole next to a grey shadow of the same brightness still has an edge. A
-/// mask of another size than the image comes back unchanged.
+/// mask of another size than the image, or one whose window is under 3 x 3 pixels,
+/// comes back unchanged.
 pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let Some([bx0, by0, bx1, by1]) = mask.bounds() else { return mask.clone() };
     if channels == 0 || image.len() != w * h * channels {
         return mask.clone();
     }
     // A window around the mask, two pixels wider than the outside band (inside the
     // image, so no index below needs clamping).
-    let pad = band.outside_px.ceil().max(0.0) as usize + 2;
-    let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
-    let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
-    let (ww, wh) = (x1 - x0, y1 - y0);
+    let Some((x0, y0, ww, wh)) = window(mask, band.outside_px.ceil().max(0.0) as usize + 2) else {
+        return mask.clone();
+    };
     let src = mask.as_raw();
     let on = |x: usize, y: usize| src[(y + y0) * w + x + x0] == 1;
     let mut label: Vec<u8> = (0..ww * wh).map(|i| if on(i % ww, i / ww) { FG } else { BG }).collect();
@@ -286,17 +296,10 @@ const SNAP_MIN_CONTRAST: f32 = 10.0;
 /// unchanged.
 pub fn snap_outline(image: &[u8], channels: usize, mask: &Mask) -> Mask {
     let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let Some([bx0, by0, bx1, by1]) = mask.bounds() else { return mask.clone() };
     if channels == 0 || channels > 4 || image.len() != w * h * channels {
         return mask.clone();
     }
-    let pad = SNAP_RADIUS + 4;
-    let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));
-    let (x1, y1) = ((bx1 as usize + pad + 1).min(w), (by1 as usize + pad + 1).min(h));
-    let (ww, wh) = (x1 - x0, y1 - y0);
-    if ww < 3 || wh < 3 {
-        return mask.clone();
-    }
+    let Some((x0, y0, ww, wh)) = window(mask, SNAP_RADIUS + 4) else { return mask.clone() };
     let src = mask.as_raw();
     // The summed-area table of the mask over the window, (ww + 1) x (wh + 1): one table
     // answers which pixels are on the outline (a 3x3 box neither empty nor full) and which

@@ -30,7 +30,7 @@ print("segmentation IoU (Table II)      standard brighter darker")
 for s in ["simple", "otsu", "adaptive"]:
     b = j(f"segm-{s}")["by"]
     print(f"  {s:<30} {b['standard']:.4f}   {b['brighter']:.4f}   {b['darker']:.4f}")
-print("burrs >= 2 mm (precision / recall / pixel IoU), path error mm, template IoU")
+print("burrs >= 2 mm (precision (strict) / recall / pixel IoU), path error mm, template IoU")
 for name, label in [("otsu-clean", "Otsu, no clamps, standard"), ("truth-clean", "true masks, no clamps, standard"),
                     ("otsu-clamped", "Otsu, clamps, standard"), ("truth-clamped", "true masks, clamps, standard"), ("otsu-all", "Otsu, all test images")]:
     b = j(f"burrs-{name}")
@@ -38,5 +38,5 @@ for name, label in [("otsu-clean", "Otsu, no clamps, standard"), ("truth-clean",
         p = f"{j('path-' + name)['value']:.2f}"
     except FileNotFoundError:
         p = "-"
-    print(f"  {label:<34} {b['precision']:.3f} / {b['recall']:.3f} / {b['pixel_iou']:.3f}   {p:>5}   {b['by']['template_iou_mean']:.4f}  (n {b['n']})")
+    print(f"  {label:<34} {b['precision']:.3f} ({b['by']['precision_strict']:.3f}) / {b['recall']:.3f} / {b['pixel_iou']:.3f}   {p:>5}   {b['by']['template_iou_mean']:.4f}  (n {b['n']})")
 PY

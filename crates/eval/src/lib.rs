@@ -137,8 +137,9 @@ pub fn segm_iou(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> 
 struct Scored {
     /// (truth height mm, matched prediction index) per true burr.
     truth: Vec<(f64, Option<usize>)>,
-    /// Matched truth height per prediction.
-    preds: Vec<Option<f64>>,
+    /// Per prediction: the matched burr's true height, and its own height in mm (its
+    /// height above the fitted outline in pixels at the plane's scale under it).
+    preds: Vec<(Option<f64>, f64)>,
     inter: u64,
     union: u64,
     template_iou: f64,
@@ -231,14 +232,15 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     }
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut truth: Vec<(f64, Option<usize>)> = it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect();
-    let mut preds: Vec<Option<f64>> = vec![None; pred_masks.len()];
+    let mut preds: Vec<(Option<f64>, f64)> =
+        plan.burrs.iter().map(|b| (None, b.found.height_px * mm_per_px(cam, &b.found.pixels))).collect();
     let mut paths = Vec::new();
     for (_, i, j) in pairs {
-        if truth[i].1.is_some() || preds[j].is_some() {
+        if truth[i].1.is_some() || preds[j].0.is_some() {
             continue;
         }
         truth[i].1 = Some(j);
-        preds[j] = Some(it.truth.burrs[i].height_mm);
+        preds[j].0 = Some(it.truth.burrs[i].height_mm);
         let true_path: Vec<Point> = it.truth.burrs[i].path_mm.iter().map(|p| Point::new(p[0], p[1])).collect();
         let planned: Vec<Point> = plan.burrs[j].waypoints.iter().map(|w| Point::new(w.p_mm.x, w.p_mm.y)).collect();
         // Each waypoint's nearest point on the true path, for the distance, the order and
@@ -294,7 +296,7 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
     Ok((scored, n))
 }
 
-fn pr(scored: &[Scored], min_h: f64) -> (f64, f64) {
+fn pr(scored: &[Scored], min_h: f64, strict: bool) -> (f64, f64) {
     let (mut tp_t, mut n_t, mut tp_p, mut n_p) = (0usize, 0usize, 0usize, 0usize);
     for s in scored {
         for &(h, m) in &s.truth {
@@ -303,13 +305,16 @@ fn pr(scored: &[Scored], min_h: f64) -> (f64, f64) {
                 tp_t += usize::from(m.is_some());
             }
         }
-        for p in &s.preds {
-            match p {
-                Some(h) if *h < min_h => {} // matched a lower burr: ignored at this height
+        for &(m, own) in &s.preds {
+            match m {
+                Some(h) if h < min_h => {} // matched a lower burr: ignored at this height
                 Some(_) => {
                     tp_p += 1;
                     n_p += 1;
                 }
+                // A false detection lower than the stratum is not a claim about it
+                // (COCO's rule for detections outside an area range), unless strict.
+                None if !strict && own < min_h => {}
                 None => n_p += 1,
             }
         }
@@ -318,11 +323,25 @@ fn pr(scored: &[Scored], min_h: f64) -> (f64, f64) {
     (ratio(tp_p, n_p), ratio(tp_t, n_t))
 }
 
+/// Millimetres a pixel on the working plane at the middle of `pixels` (1 when the
+/// camera cannot map it).
+fn mm_per_px(cam: &geom::Camera, pixels: &[(u32, u32)]) -> f64 {
+    let n = pixels.len().max(1) as f64;
+    let (sx, sy) = pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x), a.1 + f64::from(y)));
+    let (x, y) = (sx / n, sy / n);
+    let at = |x: f64, y: f64| cam.pixel_to_base(Point::new(x, y)).ok();
+    match (at(x, y), at(x + 1.0, y), at(x, y + 1.0)) {
+        (Some(c), Some(a), Some(b)) => ((a - c).norm() + (b - c).norm()) / 2.0,
+        _ => 1.0,
+    }
+}
+
 /// Burr precision, recall and pixel IoU.
 pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
     let (scored, n) = run_planner(dir, split, sel, planner)?;
-    let (precision, recall) = pr(&scored, 2.0);
-    let (p_all, r_all) = pr(&scored, 0.0);
+    let (precision, recall) = pr(&scored, 2.0, false);
+    let (precision_strict, _) = pr(&scored, 2.0, true);
+    let (p_all, r_all) = pr(&scored, 0.0, false);
     let (inter, union): (u64, u64) = scored.iter().fold((0, 0), |a, s| (a.0 + s.inter, a.1 + s.union));
     let pixel_iou = if union == 0 { 1.0 } else { inter as f64 / union as f64 };
     let template_iou: Vec<f64> = scored.iter().filter(|s| !s.failed).map(|s| s.template_iou).collect();
@@ -332,6 +351,7 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
     extra.insert("pixel_iou".into(), json!(pixel_iou));
     let by = json!({
         "min_height_mm": 2.0,
+        "precision_strict": precision_strict,
         "all": {"precision": p_all, "recall": r_all, "pixel_iou": pixel_iou},
         "true_burrs_2mm": scored.iter().map(|s| s.truth.iter().filter(|t| t.0 >= 2.0).count()).sum::<usize>(),
         "true_burrs": scored.iter().map(|s| s.truth.len()).sum::<usize>(),
@@ -529,6 +549,28 @@ mod tests {
         let turned = score(&waypoints(10.0)).unwrap();
         assert!((turned - 10.0).abs() < 0.5, "{turned}");
         assert!(score(&[]).is_none());
+    }
+
+    #[test]
+    fn precision_at_a_height_ignores_false_detections_below_it_unless_strict() {
+        let s = Scored {
+            // A 3 mm burr found, a 1 mm burr found, a 4 mm burr missed.
+            truth: vec![(3.0, Some(0)), (1.0, Some(1)), (4.0, None)],
+            // The two matches, a 1.5 mm false bump and a 2.5 mm false burr.
+            preds: vec![(Some(3.0), 3.1), (Some(1.0), 1.2), (None, 1.5), (None, 2.5)],
+            inter: 0,
+            union: 0,
+            template_iou: 1.0,
+            paths: vec![],
+            scene: 0,
+            failed: false,
+        };
+        let scored = [s];
+        // At 2 mm: the 1 mm match and the 1.5 mm bump are not counted, the 2.5 mm one is.
+        assert_eq!(pr(&scored, 2.0, false), (0.5, 0.5));
+        assert_eq!(pr(&scored, 2.0, true), (1.0 / 3.0, 0.5));
+        // At 0 every prediction counts.
+        assert_eq!(pr(&scored, 0.0, false), (0.5, 2.0 / 3.0));
     }
 
     /// The real tool model's vertices and diameter.

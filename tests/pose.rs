@@ -161,15 +161,20 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         .replace("shift = 0.1", "shift = 0.1\nwindow_factors = [0.5, 1.6]");
     std::fs::write(&tune, &tuned).unwrap();
     train(dir.path(), &data, &tune, "runs-t", "ck-t", &[]);
-    let pred_t = dir.path().join("pred-t.json");
-    ok(toolchain()
-        .args(["predict-pose", "--quiet", "--checkpoint"])
-        .arg(dir.path().join("ck-t"))
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&pred_t));
-    let (base, closer) = (util::json(&pred), util::json(&pred_t));
+    // The networks' own poses (the silhouette refinement moves a rotation's tilt with
+    // the centre it starts from).
+    let raw = |ck: &str, out: &str| {
+        let f = dir.path().join(out);
+        ok(toolchain()
+            .args(["predict-pose", "--quiet", "--refine", "none", "--checkpoint"])
+            .arg(dir.path().join(ck))
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(&f));
+        util::json(&f)
+    };
+    let (base, closer) = (raw("ck-a", "pred-a.json"), raw("ck-t", "pred-t.json"));
     let (base, closer) = (base.as_array().unwrap(), closer.as_array().unwrap());
     assert_eq!(base.len(), closer.len());
     assert!(base.iter().zip(closer).all(|(a, b)| a["R"] == b["R"]), "the same weights, the same rotations");

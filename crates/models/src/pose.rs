@@ -1171,6 +1171,46 @@ impl PoseNet {
     }
 }
 
+/// The tool's handle and shaft, the body of revolution [`geom::silhouette`] refines a
+/// pose on: `(z, r)` of its profile from the handle's rounded end to where the shaft
+/// meets the blade, mm (`synth::tool`'s lathe). With the shaft the body is 137 mm long
+/// instead of 100, which reads its tilt better: on 182 validation renders the refined
+/// ADD-S was 60.4 % against 56.0 % with the handle alone (the shaft's pairs of edges are
+/// 3-6 px apart).
+pub const TOOL_LATHE: [(f64, f64); 12] = [
+    (0.5, 5.0),
+    (2.0, 9.0),
+    (5.0, 11.0),
+    (30.0, 12.5),
+    (60.0, 13.0),
+    (85.0, 11.5),
+    (96.0, 8.0),
+    (100.0, 5.0),
+    (100.5, 2.4),
+    (120.0, 2.2),
+    (134.0, 2.0),
+    (137.0, 1.6),
+];
+
+/// A pose of the tool refined on the silhouette of its handle and shaft
+/// ([`geom::silhouette::refine_pose`] on [`TOOL_LATHE`], placing the axis point 50 mm
+/// along it): the depth, the position along the axis and the tilt out of the image
+/// from the widths of the handle's image, the roll kept; the score kept. The pose as it
+/// was where no handle is found along it (end-on, hidden, too small). `rgb` is the
+/// interleaved frame of `w x h` pixels, `k = [fx, fy, cx, cy]`.
+pub fn refine_on_silhouette(pose: Pose, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Pose {
+    let frame = geom::silhouette::Frame { rgb, width: w, height: h };
+    let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE };
+    let r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
+    let t = nalgebra::Vector3::from(pose.t);
+    match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0) {
+        Some(f) => {
+            Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
+        }
+        None => pose,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

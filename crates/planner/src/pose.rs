@@ -8,12 +8,23 @@ use formats::bop::{PoseResult, SplitImage};
 use models::pose::{Pose, PoseConfig, PoseNet};
 use std::path::Path;
 
+/// What follows the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Refine {
+    /// The pose refined on the tool's silhouette (`models::pose::refine_on_silhouette`).
+    #[default]
+    Silhouette,
+    /// The network's pose as it is.
+    None,
+}
+
 /// A loaded pose checkpoint.
 #[derive(Debug)]
 pub struct PoseModel {
     config: PoseConfig,
     net: PoseNet,
     device: Device,
+    refine: Refine,
 }
 
 impl PoseModel {
@@ -21,7 +32,12 @@ impl PoseModel {
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
         let device = Device::flex();
         let (config, net) = models::checkpoint::load_pose(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
-        Ok(Self { config, net, device })
+        Ok(Self { config, net, device, refine: Refine::default() })
+    }
+
+    /// The same model with another refinement after the network.
+    pub fn with_refine(self, refine: Refine) -> Self {
+        Self { refine, ..self }
     }
 
     /// The network's sizes.
@@ -30,12 +46,16 @@ impl PoseModel {
     }
 
     /// The pose in an interleaved RGB frame of `w x h` pixels with intrinsics
-    /// `[fx, fy, cx, cy]`.
+    /// `[fx, fy, cx, cy]`: the network's, refined as [`PoseModel::with_refine`] says.
     pub fn predict(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Pose, PlanError> {
         if rgb.len() != w * h * 3 || w == 0 || h == 0 {
             return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
         }
-        Ok(self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device))
+        let pose = self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device);
+        Ok(match self.refine {
+            Refine::Silhouette => models::pose::refine_on_silhouette(pose, rgb, (w, h), k),
+            Refine::None => pose,
+        })
     }
 
     /// The pose result of one image of a BOP split (object 1, the tool).

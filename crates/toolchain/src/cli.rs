@@ -102,6 +102,26 @@ pub struct Common {
     pub quiet: bool,
 }
 
+/// What follows the pose network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PoseRefine {
+    /// The pose refined on the silhouette of the tool's handle and shaft (its depth,
+    /// position along the axis and tilt; `geom::silhouette`).
+    #[default]
+    Silhouette,
+    /// The network's pose as it is.
+    None,
+}
+
+impl From<PoseRefine> for planner::pose::Refine {
+    fn from(r: PoseRefine) -> Self {
+        match r {
+            PoseRefine::Silhouette => Self::Silhouette,
+            PoseRefine::None => Self::None,
+        }
+    }
+}
+
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {
@@ -120,6 +140,9 @@ pub struct PredictPoseArgs {
     /// The same as BOP19 CSV for bop_toolkit.
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// What follows the network.
+    #[arg(long, value_enum, default_value_t)]
+    pub refine: PoseRefine,
     #[command(flatten)]
     pub common: Common,
 }
@@ -265,6 +288,9 @@ pub struct EvalArgs {
     /// are not targets, as bop_toolkit's `visib_gt_min`; 0 scores every one.
     #[arg(long, default_value_t = eval::VISIB_GT_MIN)]
     pub visib_gt_min: f64,
+    /// add-s with --checkpoint: what follows the pose network.
+    #[arg(long, value_enum, default_value_t)]
+    pub refine: PoseRefine,
     /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -389,6 +415,9 @@ pub struct LearnOrientationArgs {
     /// The pose checkpoint that reads the frames when `--poses` is not given.
     #[arg(long, default_value = "checkpoints/pose")]
     pub pose: PathBuf,
+    /// What follows the pose network.
+    #[arg(long, value_enum, default_value_t)]
+    pub refine: PoseRefine,
     /// Frames whose pose scores below this (the pose model's objectness) are rejected.
     #[arg(long, default_value_t = 0.0)]
     pub min_score: f64,

@@ -44,7 +44,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             })?,
             None => {
                 let ckpt = a.checkpoint.clone().unwrap_or_else(|| a.checkpoints.join("pose"));
-                let results = super::predict_pose::predict(&ckpt, &data, &a.split, false)?;
+                let results = super::predict_pose::predict(&ckpt, &data, &a.split, a.refine, false)?;
                 let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
                 let mut report = eval::add_s_of(&data, &a.split, &poses, a.visib_gt_min).with_context(|| {
                     format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)
@@ -52,6 +52,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 let ms = results.iter().map(|r| r.1).sum::<f64>() * 1e3 / results.len().max(1) as f64;
                 report.by["ms_per_frame"] = serde_json::json!(ms);
                 report.by["checkpoint"] = serde_json::json!(ckpt.display().to_string());
+                report.by["refine"] = serde_json::json!(format!("{:?}", a.refine).to_lowercase());
                 report
             }
         };

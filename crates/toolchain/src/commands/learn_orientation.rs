@@ -24,7 +24,8 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         Some(path) => Source::Results(formats::io::read_json(std::path::Path::new(path))?),
         None => Source::Model(Box::new(
             planner::pose::PoseModel::load(&a.pose)
-                .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", a.pose.display()))?,
+                .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", a.pose.display()))?
+                .with_refine(a.refine.into()),
         )),
     };
     let k = [camera.fx, camera.fy, camera.cx, camera.cy];

@@ -1,6 +1,7 @@
-//! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]`.
+//! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
+//! [--refine silhouette|none]`.
 
-use crate::cli::PredictPoseArgs;
+use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
 use formats::bop::PoseResult;
 use planner::pose::PoseModel;
@@ -9,8 +10,16 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 /// The pose results of every image of `split` with their run times (seconds).
-pub fn predict(checkpoint: &Path, data: &Path, split: &str, quiet: bool) -> anyhow::Result<Vec<(PoseResult, f64)>> {
-    let model = PoseModel::load(checkpoint).with_context(|| format!("loading {}", checkpoint.display()))?;
+pub fn predict(
+    checkpoint: &Path,
+    data: &Path,
+    split: &str,
+    refine: PoseRefine,
+    quiet: bool,
+) -> anyhow::Result<Vec<(PoseResult, f64)>> {
+    let model = PoseModel::load(checkpoint)
+        .with_context(|| format!("loading {}", checkpoint.display()))?
+        .with_refine(refine.into());
     let images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
     let bar = crate::progress::bar(images.len() as u64, "poses", quiet);
     let mut out = Vec::with_capacity(images.len());
@@ -25,7 +34,7 @@ pub fn predict(checkpoint: &Path, data: &Path, split: &str, quiet: bool) -> anyh
 }
 
 pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
-    let results = predict(&a.checkpoint, &a.data, &a.split, a.common.quiet)?;
+    let results = predict(&a.checkpoint, &a.data, &a.split, a.refine, a.common.quiet)?;
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;
     if let Some(csv) = &a.csv {

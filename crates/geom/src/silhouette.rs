@@ -1,0 +1,459 @@
+//! A pose refined on the silhouette of a body of revolution: the edges of a handle.
+//!
+//! A learned pose (the tool pose network's) puts the handle's image in the right place
+//! and direction (within a couple of degrees) but its depth some 5 % off and its tilt out
+//! of the image some 15 degrees off: a window of 128 pixels shows the handle's width to
+//! a pixel or two. The handle is a body of revolution of known profile `r(z)`; seen from
+//! any side its silhouette is two edges `2 r(z) f / Z` pixels apart across the projected
+//! axis, whatever the roll and the tilt, and its ends and steps show where along the axis
+//! it is. So the full frame is read along normals to the pose's projected axis (a
+//! station every 2.5 mm, from 20 mm before the profile to 20 mm after it), at each the
+//! strongest pair of colour edges of a plausible width centred on the axis; the widths
+//! found are fitted with the profile seen at a depth `1 / ratio` times the pose's,
+//! shifted along the axis, and stretched along it by the foreshortening (`stretch`: how
+//! much longer the handle looks than the pose says). The depth and the position along
+//! the axis come from the first two, the tilt's size from the stretch, its sign (towards
+//! or away from the camera) from whichever of the two tilts fits the widths better in
+//! full perspective (the nearer end looks wider). The roll about the axis is not seen and
+//! stays the pose's.
+//!
+//! Model-based trackers read edges along the normals of a projected model the same way
+//! (RAPiD and its successors). Measured on the tool renders' validation split with the
+//! network's poses (crates/train/examples/pose_width.rs): see `models::pose`.
+
+use nalgebra::{Matrix3, Rotation3, Unit, Vector2, Vector3};
+
+/// An interleaved RGB frame read at sub-pixel points.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    /// `width * height * 3` bytes.
+    pub rgb: &'a [u8],
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+}
+
+impl Frame<'_> {
+    /// Bilinear RGB at `(x, y)` (pixel centres at integers); `None` outside the frame.
+    pub fn at(&self, x: f64, y: f64) -> Option<[f64; 3]> {
+        let (w, h) = (self.width, self.height);
+        if w < 2 || h < 2 || self.rgb.len() < w * h * 3 {
+            return None;
+        }
+        if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
+            return None;
+        }
+        let (x0, y0) = ((x as usize).min(w - 2), (y as usize).min(h - 2));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let px = |x: usize, y: usize, c: usize| f64::from(self.rgb[(y * w + x) * 3 + c]);
+        Some(std::array::from_fn(|c| {
+            (px(x0, y0, c) * (1.0 - fx) + px(x0 + 1, y0, c) * fx) * (1.0 - fy)
+                + (px(x0, y0 + 1, c) * (1.0 - fx) + px(x0 + 1, y0 + 1, c) * fx) * fy
+        }))
+    }
+}
+
+/// A body of revolution about its model's `z`: the `(z, r)` vertices of its profile, mm,
+/// `z` increasing, `r` positive.
+#[derive(Debug, Clone, Copy)]
+pub struct Lathe<'a> {
+    /// The profile.
+    pub profile: &'a [(f64, f64)],
+}
+
+/// Spacing of the stations, mm.
+const STATION_MM: f64 = 2.5;
+/// Stations reach this far beyond both ends of the profile, mm.
+const BEYOND_MM: f64 = 20.0;
+/// A station's width error counts up to this many pixels.
+const CAP_PX: f64 = 3.0;
+/// Least stations with a pair of edges for a fit.
+const MIN_MEASURED: usize = 6;
+
+impl Lathe<'_> {
+    /// The radius at `z`, 0 off the profile.
+    pub fn radius(&self, z: f64) -> f64 {
+        self.profile
+            .windows(2)
+            .find(|w| w[0].0 <= z && z <= w[1].0)
+            .map_or(0.0, |w| w[0].1 + (z - w[0].0) / (w[1].0 - w[0].0) * (w[1].1 - w[0].1))
+    }
+
+    fn r_min(&self) -> f64 {
+        self.profile.iter().map(|p| p.1).fold(f64::INFINITY, f64::min)
+    }
+
+    fn r_max(&self) -> f64 {
+        self.profile.iter().map(|p| p.1).fold(0.0, f64::max)
+    }
+
+    /// The station positions along the axis, model mm.
+    fn stations(&self) -> Vec<f64> {
+        let (z0, z1) = (self.profile[0].0 - BEYOND_MM, self.profile[self.profile.len() - 1].0 + BEYOND_MM);
+        let n = ((z1 - z0) / STATION_MM).floor() as usize;
+        (0..=n).map(|i| z0 + i as f64 * STATION_MM).collect()
+    }
+}
+
+/// One station read along a pose's axis.
+#[derive(Debug, Clone, Copy)]
+struct Station {
+    /// Model `z` of the pose's axis point it was read at, mm.
+    z: f64,
+    /// Pixels of silhouette width per mm of radius the pose predicts there.
+    kappa: f64,
+    /// The width of the edge pair found, pixels.
+    width: Option<f64>,
+}
+
+fn project(p: &Vector3<f64>, k: [f64; 4]) -> Option<Vector2<f64>> {
+    (p.z > 1.0).then(|| Vector2::new(k[0] * p.x / p.z + k[2], k[1] * p.y / p.z + k[3]))
+}
+
+/// The strongest pair of colour edges (the sum of both) either side of `p` along the unit
+/// normal `nrm` (the axis runs along `d`) whose width lies in `widths` pixels and whose
+/// midpoint is within `mid_tol` pixels of `p`, each edge a local maximum of at least 12
+/// grey levels (the colour difference across 1.5 px, averaged over 5 px along the axis);
+/// the sub-pixel offsets `(left, right)` along `nrm`.
+fn edge_pair(
+    frame: &Frame,
+    p: Vector2<f64>,
+    d: Vector2<f64>,
+    nrm: Vector2<f64>,
+    widths: (f64, f64),
+    mid_tol: f64,
+) -> Option<(f64, f64)> {
+    const STEP: f64 = 0.5;
+    let step_at = |c: Vector2<f64>| -> Option<f64> {
+        let (u, v) =
+            (frame.at(c.x + nrm.x * 0.75, c.y + nrm.y * 0.75)?, frame.at(c.x - nrm.x * 0.75, c.y - nrm.y * 0.75)?);
+        Some(((u[0] - v[0]).powi(2) + (u[1] - v[1]).powi(2) + (u[2] - v[2]).powi(2)).sqrt())
+    };
+    let reach = 0.5 * widths.1 + mid_tol + 2.0;
+    let steps = (2.0 * reach / STEP) as usize + 1;
+    let s_of = |i: usize| -reach + STEP * i as f64;
+    let g: Vec<f64> = (0..steps)
+        .map(|i| {
+            let (mut sum, mut n) = (0.0, 0u32);
+            for b in -2..=2 {
+                if let Some(v) = step_at(p + nrm * s_of(i) + d * f64::from(b)) {
+                    sum += v;
+                    n += 1;
+                }
+            }
+            if n < 3 { 0.0 } else { sum / f64::from(n) }
+        })
+        .collect();
+    let peaks: Vec<usize> =
+        (1..steps.saturating_sub(1)).filter(|&i| g[i] >= 12.0 && g[i] >= g[i - 1] && g[i] >= g[i + 1]).collect();
+    let sub = |i: usize| {
+        let (l, c, r) = (g[i - 1], g[i], g[i + 1]);
+        let den = l - 2.0 * c + r;
+        s_of(i) + if den.abs() > 1e-9 { 0.5 * STEP * (l - r) / den } else { 0.0 }
+    };
+    let (mut best, mut pair) = (0.0, None);
+    for (a, &i) in peaks.iter().enumerate() {
+        for &j in &peaks[a + 1..] {
+            let (w, mid) = (s_of(j) - s_of(i), 0.5 * (s_of(i) + s_of(j)));
+            if w >= widths.0 && w <= widths.1 && mid.abs() <= mid_tol && g[i] + g[j] > best {
+                best = g[i] + g[j];
+                pair = Some((sub(i), sub(j)));
+            }
+        }
+    }
+    pair
+}
+
+/// The stations along the axis of the pose `(r, t)` (model to camera, mm): `None` when a
+/// station is behind the camera, the axis is seen end-on, or the body would be under 6
+/// pixels wide.
+fn read_stations(
+    frame: &Frame,
+    lathe: &Lathe,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+) -> Option<Vec<Station>> {
+    let a: Vector3<f64> = r.column(2).into();
+    let r_max = lathe.r_max();
+    // Pairs as narrow as three quarters of the thinnest part, as wide as 1.5 the widest.
+    let narrow = 0.75 * lathe.r_min() / r_max;
+    lathe
+        .stations()
+        .into_iter()
+        .map(|z| {
+            let pc = r * Vector3::new(0.0, 0.0, z) + t;
+            let p = project(&pc, k)?;
+            let d = project(&(pc + a), k)? - p;
+            let d = d.try_normalize(0.05)?;
+            let u = a.cross(&pc).try_normalize(1e-9)?;
+            let kappa = 2.0 * (project(&(pc + u), k)? - p).norm();
+            let full = kappa * r_max;
+            if full < 6.0 {
+                return None;
+            }
+            let nrm = Vector2::new(-d.y, d.x);
+            let width = edge_pair(frame, p, d, nrm, (narrow * full, 1.5 * full), 0.25 * full + 3.0).map(|(l, r)| r - l);
+            Some(Station { z, kappa, width })
+        })
+        .collect()
+}
+
+/// The robust misfit of the widths read with the profile scaled by `ratio`, the model
+/// point `z_ref` at the station of `z_ref + shift` and the axis stretched `stretch` times:
+/// a station at `z` sees the model at `z_ref + (z - z_ref - shift) / stretch`. Stops
+/// counting once past `bound`.
+fn misfit(
+    table: &RadiusTable,
+    st: &[Station],
+    z_ref: f64,
+    (ratio, shift, stretch): (f64, f64, f64),
+    bound: f64,
+) -> f64 {
+    let mut sum = 0.0;
+    for s in st {
+        let model = ratio * s.kappa * table.at(z_ref + (s.z - z_ref - shift) / stretch);
+        sum += match (s.width, model > 0.0) {
+            (Some(w), true) => (w - model).abs().min(CAP_PX),
+            (None, false) => 0.0,
+            _ => 0.5 * CAP_PX,
+        };
+        if sum > bound {
+            break;
+        }
+    }
+    sum
+}
+
+/// The least misfit over a grid of `(ratio, shift, ln stretch)` round `centre`, `n`
+/// steps of `step` either way in each.
+fn search(
+    table: &RadiusTable,
+    st: &[Station],
+    z_ref: f64,
+    centre: (f64, f64, f64),
+    step: (f64, f64, f64),
+    n: i32,
+    mut best: (f64, (f64, f64, f64)),
+) -> (f64, (f64, f64, f64)) {
+    for i in -n..=n {
+        let ratio = centre.0 + step.0 * f64::from(i);
+        if ratio <= 0.3 {
+            continue;
+        }
+        for j in -n..=n {
+            let shift = centre.1 + step.1 * f64::from(j);
+            for l in -n..=n {
+                let b = centre.2 + step.2 * f64::from(l);
+                let c = misfit(table, st, z_ref, (ratio, shift, b.exp()), best.0);
+                if c < best.0 {
+                    best = (c, (ratio, shift, b));
+                }
+            }
+        }
+    }
+    best
+}
+
+/// The profile's radius tabulated every 0.25 mm, for the fit's inner loop.
+struct RadiusTable {
+    z0: f64,
+    r: Vec<f64>,
+}
+
+impl RadiusTable {
+    const STEP: f64 = 0.25;
+
+    fn new(lathe: &Lathe) -> Self {
+        let (z0, z1) = (lathe.profile[0].0, lathe.profile[lathe.profile.len() - 1].0);
+        let n = ((z1 - z0) / Self::STEP).ceil() as usize + 1;
+        Self { z0, r: (0..n).map(|i| lathe.radius((z0 + i as f64 * Self::STEP).min(z1))).collect() }
+    }
+
+    fn at(&self, z: f64) -> f64 {
+        let i = ((z - self.z0) / Self::STEP).round();
+        if i < 0.0 || i >= self.r.len() as f64 { 0.0 } else { self.r[i as usize] }
+    }
+}
+
+/// What [`refine_pose`] found.
+#[derive(Debug, Clone, Copy)]
+pub struct Refined {
+    /// The refined rotation, model to camera (the pose's roll about the axis kept).
+    pub r: Matrix3<f64>,
+    /// The refined translation, mm.
+    pub t: Vector3<f64>,
+    /// The pose's depth over the refined one.
+    pub ratio: f64,
+    /// How far along the pose's axis the body was found, mm.
+    pub shift_mm: f64,
+    /// How many times longer than the pose says the body looks along its axis.
+    pub stretch: f64,
+    /// Stations with a pair of edges (of the pose's).
+    pub measured: usize,
+    /// Mean misfit per station at the refined pose, pixels.
+    pub misfit: f64,
+}
+
+/// The pose `(r, t)` (model to camera, mm) of an object whose model holds the body of
+/// revolution `lathe` about its `z`, refined on the body's silhouette in `frame`
+/// (intrinsics `k = [fx, fy, cx, cy]`); see the module notes. `z_ref` is the model point
+/// on the axis that is placed (the middle of the body is a good one). `None` when the
+/// body is seen end-on, too small, or fewer than 6 stations find a pair of edges.
+pub fn refine_pose(
+    frame: &Frame,
+    lathe: &Lathe,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+    z_ref: f64,
+) -> Option<Refined> {
+    let st = read_stations(frame, lathe, r, t, k)?;
+    let measured = st.iter().filter(|s| s.width.is_some()).count();
+    if measured < MIN_MEASURED {
+        return None;
+    }
+    let table = RadiusTable::new(lathe);
+    // Coarse to fine: ratio 0.64-1.36, shift +-30 mm, stretch e^+-0.9, then twice
+    // three times finer round the best.
+    let mut best = search(&table, &st, z_ref, (1.0, 0.0, 0.0), (0.04, 3.0, 0.09), 9, (f64::INFINITY, (1.0, 0.0, 0.0)));
+    for f in [3.0, 9.0] {
+        best = search(&table, &st, z_ref, best.1, (0.04 / f, 3.0 / f, 0.09 / f), 4, best);
+    }
+    let (ratio, shift, b) = best.1;
+    let stretch = b.exp();
+    // The model's z_ref point: the pose's point at z_ref + shift, `1 / ratio` as deep.
+    let c = (r * Vector3::new(0.0, 0.0, z_ref + shift) + t) / ratio;
+    let ray = c.try_normalize(1e-9)?;
+    let a: Vector3<f64> = r.column(2).into();
+    let across = a - ray * a.dot(&ray);
+    let e = across.try_normalize(1e-9)?;
+    // The image length goes with the axis's part across the ray over the depth.
+    let m = (stretch * across.norm() / ratio).min(1.0);
+    let along = (1.0 - m * m).max(0.0).sqrt();
+    // Both tilts, scored in full perspective on their own stations.
+    let mut out: Option<Refined> = None;
+    // The pose's own tilt first; the other only where it fits clearly better.
+    let own = if a.dot(&ray) >= 0.0 { 1.0 } else { -1.0 };
+    for sign in [own, -own] {
+        let a_new = (e * m + ray * (sign * along)).normalize();
+        let rn = with_axis(r, &a_new);
+        let tn = c - rn * Vector3::new(0.0, 0.0, z_ref);
+        let Some(st_n) = read_stations(frame, lathe, &rn, &tn, k) else { continue };
+        let fit = misfit(&table, &st_n, z_ref, (1.0, 0.0, 1.0), f64::INFINITY) / st_n.len() as f64;
+        if out.as_ref().is_none_or(|o| fit < o.misfit) {
+            out = Some(Refined { r: rn, t: tn, ratio, shift_mm: shift, stretch, measured, misfit: fit });
+        }
+    }
+    out
+}
+
+/// The rotation `r` turned by the least rotation that takes its `z` column to `a`
+/// (unit): the roll about the axis stays what it was.
+pub fn with_axis(r: &Matrix3<f64>, a: &Vector3<f64>) -> Matrix3<f64> {
+    let z: Vector3<f64> = r.column(2).into();
+    match Rotation3::rotation_between(&z, a) {
+        Some(q) => q.into_inner() * r,
+        // Opposite: a half turn about the rotation's x.
+        None => {
+            Rotation3::from_axis_angle(&Unit::new_normalize(r.column(0).into_owned()), std::f64::consts::PI)
+                .into_inner()
+                * r
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PROFILE: [(f64, f64); 8] =
+        [(0.5, 5.0), (2.0, 9.0), (5.0, 11.0), (30.0, 12.5), (60.0, 13.0), (85.0, 11.5), (96.0, 8.0), (100.0, 5.0)];
+
+    /// A frame of a uniform light lathe on a darker background, drawn by its silhouette:
+    /// each pixel inside the projected band of some quarter millimetre of the axis.
+    fn draw(lathe: &Lathe, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4], (w, h): (usize, usize)) -> Vec<u8> {
+        let mut rgb = vec![60u8; w * h * 3];
+        let a: Vector3<f64> = r.column(2).into();
+        let mut z = lathe.profile[0].0;
+        while z <= lathe.profile[lathe.profile.len() - 1].0 {
+            let p3 = r * Vector3::new(0.0, 0.0, z) + t;
+            let u = a.cross(&p3).normalize();
+            let (p, e) = (project(&p3, k).unwrap(), project(&(p3 + lathe.radius(z) * u), k).unwrap());
+            let hw = (e - p).norm();
+            let along = project(&(p3 + 0.25 * a), k).unwrap() - p;
+            let (len, d) = (along.norm(), along.normalize());
+            let (x0, x1) = ((p.x - hw - len - 1.0).max(0.0) as usize, ((p.x + hw + len + 1.0) as usize).min(w - 1));
+            let (y0, y1) = ((p.y - hw - len - 1.0).max(0.0) as usize, ((p.y + hw + len + 1.0) as usize).min(h - 1));
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let q = Vector2::new(x as f64, y as f64) - p;
+                    let s = q.dot(&d);
+                    if (0.0..=len).contains(&s) && (q - s * d).norm() <= hw {
+                        for ch in 0..3 {
+                            rgb[(y * w + x) * 3 + ch] = 200;
+                        }
+                    }
+                }
+            }
+            z += 0.25;
+        }
+        rgb
+    }
+
+    fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+        a.dot(b).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn a_known_pose_is_recovered_from_a_deeper_shifted_and_tilted_start() {
+        let lathe = Lathe { profile: &PROFILE };
+        let k = [600.0, 600.0, 320.0, 240.0];
+        for (tilt, roll) in [(35.0f64, 0.3), (-25.0, 2.0), (50.0, -1.0)] {
+            // The axis 20 degrees from the image's x, tilted `tilt` towards the camera.
+            let (ti, th) = (tilt.to_radians(), 20f64.to_radians());
+            let a = Vector3::new(ti.cos() * th.cos(), ti.cos() * th.sin(), -ti.sin());
+            let r = with_axis(&Rotation3::from_axis_angle(&Vector3::z_axis(), roll).into_inner(), &a);
+            let t = Vector3::new(10.0, -5.0, 430.0) - r * Vector3::new(0.0, 0.0, 50.0);
+            let rgb = draw(&lathe, &r, &t, k, (640, 480));
+            let frame = Frame { rgb: &rgb, width: 640, height: 480 };
+            // Start 7 % too far, 6 mm along the axis, the tilt 12 degrees too steep.
+            let a0 = Rotation3::from_axis_angle(&Unit::new_normalize(a.cross(&Vector3::z())), 12f64.to_radians()) * a;
+            let r0 = with_axis(&r, &a0);
+            let c0 = (r * Vector3::new(0.0, 0.0, 56.0) + t) * 1.07;
+            let t0 = c0 - r0 * Vector3::new(0.0, 0.0, 50.0);
+            let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0).expect("a fit");
+            let (c, cf) = (r * Vector3::new(0.0, 0.0, 50.0) + t, f.r * Vector3::new(0.0, 0.0, 50.0) + f.t);
+            assert!((cf - c).norm() < 4.0, "tilt {tilt}: centre {cf} vs {c}");
+            let (az, fz): (Vector3<f64>, Vector3<f64>) = (r.column(2).into(), f.r.column(2).into());
+            assert!(angle_deg(&fz, &az) < 4.0, "tilt {tilt}: axis {} deg off", angle_deg(&fz, &az));
+            // The roll about the axis is the start's (the truth's here).
+            assert!(angle_deg(&f.r.column(0).into(), &r.column(0).into()) < 4.0);
+            let e = (f.r.transpose() * f.r - Matrix3::identity()).norm();
+            assert!(e < 1e-9, "not a rotation: {e}");
+        }
+    }
+
+    #[test]
+    fn a_blank_frame_gives_no_fit_and_with_axis_keeps_the_roll() {
+        let lathe = Lathe { profile: &PROFILE };
+        let k = [600.0, 600.0, 320.0, 240.0];
+        let rgb = vec![90u8; 640 * 480 * 3];
+        let frame = Frame { rgb: &rgb, width: 640, height: 480 };
+        let r = Rotation3::from_euler_angles(0.4, -0.2, 1.1).into_inner();
+        let t = Vector3::new(0.0, 0.0, 400.0);
+        assert!(refine_pose(&frame, &lathe, &r, &t, k, 50.0).is_none());
+        // Behind the camera, or a frame too short for its size: none either.
+        assert!(refine_pose(&frame, &lathe, &r, &Vector3::new(0.0, 0.0, -300.0), k, 50.0).is_none());
+        let short = Frame { rgb: &rgb[..100], width: 640, height: 480 };
+        assert!(short.at(10.0, 10.0).is_none());
+        let a = Vector3::new(0.1, 0.9, -0.2).normalize();
+        let q = with_axis(&r, &a);
+        assert!((q.column(2) - a).norm() < 1e-12);
+        assert!((q.transpose() * q - Matrix3::identity()).norm() < 1e-12);
+        // Nothing moved by more than the axis did.
+        let turn = r.column(2).dot(&a).acos();
+        assert!(r.column(0).dot(&q.column(0)).clamp(-1.0, 1.0).acos() <= turn + 1e-9);
+    }
+}

@@ -12,10 +12,11 @@
 //! found are fitted with the profile seen at a depth `1 / ratio` times the pose's,
 //! shifted along the axis, and stretched along it by the foreshortening (`stretch`: how
 //! much longer the handle looks than the pose says). The depth and the position along
-//! the axis come from the first two, the tilt's size from the stretch, its sign (towards
-//! or away from the camera) from whichever of the two tilts fits the widths better in
-//! full perspective (the nearer end looks wider). The roll about the axis is not seen and
-//! stays the pose's.
+//! the axis come from the first two, the tilt's size from the stretch; then both signs
+//! of the tilt (towards or away from the camera), each searched a few degrees, per cent
+//! and millimetres round it, are scored on the same widths in full perspective (each
+//! station's ray meets the axis where it meets it, and the nearer end looks wider), and
+//! the better kept. The roll about the axis is not seen and stays the pose's.
 //!
 //! Model-based trackers read edges along the normals of a projected model the same way
 //! (RAPiD and its successors). Measured on the tool renders' validation split with the
@@ -66,8 +67,14 @@ pub struct Lathe<'a> {
 const STATION_MM: f64 = 2.5;
 /// Stations reach this far beyond both ends of the profile, mm.
 const BEYOND_MM: f64 = 20.0;
-/// A station's width error counts up to this many pixels.
+/// A station's width error counts up to this many pixels; so does a pair of edges
+/// where the body is not.
 const CAP_PX: f64 = 3.0;
+/// What a station costs with no pair of edges where the body is (hidden, or its edges
+/// too faint), pixels: less than a wrong width, or the fit would shrink the body to the
+/// stations that found it and tilt it too steeply (measured on the validation renders:
+/// with half the cap for both kinds of miss, ADD-S 59.9 % against 63.3 % with these).
+const MISSED_PX: f64 = CAP_PX / 3.0;
 /// Least stations with a pair of edges for a fit.
 const MIN_MEASURED: usize = 6;
 
@@ -105,6 +112,8 @@ struct Station {
     kappa: f64,
     /// The width of the edge pair found, pixels.
     width: Option<f64>,
+    /// Where on the pose's projected axis it was read, pixels.
+    pixel: Vector2<f64>,
 }
 
 fn project(p: &Vector3<f64>, k: [f64; 4]) -> Option<Vector2<f64>> {
@@ -195,7 +204,7 @@ fn read_stations(
             }
             let nrm = Vector2::new(-d.y, d.x);
             let width = edge_pair(frame, p, d, nrm, (narrow * full, 1.5 * full), 0.25 * full + 3.0).map(|(l, r)| r - l);
-            Some(Station { z, kappa, width })
+            Some(Station { z, kappa, width, pixel: p })
         })
         .collect()
 }
@@ -217,11 +226,49 @@ fn misfit(
         sum += match (s.width, model > 0.0) {
             (Some(w), true) => (w - model).abs().min(CAP_PX),
             (None, false) => 0.0,
-            _ => 0.5 * CAP_PX,
+            (None, true) => MISSED_PX,
+            (Some(_), false) => CAP_PX,
         };
         if sum > bound {
             break;
         }
+    }
+    sum
+}
+
+/// The misfit of the axis through `c` (the model's `z_ref` point, camera frame, mm)
+/// along the unit `a` to the widths read, in full perspective: each station's ray meets
+/// the axis (nearest points) at the model `z` it sees there, with the scale there.
+fn misfit_exact(
+    table: &RadiusTable,
+    st: &[Station],
+    k: [f64; 4],
+    c: &Vector3<f64>,
+    a: &Vector3<f64>,
+    z_ref: f64,
+) -> f64 {
+    let mut sum = 0.0;
+    for s in st {
+        let d = Vector3::new((s.pixel.x - k[2]) / k[0], (s.pixel.y - k[3]) / k[1], 1.0).normalize();
+        let b = a.dot(&d);
+        let den = 1.0 - b * b;
+        let model = if den < 1e-9 {
+            0.0
+        } else {
+            let u = (b * d.dot(c) - a.dot(c)) / den;
+            let x = c + u * a;
+            let scale = a
+                .cross(&x)
+                .try_normalize(1e-12)
+                .and_then(|n| Some(2.0 * (project(&(x + n), k)? - project(&x, k)?).norm()));
+            scale.map_or(0.0, |kappa| kappa * table.at(z_ref + u))
+        };
+        sum += match (s.width, model > 0.0) {
+            (Some(w), true) => (w - model).abs().min(CAP_PX),
+            (None, false) => 0.0,
+            (None, true) => MISSED_PX,
+            (Some(_), false) => CAP_PX,
+        };
     }
     sum
 }
@@ -332,17 +379,31 @@ pub fn refine_pose(
     // The image length goes with the axis's part across the ray over the depth.
     let m = (stretch * across.norm() / ratio).min(1.0);
     let along = (1.0 - m * m).max(0.0).sqrt();
-    // Both tilts, scored in full perspective on their own stations.
-    let mut out: Option<Refined> = None;
-    // The pose's own tilt first; the other only where it fits clearly better.
+    // Both tilts, each with the best tilt, depth and shift near the grid's (2 degrees, 1 %
+    // and 1 mm steps), scored in full perspective on the stations read; the better one,
+    // the pose's own on a tie.
     let own = if a.dot(&ray) >= 0.0 { 1.0 } else { -1.0 };
+    let mut out: Option<Refined> = None;
     for sign in [own, -own] {
-        let a_new = (e * m + ray * (sign * along)).normalize();
-        let rn = with_axis(r, &a_new);
-        let tn = c - rn * Vector3::new(0.0, 0.0, z_ref);
-        let Some(st_n) = read_stations(frame, lathe, &rn, &tn, k) else { continue };
-        let fit = misfit(&table, &st_n, z_ref, (1.0, 0.0, 1.0), f64::INFINITY) / st_n.len() as f64;
+        let tilt0 = (sign * along).atan2(m);
+        let mut best = (f64::INFINITY, c, a);
+        for l in -3..=3 {
+            let tilt = tilt0 + (2.0 * f64::from(l)).to_radians();
+            let axis = (e * tilt.cos() + ray * tilt.sin()).normalize();
+            for i in -3..=3 {
+                for j in -2..=2 {
+                    let cc = (c + axis * f64::from(j)) * (1.0 + 0.01 * f64::from(i));
+                    let f = misfit_exact(&table, &st, k, &cc, &axis, z_ref);
+                    if f < best.0 {
+                        best = (f, cc, axis);
+                    }
+                }
+            }
+        }
+        let fit = best.0 / st.len() as f64;
         if out.as_ref().is_none_or(|o| fit < o.misfit) {
+            let rn = with_axis(r, &best.2);
+            let tn = best.1 - rn * Vector3::new(0.0, 0.0, z_ref);
             out = Some(Refined { r: rn, t: tn, ratio, shift_mm: shift, stretch, measured, misfit: fit });
         }
     }

@@ -1175,8 +1175,8 @@ impl PoseNet {
 /// pose on: `(z, r)` of its profile from the handle's rounded end to where the shaft
 /// meets the blade, mm (`synth::tool`'s lathe). With the shaft the body is 137 mm long
 /// instead of 100, which reads its tilt better: on 182 validation renders the refined
-/// ADD-S was 60.4 % against 56.0 % with the handle alone (the shaft's pairs of edges are
-/// 3-6 px apart).
+/// ADD-S was 59.9 % against 56.0 % with the handle alone (the shaft's pairs of edges are
+/// 3-6 px apart; measured before the misses' costs were split, see `geom::silhouette`).
 pub const TOOL_LATHE: [(f64, f64); 12] = [
     (0.5, 5.0),
     (2.0, 9.0),

@@ -30,6 +30,7 @@ fn main() {
     let (mut dz0, mut dz1, mut ax0, mut ax1, mut tilt, mut inimg, mut ms) =
         (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
     let mut signs = (0usize, 0usize, 0usize);
+    let mut fails = [0usize; 6];
     let mut mag = vec![];
     for im in items.iter().take(n) {
         let Some(vis) = im.visib_fract.first().copied().flatten() else { continue };
@@ -97,6 +98,30 @@ fn main() {
         for (j, (rr, c)) in cands.iter().enumerate() {
             let (_, adds) = geom::frames::add_errors(&verts, (&r, &t), (rr, &(c - rr * m)));
             ok[j] += usize::from(adds < 0.1 * obj.diameter);
+            if j == 1 && adds >= 0.1 * obj.diameter {
+                let why = if fit.is_none() {
+                    0
+                } else if t0.abs() > 10f64.to_radians() && t1 * t0 < 0.0 {
+                    1
+                } else if (t1.abs() - t0.abs()).to_degrees().abs() > 8.0 {
+                    2
+                } else if (c_new.z - c_true.z).abs() > 10.0 {
+                    3
+                } else if dd > 5.0 {
+                    4
+                } else {
+                    5
+                };
+                fails[why] += 1;
+                if why == 2 {
+                    eprintln!(
+                        "  |tilt| true {:.1} refined {:.1} network {:.1}",
+                        t0.to_degrees(),
+                        t1.to_degrees(),
+                        dir_tilt(rp.column(2).into(), c_pred).1.to_degrees()
+                    );
+                }
+            }
         }
     }
     let median = |v: &mut Vec<f64>| {
@@ -119,6 +144,10 @@ fn main() {
         signs.2,
         signs.0,
         median(&mut mag)
+    );
+    println!(
+        "  failures: no refinement {}, tilt sign {}, |tilt| > 8 deg off {}, depth > 10 mm off {}, image direction > 5 deg {}, other {}",
+        fails[0], fails[1], fails[2], fails[3], fails[4], fails[5]
     );
     for (name, k) in names.iter().zip(ok) {
         println!("  ADD-S @ 0.1 d, {name:<24} {:.1} %", 100.0 * k as f64 / count.max(1) as f64);

@@ -145,6 +145,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert!(from_file["by"]["by_distance_mm"]["<350"]["n"].is_number());
     let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
+    assert_eq!(direct["by"]["refine"], "silhouette");
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
     assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
 

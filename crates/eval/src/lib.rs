@@ -140,6 +140,10 @@ struct Scored {
     /// Per prediction: the matched burr's true height, and its own height in mm (its
     /// height above the fitted outline in pixels at the plane's scale under it).
     preds: Vec<(Option<f64>, f64)>,
+    /// Per prediction, the middle of its pixels.
+    pred_px: Vec<[f64; 2]>,
+    /// The image file's name.
+    image: String,
     inter: u64,
     union: u64,
     template_iou: f64,
@@ -194,6 +198,8 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         return Scored {
             truth: it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect(),
             preds: Vec::new(),
+            pred_px: Vec::new(),
+            image: image_name(&it.path),
             inter: 0,
             union: all_truth.area(),
             template_iou: 0.0,
@@ -266,9 +272,21 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
+    let pred_px = plan
+        .burrs
+        .iter()
+        .map(|b| {
+            let n = b.found.pixels.len().max(1) as f64;
+            let (sx, sy) =
+                b.found.pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x), a.1 + f64::from(y)));
+            [sx / n, sy / n]
+        })
+        .collect();
     Scored {
         truth,
         preds,
+        pred_px,
+        image: image_name(&it.path),
         inter: all_pred.and(&all_truth).area(),
         union: all_pred.or(&all_truth).area(),
         template_iou: plan.nominal.iou(&nominal),
@@ -323,6 +341,10 @@ fn pr(scored: &[Scored], min_h: f64, strict: bool) -> (f64, f64) {
     (ratio(tp_p, n_p), ratio(tp_t, n_t))
 }
 
+fn image_name(p: &Path) -> String {
+    p.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+}
+
 /// Millimetres a pixel on the working plane at the middle of `pixels` (1 when the
 /// camera cannot map it).
 fn mm_per_px(cam: &geom::Camera, pixels: &[(u32, u32)]) -> f64 {
@@ -359,6 +381,15 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
         "template_iou_mean": template_iou.iter().sum::<f64>() / template_iou.len().max(1) as f64,
         "template_iou_min": template_iou.iter().cloned().fold(1.0, f64::min),
         "failed_images": scored.iter().filter(|s| s.failed).count(),
+        // Every prediction matching no true burr, for a look at the photo.
+        "false_detections": scored
+            .iter()
+            .flat_map(|s| {
+                s.preds.iter().zip(&s.pred_px).filter(|(p, _)| p.0.is_none()).map(|(p, px)| {
+                    json!({"image": s.image, "height_mm": (p.1 * 1000.0).round() / 1000.0, "px": [px[0].round(), px[1].round()]})
+                })
+            })
+            .collect::<Vec<_>>(),
     });
     Ok(Report { metric: "burrs".into(), value: recall, n, by, extra })
 }
@@ -558,6 +589,8 @@ mod tests {
             truth: vec![(3.0, Some(0)), (1.0, Some(1)), (4.0, None)],
             // The two matches, a 1.5 mm false bump and a 2.5 mm false burr.
             preds: vec![(Some(3.0), 3.1), (Some(1.0), 1.2), (None, 1.5), (None, 2.5)],
+            pred_px: vec![[0.0; 2]; 4],
+            image: String::new(),
             inter: 0,
             union: 0,
             template_iou: 1.0,

@@ -407,15 +407,20 @@ pub fn refine_pose(
             out = Some(Refined { r: rn, t: tn, ratio, shift_mm: shift, stretch, measured, misfit: fit });
         }
     }
-    out
+    out.filter(|o| o.r.iter().chain(o.t.iter()).all(|v| v.is_finite()))
 }
 
 /// The rotation `r` turned by the least rotation that takes its `z` column to `a`
 /// (unit): the roll about the axis stays what it was.
 pub fn with_axis(r: &Matrix3<f64>, a: &Vector3<f64>) -> Matrix3<f64> {
     let z: Vector3<f64> = r.column(2).into();
-    match Rotation3::rotation_between(&z, a) {
-        Some(q) => q.into_inner() * r,
+    let a = a.normalize();
+    let cross = z.cross(&a);
+    // atan2, not acos of the dot product, which rounding can push past 1 (NaN).
+    let angle = cross.norm().atan2(z.dot(&a));
+    match Unit::try_new(cross, 1e-12) {
+        Some(axis) => Rotation3::from_axis_angle(&axis, angle).into_inner() * r,
+        None if angle < 1.0 => *r,
         // Opposite: a half turn about the rotation's x.
         None => {
             Rotation3::from_axis_angle(&Unit::new_normalize(r.column(0).into_owned()), std::f64::consts::PI)
@@ -516,5 +521,11 @@ mod tests {
         // Nothing moved by more than the axis did.
         let turn = r.column(2).dot(&a).acos();
         assert!(r.column(0).dot(&q.column(0)).clamp(-1.0, 1.0).acos() <= turn + 1e-9);
+        // An axis a rounding error away, its own or its opposite: finite rotations.
+        for a in [r.column(2) * (1.0 + 1e-15) + Vector3::new(1e-13, 0.0, 0.0), -r.column(2)] {
+            let q = with_axis(&r, &a);
+            assert!(q.iter().all(|v| v.is_finite()), "{q}");
+            assert!((q.column(2) - a.normalize()).norm() < 1e-9);
+        }
     }
 }

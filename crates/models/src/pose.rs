@@ -62,6 +62,12 @@
 //!   from 22 to 55 %, the true rotation alone to 32 %; but 3000 steps of fine-tuning
 //!   with windows of 0.5-1.6 left the closer pass's centre 33 mm off against 27 mm
 //!   without it (validation renders), so the CPU recipe reads three passes instead.
+//! - After the network, [`refine_on_silhouette`] (the default of `predict-pose`, `eval
+//!   --metric add-s` and `learn-orientation`) refines the pose on the full frame's edges
+//!   of the handle and shaft, a body of revolution of known profile ([`TOOL_LATHE`],
+//!   `geom::silhouette`): their widths give the depth the 128 px windows cannot, the
+//!   profile's ends the position along the axis, the foreshortening and perspective the
+//!   tilt; the roll stays the network's. Held out: ADD-S 24.2 -> 64.9 %.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.

@@ -472,32 +472,52 @@ mod tests {
         a.dot(b).clamp(-1.0, 1.0).acos().to_degrees()
     }
 
-    #[test]
-    fn a_known_pose_is_recovered_from_a_deeper_shifted_and_tilted_start() {
-        let lathe = Lathe { profile: &PROFILE };
-        let k = [600.0, 600.0, 320.0, 240.0];
-        for (tilt, roll) in [(35.0f64, 0.3), (-25.0, 2.0), (50.0, -1.0)] {
-            // The axis 20 degrees from the image's x, tilted `tilt` towards the camera.
-            let (ti, th) = (tilt.to_radians(), 20f64.to_radians());
-            let a = Vector3::new(ti.cos() * th.cos(), ti.cos() * th.sin(), -ti.sin());
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config {
+            cases: 24,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(7),
+            ..Default::default()
+        })]
+
+        /// A drawn lathe's pose is recovered from a start too deep, shifted along the axis
+        /// and tilted wrongly, for tilts of either sign, any direction in the image and
+        /// any roll (which is kept). Tilts of 25 degrees or more: below that the
+        /// foreshortening is under 10 % and the tilt is read to 7 degrees or so (15
+        /// degrees at 474 mm came out 7 degrees off).
+        #[test]
+        fn a_known_pose_is_recovered_from_a_wrong_start(
+            tilt_deg in 25.0f64..55.0,
+            towards in proptest::bool::ANY,
+            heading in 0.0f64..std::f64::consts::TAU,
+            roll in 0.0f64..std::f64::consts::TAU,
+            depth in 360.0f64..480.0,
+            (too_deep, shift, tilt_off) in (0.93f64..1.08, -6.0f64..6.0, -10.0f64..10.0),
+        ) {
+            let lathe = Lathe { profile: &PROFILE };
+            let k = [600.0, 600.0, 320.0, 240.0];
+            let tilt = tilt_deg.to_radians() * if towards { -1.0 } else { 1.0 };
+            let a = Vector3::new(tilt.cos() * heading.cos(), tilt.cos() * heading.sin(), tilt.sin());
             let r = with_axis(&Rotation3::from_axis_angle(&Vector3::z_axis(), roll).into_inner(), &a);
-            let t = Vector3::new(10.0, -5.0, 430.0) - r * Vector3::new(0.0, 0.0, 50.0);
+            let t = Vector3::new(8.0, -6.0, depth) - r * Vector3::new(0.0, 0.0, 50.0);
             let rgb = draw(&lathe, &r, &t, k, (640, 480));
             let frame = Frame { rgb: &rgb, width: 640, height: 480 };
-            // Start 7 % too far, 6 mm along the axis, the tilt 12 degrees too steep.
-            let a0 = Rotation3::from_axis_angle(&Unit::new_normalize(a.cross(&Vector3::z())), 12f64.to_radians()) * a;
+            let a0 = Rotation3::from_axis_angle(&Unit::new_normalize(a.cross(&Vector3::z())), tilt_off.to_radians()) * a;
             let r0 = with_axis(&r, &a0);
-            let c0 = (r * Vector3::new(0.0, 0.0, 56.0) + t) * 1.07;
+            let c0 = (r * Vector3::new(0.0, 0.0, 50.0 + shift) + t) * too_deep;
             let t0 = c0 - r0 * Vector3::new(0.0, 0.0, 50.0);
             let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0).expect("a fit");
             let (c, cf) = (r * Vector3::new(0.0, 0.0, 50.0) + t, f.r * Vector3::new(0.0, 0.0, 50.0) + f.t);
-            assert!((cf - c).norm() < 4.0, "tilt {tilt}: centre {cf} vs {c}");
+            proptest::prop_assert!((cf - c).norm() < 4.0, "centre {} vs {}", cf, c);
             let (az, fz): (Vector3<f64>, Vector3<f64>) = (r.column(2).into(), f.r.column(2).into());
-            assert!(angle_deg(&fz, &az) < 4.0, "tilt {tilt}: axis {} deg off", angle_deg(&fz, &az));
-            // The roll about the axis is the start's (the truth's here).
-            assert!(angle_deg(&f.r.column(0).into(), &r.column(0).into()) < 4.0);
+            proptest::prop_assert!(angle_deg(&fz, &az) < 4.0, "axis {} deg off", angle_deg(&fz, &az));
+            // The roll about the axis is the start's, the truth's: the result is the truth
+            // turned the least way onto the axis found (within the small twist two such
+            // turns in a row leave about the axis).
+            let same_roll = with_axis(&r, &fz);
+            let twist = Rotation3::from_matrix(&(same_roll.transpose() * f.r)).angle().to_degrees();
+            proptest::prop_assert!(twist < 1.0, "roll {} deg off", twist);
             let e = (f.r.transpose() * f.r - Matrix3::identity()).norm();
-            assert!(e < 1e-9, "not a rotation: {e}");
+            proptest::prop_assert!(e < 1e-9, "not a rotation: {}", e);
         }
     }
 

@@ -61,6 +61,9 @@ impl Frame<'_> {
 pub struct Lathe<'a> {
     /// The profile.
     pub profile: &'a [(f64, f64)],
+    /// How far the object goes on past the profile's end, mm, in parts that are no body
+    /// of revolution (a blade): what the stations find there counts neither way.
+    pub beyond_mm: f64,
 }
 
 /// Spacing of the stations, mm.
@@ -223,6 +226,9 @@ fn misfit(
     let mut sum = 0.0;
     for s in st {
         let model = ratio * s.kappa * table.at(z_ref + (s.z - z_ref - shift) / stretch);
+        if model.is_nan() {
+            continue;
+        }
         sum += match (s.width, model > 0.0) {
             (Some(w), true) => (w - model).abs().min(CAP_PX),
             (None, false) => 0.0,
@@ -263,6 +269,9 @@ fn misfit_exact(
                 .and_then(|n| Some(2.0 * (project(&(x + n), k)? - project(&x, k)?).norm()));
             scale.map_or(0.0, |kappa| kappa * table.at(z_ref + u))
         };
+        if model.is_nan() {
+            continue;
+        }
         sum += match (s.width, model > 0.0) {
             (Some(w), true) => (w - model).abs().min(CAP_PX),
             (None, false) => 0.0,
@@ -315,9 +324,12 @@ impl RadiusTable {
     fn new(lathe: &Lathe) -> Self {
         let (z0, z1) = (lathe.profile[0].0, lathe.profile[lathe.profile.len() - 1].0);
         let n = ((z1 - z0) / Self::STEP).ceil() as usize + 1;
-        Self { z0, r: (0..n).map(|i| lathe.radius((z0 + i as f64 * Self::STEP).min(z1))).collect() }
+        let tail = (lathe.beyond_mm.max(0.0) / Self::STEP).round() as usize;
+        let r = (0..n).map(|i| lathe.radius((z0 + i as f64 * Self::STEP).min(z1))).chain((0..tail).map(|_| f64::NAN));
+        Self { z0, r: r.collect() }
     }
 
+    /// The radius at `z`: 0 off the object, NaN past the profile where the object goes on.
     fn at(&self, z: f64) -> f64 {
         let i = ((z - self.z0) / Self::STEP).round();
         if i < 0.0 || i >= self.r.len() as f64 { 0.0 } else { self.r[i as usize] }
@@ -493,7 +505,7 @@ mod tests {
             depth in 360.0f64..480.0,
             (too_deep, shift, tilt_off) in (0.93f64..1.08, -6.0f64..6.0, -10.0f64..10.0),
         ) {
-            let lathe = Lathe { profile: &PROFILE };
+            let lathe = Lathe { profile: &PROFILE, beyond_mm: 0.0 };
             let k = [600.0, 600.0, 320.0, 240.0];
             let tilt = tilt_deg.to_radians() * if towards { -1.0 } else { 1.0 };
             let a = Vector3::new(tilt.cos() * heading.cos(), tilt.cos() * heading.sin(), tilt.sin());
@@ -523,7 +535,7 @@ mod tests {
 
     #[test]
     fn a_blank_frame_gives_no_fit_and_with_axis_keeps_the_roll() {
-        let lathe = Lathe { profile: &PROFILE };
+        let lathe = Lathe { profile: &PROFILE, beyond_mm: 0.0 };
         let k = [600.0, 600.0, 320.0, 240.0];
         let rgb = vec![90u8; 640 * 480 * 3];
         let frame = Frame { rgb: &rgb, width: 640, height: 480 };

@@ -67,7 +67,7 @@
 //!   of the handle and shaft, a body of revolution of known profile ([`TOOL_LATHE`],
 //!   `geom::silhouette`): their widths give the depth the 128 px windows cannot, the
 //!   profile's ends the position along the axis, the foreshortening and perspective the
-//!   tilt; the roll stays the network's. Held out: ADD-S 24.2 -> 64.9 %.
+//!   tilt; the roll stays the network's. Held out: ADD-S 24.2 -> 66.0 %.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.
@@ -1177,6 +1177,9 @@ impl PoseNet {
     }
 }
 
+/// How far the blade goes on past [`TOOL_LATHE`]'s end, mm (to the hook's top at 152).
+pub const TOOL_BEYOND_MM: f64 = 16.0;
+
 /// The tool's handle and shaft, the body of revolution [`geom::silhouette`] refines a
 /// pose on: `(z, r)` of its profile from the handle's rounded end to where the shaft
 /// meets the blade, mm (`synth::tool`'s lathe). With the shaft the body is 137 mm long
@@ -1206,7 +1209,7 @@ pub const TOOL_LATHE: [(f64, f64); 12] = [
 /// interleaved frame of `w x h` pixels, `k = [fx, fy, cx, cy]`.
 pub fn refine_on_silhouette(pose: Pose, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Pose {
     let frame = geom::silhouette::Frame { rgb, width: w, height: h };
-    let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE };
+    let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE, beyond_mm: TOOL_BEYOND_MM };
     let r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
     let t = nalgebra::Vector3::from(pose.t);
     match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0) {

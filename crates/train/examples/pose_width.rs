@@ -24,7 +24,8 @@ fn main() {
     let step = (obj.vertices.len() / 500).max(1);
     let verts: Vec<Vector3<f64>> = obj.vertices.iter().step_by(step).map(|v| Vector3::from(*v)).collect();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));
-    let lathe = Lathe { profile: &models::pose::TOOL_LATHE };
+    let beyond = std::env::var("BEYOND").ok().and_then(|v| v.parse().ok()).unwrap_or(models::pose::TOOL_BEYOND_MM);
+    let lathe = Lathe { profile: &models::pose::TOOL_LATHE, beyond_mm: beyond };
     let names = ["network", "refined", "network, true depth", "refined, true axis", "refined, true rotation"];
     let (mut count, mut ok, mut refused) = (0usize, [0usize; 5], 0usize);
     let (mut dz0, mut dz1, mut ax0, mut ax1, mut tilt, mut inimg, mut ms) =

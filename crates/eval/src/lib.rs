@@ -137,11 +137,7 @@ pub fn segm_iou(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> 
 struct Scored {
     /// (truth height mm, matched prediction index) per true burr.
     truth: Vec<(f64, Option<usize>)>,
-    /// Per prediction: the matched burr's true height, and its own height in mm (its
-    /// height above the fitted outline in pixels at the plane's scale under it).
-    preds: Vec<(Option<f64>, f64)>,
-    /// Per prediction, the middle of its pixels.
-    pred_px: Vec<[f64; 2]>,
+    preds: Vec<Pred>,
     /// The image file's name.
     image: String,
     inter: u64,
@@ -153,6 +149,18 @@ struct Scored {
     paths: Vec<(f64, f64, f64, f64, f64)>,
     scene: u64,
     failed: bool,
+}
+
+/// One predicted burr against the truth.
+#[derive(Debug, Clone, Copy)]
+struct Pred {
+    /// The matched true burr's height, mm.
+    matched: Option<f64>,
+    /// Its own height, mm: above the fitted outline in pixels, at the plane's scale under
+    /// its middle.
+    height_mm: f64,
+    /// The middle of its pixels.
+    px: [f64; 2],
 }
 
 /// The mean angle, degrees, between the planned waypoints' local frames `[t, n, z']` and
@@ -198,7 +206,6 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         return Scored {
             truth: it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect(),
             preds: Vec::new(),
-            pred_px: Vec::new(),
             image: image_name(&it.path),
             inter: 0,
             union: all_truth.area(),
@@ -238,15 +245,24 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     }
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut truth: Vec<(f64, Option<usize>)> = it.truth.burrs.iter().map(|b| (b.height_mm, None)).collect();
-    let mut preds: Vec<(Option<f64>, f64)> =
-        plan.burrs.iter().map(|b| (None, b.found.height_px * mm_per_px(cam, &b.found.pixels))).collect();
+    let mut preds: Vec<Pred> = plan
+        .burrs
+        .iter()
+        .map(|b| {
+            let n = b.found.pixels.len().max(1) as f64;
+            let (sx, sy) =
+                b.found.pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x), a.1 + f64::from(y)));
+            let px = [sx / n, sy / n];
+            Pred { matched: None, height_mm: b.found.height_px * mm_per_px(cam, px), px }
+        })
+        .collect();
     let mut paths = Vec::new();
     for (_, i, j) in pairs {
-        if truth[i].1.is_some() || preds[j].0.is_some() {
+        if truth[i].1.is_some() || preds[j].matched.is_some() {
             continue;
         }
         truth[i].1 = Some(j);
-        preds[j].0 = Some(it.truth.burrs[i].height_mm);
+        preds[j].matched = Some(it.truth.burrs[i].height_mm);
         let true_path: Vec<Point> = it.truth.burrs[i].path_mm.iter().map(|p| Point::new(p[0], p[1])).collect();
         let planned: Vec<Point> = plan.burrs[j].waypoints.iter().map(|w| Point::new(w.p_mm.x, w.p_mm.y)).collect();
         // Each waypoint's nearest point on the true path, for the distance, the order and
@@ -272,20 +288,9 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
     }
     let nominal =
         raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
-    let pred_px = plan
-        .burrs
-        .iter()
-        .map(|b| {
-            let n = b.found.pixels.len().max(1) as f64;
-            let (sx, sy) =
-                b.found.pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x), a.1 + f64::from(y)));
-            [sx / n, sy / n]
-        })
-        .collect();
     Scored {
         truth,
         preds,
-        pred_px,
         image: image_name(&it.path),
         inter: all_pred.and(&all_truth).area(),
         union: all_pred.or(&all_truth).area(),
@@ -323,8 +328,8 @@ fn pr(scored: &[Scored], min_h: f64, strict: bool) -> (f64, f64) {
                 tp_t += usize::from(m.is_some());
             }
         }
-        for &(m, own) in &s.preds {
-            match m {
+        for p in &s.preds {
+            match p.matched {
                 Some(h) if h < min_h => {} // matched a lower burr: ignored at this height
                 Some(_) => {
                     tp_p += 1;
@@ -332,7 +337,7 @@ fn pr(scored: &[Scored], min_h: f64, strict: bool) -> (f64, f64) {
                 }
                 // A false detection lower than the stratum is not a claim about it
                 // (COCO's rule for detections outside an area range), unless strict.
-                None if !strict && own < min_h => {}
+                None if !strict && p.height_mm < min_h => {}
                 None => n_p += 1,
             }
         }
@@ -345,12 +350,9 @@ fn image_name(p: &Path) -> String {
     p.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned())
 }
 
-/// Millimetres a pixel on the working plane at the middle of `pixels` (1 when the
-/// camera cannot map it).
-fn mm_per_px(cam: &geom::Camera, pixels: &[(u32, u32)]) -> f64 {
-    let n = pixels.len().max(1) as f64;
-    let (sx, sy) = pixels.iter().fold((0.0, 0.0), |a, &(x, y)| (a.0 + f64::from(x), a.1 + f64::from(y)));
-    let (x, y) = (sx / n, sy / n);
+/// Millimetres a pixel on the working plane at the pixel `[x, y]` (1 when the camera
+/// cannot map it).
+fn mm_per_px(cam: &geom::Camera, [x, y]: [f64; 2]) -> f64 {
     let at = |x: f64, y: f64| cam.pixel_to_base(Point::new(x, y)).ok();
     match (at(x, y), at(x + 1.0, y), at(x, y + 1.0)) {
         (Some(c), Some(a), Some(b)) => ((a - c).norm() + (b - c).norm()) / 2.0,
@@ -385,8 +387,8 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
         "false_detections": scored
             .iter()
             .flat_map(|s| {
-                s.preds.iter().zip(&s.pred_px).filter(|(p, _)| p.0.is_none()).map(|(p, px)| {
-                    json!({"image": s.image, "height_mm": (p.1 * 1000.0).round() / 1000.0, "px": [px[0].round(), px[1].round()]})
+                s.preds.iter().filter(|p| p.matched.is_none()).map(|p| {
+                    json!({"image": s.image, "height_mm": (p.height_mm * 1000.0).round() / 1000.0, "px": p.px.map(f64::round)})
                 })
             })
             .collect::<Vec<_>>(),
@@ -588,8 +590,9 @@ mod tests {
             // A 3 mm burr found, a 1 mm burr found, a 4 mm burr missed.
             truth: vec![(3.0, Some(0)), (1.0, Some(1)), (4.0, None)],
             // The two matches, a 1.5 mm false bump and a 2.5 mm false burr.
-            preds: vec![(Some(3.0), 3.1), (Some(1.0), 1.2), (None, 1.5), (None, 2.5)],
-            pred_px: vec![[0.0; 2]; 4],
+            preds: [(Some(3.0), 3.1), (Some(1.0), 1.2), (None, 1.5), (None, 2.5)]
+                .map(|(matched, height_mm)| Pred { matched, height_mm, px: [0.0; 2] })
+                .to_vec(),
             image: String::new(),
             inter: 0,
             union: 0,

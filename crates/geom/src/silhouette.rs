@@ -212,6 +212,21 @@ fn read_stations(
         .collect()
 }
 
+/// What a station costs, pixels: the width read there against the width `model` the
+/// fit predicts (0 off the body, NaN where the object goes on past it and nothing
+/// counts).
+fn station_cost(width: Option<f64>, model: f64) -> f64 {
+    if model.is_nan() {
+        return 0.0;
+    }
+    match (width, model > 0.0) {
+        (Some(w), true) => (w - model).abs().min(CAP_PX),
+        (None, false) => 0.0,
+        (None, true) => MISSED_PX,
+        (Some(_), false) => CAP_PX,
+    }
+}
+
 /// The robust misfit of the widths read with the profile scaled by `ratio`, the model
 /// point `z_ref` at the station of `z_ref + shift` and the axis stretched `stretch` times:
 /// a station at `z` sees the model at `z_ref + (z - z_ref - shift) / stretch`. Stops
@@ -226,15 +241,7 @@ fn misfit(
     let mut sum = 0.0;
     for s in st {
         let model = ratio * s.kappa * table.at(z_ref + (s.z - z_ref - shift) / stretch);
-        if model.is_nan() {
-            continue;
-        }
-        sum += match (s.width, model > 0.0) {
-            (Some(w), true) => (w - model).abs().min(CAP_PX),
-            (None, false) => 0.0,
-            (None, true) => MISSED_PX,
-            (Some(_), false) => CAP_PX,
-        };
+        sum += station_cost(s.width, model);
         if sum > bound {
             break;
         }
@@ -269,15 +276,7 @@ fn misfit_exact(
                 .and_then(|n| Some(2.0 * (project(&(x + n), k)? - project(&x, k)?).norm()));
             scale.map_or(0.0, |kappa| kappa * table.at(z_ref + u))
         };
-        if model.is_nan() {
-            continue;
-        }
-        sum += match (s.width, model > 0.0) {
-            (Some(w), true) => (w - model).abs().min(CAP_PX),
-            (None, false) => 0.0,
-            (None, true) => MISSED_PX,
-            (Some(_), false) => CAP_PX,
-        };
+        sum += station_cost(s.width, model);
     }
     sum
 }

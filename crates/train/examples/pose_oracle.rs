@@ -5,7 +5,6 @@
 //! `PASSES=K` runs K passes of `PoseNet::estimate` instead of the recipe's; `DEPTH_PASS=F`
 //! adds its closer last pass at window factor F (0: none); `TTA=F1,F2,..` takes the centre as
 //! the mean of the translation heads' on windows of those factors round the estimate.
-use burn::module::Module;
 use burn::tensor::Device;
 use models::pose::PoseNet;
 use nalgebra::{Matrix3, Vector3};
@@ -13,13 +12,12 @@ use std::path::Path;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe =
-        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = Path::new(&args[3]);
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
     let split = args.get(5).map_or("test", String::as_str);
-    let obj = train::pose::Object::read(dir).expect("object");
-    let mut cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
+    let device = Device::flex();
+    let (mut cfg, net, obj) =
+        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     // `PASSES=K` runs K passes instead of the recipe's.
     if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
         cfg.passes = p;
@@ -28,11 +26,8 @@ fn main() {
     if let Some(f) = std::env::var("DEPTH_PASS").ok().and_then(|s| s.parse::<f64>().ok()) {
         cfg.depth_pass = (f > 0.0).then_some(f);
     }
-    let device = Device::flex();
-    let net: PoseNet = cfg.init(&device).try_load_file(&args[2]).expect("weights");
     let items = formats::bop::read_split(dir, split).expect("split");
-    let step = (obj.vertices.len() / 500).max(1);
-    let verts: Vec<Vector3<f64>> = obj.vertices.iter().step_by(step).map(|v| Vector3::from(*v)).collect();
+    let verts = obj.scoring_vertices();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));
     let names = ["network", "true rotation", "true centre", "true depth of the centre", "true image-plane centre"];
     let mut ok = [0usize; 5];

@@ -5,7 +5,6 @@
 //!   cargo run --release -p train --example pose_passes -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
 //! `PASSES=K` runs K passes instead of the recipe's; `HEADS=1` scores the heads alone.
 
-use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use models::pose::{KEYPOINTS, PoseNet, Window, warp_frame};
 use nalgebra::{Matrix3, Vector3};
@@ -13,18 +12,15 @@ use std::path::Path;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe =
-        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = Path::new(&args[3]);
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(50);
     let split = args.get(5).map_or("val", String::as_str);
-    let obj = train::pose::Object::read(dir).expect("object");
-    let mut cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
+    let device = Device::flex();
+    let (mut cfg, net, _) =
+        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
         cfg.passes = p;
     }
-    let device = Device::flex();
-    let net: PoseNet = cfg.init(&device).try_load_file(&args[2]).expect("weights");
     let items = formats::bop::read_split(dir, split).expect("split");
     let size = cfg.input[0];
     let model_kp = cfg.keypoint_model();

@@ -2,30 +2,23 @@
 //! against the network alone, and with parts of the truth put in (the depth, the axis).
 //! Prints ADD-S @ 0.1 d and where the error is.
 //!   cargo run --release -p train --example pose_width -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
-use burn::module::Module;
 use burn::tensor::Device;
 use geom::silhouette::{Frame, Lathe};
-use models::pose::PoseNet;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use std::path::Path;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe =
-        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
     let dir = Path::new(&args[3]);
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
     let split = args.get(5).map_or("test", String::as_str);
-    let obj = train::pose::Object::read(dir).expect("object");
-    let cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
     let device = Device::flex();
-    let net: PoseNet = cfg.init(&device).try_load_file(&args[2]).expect("weights");
+    let (cfg, net, obj) =
+        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     let items = formats::bop::read_split(dir, split).expect("split");
-    let step = (obj.vertices.len() / 500).max(1);
-    let verts: Vec<Vector3<f64>> = obj.vertices.iter().step_by(step).map(|v| Vector3::from(*v)).collect();
+    let verts = obj.scoring_vertices();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));
-    let beyond = std::env::var("BEYOND").ok().and_then(|v| v.parse().ok()).unwrap_or(models::pose::TOOL_BEYOND_MM);
-    let lathe = Lathe { profile: &models::pose::TOOL_LATHE, beyond_mm: beyond };
+    let lathe = Lathe { profile: &models::pose::TOOL_LATHE, beyond_mm: models::pose::TOOL_BEYOND_MM };
     let names = ["network", "refined", "network, true depth", "refined, true axis", "refined, true rotation"];
     let (mut count, mut ok, mut refused) = (0usize, [0usize; 5], 0usize);
     let (mut dz0, mut dz1, mut ax0, mut ax1, mut tilt, mut inimg, mut ms) =
@@ -39,12 +32,8 @@ fn main() {
             continue;
         }
         count += 1;
-        let img = formats::image::read_png(&im.rgb).expect("png");
-        let size = (img.width as usize, img.height as usize);
-        let rgb = img.into_rgb();
-        let g = &im.gt[0];
-        let (r, t) = (Matrix3::from_row_slice(&g.cam_r_m2c), Vector3::from(g.cam_t_m2c));
-        let t0 = std::time::Instant::now();
+        let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
+        let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
         let p = net.estimate(&cfg, &rgb, size, im.k, cfg.passes, &device);
         let rp = Matrix3::from_fn(|i, j| p.r[i][j]);
         let tp = Vector3::from(p.t);
@@ -57,7 +46,6 @@ fn main() {
             }
         }
         ms.push(t1.elapsed().as_secs_f64() * 1e3);
-        let _ = t0;
         if let Some(f) = &fit {
             if !f.t.x.is_finite() || !f.r[(0, 0)].is_finite() {
                 eprintln!("NaN at {:?}: start r {rp} t {tp} fit {f:?}", im.rgb);

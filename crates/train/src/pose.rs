@@ -181,6 +181,31 @@ impl Object {
         let n = n.clamp(1, self.vertices.len());
         (0..n).map(|i| self.vertices[i * self.vertices.len() / n]).collect()
     }
+
+    /// Every `len / 500`-th vertex (at least every one), for ADD(-S) on the host.
+    pub fn scoring_vertices(&self) -> Vec<nalgebra::Vector3<f64>> {
+        let step = (self.vertices.len() / 500).max(1);
+        self.vertices.iter().step_by(step).map(|v| nalgebra::Vector3::from(*v)).collect()
+    }
+}
+
+/// A recipe's network with a weights file, for the BOP folder `dir`'s object (the probes
+/// in `examples/`): its config (`config_of` at the renders' focal length, 615 px, and 640
+/// x 480 frames), the network on `device`, and the object.
+pub fn load_probe(
+    recipe: &Path,
+    weights: &Path,
+    dir: &Path,
+    device: &Device,
+) -> Result<(PoseConfig, PoseNet, Object), TrainError> {
+    let r: PoseRecipe = crate::recipe::read(recipe)?;
+    let obj = Object::read(dir)?;
+    let cfg = config_of(&r.model, &obj, 615.0, (640, 480));
+    let net = cfg
+        .init(device)
+        .try_load_file(weights)
+        .map_err(|e| TrainError::Invalid(format!("{}: {e}", weights.display())))?;
+    Ok((cfg, net, obj))
 }
 
 /// One window's input and truth, host side.
@@ -194,10 +219,10 @@ struct Sample {
 }
 
 /// A frame's pixels (interleaved RGB), its size and the tool's pose `(R, t)`.
-type Frame = (Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]);
+pub type Frame = (Vec<u8>, (usize, usize), [[f64; 3]; 3], [f64; 3]);
 
 /// The frame's pixels and size, and the tool's pose.
-fn read_frame(im: &SplitImage) -> Result<Frame, TrainError> {
+pub fn read_frame(im: &SplitImage) -> Result<Frame, TrainError> {
     let img = formats::image::read_png(&im.rgb)?;
     let size = (img.width as usize, img.height as usize);
     let rgb = img.into_rgb();
@@ -718,9 +743,7 @@ fn validate(
     device: &Device,
 ) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
     let n = n.min(val.len());
-    let step = (obj.vertices.len() / 500).max(1);
-    let verts: Vec<nalgebra::Vector3<f64>> =
-        obj.vertices.iter().step_by(step).map(|v| nalgebra::Vector3::from(*v)).collect();
+    let verts = obj.scoring_vertices();
     let mat = |r: &[[f64; 3]; 3]| nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
     let (mut adds_ok, mut add_ok, mut terr, mut rerr) = (0usize, 0usize, 0.0, 0.0);
     for im in val.iter().take(n) {

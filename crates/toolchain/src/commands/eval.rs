@@ -52,7 +52,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 let ms = results.iter().map(|r| r.1).sum::<f64>() * 1e3 / results.len().max(1) as f64;
                 report.by["ms_per_frame"] = serde_json::json!(ms);
                 report.by["checkpoint"] = serde_json::json!(ckpt.display().to_string());
-                report.by["refine"] = serde_json::json!(format!("{:?}", a.refine).to_lowercase());
+                let refine = clap::ValueEnum::to_possible_value(&a.refine).map(|v| v.get_name().to_owned());
+                report.by["refine"] = serde_json::json!(refine);
                 report
             }
         };

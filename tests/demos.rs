@@ -13,11 +13,16 @@ fn orientation_is_learned_back_from_true_poses() {
         .arg(&demos));
     for v in ["video_00", "video_01"] {
         assert!(demos.join(v).join("sole.png").is_file() && demos.join(v).join("frames/000011.png").is_file());
+        // The expert is filmed: the blade's tip is in view in every frame.
+        let t: Value = formats::io::read_json(&demos.join(v).join("truth.json")).unwrap();
+        assert!(t["frames"].as_array().unwrap().iter().all(|f| f["tip_visible"] == true), "{v}");
     }
     let learned = dir.path().join("orientation.json");
     ok(toolchain().args(["learn-orientation", "--poses", "truth", "--demos"]).arg(&demos).arg("--out").arg(&learned));
     let l: Value = formats::io::read_json(&learned).unwrap();
     assert_eq!(l["frames_used"], 24);
+    assert_eq!(l["frames_outliers"], 0, "{l}");
+    assert_eq!(l["videos_skipped"].as_array().map(Vec::len), Some(0));
     let json = dir.path().join("eval.json");
     ok(toolchain()
         .args(["eval", "--metric", "orientation", "--demos"])
@@ -48,6 +53,16 @@ fn orientation_is_learned_back_from_true_poses() {
     let a: Value = formats::io::read_json(&again).unwrap();
     assert_eq!(a["R"], l["R"]);
     fails_with(toolchain().args(["eval", "--metric", "orientation", "--demos"]).arg(&demos), "--orientation");
+    let bad = dir.path().join("bad.json");
+    fails_with(
+        toolchain()
+            .args(["learn-orientation", "--poses", "truth", "--gate-deg", "0", "--demos"])
+            .arg(&demos)
+            .arg("--out")
+            .arg(&bad),
+        "--gate-deg",
+    );
+    assert!(!bad.exists());
     fails_with(
         toolchain().args(["gen-demos", "--frames", "1", "--out"]).arg(dir.path().join("x")),
         "--frames at least 2",

@@ -317,13 +317,22 @@ fn a_learned_orientation_is_imposed() {
     // Eq. (7): R_TCP = R_burr R'. With R' = identity the tool frame is the local frame;
     // the default turns it half a turn about t.
     let dir = tempfile::tempdir().unwrap();
-    // The same classic stages in both runs: the second one's ./checkpoints holds only R'.
-    run_ok(plan().args(["--demo", "--segmenter", "otsu", "--reconstruct", "closing"]).current_dir(dir.path()));
-    let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    // Without ./checkpoints the source tree's are used, with its learned R'.
+    let classic = ["--demo", "--segmenter", "otsu", "--reconstruct", "closing"];
+    run_ok(plan().args(classic).current_dir(dir.path()));
+    let bundled: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints/orientation.json");
+    run_ok(plan().args(classic).arg("--orientation").arg(&shipped).current_dir(dir.path()));
+    let named: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    assert_eq!(bundled.burrs[0].waypoints[0].q_wxyz, named.burrs[0].waypoints[0].q_wxyz);
+    // The same classic stages in both runs: the first one's ./checkpoints holds nothing
+    // (the fixed default R'), the second one's only R'.
     std::fs::create_dir(dir.path().join("checkpoints")).unwrap();
+    run_ok(plan().args(classic).current_dir(dir.path()));
+    let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
         .unwrap();
-    run_ok(plan().args(["--demo", "--segmenter", "otsu", "--reconstruct", "closing"]).current_dir(dir.path()));
+    run_ok(plan().args(classic).current_dir(dir.path()));
     let learned: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     let (a, b) = (&default.burrs[0].waypoints[0], &learned.burrs[0].waypoints[0]);
     assert_eq!(a.p_mm, b.p_mm);

@@ -206,8 +206,28 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         .arg("--out")
         .arg(&learned));
     let l = util::json(&learned);
-    assert_eq!(l["frames_used"], 3, "{l}");
+    assert_eq!(l["frames_used"].as_u64().unwrap() + l["frames_outliers"].as_u64().unwrap(), 3, "{l}");
     assert!(l["poses"].as_str().unwrap().ends_with("ck-a"));
+    // The model's poses written as BOP results give the same R' read back.
+    let (poses, again) = (dir.path().join("demo-poses.json"), dir.path().join("again.json"));
+    ok(toolchain()
+        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
+        .arg(&demos)
+        .arg("--pose")
+        .arg(dir.path().join("ck-a"))
+        .arg("--poses-out")
+        .arg(&poses)
+        .arg("--out")
+        .arg(&again));
+    assert_eq!(util::json(&poses).as_array().map(Vec::len), Some(3));
+    ok(toolchain()
+        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
+        .arg(&demos)
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--out")
+        .arg(&again));
+    assert_eq!(util::json(&again)["R"], l["R"]);
     fails_with(
         toolchain()
             .args(["learn-orientation", "--demos"])

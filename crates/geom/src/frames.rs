@@ -65,6 +65,41 @@ pub fn mean_rotation(quats: &[[f64; 4]]) -> Option<([f64; 4], f64)> {
     Some(([mean.w, mean.i, mean.j, mean.k], rms))
 }
 
+/// A mean robust to outliers (frames whose pose estimate flipped or lost its roll): the
+/// input with the most others within `gate_deg` of it seeds a consensus: the inliers are
+/// the inputs within `gate_deg` of the seed, then, twice, those within `gate_deg` of
+/// Markley's mean (`mean_rotation`) of the inliers, and the result is their mean. Returns the mean, the root-mean-square angle of the
+/// inliers from it (degrees) and which inputs are inliers. `None` for no input. With
+/// `gate_deg >= 180` every input is an inlier and the mean is `mean_rotation`'s.
+pub fn consensus_rotation(quats: &[[f64; 4]], gate_deg: f64) -> Option<([f64; 4], f64, Vec<bool>)> {
+    if quats.is_empty() {
+        return None;
+    }
+    let unit: Vec<UnitQuaternion<f64>> = quats
+        .iter()
+        .map(|q| UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])))
+        .collect();
+    let gate = gate_deg.to_radians();
+    let within = |c: &UnitQuaternion<f64>| -> Vec<bool> { unit.iter().map(|u| u.angle_to(c) <= gate).collect() };
+    let seed = (0..unit.len())
+        .max_by_key(|&i| (unit.iter().filter(|u| u.angle_to(&unit[i]) <= gate).count(), std::cmp::Reverse(i)))?;
+    let mut inliers = within(&unit[seed]);
+    let mean_of = |inliers: &[bool]| {
+        let kept: Vec<[f64; 4]> = quats.iter().zip(inliers).filter(|(_, k)| **k).map(|(q, _)| *q).collect();
+        mean_rotation(&kept)
+    };
+    for _ in 0..2 {
+        let (m, _) = mean_of(&inliers)?;
+        let next = within(&UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(m[0], m[1], m[2], m[3])));
+        if !next.contains(&true) {
+            break;
+        }
+        inliers = next;
+    }
+    let (mean, spread) = mean_of(&inliers)?;
+    Some((mean, spread, inliers))
+}
+
 /// A rotation from `[w, x, y, z]`.
 pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
     *UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().matrix()
@@ -123,5 +158,42 @@ mod tests {
         .unwrap();
         assert!((id[0] - 1.0).abs() < 1e-12 && (spread - 0.2f64.to_degrees()).abs() < 1e-9);
         assert!(mean_rotation(&[]).is_none());
+    }
+
+    #[test]
+    fn consensus_mean_leaves_out_flipped_and_random_rotations() {
+        // 40 rotations within 3 degrees of r0, 25 with the roll (about model z) a third
+        // of a turn off, 25 at random: Markley's mean of all is far off, the consensus is not.
+        let r0 = Rotation3::from_euler_angles(2.6, -0.4, 0.9);
+        let mut state = 7u64;
+        let mut unif = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut quats = Vec::new();
+        for k in 0..90 {
+            let r = if k < 40 {
+                r0 * Rotation3::from_euler_angles(0.05 * unif(), 0.05 * unif(), 0.05 * unif())
+            } else if k < 65 {
+                r0 * Rotation3::from_axis_angle(&Vector3::z_axis(), 2.1 + 0.3 * unif())
+            } else {
+                Rotation3::from_euler_angles(6.0 * unif(), 3.0 * unif(), 6.0 * unif())
+            };
+            let mut q = quaternion_wxyz(r.matrix());
+            if k % 3 == 0 {
+                q.iter_mut().for_each(|v| *v = -*v); // the same rotation
+            }
+            quats.push(q);
+        }
+        let (plain, _) = mean_rotation(&quats).unwrap();
+        assert!(angle_between_deg(&rotation_of(plain), r0.matrix()) > 10.0);
+        let (m, spread, inliers) = consensus_rotation(&quats, 15.0).unwrap();
+        assert!(angle_between_deg(&rotation_of(m), r0.matrix()) < 1.0);
+        assert!(spread < 3.0, "{spread}");
+        assert!(inliers[..40].iter().all(|&k| k) && inliers[40..65].iter().all(|&k| !k), "{inliers:?}");
+        // A gate of half a turn or more keeps every input: Markley's mean.
+        let (all, _, kept) = consensus_rotation(&quats, 180.0).unwrap();
+        assert!(kept.iter().all(|&k| k) && all.iter().zip(plain).all(|(a, b)| (a - b).abs() < 1e-12));
+        assert!(consensus_rotation(&[], 15.0).is_none());
     }
 }

@@ -24,6 +24,7 @@ pub mod pnp;
 pub mod polygon;
 pub mod raster;
 pub mod rect;
+pub mod roll;
 pub mod silhouette;
 pub mod threshold;
 pub mod transform;

@@ -1201,6 +1201,43 @@ pub const TOOL_LATHE: [(f64, f64); 12] = [
     (137.0, 1.6),
 ];
 
+/// The hook at the shaft's end (`synth::tool`'s blade, 3.2 mm wide): its centre line,
+/// straight on from the shaft to 146 mm, then an arc of radius 6 mm about `(6, 0, 146)`
+/// curling towards `+x` over 1.35 half turns to the tip (the TCP), model coordinates, mm.
+pub fn tool_hook_line() -> [[f64; 3]; 18] {
+    std::array::from_fn(|i| {
+        if i == 0 {
+            return [0.0, 0.0, 138.0];
+        }
+        let a = std::f64::consts::PI * (1.0 - 1.35 * (i - 1) as f64 / 16.0);
+        [6.0 + 6.0 * a.cos(), 0.0, 146.0 + 6.0 * a.sin()]
+    })
+}
+
+/// The pose refined on a foreground mask of the tool (a frame over a photo of the scene
+/// without it): turned about the camera ray to the heading, and moved across the view,
+/// at which the handle's end and the shaft (from 96 mm) best overlap the mask
+/// ([`geom::roll::refine_heading`], shifts up to 8 px), then turned about its own axis to
+/// the roll, and moved again, at which the hook of [`tool_hook_line`] on the shaft's last
+/// 20 mm does ([`geom::roll::refine_roll`]). Each step keeps the pose as it was where it
+/// finds nothing. The score kept. On `gen-demos --seed 7` and `8`: see `README.md`.
+pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4]) -> Pose {
+    let line = tool_hook_line();
+    let mut r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
+    let mut t = nalgebra::Vector3::from(pose.t);
+    let body = geom::roll::Hook { centre: &[], half_width_mm: 0.0, body: &TOOL_LATHE[6..] };
+    if let Some(f) = geom::roll::refine_heading(fg, &body, &r, &t, k, 8) {
+        (r, t) = (f.r, f.t);
+    }
+    let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &[(118.0, 1.9), (138.0, 1.9)] };
+    match geom::roll::refine_roll(fg, &hook, &r, &t, k, 8) {
+        Some(f) => {
+            Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
+        }
+        None => Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: t.into() },
+    }
+}
+
 /// A pose of the tool refined on the silhouette of its handle and shaft
 /// ([`geom::silhouette::refine_pose`] on [`TOOL_LATHE`], placing the axis point 50 mm
 /// along it): the depth, the position along the axis and the tilt out of the image

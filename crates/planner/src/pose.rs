@@ -5,6 +5,7 @@
 use crate::PlanError;
 use burn::tensor::Device;
 use formats::bop::{PoseResult, SplitImage};
+use geom::mask::Mask;
 use models::pose::{Pose, PoseConfig, PoseNet};
 use std::path::Path;
 
@@ -73,6 +74,24 @@ impl PoseModel {
             t: p.t,
         })
     }
+}
+
+/// The foreground of a frame filmed over a known background (the same still camera, the
+/// scene without the tool): the pixels where any channel differs by more than
+/// `threshold`. Both interleaved RGB of `w x h`.
+pub fn foreground(rgb: &[u8], background: &[u8], (w, h): (usize, usize), threshold: u8) -> Result<Mask, PlanError> {
+    if rgb.len() != w * h * 3 || background.len() != rgb.len() {
+        return Err(PlanError::File(format!(
+            "a frame of {} bytes and a background of {} are not both {w}x{h} RGB",
+            rgb.len(),
+            background.len()
+        )));
+    }
+    let data = rgb
+        .chunks_exact(3)
+        .zip(background.chunks_exact(3))
+        .map(|(a, b)| u8::from(a.iter().zip(b).any(|(x, y)| x.abs_diff(*y) > threshold)));
+    Mask::from_raw(w as u32, h as u32, data.collect()).map_err(|e| PlanError::File(e.to_string()))
 }
 
 /// BOP19 CSV (`scene_id,im_id,obj_id,score,R,t,time`, R and t space-separated, time in

@@ -20,6 +20,7 @@ use geom::{Camera, Point};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -63,6 +64,9 @@ pub struct DemoFrame {
     pub tcp_base_mm: [f64; 3],
     /// The waypoint of the true path the tool is at.
     pub waypoint: usize,
+    /// Whether the blade's tip (the TCP) is in view: a visible tool pixel within 2 px of
+    /// its projection, not hidden by the hand or the handle.
+    pub tip_visible: bool,
 }
 
 /// A video's `truth.json`.
@@ -76,6 +80,9 @@ pub struct DemoTruth {
     pub frames: Vec<DemoFrame>,
 }
 
+/// A frame's waypoint, model-to-camera rotation and translation, and TCP in the base frame.
+type FramePose = (usize, Matrix3<f64>, Vector3<f64>, Vector3<f64>);
+
 /// The local frames `[t, n, z']` along a path in the base frame.
 pub fn path_frames(path: &[Vector3<f64>], kp1: &Vector3<f64>, up: &Vector3<f64>) -> Vec<Matrix3<f64>> {
     let n = path.len();
@@ -87,20 +94,26 @@ pub fn path_frames(path: &[Vector3<f64>], kp1: &Vector3<f64>, up: &Vector3<f64>)
         .collect()
 }
 
-/// The expert's orientation: the tool pointing down at the burr with its blade's edge
-/// (the inside of the hook, model `-x`) towards it (along `n`), tilted 10-30 degrees
-/// about the path and turned up to 10 degrees about the vertical.
+/// The expert's orientation: the tool pulled along the path like a pen, its handle leading
+/// the blade by 30-50 degrees from the vertical (so that the blade, below and behind the
+/// hand, is in view of the top camera), tilted 10-30 degrees about the path with the
+/// blade's edge (the inside of the hook, model `-x`) towards the burr (along `n`), and
+/// turned up to 10 degrees about the vertical. The handle's axis ends 31-56 degrees from
+/// the vertical.
 pub fn sample_r_prime(rng: &mut ChaCha8Rng) -> Matrix3<f64> {
     // Columns: model x = -n, y = -t, z = -z' in [t, n, z'] coordinates.
     let base = Matrix3::new(0.0, -1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0);
+    let lean = rng.random_range(30.0f64..50.0).to_radians();
     let tilt = rng.random_range(10.0f64..30.0).to_radians() * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
     let yaw = rng.random_range(-10.0f64..10.0).to_radians();
-    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw) * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt);
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt)
+        * Rotation3::from_axis_angle(&Vector3::y_axis(), lean);
     r.matrix() * base
 }
 
-/// Generates the demonstrations into `out`.
-pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Result<(), SynthError> {
+/// Generates the demonstrations into `out`; returns how many frames show the blade's tip.
+pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Result<usize, SynthError> {
     if cfg.videos == 0 || cfg.frames < 2 {
         return Err(SynthError::InvalidArgument("--videos must be at least 1 and --frames at least 2".into()));
     }
@@ -128,83 +141,108 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
     let (r_cb, t_cb) = (inv.fixed_view::<3, 3>(0, 0).into_owned(), inv.fixed_view::<3, 1>(0, 3).into_owned());
     let up = cam.up_base();
     let mut names = Vec::new();
-    let mut next_scene = 0u64;
+    let (mut next_scene, mut tips) = (0u64, 0);
+    let in_view = |p: &Vector3<f64>| {
+        let (u, v) = (bop.fx * p.x / p.z + bop.cx, bop.fy * p.y / p.z + bop.cy);
+        p.z > 50.0
+            && (10.0..f64::from(cam.width) - 10.0).contains(&u)
+            && (10.0..f64::from(cam.height) - 10.0).contains(&v)
+    };
     for v in 0..cfg.videos {
-        // A scene with a burr of 30 mm or more and no clamp on the way.
-        let (scene, burr) = loop {
+        // A scene with a burr of 30 mm or more, no clamp on the way, and the whole tool
+        // (the handle's end and the blade's tip) in the frame all along it: the expert is
+        // filmed.
+        let (scene, path, poses) = loop {
             let s = render_scene(&scenes, &soles, next_scene);
             next_scene += 1;
             if !s.geometry.clamps.is_empty() || s.images[0].lighting != formats::truth::Lighting::Standard {
                 continue;
             }
-            if let Some(b) = s
+            let Some(burr) = s
                 .geometry
                 .burrs
                 .iter()
                 .filter(|b| b.length_mm >= 30.0)
                 .max_by(|a, b| a.length_mm.total_cmp(&b.length_mm))
-            {
-                let b = b.clone();
-                break (s, b);
+            else {
+                continue;
+            };
+            let truth = truth_of(&scenes, &s, &s.images[0])?;
+            let path: Vec<Vector3<f64>> = burr
+                .path_px
+                .iter()
+                .map(|p| cam.pixel_to_base(*p).map(|b| b.coords))
+                .collect::<Result<_, _>>()
+                .map_err(|e| SynthError::InvalidArgument(e.to_string()))?;
+            let c = truth.keypoints.center_px;
+            let kp1 = cam
+                .pixel_to_base(Point::new(c[0], c[1]))
+                .map_err(|e| SynthError::InvalidArgument(e.to_string()))?
+                .coords;
+            let frames_r = path_frames(&path, &kp1, &up);
+            // Hand tremor: smooth in time, a few degrees and millimetres.
+            let phases: Vec<f64> = (0..6).map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
+            let (amp_deg, amp_mm): (f64, f64) = (rng.random_range(1.0..3.0), rng.random_range(0.5..1.5));
+            let poses: Vec<FramePose> = (0..cfg.frames)
+                .map(|f| {
+                    let s = f64::from(f) / f64::from(cfg.frames - 1);
+                    let wp = (s * (path.len() - 1) as f64).round() as usize;
+                    let wave = |k: usize| (std::f64::consts::TAU * (1.3 + 0.4 * k as f64) * s + phases[k]).sin();
+                    let tremor = Rotation3::from_euler_angles(
+                        amp_deg.to_radians() * wave(0),
+                        amp_deg.to_radians() * wave(1),
+                        amp_deg.to_radians() * wave(2),
+                    );
+                    let r_tcp = frames_r[wp] * r_prime * tremor.matrix(); // eq. (7), and the tremor
+                    let p_tcp = path[wp] + Vector3::new(wave(3), wave(4), 0.5 * wave(5)) * amp_mm;
+                    // Model (= TCP axes, origin at the handle's end) to camera.
+                    let r_cm = r_cb * r_tcp;
+                    (wp, r_cm, r_cb * (p_tcp - r_tcp * tcp) + t_cb, p_tcp)
+                })
+                .collect();
+            if poses.iter().all(|(_, r, t, _)| in_view(t) && in_view(&(r * tcp + t))) {
+                break (s, path, poses);
             }
         };
-        let truth = truth_of(&scenes, &scene, &scene.images[0])?;
         let name = format!("video_{v:02}");
         let dir = out.join(&name);
         create_dir_all(&dir.join("frames"))?;
         let sole_rgb = &scene.images[0].rgb;
         write_png(&dir.join("sole.png"), cam.width, cam.height, Channels::Rgb, sole_rgb)?;
-        let path: Vec<Vector3<f64>> = burr
-            .path_px
-            .iter()
-            .map(|p| cam.pixel_to_base(*p).map(|b| b.coords))
-            .collect::<Result<_, _>>()
-            .map_err(|e| SynthError::InvalidArgument(e.to_string()))?;
-        let c = truth.keypoints.center_px;
-        let kp1 =
-            cam.pixel_to_base(Point::new(c[0], c[1])).map_err(|e| SynthError::InvalidArgument(e.to_string()))?.coords;
-        let frames_r = path_frames(&path, &kp1, &up);
-        // Hand tremor: smooth in time, a few degrees and millimetres.
-        let phases: Vec<f64> = (0..6).map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
-        let (amp_deg, amp_mm): (f64, f64) = (rng.random_range(1.0..3.0), rng.random_range(0.5..1.5));
-        let mut frames = Vec::new();
-        for f in 0..cfg.frames {
-            let s = f64::from(f) / f64::from(cfg.frames - 1);
-            let wp = (s * (path.len() - 1) as f64).round() as usize;
-            let wave = |k: usize| (std::f64::consts::TAU * (1.3 + 0.4 * k as f64) * s + phases[k]).sin();
-            let tremor = Rotation3::from_euler_angles(
-                amp_deg.to_radians() * wave(0),
-                amp_deg.to_radians() * wave(1),
-                amp_deg.to_radians() * wave(2),
-            );
-            let r_tcp = frames_r[wp] * r_prime * tremor.matrix(); // eq. (7), and the tremor
-            let p_tcp = path[wp] + Vector3::new(wave(3), wave(4), 0.5 * wave(5)) * amp_mm;
-            // Model (= TCP axes, origin at the handle's end) to camera.
-            let r_cm = r_cb * r_tcp;
-            let t_cm = r_cb * (p_tcp - r_tcp * tcp) + t_cb;
-            let img: Vec<f32> = sole_rgb.iter().map(|&v| f32::from(v)).collect();
-            let mut frng = ChaCha8Rng::seed_from_u64(mix64(cfg.seed ^ 0xF7A3));
-            frng.set_stream(u64::from(v) << 32 | u64::from(f));
-            let frame = compose(
-                &bop,
-                &model,
-                (r_cm, t_cm),
-                img,
-                &mut frng,
-                Occluders { hand: 1.0, sole_edge: 0.0 },
-                mix64(cfg.seed ^ u64::from(f)),
-            );
-            let file = format!("frames/{f:06}.png");
-            write_png(&dir.join(&file), cam.width, cam.height, Channels::Rgb, &frame.rgb)?;
-            frames.push(DemoFrame {
-                file,
-                cam_r_m2c: std::array::from_fn(|i| r_cm[(i / 3, i % 3)]),
-                cam_t_m2c: [t_cm.x, t_cm.y, t_cm.z],
-                tcp_base_mm: [p_tcp.x, p_tcp.y, p_tcp.z],
-                waypoint: wp,
-            });
-            progress();
-        }
+        let frames = poses
+            .par_iter()
+            .enumerate()
+            .map(|(f, &(wp, r_cm, t_cm, p_tcp))| {
+                let img: Vec<f32> = sole_rgb.iter().map(|&v| f32::from(v)).collect();
+                let mut frng = ChaCha8Rng::seed_from_u64(mix64(cfg.seed ^ 0xF7A3));
+                frng.set_stream(u64::from(v) << 32 | f as u64);
+                let frame = compose(
+                    &bop,
+                    &model,
+                    (r_cm, t_cm),
+                    img,
+                    &mut frng,
+                    Occluders { hand: 1.0, sole_edge: 0.0 },
+                    mix64(cfg.seed ^ f as u64),
+                );
+                let tip = r_cm * tcp + t_cm;
+                let (tu, tv) = (bop.fx * tip.x / tip.z + bop.cx, bop.fy * tip.y / tip.z + bop.cy);
+                let tip_visible = (-2..=2i64)
+                    .any(|dy| (-2..=2i64).any(|dx| frame.visib.get(tu.round() as i64 + dx, tv.round() as i64 + dy)));
+                let file = format!("frames/{f:06}.png");
+                write_png(&dir.join(&file), cam.width, cam.height, Channels::Rgb, &frame.rgb)?;
+                progress();
+                Ok(DemoFrame {
+                    file,
+                    cam_r_m2c: std::array::from_fn(|i| r_cm[(i / 3, i % 3)]),
+                    cam_t_m2c: [t_cm.x, t_cm.y, t_cm.z],
+                    tcp_base_mm: [p_tcp.x, p_tcp.y, p_tcp.z],
+                    waypoint: wp,
+                    tip_visible,
+                })
+            })
+            .collect::<Result<Vec<_>, SynthError>>()?;
+        tips += frames.iter().filter(|f| f.tip_visible).count();
         let t = DemoTruth {
             scene: (scenes.seed, next_scene - 1),
             path_mm: path.iter().map(|p| [p.x, p.y, p.z]).collect(),
@@ -220,7 +258,7 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
         videos: names,
     };
     write_json(&out.join("demos.json"), &file)?;
-    Ok(())
+    Ok(tips)
 }
 
 #[cfg(test)]
@@ -233,9 +271,11 @@ mod tests {
         for _ in 0..20 {
             let r = sample_r_prime(&mut rng);
             assert!((r.determinant() - 1.0).abs() < 1e-12);
-            // Model z (handle to tip) points down, tilted 10-30 degrees.
+            // Model z (handle to tip) points down, 31-56 degrees from the vertical, the
+            // handle ahead of the tip along the path.
             let tilt = (-r[(2, 2)]).acos().to_degrees();
-            assert!((9.9..30.1).contains(&tilt), "{tilt}");
+            assert!((31.0..56.5).contains(&tilt), "{tilt}");
+            assert!(r[(0, 2)] < -0.45, "{r}");
             // The edge (model -x) faces outward, along n.
             assert!(-r[(1, 0)] > 0.8);
         }

@@ -122,6 +122,17 @@ impl From<PoseRefine> for planner::pose::Refine {
     }
 }
 
+/// Where `learn-orientation` reads the roll about the handle's axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum RollFrom {
+    /// The hook's shape on the frame's foreground against the video's `sole.png` (the
+    /// still camera's view without the tool; `geom::roll`).
+    #[default]
+    Foreground,
+    /// The pose model's own roll.
+    Model,
+}
+
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {
@@ -418,13 +429,25 @@ pub struct LearnOrientationArgs {
     /// What follows the pose network.
     #[arg(long, value_enum, default_value_t)]
     pub refine: PoseRefine,
+    /// Where the roll about the handle's axis comes from, with the pose model.
+    #[arg(long, value_enum, default_value_t)]
+    pub roll: RollFrom,
     /// Frames whose pose scores below this (the pose model's objectness) are rejected.
     #[arg(long, default_value_t = 0.0)]
     pub min_score: f64,
     /// Where to write R'.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write the pose model's poses of every frame as BOP results (scene_id = video
+    /// index, im_id = frame), which `--poses` reads back.
+    #[arg(long)]
+    pub poses_out: Option<PathBuf>,
     /// Frames whose TCP is farther than this from every waypoint are rejected, mm.
     #[arg(long, default_value_t = 15.0)]
     pub max_dist_mm: f64,
+    /// Frames whose local orientation is farther than this from the consensus (the
+    /// orientation the most frames agree with) are rejected as outliers, degrees; 180
+    /// keeps every frame that passed the other gates.
+    #[arg(long, default_value_t = 20.0)]
+    pub gate_deg: f64,
 }

@@ -46,10 +46,10 @@ fn main() {
             }
         }
         ms.push(t1.elapsed().as_secs_f64() * 1e3);
-        if let Some(f) = &fit {
-            if !f.t.x.is_finite() || !f.r[(0, 0)].is_finite() {
-                eprintln!("NaN at {:?}: start r {rp} t {tp} fit {f:?}", im.rgb);
-            }
+        if let Some(f) = &fit
+            && (!f.t.x.is_finite() || !f.r[(0, 0)].is_finite())
+        {
+            eprintln!("NaN at {:?}: start r {rp} t {tp} fit {f:?}", im.rgb);
         }
         if !tp.x.is_finite() || !rp[(0, 0)].is_finite() {
             eprintln!("network NaN at {:?}: r {rp} t {tp}", im.rgb);

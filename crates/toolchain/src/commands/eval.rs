@@ -27,7 +27,18 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             metric: "orientation".into(),
             value: angle,
             n: l.frames_used.unwrap_or(0),
-            by: serde_json::json!({"videos": m.videos.len(), "learned": learned.display().to_string()}),
+            by: {
+                // What the learned file says of itself: where its poses came from, and how
+                // many frames its gates kept.
+                let raw: serde_json::Value = formats::io::read_json(learned)?;
+                let mut by = serde_json::json!({"videos": m.videos.len(), "learned": learned.display().to_string()});
+                for key in ["poses", "frames_rejected", "frames_outliers", "videos_skipped", "spread_deg"] {
+                    if let Some(v) = raw.get(key) {
+                        by[key] = v.clone();
+                    }
+                }
+                by
+            },
             extra: Default::default(),
         };
         return print(&a, &report);

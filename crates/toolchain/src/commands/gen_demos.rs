@@ -10,11 +10,17 @@ use synth::demos::{self, GenDemos};
 pub fn run(a: GenDemosArgs) -> anyhow::Result<ExitCode> {
     let cfg = GenDemos { videos: a.videos, frames: a.frames, seed: a.seed };
     let bar = progress::bar(u64::from(a.videos) * u64::from(a.frames), "gen-demos", a.common.quiet);
-    demos::generate(&a.out, &cfg, &|| bar.inc(1))
+    let tips = demos::generate(&a.out, &cfg, &|| bar.inc(1))
         .with_context(|| format!("generating demonstrations into {}", a.out.display()))?;
     bar.finish_and_clear();
     if !a.common.quiet {
-        eprintln!("wrote {} videos of {} frames to {}", a.videos, a.frames, a.out.display());
+        let n = u64::from(a.videos) * u64::from(a.frames);
+        eprintln!(
+            "wrote {} videos of {} frames to {} (the blade's tip in view in {tips} of {n})",
+            a.videos,
+            a.frames,
+            a.out.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

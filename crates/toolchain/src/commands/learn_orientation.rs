@@ -1,7 +1,7 @@
 //! `toolchain learn-orientation`: eq. (6) on every demonstration frame, then Markley's
-//! quaternion mean.
+//! quaternion mean of the frames that agree with the consensus.
 
-use crate::cli::LearnOrientationArgs;
+use crate::cli::{LearnOrientationArgs, RollFrom};
 use anyhow::{Context, bail};
 use nalgebra::{Matrix3, Vector3};
 use planner::pipeline::Planner;
@@ -9,8 +9,16 @@ use serde_json::json;
 use std::process::ExitCode;
 use synth::demos::{DemoTruth, DemosFile};
 
+/// A pixel is the tool's (or the hand's) where a channel differs from `sole.png` by more
+/// than this: the frames' noise stays under 10 (99th percentile of the difference off
+/// the tool in `gen-demos --seed 42`), the tool differs by 50 or more.
+const FOREGROUND_THRESHOLD: u8 = 12;
+
 /// R' with the frames used, rejected, and the spread.
 pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
+    if a.gate_deg.is_nan() || a.gate_deg <= 0.0 {
+        bail!("--gate-deg must be positive, not {}", a.gate_deg);
+    }
     let manifest: DemosFile = formats::io::read_json(&a.demos.join("demos.json"))?;
     let camera = formats::camera::read_camera(&a.demos.join("camera.json"), None)?;
     // Where the poses come from: the truth, a results file, or the pose model.
@@ -36,14 +44,22 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         tool["tcp_in_model_mm"][2].as_f64().unwrap_or(0.0),
     );
     let planner = Planner::new(planner::bundled::templates()?, camera.clone());
-    let (mut quats, mut rejected) = (Vec::new(), 0);
+    let (mut quats, mut rejected, mut results, mut skipped) = (Vec::new(), 0, Vec::new(), Vec::new());
     for (v, name) in manifest.videos.iter().enumerate() {
         let dir = a.demos.join(name);
         let img = formats::image::read_png(&dir.join("sole.png"))?;
-        let plan = planner
-            .plan_grey(&planner::template::grey_of(&img), img.width, img.height)
-            .with_context(|| format!("planning {}", dir.join("sole.png").display()))?;
         let truth: DemoTruth = formats::io::read_json(&dir.join("truth.json"))?;
+        let sole_rgb = img.clone().into_rgb();
+        // A sole the vision module cannot plan gives no burr frames: its video is skipped.
+        let plan = match planner.plan_grey(&planner::template::grey_of(&img), img.width, img.height) {
+            Ok(plan) => plan,
+            Err(e) => {
+                eprintln!("warning: {} skipped, planning {}: {e}", name, dir.join("sole.png").display());
+                rejected += truth.frames.len();
+                skipped.push(name.clone());
+                continue;
+            }
+        };
         let poses: Vec<(Matrix3<f64>, Vector3<f64>)> = match &source {
             Source::Truth => truth
                 .frames
@@ -61,11 +77,25 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 .collect(),
             Source::Model(model) => {
                 let mut out = Vec::with_capacity(truth.frames.len());
-                for f in &truth.frames {
+                for (i, f) in truth.frames.iter().enumerate() {
                     let path = dir.join(&f.file);
                     let img = formats::image::read_png(&path)?;
                     let size = (img.width as usize, img.height as usize);
-                    let p = model.predict(&img.into_rgb(), size, k).with_context(|| path.display().to_string())?;
+                    let rgb = img.into_rgb();
+                    let mut p = model.predict(&rgb, size, k).with_context(|| path.display().to_string())?;
+                    if a.roll == RollFrom::Foreground {
+                        let fg = planner::pose::foreground(&rgb, &sole_rgb, size, FOREGROUND_THRESHOLD)
+                            .with_context(|| format!("{} over {}", path.display(), dir.join("sole.png").display()))?;
+                        p = models::pose::refine_roll_on_foreground(p, &fg, k);
+                    }
+                    results.push(formats::bop::PoseResult {
+                        scene_id: v as u32,
+                        im_id: i as u32,
+                        obj_id: 1,
+                        score: f64::from(p.score),
+                        r: std::array::from_fn(|j| p.r[j / 3][j % 3]),
+                        t: p.t,
+                    });
                     if f64::from(p.score) >= a.min_score {
                         out.push((Matrix3::from_fn(|i, j| p.r[i][j]), Vector3::from(p.t)));
                     }
@@ -78,23 +108,31 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         quats.extend(q);
         rejected += r;
     }
-    let Some((q, spread)) = geom::frames::mean_rotation(&quats) else {
+    if let Some(path) = &a.poses_out {
+        formats::io::write_json(path, &results)?;
+    }
+    let Some((q, spread, inliers)) = geom::frames::consensus_rotation(&quats, a.gate_deg) else {
         bail!("no demonstration frame could be used ({rejected} rejected)");
     };
+    let outliers = inliers.iter().filter(|&&k| !k).count();
     let r = geom::frames::rotation_of(q);
     let out = json!({
         "R": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
         "q_wxyz": q,
-        "frames_used": quats.len(),
-        "frames_rejected": rejected,
+        "frames_used": quats.len() - outliers,
+        "frames_rejected": rejected + outliers,
+        "frames_outliers": outliers,
+        "videos_skipped": skipped,
         "spread_deg": spread,
         "poses": a.poses.clone().unwrap_or_else(|| a.pose.display().to_string()),
         "frame": "local [t, n, z'] of the nearest waypoint; R_TCP = R_burr R' (eq. 7)",
     });
     formats::io::write_json(&a.out, &out)?;
     eprintln!(
-        "learned R' from {} frames ({rejected} rejected), spread {spread:.2} degrees: {}",
-        quats.len(),
+        "learned R' from {} frames ({rejected} rejected by the gates of score and distance, {outliers} outliers \
+         farther than {} degrees from the consensus), spread {spread:.2} degrees: {}",
+        quats.len() - outliers,
+        a.gate_deg,
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)

@@ -1,0 +1,385 @@
+//! The roll of a tool about its axis, and its heading across the view, read from the
+//! shape of its end on a foreground mask.
+//!
+//! The handle and shaft are a body of revolution: their image says nothing of the roll
+//! about the axis (`silhouette`). The blade at the shaft's end does: a hook curling to one
+//! side, whose image points one way across the projected axis and is foreshortened along
+//! it as the roll turns it towards or away from the camera. Where a foreground mask of the
+//! tool is known (a demonstration filmed by a still camera over a photo of the scene
+//! without the tool), the pose is matched to it in two steps, each scored by the
+//! intersection over union of the part's projected footprint and the mask in a disc round
+//! the part: [`refine_heading`] turns the whole pose about the camera ray (every 2 degrees
+//! up to [`HEADING_DEG`], then every half degree) with image shifts of a few pixels, on
+//! the body of revolution alone, which no roll changes; [`refine_roll`] then turns it
+//! about its own axis (every [`COARSE_DEG`], then every [`FINE_DEG`]) with shifts, on the
+//! hook and the end of the shaft it sits on. Both end on half-pixel shifts: the hook is
+//! two or three pixels thick, and a whole pixel off costs it much of its overlap.
+
+use crate::mask::Mask;
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+
+/// The tool's end: the hook, and the body of revolution it sits on (the shaft and the
+/// end of the handle) as far back as it is matched.
+#[derive(Debug, Clone, Copy)]
+pub struct Hook<'a> {
+    /// The hook's centre line, model coordinates (mm), a polyline.
+    pub centre: &'a [[f64; 3]],
+    /// Half its width across the line, along model `y`, mm.
+    pub half_width_mm: f64,
+    /// The body's profile `(z, r)` along the model's `z` axis, mm, `z` increasing.
+    pub body: &'a [(f64, f64)],
+}
+
+/// The coarse roll step, degrees.
+pub const COARSE_DEG: f64 = 5.0;
+/// The fine roll step, degrees.
+pub const FINE_DEG: f64 = 1.0;
+/// The most the heading is turned either way, degrees.
+pub const HEADING_DEG: f64 = 8.0;
+
+/// A roll found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rolled {
+    /// Model to camera rotation: the pose's turned about the model's `z`.
+    pub r: Matrix3<f64>,
+    /// Model to camera translation, mm: the pose's moved by the image shift found.
+    pub t: Vector3<f64>,
+    /// The roll turned, degrees in (-180, 180].
+    pub roll_deg: f64,
+    /// The heading turned about the camera ray, degrees.
+    pub heading_deg: f64,
+    /// Intersection over union of the projected hook and the mask near it.
+    pub iou: f64,
+}
+
+/// The pixels (sorted, deduplicated) the tool's end covers at pose `(r, t)`, or `None`
+/// where a point of it is behind the camera or it is seen end-on.
+fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Option<Vec<(i64, i64)>> {
+    let [fx, fy, cx, cy] = k;
+    let mut px = Vec::with_capacity(4096);
+    let project = |p: &Vector3<f64>| -> Option<(f64, f64, f64)> {
+        let c = r * p + t;
+        (c.z >= 10.0).then(|| (fx * c.x / c.z + cx, fy * c.y / c.z + cy, c.z))
+    };
+    // The hook: discs of the blade's thickness along its centre line every 0.3 mm and
+    // across its width every 0.4 mm.
+    let across = (hook.half_width_mm / 0.4).ceil().max(1.0) as i32;
+    let mut disc = |p: Vector3<f64>| -> Option<()> {
+        let (u, v, z) = project(&p)?;
+        let rad = (0.5 * fx / z).max(0.7);
+        let n = rad.ceil() as i64;
+        let (ui, vi) = (u.round() as i64, v.round() as i64);
+        for dy in -n..=n {
+            for dx in -n..=n {
+                if ((ui + dx) as f64 - u).powi(2) + ((vi + dy) as f64 - v).powi(2) <= rad * rad {
+                    px.push((ui + dx, vi + dy));
+                }
+            }
+        }
+        Some(())
+    };
+    for seg in hook.centre.windows(2) {
+        let (a, b) = (Vector3::from(seg[0]), Vector3::from(seg[1]));
+        let n = ((b - a).norm() / 0.3).ceil().max(1.0) as usize;
+        for i in 0..=n {
+            let p = a + (b - a) * (i as f64 / n as f64);
+            for j in -across..=across {
+                disc(p + Vector3::new(0.0, hook.half_width_mm * f64::from(j) / f64::from(across), 0.0))?;
+            }
+        }
+    }
+    // The body: its cross-sections, lines across the projected axis as long as it is
+    // wide, every half pixel along it.
+    for seg in hook.body.windows(2) {
+        let ((z0, r0), (z1, r1)) = (seg[0], seg[1]);
+        let (a, b) = (project(&Vector3::new(0.0, 0.0, z0))?, project(&Vector3::new(0.0, 0.0, z1))?);
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        let axis_dir = r * Vector3::z();
+        let n = (2.0 * len).ceil().max(1.0) as usize;
+        for i in 0..=n {
+            let f = i as f64 / n as f64;
+            let c = Vector3::new(0.0, 0.0, z0 + (z1 - z0) * f);
+            let (u, v, z) = project(&c)?;
+            // Across: the image direction of the camera-frame normal to the axis and ray.
+            let cc = r * c + t;
+            let side = axis_dir.cross(&cc).try_normalize(1e-9)?;
+            let (su, sv, _) = project(&(c + r.transpose() * side))?;
+            let (nu, nv) = (su - u, sv - v);
+            let norm = (nu * nu + nv * nv).sqrt();
+            if norm < 1e-9 {
+                return None;
+            }
+            let half = (r0 + (r1 - r0) * f) * fx / z;
+            let m = (2.0 * half).ceil() as i64;
+            for j in -m..=m {
+                let s = half * j as f64 / m.max(1) as f64;
+                px.push(((u + s * nu / norm).round() as i64, (v + s * nv / norm).round() as i64));
+            }
+        }
+    }
+    px.sort_unstable();
+    px.dedup();
+    Some(px)
+}
+
+/// What [`refine_roll`] and [`refine_heading`] search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Search {
+    Roll,
+    Heading,
+}
+
+/// The roll about the model's `z` (through its origin) and the image shift (up to
+/// `shift_px` pixels each way) that best fit the tool's end `hook` to the foreground
+/// `fg`, from the pose `(r, t)` (model to camera, mm) whose axis and centre are roughly
+/// right; `k = [fx, fy, cx, cy]`. `None` where the end is behind the camera, seen
+/// end-on, out of the mask's bounds, or the mask holds nothing near it.
+pub fn refine_roll(
+    fg: &Mask,
+    hook: &Hook,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+    shift_px: i64,
+) -> Option<Rolled> {
+    align(fg, hook, r, t, k, shift_px, Search::Roll)
+}
+
+/// The heading (the whole pose turned about the camera ray through the tool's end, up
+/// to [`HEADING_DEG`] either way) and the image shift that best fit the end to `fg`, as
+/// [`refine_roll`]. A body of revolution alone (`hook.centre` empty) reads it whatever
+/// the roll.
+pub fn refine_heading(
+    fg: &Mask,
+    hook: &Hook,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+    shift_px: i64,
+) -> Option<Rolled> {
+    align(fg, hook, r, t, k, shift_px, Search::Heading)
+}
+
+fn align(
+    fg: &Mask,
+    hook: &Hook,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+    shift_px: i64,
+    what: Search,
+) -> Option<Rolled> {
+    let [fx, fy, cx, cy] = k;
+    // The disc the score is counted in: round the middle of the hook (of the body where
+    // there is none), as far as any roll can reach, plus the shifts.
+    let pts: Vec<Vector3<f64>> = if hook.centre.is_empty() {
+        hook.body.iter().map(|&(z, r)| Vector3::new(r, 0.0, z)).collect()
+    } else {
+        hook.centre.iter().map(|p| Vector3::from(*p)).collect()
+    };
+    if pts.is_empty() {
+        return None;
+    }
+    let (z_lo, z_hi) = pts.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.z), b.max(p.z)));
+    let mid_z = 0.5 * (z_lo + z_hi);
+    let reach_mm = pts.iter().map(|p| (p - Vector3::new(0.0, 0.0, mid_z)).norm()).fold(0.0, f64::max) + 2.0;
+    let mid = r * Vector3::new(0.0, 0.0, mid_z) + t;
+    if mid.z < 10.0 {
+        return None;
+    }
+    let (mu, mv) = (fx * mid.x / mid.z + cx, fy * mid.y / mid.z + cy);
+    let radius = reach_mm * fx / mid.z + shift_px as f64 + 1.0;
+    let n = radius.ceil() as i64;
+    let (w, h) = (i64::from(fg.width()), i64::from(fg.height()));
+    let (mx, my) = (mu.round() as i64, mv.round() as i64);
+    if mx + n < 0 || my + n < 0 || mx - n >= w || my - n >= h {
+        return None;
+    }
+    // The disc as a local bitmap: inside, and foreground.
+    let side = 2 * n + 1;
+    let mut inside = vec![false; (side * side) as usize];
+    let mut on = vec![false; (side * side) as usize];
+    let mut fg_count = 0usize;
+    for dy in -n..=n {
+        for dx in -n..=n {
+            let (x, y) = (mx + dx, my + dy);
+            if (x as f64 - mu).powi(2) + (y as f64 - mv).powi(2) > radius * radius || x < 0 || y < 0 || x >= w || y >= h
+            {
+                continue;
+            }
+            let i = ((dy + n) * side + dx + n) as usize;
+            inside[i] = true;
+            if fg.get(x, y) {
+                on[i] = true;
+                fg_count += 1;
+            }
+        }
+    }
+    if fg_count == 0 {
+        return None;
+    }
+    let score = |px: &[(i64, i64)], (sx, sy): (i64, i64)| -> f64 {
+        let (mut inter, mut area) = (0usize, 0usize);
+        for &(x, y) in px {
+            let (lx, ly) = (x + sx - mx + n, y + sy - my + n);
+            if lx < 0 || ly < 0 || lx >= side || ly >= side {
+                continue;
+            }
+            let i = (ly * side + lx) as usize;
+            if inside[i] {
+                area += 1;
+                inter += usize::from(on[i]);
+            }
+        }
+        let union = area + fg_count - inter;
+        if union == 0 { 0.0 } else { inter as f64 / union as f64 }
+    };
+    // A candidate: the heading turn about the ray through `mid`, then the roll.
+    let ray = Unit::new_normalize(mid);
+    // A sub-pixel shift moves the pose across the view at the end's depth.
+    let posed = |heading: f64, roll: f64, (su, sv): (f64, f64)| -> (Matrix3<f64>, Vector3<f64>) {
+        let turn = Rotation3::from_axis_angle(&ray, heading.to_radians());
+        let rr = turn * r * Rotation3::from_axis_angle(&Vector3::z_axis(), roll.to_radians());
+        (rr, turn * (t - mid) + mid + Vector3::new(su * mid.z / fx, sv * mid.z / fy, 0.0))
+    };
+    // (heading, roll, sub-pixel shift, whole-pixel shift, IoU).
+    type Best = Option<(f64, f64, (f64, f64), (i64, i64), f64)>;
+    let search = |headings: &[f64], rolls: &[f64], subs: &[(f64, f64)], shifts: &[(i64, i64)], mut best: Best| {
+        for &hd in headings {
+            for &deg in rolls {
+                for &sub in subs {
+                    let (rr, tt) = posed(hd, deg, sub);
+                    let px = footprint(hook, &rr, &tt, k)?;
+                    for &s in shifts {
+                        let iou = score(&px, s);
+                        if best.is_none_or(|b| iou > b.4) {
+                            best = Some((hd, deg, sub, s, iou));
+                        }
+                    }
+                }
+            }
+        }
+        Some(best)
+    };
+    let halves: Vec<(f64, f64)> = [-0.5, 0.0, 0.5].iter().flat_map(|&y| [-0.5, 0.0, 0.5].map(|x| (x, y))).collect();
+    let around = |s: (i64, i64), m: i64| -> Vec<(i64, i64)> {
+        (-m..=m).flat_map(|dy| (-m..=m).map(move |dx| (s.0 + dx, s.1 + dy))).collect()
+    };
+    let steps = |c: f64, step: f64, m: i32| -> Vec<f64> { (-m..=m).map(|i| c + step * f64::from(i)).collect() };
+    let zero = [(0.0, 0.0)];
+    let (hd, deg, sub, s, iou) = match what {
+        // Every roll and shift, then the roll and shift round the best, finer, then the
+        // roll and half-pixel shifts round that.
+        Search::Roll => {
+            let rolls: Vec<f64> = (0..(360.0 / COARSE_DEG).round() as i32).map(|i| f64::from(i) * COARSE_DEG).collect();
+            let best = search(&[0.0], &rolls, &zero, &around((0, 0), shift_px), None)?;
+            let (_, deg, _, s, _) = best?;
+            let fine = (COARSE_DEG / FINE_DEG) as i32;
+            let best = search(&[0.0], &steps(deg, FINE_DEG, fine), &zero, &around(s, 1), best)?;
+            let (_, deg, _, s, _) = best?;
+            search(&[0.0], &steps(deg, FINE_DEG, 2), &halves, &[s], best)??
+        }
+        // The heading every 2 degrees with every shift, then every half degree round it,
+        // then with half-pixel shifts.
+        Search::Heading => {
+            let best =
+                search(&steps(0.0, 2.0, (HEADING_DEG / 2.0) as i32), &[0.0], &zero, &around((0, 0), shift_px), None)?;
+            let (hd, _, _, s, _) = best?;
+            let best = search(&steps(hd, 0.5, 3), &[0.0], &zero, &around(s, 1), best)?;
+            let (hd, _, _, s, _) = best?;
+            search(&steps(hd, 0.5, 1), &[0.0], &halves, &[s], best)??
+        }
+    };
+    if iou <= 0.0 {
+        return None;
+    }
+    let (rr, tt) = posed(hd, deg, (sub.0 + s.0 as f64, sub.1 + s.1 as f64));
+    let t2 = tt;
+    let roll_deg = 180.0 - (180.0 - deg).rem_euclid(360.0);
+    Some(Rolled { r: rr, t: t2, roll_deg, heading_deg: hd, iou })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const BODY: [(f64, f64); 4] = [(96.0, 8.0), (100.0, 5.0), (100.5, 2.4), (137.0, 1.8)];
+    const SHAFT: [(f64, f64); 2] = [(118.0, 1.8), (137.0, 1.8)];
+
+    /// A hook like the tool's: up from the shaft, over an arc of radius 6 mm to one side.
+    fn hook_line() -> Vec<[f64; 3]> {
+        let mut c = vec![[0.0, 0.0, 138.0]];
+        for s in 0..=16 {
+            let a = std::f64::consts::PI * (1.0 - 1.35 * f64::from(s) / 16.0);
+            c.push([6.0 + 6.0 * a.cos(), 0.0, 146.0 + 6.0 * a.sin()]);
+        }
+        c
+    }
+
+    /// The mask of the tool's end: the hook on the shaft, and the body behind it.
+    fn draw(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Mask {
+        let mut m = Mask::new(640, 480);
+        let body = Hook { centre: &[], half_width_mm: 0.0, body: &BODY };
+        for (x, y) in footprint(hook, r, t, k).unwrap().into_iter().chain(footprint(&body, r, t, k).unwrap()) {
+            if (0..640).contains(&x) && (0..480).contains(&y) {
+                m.set(x as u32, y as u32, true);
+            }
+        }
+        m
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        /// A tool's end drawn at a known roll is found from any other roll, a heading 5
+        /// degrees off and a start a few pixels off, for tilts from the view of 30-70
+        /// degrees.
+        #[test]
+        fn known_roll_is_recovered(
+            tilt in 30.0f64..70.0,
+            heading in 0.0f64..360.0,
+            roll in -180.0f64..180.0,
+            start in -180.0f64..180.0,
+            turn in -5.0f64..5.0,
+            (su, sv) in (-4i64..=4, -4i64..=4),
+        ) {
+            let line = hook_line();
+            let hook = Hook { centre: &line, half_width_mm: 1.6, body: &SHAFT };
+            let k = [615.0, 615.0, 320.0, 240.0];
+            // The axis (model z) tilted from the view ray, the hook at the frame's middle.
+            let axis = Rotation3::from_axis_angle(&Vector3::z_axis(), heading.to_radians())
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt.to_radians());
+            let r_true = axis.matrix() * Rotation3::from_axis_angle(&Vector3::z_axis(), roll.to_radians()).matrix();
+            let t_true = Vector3::new(0.0, 0.0, 350.0) - r_true * Vector3::new(0.0, 0.0, 145.0);
+            let fg = draw(&hook, &r_true, &t_true, k);
+            // The start: another roll, the heading turned about the ray through the end,
+            // and a few pixels off.
+            let end = r_true * Vector3::new(0.0, 0.0, 125.0) + t_true;
+            let off = Rotation3::from_axis_angle(&Unit::new_normalize(end), turn.to_radians());
+            let r0 = off * axis.matrix() * Rotation3::from_axis_angle(&Vector3::z_axis(), start.to_radians()).matrix();
+            let t0 = off * (t_true - end) + end + Vector3::new(su as f64 * end.z / k[0], sv as f64 * end.z / k[1], 0.0);
+            let body = Hook { centre: &[], half_width_mm: 0.0, body: &BODY };
+            let head = refine_heading(&fg, &body, &r0, &t0, k, 6).unwrap();
+            let got = refine_roll(&fg, &hook, &head.r, &head.t, k, 6).unwrap();
+            let err = crate::frames::angle_between_deg(&got.r, &r_true);
+            prop_assert!(err < 5.0, "off by {err} degrees (iou {})", got.iou);
+            let moved = (got.r * Vector3::new(0.0, 0.0, 125.0) + got.t - end).norm();
+            prop_assert!(moved < 1.0, "the end {moved} mm off");
+        }
+    }
+
+    #[test]
+    fn an_empty_mask_or_a_hook_behind_the_camera_gives_none() {
+        let line = hook_line();
+        let hook = Hook { centre: &line, half_width_mm: 1.6, body: &BODY };
+        let k = [615.0, 615.0, 320.0, 240.0];
+        let r = *Rotation3::from_axis_angle(&Vector3::x_axis(), 0.8).matrix();
+        let t = Vector3::new(0.0, 0.0, 300.0);
+        assert!(refine_roll(&Mask::new(640, 480), &hook, &r, &t, k, 4).is_none());
+        let full = Mask::from_raw(640, 480, vec![1; 640 * 480]).unwrap();
+        assert!(refine_roll(&full, &hook, &r, &Vector3::new(0.0, 0.0, -400.0), k, 4).is_none());
+        // Far outside the frame.
+        assert!(refine_roll(&full, &hook, &r, &Vector3::new(5000.0, 0.0, 300.0), k, 4).is_none());
+    }
+}

@@ -354,6 +354,17 @@ pub struct Refined {
     pub misfit: f64,
 }
 
+/// Which way the axis may tilt out of the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Tilt {
+    /// Either way, the better fit (the pose's own on a tie).
+    #[default]
+    Either,
+    /// Away from the camera along the model's `z` (the model's `+z` end the farther): a
+    /// tool at work on a surface the camera looks down at, its tip below its handle.
+    Away,
+}
+
 /// The pose `(r, t)` (model to camera, mm) of an object whose model holds the body of
 /// revolution `lathe` about its `z`, refined on the body's silhouette in `frame`
 /// (intrinsics `k = [fx, fy, cx, cy]`); see the module notes. `z_ref` is the model point
@@ -367,6 +378,35 @@ pub fn refine_pose(
     k: [f64; 4],
     z_ref: f64,
 ) -> Option<Refined> {
+    refine_pose_tilted(frame, lathe, r, t, k, z_ref, Tilt::Either)
+}
+
+/// [`refine_pose`] with the tilt's sign given: with [`Tilt::Away`] only the fit whose
+/// axis points away from the camera is searched and kept, a pose pointing towards it
+/// mirrored first (its silhouette is the same either way, to first order).
+pub fn refine_pose_tilted(
+    frame: &Frame,
+    lathe: &Lathe,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: [f64; 4],
+    z_ref: f64,
+    tilt: Tilt,
+) -> Option<Refined> {
+    // A start tilted the other way is mirrored first (its axis's part along the ray
+    // through its `z_ref` point flipped): the same image, to first order, with the
+    // nearer end the one the fit is to find.
+    let c0 = r * Vector3::new(0.0, 0.0, z_ref) + t;
+    let a0: Vector3<f64> = r.column(2).into();
+    let ray0 = c0.try_normalize(1e-9)?;
+    let mirrored;
+    let (r, t) = if tilt == Tilt::Away && a0.dot(&ray0) < 0.0 {
+        let rm = with_axis(r, &(a0 - ray0 * (2.0 * a0.dot(&ray0))));
+        mirrored = (rm, c0 - rm * Vector3::new(0.0, 0.0, z_ref));
+        (&mirrored.0, &mirrored.1)
+    } else {
+        (r, t)
+    };
     let st = read_stations(frame, lathe, r, t, k)?;
     let measured = st.iter().filter(|s| s.width.is_some()).count();
     if measured < MIN_MEASURED {
@@ -394,8 +434,12 @@ pub fn refine_pose(
     // and 1 mm steps), scored in full perspective on the stations read; the better one,
     // the pose's own on a tie.
     let own = if a.dot(&ray) >= 0.0 { 1.0 } else { -1.0 };
+    let signs: &[f64] = match tilt {
+        Tilt::Either => &[own, -own],
+        Tilt::Away => &[1.0],
+    };
     let mut out: Option<Refined> = None;
-    for sign in [own, -own] {
+    for &sign in signs {
         let tilt0 = (sign * along).atan2(m);
         let mut best = (f64::INFINITY, c, a);
         for l in -3..=3 {
@@ -529,6 +573,33 @@ mod tests {
             proptest::prop_assert!(twist < 1.0, "roll {} deg off", twist);
             let e = (f.r.transpose() * f.r - Matrix3::identity()).norm();
             proptest::prop_assert!(e < 1e-9, "not a rotation: {}", e);
+        }
+    }
+
+    #[test]
+    fn a_tilt_given_away_is_found_from_a_start_tilted_towards() {
+        // A lathe tilted 40 degrees away from the camera, started from its mirror image
+        // (the same silhouette to first order, tilted towards): with Tilt::Away the fit
+        // turns it back; with either tilt it may keep the mirror, but never points a fit
+        // away that was asked to.
+        let lathe = Lathe { profile: &PROFILE, beyond_mm: 0.0 };
+        let k = [600.0, 600.0, 320.0, 240.0];
+        for (heading, tilt_deg) in [(0.3f64, 40.0f64), (2.2, 32.0), (4.0, 48.0)] {
+            let tilt = tilt_deg.to_radians();
+            let a = Vector3::new(tilt.cos() * heading.cos(), tilt.cos() * heading.sin(), tilt.sin());
+            let r = with_axis(&Matrix3::identity(), &a);
+            let t = Vector3::new(5.0, 4.0, 420.0) - r * Vector3::new(0.0, 0.0, 50.0);
+            let rgb = draw(&lathe, &r, &t, k, (640, 480));
+            let frame = Frame { rgb: &rgb, width: 640, height: 480 };
+            let c = r * Vector3::new(0.0, 0.0, 50.0) + t;
+            let ray = c.normalize();
+            let mirror = a - ray * (2.0 * a.dot(&ray));
+            let r0 = with_axis(&r, &mirror);
+            let t0 = c - r0 * Vector3::new(0.0, 0.0, 50.0);
+            let f = refine_pose_tilted(&frame, &lathe, &r0, &t0, k, 50.0, Tilt::Away).expect("a fit");
+            let fz: Vector3<f64> = f.r.column(2).into();
+            assert!(angle_deg(&fz, &a) < 4.0, "axis {} deg off at heading {heading}", angle_deg(&fz, &a));
+            assert!(fz.dot(&ray) > 0.0);
         }
     }
 

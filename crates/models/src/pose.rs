@@ -1244,12 +1244,23 @@ pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4])
 /// from the widths of the handle's image, the roll kept; the score kept. The pose as it
 /// was where no handle is found along it (end-on, hidden, too small). `rgb` is the
 /// interleaved frame of `w x h` pixels, `k = [fx, fy, cx, cy]`.
-pub fn refine_on_silhouette(pose: Pose, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Pose {
+pub fn refine_on_silhouette(pose: Pose, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Pose {
+    refine_on_silhouette_tilted(pose, rgb, size, k, geom::silhouette::Tilt::Either)
+}
+
+/// [`refine_on_silhouette`] with the tilt's sign given ([`geom::silhouette::Tilt`]).
+pub fn refine_on_silhouette_tilted(
+    pose: Pose,
+    rgb: &[u8],
+    (w, h): (usize, usize),
+    k: [f64; 4],
+    tilt: geom::silhouette::Tilt,
+) -> Pose {
     let frame = geom::silhouette::Frame { rgb, width: w, height: h };
     let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE, beyond_mm: TOOL_BEYOND_MM };
     let r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
     let t = nalgebra::Vector3::from(pose.t);
-    match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0) {
+    match geom::silhouette::refine_pose_tilted(&frame, &lathe, &r, &t, k, 50.0, tilt) {
         Some(f) => {
             Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
         }

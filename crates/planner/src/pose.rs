@@ -15,6 +15,9 @@ pub enum Refine {
     /// The pose refined on the tool's silhouette (`models::pose::refine_on_silhouette`).
     #[default]
     Silhouette,
+    /// The same with the tool pointing away from the camera, its tip below its handle (a
+    /// tool at work on a sole the camera looks down at: the demonstrations).
+    SilhouetteDown,
     /// The network's pose as it is.
     None,
 }
@@ -55,6 +58,9 @@ impl PoseModel {
         let pose = self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device);
         Ok(match self.refine {
             Refine::Silhouette => models::pose::refine_on_silhouette(pose, rgb, (w, h), k),
+            Refine::SilhouetteDown => {
+                models::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, geom::silhouette::Tilt::Away)
+            }
             Refine::None => pose,
         })
     }

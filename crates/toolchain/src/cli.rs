@@ -109,6 +109,9 @@ pub enum PoseRefine {
     /// position along the axis and tilt; `geom::silhouette`).
     #[default]
     Silhouette,
+    /// The same with the tool pointing away from the camera, its tip below its handle (a
+    /// tool at work on a sole the camera looks down at; `learn-orientation`'s default).
+    SilhouetteDown,
     /// The network's pose as it is.
     None,
 }
@@ -117,6 +120,7 @@ impl From<PoseRefine> for planner::pose::Refine {
     fn from(r: PoseRefine) -> Self {
         match r {
             PoseRefine::Silhouette => Self::Silhouette,
+            PoseRefine::SilhouetteDown => Self::SilhouetteDown,
             PoseRefine::None => Self::None,
         }
     }
@@ -426,8 +430,9 @@ pub struct LearnOrientationArgs {
     /// The pose checkpoint that reads the frames when `--poses` is not given.
     #[arg(long, default_value = "checkpoints/pose")]
     pub pose: PathBuf,
-    /// What follows the pose network.
-    #[arg(long, value_enum, default_value_t)]
+    /// What follows the pose network: by default the silhouette refinement with the tool
+    /// pointing down, away from the camera, as it does deburring a sole under it.
+    #[arg(long, value_enum, default_value_t = PoseRefine::SilhouetteDown)]
     pub refine: PoseRefine,
     /// Where the roll about the handle's axis comes from, with the pose model.
     #[arg(long, value_enum, default_value_t)]

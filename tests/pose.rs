@@ -239,6 +239,20 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         "none",
     );
     assert!(!dir.path().join("o2.json").exists());
+    // A frame another size than the video's sole.png cannot be laid over it: named.
+    let frame = demos.join("video_00/frames/000001.png");
+    formats::image::write_png(&frame, 320, 240, formats::image::Channels::Rgb, &vec![90u8; 320 * 240 * 3]).unwrap();
+    fails_with(
+        toolchain()
+            .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
+            .arg(&demos)
+            .arg("--pose")
+            .arg(dir.path().join("ck-a"))
+            .arg("--out")
+            .arg(dir.path().join("o3.json")),
+        "000001.png over",
+    );
+    assert!(!dir.path().join("o3.json").exists());
 
     // A checkpoint of another model, and a corrupt frame, are named; no result is written.
     let other = dir.path().join("other");

@@ -1218,8 +1218,9 @@ pub fn tool_hook_line() -> [[f64; 3]; 18] {
 /// without it): turned about the camera ray to the heading, and moved across the view,
 /// at which the handle's end and the shaft (from 96 mm) best overlap the mask
 /// ([`geom::roll::refine_heading`], shifts up to 8 px), then turned about its own axis to
-/// the roll, and moved again, at which the hook of [`tool_hook_line`] on the shaft's last
-/// 20 mm does ([`geom::roll::refine_roll`]). Each step keeps the pose as it was where it
+/// the roll, and moved again, at which the hook of [`tool_hook_line`] on the shaft (from
+/// 100.5 mm; its last 20 mm alone put R' 3.5 degrees off when started from the true poses of
+/// `gen-demos --seed 7`, the whole shaft 1.7) does ([`geom::roll::refine_roll`]). Each step keeps the pose as it was where it
 /// finds nothing. The score kept. On `gen-demos --seed 7` and `8`: see `README.md`.
 pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4]) -> Pose {
     let line = tool_hook_line();
@@ -1229,7 +1230,7 @@ pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4])
     if let Some(f) = geom::roll::refine_heading(fg, &body, &r, &t, k, 8) {
         (r, t) = (f.r, f.t);
     }
-    let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &[(118.0, 1.9), (138.0, 1.9)] };
+    let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &TOOL_LATHE[8..] };
     match geom::roll::refine_roll(fg, &hook, &r, &t, k, 8) {
         Some(f) => {
             Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }

@@ -1219,9 +1219,10 @@ pub fn tool_hook_line() -> [[f64; 3]; 18] {
 /// at which the handle's end and the shaft (from 96 mm) best overlap the mask
 /// ([`geom::roll::refine_heading`], shifts up to 8 px), then turned about its own axis to
 /// the roll, and moved again, at which the hook of [`tool_hook_line`] on the shaft (from
-/// 100.5 mm; its last 20 mm alone put R' 3.5 degrees off when started from the true poses of
-/// `gen-demos --seed 7`, the whole shaft 1.7) does ([`geom::roll::refine_roll`]). Each step keeps the pose as it was where it
-/// finds nothing. The score kept. On `gen-demos --seed 7` and `8`: see `README.md`.
+/// 100.5 mm) does ([`geom::roll::refine_roll`]; with the shaft's last 20 mm alone, R'
+/// learned from the true poses of `gen-demos --seed 7` came out 3.5 degrees off, with the
+/// whole shaft 1.7). Each step keeps the pose as it was where it finds nothing. The score
+/// kept. On `gen-demos --seed 7` and `8`: see `README.md`.
 pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4]) -> Pose {
     let line = tool_hook_line();
     let mut r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);

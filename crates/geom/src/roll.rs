@@ -8,9 +8,9 @@
 //! tool is known (a demonstration filmed by a still camera over a photo of the scene
 //! without the tool), the pose is matched to it in two steps, each scored by the
 //! intersection over union of the part's projected footprint and the mask in a disc round
-//! the part: [`refine_heading`] turns the whole pose about the camera ray (every 2 degrees
+//! the part: [`Search::Heading`] turns the whole pose about the camera ray (every 2 degrees
 //! up to [`HEADING_DEG`], then every half degree) with image shifts of a few pixels, on
-//! the body of revolution alone, which no roll changes; [`refine_roll`] then turns it
+//! the body of revolution alone, which no roll changes; [`Search::Roll`] then turns it
 //! about its own axis (every [`COARSE_DEG`], then every [`FINE_DEG`]) with shifts, on the
 //! hook and the end of the shaft it sits on. Both end on half-pixel shifts: the hook is
 //! two or three pixels thick, and a whole pixel off costs it much of its overlap.
@@ -122,45 +122,24 @@ fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Op
     Some(px)
 }
 
-/// What [`refine_roll`] and [`refine_heading`] search.
+/// What [`refine`] searches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Search {
+pub enum Search {
+    /// The roll about the model's `z` (through its origin), every [`COARSE_DEG`] then
+    /// every [`FINE_DEG`] round the best.
     Roll,
+    /// The heading: the whole pose turned about the camera ray through the part, every 2
+    /// degrees up to [`HEADING_DEG`] either way, then every half degree round the best. A
+    /// body of revolution alone (`hook.centre` empty) reads it whatever the roll.
     Heading,
 }
 
-/// The roll about the model's `z` (through its origin) and the image shift (up to
-/// `shift_px` pixels each way) that best fit the tool's end `hook` to the foreground
-/// `fg`, from the pose `(r, t)` (model to camera, mm) whose axis and centre are roughly
-/// right; `k = [fx, fy, cx, cy]`. `None` where the end is behind the camera, seen
-/// end-on, out of the mask's bounds, or the mask holds nothing near it.
-pub fn refine_roll(
-    fg: &Mask,
-    hook: &Hook,
-    r: &Matrix3<f64>,
-    t: &Vector3<f64>,
-    k: [f64; 4],
-    shift_px: i64,
-) -> Option<Rolled> {
-    align(fg, hook, r, t, k, shift_px, Search::Roll)
-}
-
-/// The heading (the whole pose turned about the camera ray through the tool's end, up
-/// to [`HEADING_DEG`] either way) and the image shift that best fit the end to `fg`, as
-/// [`refine_roll`]. A body of revolution alone (`hook.centre` empty) reads it whatever
-/// the roll.
-pub fn refine_heading(
-    fg: &Mask,
-    hook: &Hook,
-    r: &Matrix3<f64>,
-    t: &Vector3<f64>,
-    k: [f64; 4],
-    shift_px: i64,
-) -> Option<Rolled> {
-    align(fg, hook, r, t, k, shift_px, Search::Heading)
-}
-
-fn align(
+/// The roll or the heading (`what`), with the image shift (up to `shift_px` pixels each
+/// way, then half pixels), that best fit the tool's end `hook` to the foreground `fg`,
+/// from the pose `(r, t)` (model to camera, mm) whose axis and centre are roughly right;
+/// `k = [fx, fy, cx, cy]`. `None` where the end is behind the camera, seen end-on, out of
+/// the mask's bounds, or the mask holds nothing near it.
+pub fn refine(
     fg: &Mask,
     hook: &Hook,
     r: &Matrix3<f64>,
@@ -360,8 +339,8 @@ mod tests {
             let r0 = off * axis.matrix() * Rotation3::from_axis_angle(&Vector3::z_axis(), start.to_radians()).matrix();
             let t0 = off * (t_true - end) + end + Vector3::new(su as f64 * end.z / k[0], sv as f64 * end.z / k[1], 0.0);
             let body = Hook { centre: &[], half_width_mm: 0.0, body: &BODY };
-            let head = refine_heading(&fg, &body, &r0, &t0, k, 6).unwrap();
-            let got = refine_roll(&fg, &hook, &head.r, &head.t, k, 6).unwrap();
+            let head = refine(&fg, &body, &r0, &t0, k, 6, Search::Heading).unwrap();
+            let got = refine(&fg, &hook, &head.r, &head.t, k, 6, Search::Roll).unwrap();
             let err = crate::frames::angle_between_deg(&got.r, &r_true);
             prop_assert!(err < 5.0, "off by {err} degrees (iou {})", got.iou);
             let moved = (got.r * Vector3::new(0.0, 0.0, 125.0) + got.t - end).norm();
@@ -376,10 +355,10 @@ mod tests {
         let k = [615.0, 615.0, 320.0, 240.0];
         let r = *Rotation3::from_axis_angle(&Vector3::x_axis(), 0.8).matrix();
         let t = Vector3::new(0.0, 0.0, 300.0);
-        assert!(refine_roll(&Mask::new(640, 480), &hook, &r, &t, k, 4).is_none());
+        assert!(refine(&Mask::new(640, 480), &hook, &r, &t, k, 4, Search::Roll).is_none());
         let full = Mask::from_raw(640, 480, vec![1; 640 * 480]).unwrap();
-        assert!(refine_roll(&full, &hook, &r, &Vector3::new(0.0, 0.0, -400.0), k, 4).is_none());
+        assert!(refine(&full, &hook, &r, &Vector3::new(0.0, 0.0, -400.0), k, 4, Search::Roll).is_none());
         // Far outside the frame.
-        assert!(refine_roll(&full, &hook, &r, &Vector3::new(5000.0, 0.0, 300.0), k, 4).is_none());
+        assert!(refine(&full, &hook, &r, &Vector3::new(5000.0, 0.0, 300.0), k, 4, Search::Heading).is_none());
     }
 }

@@ -368,23 +368,12 @@ pub enum Tilt {
 /// The pose `(r, t)` (model to camera, mm) of an object whose model holds the body of
 /// revolution `lathe` about its `z`, refined on the body's silhouette in `frame`
 /// (intrinsics `k = [fx, fy, cx, cy]`); see the module notes. `z_ref` is the model point
-/// on the axis that is placed (the middle of the body is a good one). `None` when the
-/// body is seen end-on, too small, or fewer than 6 stations find a pair of edges.
+/// on the axis that is placed (the middle of the body is a good one). With [`Tilt::Away`]
+/// only the fit whose axis points away from the camera is searched and kept, a pose
+/// pointing towards it mirrored first (its silhouette is the same either way, to first
+/// order). `None` when the body is seen end-on, too small, or fewer than 6 stations find
+/// a pair of edges.
 pub fn refine_pose(
-    frame: &Frame,
-    lathe: &Lathe,
-    r: &Matrix3<f64>,
-    t: &Vector3<f64>,
-    k: [f64; 4],
-    z_ref: f64,
-) -> Option<Refined> {
-    refine_pose_tilted(frame, lathe, r, t, k, z_ref, Tilt::Either)
-}
-
-/// [`refine_pose`] with the tilt's sign given: with [`Tilt::Away`] only the fit whose
-/// axis points away from the camera is searched and kept, a pose pointing towards it
-/// mirrored first (its silhouette is the same either way, to first order).
-pub fn refine_pose_tilted(
     frame: &Frame,
     lathe: &Lathe,
     r: &Matrix3<f64>,
@@ -560,7 +549,7 @@ mod tests {
             let r0 = with_axis(&r, &a0);
             let c0 = (r * Vector3::new(0.0, 0.0, 50.0 + shift) + t) * too_deep;
             let t0 = c0 - r0 * Vector3::new(0.0, 0.0, 50.0);
-            let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0).expect("a fit");
+            let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0, Tilt::Either).expect("a fit");
             let (c, cf) = (r * Vector3::new(0.0, 0.0, 50.0) + t, f.r * Vector3::new(0.0, 0.0, 50.0) + f.t);
             proptest::prop_assert!((cf - c).norm() < 4.0, "centre {} vs {}", cf, c);
             let (az, fz): (Vector3<f64>, Vector3<f64>) = (r.column(2).into(), f.r.column(2).into());
@@ -596,7 +585,7 @@ mod tests {
             let mirror = a - ray * (2.0 * a.dot(&ray));
             let r0 = with_axis(&r, &mirror);
             let t0 = c - r0 * Vector3::new(0.0, 0.0, 50.0);
-            let f = refine_pose_tilted(&frame, &lathe, &r0, &t0, k, 50.0, Tilt::Away).expect("a fit");
+            let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0, Tilt::Away).expect("a fit");
             let fz: Vector3<f64> = f.r.column(2).into();
             assert!(angle_deg(&fz, &a) < 4.0, "axis {} deg off at heading {heading}", angle_deg(&fz, &a));
             assert!(fz.dot(&ray) > 0.0);
@@ -611,9 +600,9 @@ mod tests {
         let frame = Frame { rgb: &rgb, width: 640, height: 480 };
         let r = Rotation3::from_euler_angles(0.4, -0.2, 1.1).into_inner();
         let t = Vector3::new(0.0, 0.0, 400.0);
-        assert!(refine_pose(&frame, &lathe, &r, &t, k, 50.0).is_none());
+        assert!(refine_pose(&frame, &lathe, &r, &t, k, 50.0, Tilt::Either).is_none());
         // Behind the camera, or a frame too short for its size: none either.
-        assert!(refine_pose(&frame, &lathe, &r, &Vector3::new(0.0, 0.0, -300.0), k, 50.0).is_none());
+        assert!(refine_pose(&frame, &lathe, &r, &Vector3::new(0.0, 0.0, -300.0), k, 50.0, Tilt::Either).is_none());
         let short = Frame { rgb: &rgb[..100], width: 640, height: 480 };
         assert!(short.at(10.0, 10.0).is_none());
         let a = Vector3::new(0.1, 0.9, -0.2).normalize();

@@ -1217,9 +1217,9 @@ pub fn tool_hook_line() -> [[f64; 3]; 18] {
 /// The pose refined on a foreground mask of the tool (a frame over a photo of the scene
 /// without it): turned about the camera ray to the heading, and moved across the view,
 /// at which the handle's end and the shaft (from 96 mm) best overlap the mask
-/// ([`geom::roll::refine_heading`], shifts up to 8 px), then turned about its own axis to
+/// ([`geom::roll::refine`], shifts up to 8 px), then turned about its own axis to
 /// the roll, and moved again, at which the hook of [`tool_hook_line`] on the shaft (from
-/// 100.5 mm) does ([`geom::roll::refine_roll`]; with the shaft's last 20 mm alone, R'
+/// 100.5 mm) does (the same, by roll; with the shaft's last 20 mm alone, R'
 /// learned from the true poses of `gen-demos --seed 7` came out 3.5 degrees off, with the
 /// whole shaft 1.7). Each step keeps the pose as it was where it finds nothing. The score
 /// kept. On `gen-demos --seed 7` and `8`: see `README.md`.
@@ -1228,11 +1228,11 @@ pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4])
     let mut r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
     let mut t = nalgebra::Vector3::from(pose.t);
     let body = geom::roll::Hook { centre: &[], half_width_mm: 0.0, body: &TOOL_LATHE[6..] };
-    if let Some(f) = geom::roll::refine_heading(fg, &body, &r, &t, k, 8) {
+    if let Some(f) = geom::roll::refine(fg, &body, &r, &t, k, 8, geom::roll::Search::Heading) {
         (r, t) = (f.r, f.t);
     }
     let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &TOOL_LATHE[8..] };
-    match geom::roll::refine_roll(fg, &hook, &r, &t, k, 8) {
+    match geom::roll::refine(fg, &hook, &r, &t, k, 8, geom::roll::Search::Roll) {
         Some(f) => {
             Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
         }
@@ -1262,7 +1262,7 @@ pub fn refine_on_silhouette_tilted(
     let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE, beyond_mm: TOOL_BEYOND_MM };
     let r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
     let t = nalgebra::Vector3::from(pose.t);
-    match geom::silhouette::refine_pose_tilted(&frame, &lathe, &r, &t, k, 50.0, tilt) {
+    match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0, tilt) {
         Some(f) => {
             Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
         }

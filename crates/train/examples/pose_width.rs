@@ -39,10 +39,20 @@ fn main() {
         let tp = Vector3::from(p.t);
         let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
         let t1 = std::time::Instant::now();
-        let mut fit = geom::silhouette::refine_pose(&frame, &lathe, &rp, &tp, im.k, 50.0);
+        let mut fit =
+            geom::silhouette::refine_pose(&frame, &lathe, &rp, &tp, im.k, 50.0, geom::silhouette::Tilt::Either);
         for _ in 1..std::env::var("ITERS").ok().and_then(|s| s.parse().ok()).unwrap_or(1) {
             if let Some(f) = fit {
-                fit = geom::silhouette::refine_pose(&frame, &lathe, &f.r, &f.t, im.k, 50.0).or(Some(f));
+                fit = geom::silhouette::refine_pose(
+                    &frame,
+                    &lathe,
+                    &f.r,
+                    &f.t,
+                    im.k,
+                    50.0,
+                    geom::silhouette::Tilt::Either,
+                )
+                .or(Some(f));
             }
         }
         ms.push(t1.elapsed().as_secs_f64() * 1e3);

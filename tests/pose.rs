@@ -228,6 +228,46 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         .arg("--out")
         .arg(&again));
     assert_eq!(util::json(&again)["R"], l["R"]);
+    // A recorded demonstration has no truth and no demos.json: its folders with a
+    // sole.png, their frames/*.png in name order, give the same R'.
+    let recorded = dir.path().join("recorded");
+    std::fs::create_dir_all(recorded.join("take_1/frames")).unwrap();
+    std::fs::copy(demos.join("camera.json"), recorded.join("camera.json")).unwrap();
+    std::fs::copy(demos.join("video_00/sole.png"), recorded.join("take_1/sole.png")).unwrap();
+    for f in 0..3 {
+        let name = format!("frames/{f:06}.png");
+        std::fs::copy(demos.join("video_00").join(&name), recorded.join("take_1").join(&name)).unwrap();
+    }
+    let from_recorded = dir.path().join("recorded.json");
+    let learn_recorded = || {
+        let mut c = toolchain();
+        c.args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
+            .arg(&recorded)
+            .arg("--pose")
+            .arg(dir.path().join("ck-a"))
+            .arg("--out")
+            .arg(&from_recorded);
+        c
+    };
+    ok(&mut learn_recorded());
+    assert_eq!(util::json(&from_recorded)["R"], l["R"]);
+    fails_with(
+        toolchain()
+            .args(["learn-orientation", "--poses", "truth", "--demos"])
+            .arg(&recorded)
+            .arg("--out")
+            .arg(dir.path().join("t.json")),
+        "--poses truth needs",
+    );
+    // A video file in place of the frames is decoded by ffmpeg, and named where there is
+    // none on the PATH.
+    std::fs::remove_dir_all(recorded.join("take_1/frames")).unwrap();
+    std::fs::write(recorded.join("take_1/take.mp4"), b"not a video").unwrap();
+    std::fs::remove_file(&from_recorded).unwrap();
+    let empty_path = dir.path().join("no-bin");
+    std::fs::create_dir_all(&empty_path).unwrap();
+    fails_with(learn_recorded().env("PATH", &empty_path), "take.mp4: decoding a video needs ffmpeg on the PATH");
+    assert!(!from_recorded.exists());
     fails_with(
         toolchain()
             .args(["learn-orientation", "--demos"])

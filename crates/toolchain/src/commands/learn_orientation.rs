@@ -6,12 +6,90 @@ use anyhow::{Context, bail};
 use nalgebra::{Matrix3, Vector3};
 use planner::pipeline::Planner;
 use serde_json::json;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use synth::demos::{DemoTruth, DemosFile};
 
+/// The video files a demonstration folder may hold in place of `frames/*.png`.
+const VIDEO_EXTENSIONS: [&str; 5] = ["mp4", "mkv", "avi", "mov", "webm"];
+
+/// The video folders of `demos`: `demos.json`'s, else its subfolders that hold a
+/// `sole.png`, in name order.
+fn video_folders(demos: &Path) -> anyhow::Result<Vec<String>> {
+    let manifest = demos.join("demos.json");
+    if manifest.is_file() {
+        let m: DemosFile = formats::io::read_json(&manifest)?;
+        return Ok(m.videos);
+    }
+    let mut names: Vec<String> = std::fs::read_dir(demos)
+        .with_context(|| format!("reading {}", demos.display()))?
+        .filter_map(Result::ok)
+        .filter(|e| e.path().join("sole.png").is_file())
+        .filter_map(|e| e.file_name().to_str().map(str::to_owned))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        bail!("{}: no demos.json and no folder with a sole.png", demos.display());
+    }
+    Ok(names)
+}
+
+/// A video's frames in order: the files its `truth.json` lists, else `frames/*.png` by
+/// name, else its video file decoded by `ffmpeg` into `scratch`.
+fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if let Some(t) = truth {
+        return Ok(t.frames.iter().map(|f| dir.join(&f.file)).collect());
+    }
+    let pngs = |d: &Path| -> anyhow::Result<Vec<PathBuf>> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+            .with_context(|| format!("reading {}", d.display()))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    if dir.join("frames").is_dir() {
+        return pngs(&dir.join("frames"));
+    }
+    let mut videos: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension()
+                .and_then(|x| x.to_str())
+                .is_some_and(|x| VIDEO_EXTENSIONS.contains(&x.to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    videos.sort();
+    let Some(video) = videos.first() else {
+        bail!("{}: no frames/*.png and no video file ({})", dir.display(), VIDEO_EXTENSIONS.join(", "));
+    };
+    std::fs::create_dir_all(scratch).with_context(|| format!("creating {}", scratch.display()))?;
+    let out = std::process::Command::new("ffmpeg")
+        .args(["-v", "error", "-nostdin", "-i"])
+        .arg(video)
+        .args(["-vsync", "0"])
+        .arg(scratch.join("%06d.png"))
+        .output();
+    match out {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            bail!("{}: decoding a video needs ffmpeg on the PATH (or give its frames as frames/*.png)", video.display())
+        }
+        Err(e) => bail!("{}: running ffmpeg: {e}", video.display()),
+        Ok(o) if !o.status.success() => {
+            bail!("{}: ffmpeg could not decode it: {}", video.display(), String::from_utf8_lossy(&o.stderr).trim())
+        }
+        Ok(_) => pngs(scratch),
+    }
+}
+
 /// A pixel is the tool's (or the hand's) where a channel differs from `sole.png` by more
-/// than this: the frames' noise stays under 10 (99th percentile of the difference off
-/// the tool in `gen-demos --seed 42`), the tool differs by 50 or more.
+/// than this: 90 % of the differences over whole frames of `gen-demos --seed 42` are 9 or
+/// less (the sensor's noise); at 25 the hook lost pixels where it crosses the light table
+/// and its roll flipped in more frames (seeds 7 and 8, see the README).
 const FOREGROUND_THRESHOLD: u8 = 12;
 
 /// R' with the frames used, rejected, and the spread.
@@ -19,7 +97,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     if a.gate_deg.is_nan() || a.gate_deg <= 0.0 {
         bail!("--gate-deg must be positive, not {}", a.gate_deg);
     }
-    let manifest: DemosFile = formats::io::read_json(&a.demos.join("demos.json"))?;
+    let videos = video_folders(&a.demos)?;
     let camera = formats::camera::read_camera(&a.demos.join("camera.json"), None)?;
     // Where the poses come from: the truth, a results file, or the pose model.
     enum Source {
@@ -45,28 +123,36 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     );
     let planner = Planner::new(planner::bundled::templates()?, camera.clone());
     let (mut quats, mut rejected, mut results, mut skipped) = (Vec::new(), 0, Vec::new(), Vec::new());
-    for (v, name) in manifest.videos.iter().enumerate() {
+    let scratch = tempfile::tempdir().context("a scratch folder for decoded frames")?;
+    for (v, name) in videos.iter().enumerate() {
         let dir = a.demos.join(name);
         let img = formats::image::read_png(&dir.join("sole.png"))?;
-        let truth: DemoTruth = formats::io::read_json(&dir.join("truth.json"))?;
+        // The truth where gen-demos wrote it; a recorded demonstration has none.
+        let truth: Option<DemoTruth> = match dir.join("truth.json") {
+            p if p.is_file() => Some(formats::io::read_json(&p)?),
+            _ => None,
+        };
+        let files = frame_files(&dir, truth.as_ref(), &scratch.path().join(name))?;
         let sole_rgb = img.clone().into_rgb();
         // A sole the vision module cannot plan gives no burr frames: its video is skipped.
         let plan = match planner.plan_grey(&planner::template::grey_of(&img), img.width, img.height) {
             Ok(plan) => plan,
             Err(e) => {
                 eprintln!("warning: {} skipped, planning {}: {e}", name, dir.join("sole.png").display());
-                rejected += truth.frames.len();
+                rejected += files.len();
                 skipped.push(name.clone());
                 continue;
             }
         };
         let poses: Vec<(Matrix3<f64>, Vector3<f64>)> = match &source {
             Source::Truth => truth
+                .as_ref()
+                .with_context(|| format!("--poses truth needs {}", dir.join("truth.json").display()))?
                 .frames
                 .iter()
                 .map(|f| (Matrix3::from_row_slice(&f.cam_r_m2c), Vector3::from(f.cam_t_m2c)))
                 .collect(),
-            Source::Results(list) => (0..truth.frames.len())
+            Source::Results(list) => (0..files.len())
                 .filter_map(|f| {
                     let p = list
                         .iter()
@@ -76,10 +162,9 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 })
                 .collect(),
             Source::Model(model) => {
-                let mut out = Vec::with_capacity(truth.frames.len());
-                for (i, f) in truth.frames.iter().enumerate() {
-                    let path = dir.join(&f.file);
-                    let img = formats::image::read_png(&path)?;
+                let mut out = Vec::with_capacity(files.len());
+                for (i, path) in files.iter().enumerate() {
+                    let img = formats::image::read_png(path)?;
                     let size = (img.width as usize, img.height as usize);
                     let rgb = img.into_rgb();
                     let mut p = model.predict(&rgb, size, k).with_context(|| path.display().to_string())?;
@@ -103,7 +188,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 out
             }
         };
-        rejected += truth.frames.len() - poses.len();
+        rejected += files.len() - poses.len();
         let (q, r) = planner::lfd::local_orientations(&plan, &poses, &camera, &tcp, a.max_dist_mm);
         quats.extend(q);
         rejected += r;

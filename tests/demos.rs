@@ -16,6 +16,13 @@ fn orientation_is_learned_back_from_true_poses() {
         // The expert is filmed: the blade's tip is in view in every frame.
         let t: Value = formats::io::read_json(&demos.join(v).join("truth.json")).unwrap();
         assert!(t["frames"].as_array().unwrap().iter().all(|f| f["tip_visible"] == true), "{v}");
+        // The true pose in the base frame too: R_TCP = R_base_cam R_cam_model.
+        let cam = formats::camera::read_camera(&demos.join("camera.json"), None).unwrap();
+        let r_bc = cam.t_base_cam.fixed_view::<3, 3>(0, 0).into_owned();
+        for f in t["frames"].as_array().unwrap() {
+            let m = |k: &str| nalgebra::Matrix3::from_iterator((0..9).map(|i| f[k][i].as_f64().unwrap())).transpose();
+            assert!((r_bc * m("cam_R_m2c") - m("base_r_tcp")).abs().max() < 1e-9, "{v}");
+        }
     }
     let learned = dir.path().join("orientation.json");
     ok(toolchain().args(["learn-orientation", "--poses", "truth", "--demos"]).arg(&demos).arg("--out").arg(&learned));

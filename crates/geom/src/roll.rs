@@ -44,10 +44,6 @@ pub struct Rolled {
     pub r: Matrix3<f64>,
     /// Model to camera translation, mm: the pose's moved by the image shift found.
     pub t: Vector3<f64>,
-    /// The roll turned, degrees in (-180, 180].
-    pub roll_deg: f64,
-    /// The heading turned about the camera ray, degrees.
-    pub heading_deg: f64,
     /// Intersection over union of the projected hook and the mask near it.
     pub iou: f64,
 }
@@ -221,25 +217,28 @@ pub fn refine(
         let rr = turn * r * Rotation3::from_axis_angle(&Vector3::z_axis(), roll.to_radians());
         (rr, turn * (t - mid) + mid + Vector3::new(su * mid.z / fx, sv * mid.z / fy, 0.0))
     };
-    // (heading, roll, sub-pixel shift, whole-pixel shift, IoU).
-    type Best = Option<(f64, f64, (f64, f64), (i64, i64), f64)>;
-    let search = |headings: &[f64], rolls: &[f64], subs: &[(f64, f64)], shifts: &[(i64, i64)], mut best: Best| {
-        for &hd in headings {
-            for &deg in rolls {
-                for &sub in subs {
-                    let (rr, tt) = posed(hd, deg, sub);
-                    let px = footprint(hook, &rr, &tt, k)?;
-                    for &s in shifts {
-                        let iou = score(&px, s);
-                        if best.is_none_or(|b| iou > b.4) {
-                            best = Some((hd, deg, sub, s, iou));
+    // A candidate: (heading, roll, sub-pixel shift, whole-pixel shift, IoU). The best of
+    // every heading, roll and shift given and `best`; `None` where a footprint is behind
+    // the camera.
+    type Candidate = (f64, f64, (f64, f64), (i64, i64), f64);
+    let search =
+        |headings: &[f64], rolls: &[f64], subs: &[(f64, f64)], shifts: &[(i64, i64)], mut best: Option<Candidate>| {
+            for &hd in headings {
+                for &deg in rolls {
+                    for &sub in subs {
+                        let (rr, tt) = posed(hd, deg, sub);
+                        let px = footprint(hook, &rr, &tt, k)?;
+                        for &s in shifts {
+                            let iou = score(&px, s);
+                            if best.is_none_or(|b| iou > b.4) {
+                                best = Some((hd, deg, sub, s, iou));
+                            }
                         }
                     }
                 }
             }
-        }
-        Some(best)
-    };
+            best
+        };
     let halves: Vec<(f64, f64)> = [-0.5, 0.0, 0.5].iter().flat_map(|&y| [-0.5, 0.0, 0.5].map(|x| (x, y))).collect();
     let around = |s: (i64, i64), m: i64| -> Vec<(i64, i64)> {
         (-m..=m).flat_map(|dy| (-m..=m).map(move |dx| (s.0 + dx, s.1 + dy))).collect()
@@ -252,30 +251,24 @@ pub fn refine(
         Search::Roll => {
             let rolls: Vec<f64> = (0..(360.0 / COARSE_DEG).round() as i32).map(|i| f64::from(i) * COARSE_DEG).collect();
             let best = search(&[0.0], &rolls, &zero, &around((0, 0), shift_px), None)?;
-            let (_, deg, _, s, _) = best?;
             let fine = (COARSE_DEG / FINE_DEG) as i32;
-            let best = search(&[0.0], &steps(deg, FINE_DEG, fine), &zero, &around(s, 1), best)?;
-            let (_, deg, _, s, _) = best?;
-            search(&[0.0], &steps(deg, FINE_DEG, 2), &halves, &[s], best)??
+            let best = search(&[0.0], &steps(best.1, FINE_DEG, fine), &zero, &around(best.3, 1), Some(best))?;
+            search(&[0.0], &steps(best.1, FINE_DEG, 2), &halves, &[best.3], Some(best))?
         }
         // The heading every 2 degrees with every shift, then every half degree round it,
         // then with half-pixel shifts.
         Search::Heading => {
-            let best =
-                search(&steps(0.0, 2.0, (HEADING_DEG / 2.0) as i32), &[0.0], &zero, &around((0, 0), shift_px), None)?;
-            let (hd, _, _, s, _) = best?;
-            let best = search(&steps(hd, 0.5, 3), &[0.0], &zero, &around(s, 1), best)?;
-            let (hd, _, _, s, _) = best?;
-            search(&steps(hd, 0.5, 1), &[0.0], &halves, &[s], best)??
+            let coarse = steps(0.0, 2.0, (HEADING_DEG / 2.0) as i32);
+            let best = search(&coarse, &[0.0], &zero, &around((0, 0), shift_px), None)?;
+            let best = search(&steps(best.0, 0.5, 3), &[0.0], &zero, &around(best.3, 1), Some(best))?;
+            search(&steps(best.0, 0.5, 1), &[0.0], &halves, &[best.3], Some(best))?
         }
     };
     if iou <= 0.0 {
         return None;
     }
-    let (rr, tt) = posed(hd, deg, (sub.0 + s.0 as f64, sub.1 + s.1 as f64));
-    let t2 = tt;
-    let roll_deg = 180.0 - (180.0 - deg).rem_euclid(360.0);
-    Some(Rolled { r: rr, t: t2, roll_deg, heading_deg: hd, iou })
+    let (r, t) = posed(hd, deg, (sub.0 + s.0 as f64, sub.1 + s.1 as f64));
+    Some(Rolled { r, t, iou })
 }
 
 #[cfg(test)]

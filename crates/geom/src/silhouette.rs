@@ -388,14 +388,13 @@ pub fn refine_pose(
     let c0 = r * Vector3::new(0.0, 0.0, z_ref) + t;
     let a0: Vector3<f64> = r.column(2).into();
     let ray0 = c0.try_normalize(1e-9)?;
-    let mirrored;
     let (r, t) = if tilt == Tilt::Away && a0.dot(&ray0) < 0.0 {
         let rm = with_axis(r, &(a0 - ray0 * (2.0 * a0.dot(&ray0))));
-        mirrored = (rm, c0 - rm * Vector3::new(0.0, 0.0, z_ref));
-        (&mirrored.0, &mirrored.1)
+        (rm, c0 - rm * Vector3::new(0.0, 0.0, z_ref))
     } else {
-        (r, t)
+        (*r, *t)
     };
+    let (r, t) = (&r, &t);
     let st = read_stations(frame, lathe, r, t, k)?;
     let measured = st.iter().filter(|s| s.width.is_some()).count();
     if measured < MIN_MEASURED {

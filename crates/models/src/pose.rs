@@ -851,6 +851,16 @@ pub struct Pose {
 }
 
 impl Pose {
+    /// A pose of rotation `r` and translation `t` (model to camera, mm).
+    pub fn from_rt(score: f32, r: &nalgebra::Matrix3<f64>, t: &nalgebra::Vector3<f64>) -> Self {
+        Self { score, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: (*t).into() }
+    }
+
+    /// Its rotation and translation as matrices.
+    pub fn rt(&self) -> (nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>) {
+        (nalgebra::Matrix3::from_fn(|i, j| self.r[i][j]), nalgebra::Vector3::from(self.t))
+    }
+
     /// The camera point of the object's centre (`centre_mm`), mm.
     pub fn centre(&self, object: &ObjectFrame) -> [f64; 3] {
         let m = object.centre_mm.map(f64::from);
@@ -975,7 +985,7 @@ impl PoseNet {
         let weights: Vec<f64> = kp.iter().map(|p| p.1.max(1e-3)).collect();
         let sol = geom::pnp::solve(&model, &pixels, &weights, k.map(f64::from))?;
         let score = (weights.iter().sum::<f64>() / weights.len() as f64) as f32;
-        Some(Pose { score, r: std::array::from_fn(|i| std::array::from_fn(|j| sol.r[(i, j)])), t: sol.t.into() })
+        Some(Pose::from_rt(score, &sol.r, &sol.t))
     }
 }
 
@@ -1225,19 +1235,16 @@ pub fn tool_hook_line() -> [[f64; 3]; 18] {
 /// kept. On `gen-demos --seed 7` and `8`: see `README.md`.
 pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4]) -> Pose {
     let line = tool_hook_line();
-    let mut r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
-    let mut t = nalgebra::Vector3::from(pose.t);
+    let (mut r, mut t) = pose.rt();
     let body = geom::roll::Hook { centre: &[], half_width_mm: 0.0, body: &TOOL_LATHE[6..] };
     if let Some(f) = geom::roll::refine(fg, &body, &r, &t, k, 8, geom::roll::Search::Heading) {
         (r, t) = (f.r, f.t);
     }
     let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &TOOL_LATHE[8..] };
-    match geom::roll::refine(fg, &hook, &r, &t, k, 8, geom::roll::Search::Roll) {
-        Some(f) => {
-            Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
-        }
-        None => Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)])), t: t.into() },
+    if let Some(f) = geom::roll::refine(fg, &hook, &r, &t, k, 8, geom::roll::Search::Roll) {
+        (r, t) = (f.r, f.t);
     }
+    Pose::from_rt(pose.score, &r, &t)
 }
 
 /// A pose of the tool refined on the silhouette of its handle and shaft
@@ -1260,12 +1267,9 @@ pub fn refine_on_silhouette_tilted(
 ) -> Pose {
     let frame = geom::silhouette::Frame { rgb, width: w, height: h };
     let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE, beyond_mm: TOOL_BEYOND_MM };
-    let r = nalgebra::Matrix3::from_fn(|i, j| pose.r[i][j]);
-    let t = nalgebra::Vector3::from(pose.t);
+    let (r, t) = pose.rt();
     match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0, tilt) {
-        Some(f) => {
-            Pose { score: pose.score, r: std::array::from_fn(|i| std::array::from_fn(|j| f.r[(i, j)])), t: f.t.into() }
-        }
+        Some(f) => Pose::from_rt(pose.score, &f.r, &f.t),
         None => pose,
     }
 }

@@ -70,15 +70,19 @@ impl PoseModel {
         let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
         let size = (img.width as usize, img.height as usize);
         let p = self.predict(&img.into_rgb(), size, im.k)?;
-        let r = p.r;
-        Ok(PoseResult {
-            scene_id: im.scene_id,
-            im_id: im.im_id,
-            obj_id: 1,
-            score: f64::from(p.score),
-            r: [r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]],
-            t: p.t,
-        })
+        Ok(pose_result(&p, im.scene_id, im.im_id))
+    }
+}
+
+/// A pose as the BOP result of object 1 (the tool) in image `im_id` of scene `scene_id`.
+pub fn pose_result(p: &Pose, scene_id: u32, im_id: u32) -> PoseResult {
+    PoseResult {
+        scene_id,
+        im_id,
+        obj_id: 1,
+        score: f64::from(p.score),
+        r: std::array::from_fn(|j| p.r[j / 3][j % 3]),
+        t: p.t,
     }
 }
 

@@ -62,6 +62,8 @@ pub struct DemoFrame {
     pub cam_t_m2c: [f64; 3],
     /// The TCP's position in the base frame, mm.
     pub tcp_base_mm: [f64; 3],
+    /// The TCP's rotation in the base frame (`R_TCP`, its axes the model's), row-major.
+    pub base_r_tcp: [f64; 9],
     /// The waypoint of the true path the tool is at.
     pub waypoint: usize,
     /// Whether the blade's tip (the TCP) is in view: a visible tool pixel within 2 px of
@@ -142,8 +144,9 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
     let up = cam.up_base();
     let mut names = Vec::new();
     let (mut next_scene, mut tips) = (0u64, 0);
+    let pixel = |p: &Vector3<f64>| (bop.fx * p.x / p.z + bop.cx, bop.fy * p.y / p.z + bop.cy);
     let in_view = |p: &Vector3<f64>| {
-        let (u, v) = (bop.fx * p.x / p.z + bop.cx, bop.fy * p.y / p.z + bop.cy);
+        let (u, v) = pixel(p);
         p.z > 50.0
             && (10.0..f64::from(cam.width) - 10.0).contains(&u)
             && (10.0..f64::from(cam.height) - 10.0).contains(&v)
@@ -225,10 +228,10 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
                     Occluders { hand: 1.0, sole_edge: 0.0 },
                     mix64(cfg.seed ^ f as u64),
                 );
-                let tip = r_cm * tcp + t_cm;
-                let (tu, tv) = (bop.fx * tip.x / tip.z + bop.cx, bop.fy * tip.y / tip.z + bop.cy);
+                let (tu, tv) = pixel(&(r_cm * tcp + t_cm));
                 let tip_visible = (-2..=2i64)
                     .any(|dy| (-2..=2i64).any(|dx| frame.visib.get(tu.round() as i64 + dx, tv.round() as i64 + dy)));
+                let r_tcp = r_cb.transpose() * r_cm;
                 let file = format!("frames/{f:06}.png");
                 write_png(&dir.join(&file), cam.width, cam.height, Channels::Rgb, &frame.rgb)?;
                 progress();
@@ -237,6 +240,7 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
                     cam_r_m2c: std::array::from_fn(|i| r_cm[(i / 3, i % 3)]),
                     cam_t_m2c: [t_cm.x, t_cm.y, t_cm.z],
                     tcp_base_mm: [p_tcp.x, p_tcp.y, p_tcp.z],
+                    base_r_tcp: std::array::from_fn(|i| r_tcp[(i / 3, i % 3)]),
                     waypoint: wp,
                     tip_visible,
                 })

@@ -20,25 +20,24 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             r: [[f64; 3]; 3],
             frames_used: Option<usize>,
         }
-        let l: Learned = formats::io::read_json(learned)?;
+        let raw: serde_json::Value = formats::io::read_json(learned)?;
+        let l: Learned = serde_json::from_value(raw.clone())
+            .with_context(|| format!("{}: not a learned orientation (R, frames_used)", learned.display()))?;
         let to = |r: [[f64; 3]; 3]| nalgebra::Matrix3::from_fn(|i, j| r[i][j]);
         let angle = geom::frames::angle_between_deg(&to(l.r), &to(m.r_prime_true));
+        // What the learned file says of itself: where its poses came from, and how many
+        // frames its gates kept.
+        let mut by = serde_json::json!({"videos": m.videos.len(), "learned": learned.display().to_string()});
+        for key in ["poses", "frames_rejected", "frames_outliers", "videos_skipped", "spread_deg"] {
+            if let Some(v) = raw.get(key) {
+                by[key] = v.clone();
+            }
+        }
         let report = eval::Report {
             metric: "orientation".into(),
             value: angle,
             n: l.frames_used.unwrap_or(0),
-            by: {
-                // What the learned file says of itself: where its poses came from, and how
-                // many frames its gates kept.
-                let raw: serde_json::Value = formats::io::read_json(learned)?;
-                let mut by = serde_json::json!({"videos": m.videos.len(), "learned": learned.display().to_string()});
-                for key in ["poses", "frames_rejected", "frames_outliers", "videos_skipped", "spread_deg"] {
-                    if let Some(v) = raw.get(key) {
-                        by[key] = v.clone();
-                    }
-                }
-                by
-            },
+            by,
             extra: Default::default(),
         };
         return print(&a, &report);

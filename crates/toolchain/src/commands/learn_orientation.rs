@@ -34,36 +34,30 @@ fn video_folders(demos: &Path) -> anyhow::Result<Vec<String>> {
     Ok(names)
 }
 
+/// The files in `dir` whose extension (any case) is one of `exts`, in name order.
+fn files_with_extension(dir: &Path, exts: &[&str]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().and_then(|x| x.to_str()).is_some_and(|x| exts.iter().any(|e| x.eq_ignore_ascii_case(e)))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
 /// A video's frames in order: the files its `truth.json` lists, else `frames/*.png` by
 /// name, else its video file decoded by `ffmpeg` into `scratch`.
 fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if let Some(t) = truth {
         return Ok(t.frames.iter().map(|f| dir.join(&f.file)).collect());
     }
-    let pngs = |d: &Path| -> anyhow::Result<Vec<PathBuf>> {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
-            .with_context(|| format!("reading {}", d.display()))?
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
-            .collect();
-        v.sort();
-        Ok(v)
-    };
     if dir.join("frames").is_dir() {
-        return pngs(&dir.join("frames"));
+        return files_with_extension(&dir.join("frames"), &["png"]);
     }
-    let mut videos: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| {
-            p.extension()
-                .and_then(|x| x.to_str())
-                .is_some_and(|x| VIDEO_EXTENSIONS.contains(&x.to_ascii_lowercase().as_str()))
-        })
-        .collect();
-    videos.sort();
+    let videos = files_with_extension(dir, &VIDEO_EXTENSIONS)?;
     let Some(video) = videos.first() else {
         bail!("{}: no frames/*.png and no video file ({})", dir.display(), VIDEO_EXTENSIONS.join(", "));
     };
@@ -82,7 +76,7 @@ fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow:
         Ok(o) if !o.status.success() => {
             bail!("{}: ffmpeg could not decode it: {}", video.display(), String::from_utf8_lossy(&o.stderr).trim())
         }
-        Ok(_) => pngs(scratch),
+        Ok(_) => files_with_extension(scratch, &["png"]),
     }
 }
 
@@ -96,6 +90,9 @@ const FOREGROUND_THRESHOLD: u8 = 12;
 pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     if a.gate_deg.is_nan() || a.gate_deg <= 0.0 {
         bail!("--gate-deg must be positive, not {}", a.gate_deg);
+    }
+    if a.poses_out.is_some() && a.poses.is_some() {
+        bail!("--poses-out writes the pose model's poses: it takes no --poses");
     }
     let videos = video_folders(&a.demos)?;
     let camera = formats::camera::read_camera(&a.demos.join("camera.json"), None)?;
@@ -133,7 +130,6 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
             _ => None,
         };
         let files = frame_files(&dir, truth.as_ref(), &scratch.path().join(name))?;
-        let sole_rgb = img.clone().into_rgb();
         // A sole the vision module cannot plan gives no burr frames: its video is skipped.
         let plan = match planner.plan_grey(&planner::template::grey_of(&img), img.width, img.height) {
             Ok(plan) => plan,
@@ -162,6 +158,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 })
                 .collect(),
             Source::Model(model) => {
+                let sole_rgb = img.into_rgb();
                 let mut out = Vec::with_capacity(files.len());
                 for (i, path) in files.iter().enumerate() {
                     let img = formats::image::read_png(path)?;
@@ -173,16 +170,9 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                             .with_context(|| format!("{} over {}", path.display(), dir.join("sole.png").display()))?;
                         p = models::pose::refine_roll_on_foreground(p, &fg, k);
                     }
-                    results.push(formats::bop::PoseResult {
-                        scene_id: v as u32,
-                        im_id: i as u32,
-                        obj_id: 1,
-                        score: f64::from(p.score),
-                        r: std::array::from_fn(|j| p.r[j / 3][j % 3]),
-                        t: p.t,
-                    });
+                    results.push(planner::pose::pose_result(&p, v as u32, i as u32));
                     if f64::from(p.score) >= a.min_score {
-                        out.push((Matrix3::from_fn(|i, j| p.r[i][j]), Vector3::from(p.t)));
+                        out.push(p.rt());
                     }
                 }
                 out

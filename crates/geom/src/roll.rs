@@ -85,12 +85,41 @@ fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Op
         }
     }
     // The body: its cross-sections, lines across the projected axis as long as it is
-    // wide, every half pixel along it.
+    // wide, every half pixel along it; and at each vertex of the profile the whole
+    // cross-section, the ellipse a circle seen at a slant makes, which reaches past the
+    // axis's end (by 4 mm, 8 px, beyond the rounded end of the handle seen at 45 degrees)
+    // and past every shoulder where the profile narrows.
+    let axis_dir = r * Vector3::z();
+    for &(z0, rad) in hook.body {
+        let c = Vector3::new(0.0, 0.0, z0);
+        let (u, v, z) = project(&c)?;
+        let cc = r * c + t;
+        let side = axis_dir.cross(&cc).try_normalize(1e-9)?;
+        let (su, sv, _) = project(&(c + r.transpose() * side))?;
+        let (au, av, _) = project(&(c + Vector3::z()))?;
+        let (sn, an) = ((su - u).hypot(sv - v), (au - u).hypot(av - v));
+        if sn < 1e-9 || an < 1e-9 {
+            return None;
+        }
+        let ((nu, nv), (lu, lv)) = (((su - u) / sn, (sv - v) / sn), ((au - u) / an, (av - v) / an));
+        let across = rad * fx / z;
+        let along = across * axis_dir.dot(&cc).abs() / cc.norm();
+        let m = (2.0 * across).ceil().max(1.0) as i64;
+        for j in -m..=m {
+            let f = j as f64 / m as f64;
+            let e = along * (1.0 - f * f).max(0.0).sqrt();
+            let q = (2.0 * e).ceil() as i64;
+            for i in -q..=q {
+                let w = (i as f64 * 0.5).clamp(-e, e);
+                let (x, y) = (u + across * f * nu + w * lu, v + across * f * nv + w * lv);
+                px.push((x.round() as i64, y.round() as i64));
+            }
+        }
+    }
     for seg in hook.body.windows(2) {
         let ((z0, r0), (z1, r1)) = (seg[0], seg[1]);
         let (a, b) = (project(&Vector3::new(0.0, 0.0, z0))?, project(&Vector3::new(0.0, 0.0, z1))?);
         let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
-        let axis_dir = r * Vector3::z();
         let n = (2.0 * len).ceil().max(1.0) as usize;
         for i in 0..=n {
             let f = i as f64 / n as f64;
@@ -116,6 +145,75 @@ fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Op
     px.sort_unstable();
     px.dedup();
     Some(px)
+}
+
+/// The disc of a foreground mask a footprint is scored in, as a local bitmap.
+struct Window {
+    /// The disc's pixel centre and half side: the bitmap covers `centre +- n`.
+    centre: (i64, i64),
+    n: i64,
+    /// Per local pixel: inside the disc, and inside and on the foreground.
+    inside: Vec<bool>,
+    on: Vec<bool>,
+    /// Foreground pixels in the disc.
+    fg_count: usize,
+}
+
+impl Window {
+    /// The disc of `radius` pixels round `(u, v)`; `None` where it lies outside the mask
+    /// or holds no foreground.
+    fn new(fg: &Mask, (u, v): (f64, f64), radius: f64) -> Option<Self> {
+        let n = radius.ceil() as i64;
+        let (w, h) = (i64::from(fg.width()), i64::from(fg.height()));
+        let (mx, my) = (u.round() as i64, v.round() as i64);
+        if mx + n < 0 || my + n < 0 || mx - n >= w || my - n >= h {
+            return None;
+        }
+        let side = 2 * n + 1;
+        let mut inside = vec![false; (side * side) as usize];
+        let mut on = vec![false; (side * side) as usize];
+        let mut fg_count = 0usize;
+        for dy in -n..=n {
+            for dx in -n..=n {
+                let (x, y) = (mx + dx, my + dy);
+                if (x as f64 - u).powi(2) + (y as f64 - v).powi(2) > radius * radius
+                    || x < 0
+                    || y < 0
+                    || x >= w
+                    || y >= h
+                {
+                    continue;
+                }
+                let i = ((dy + n) * side + dx + n) as usize;
+                inside[i] = true;
+                if fg.get(x, y) {
+                    on[i] = true;
+                    fg_count += 1;
+                }
+            }
+        }
+        (fg_count > 0).then_some(Self { centre: (mx, my), n, inside, on, fg_count })
+    }
+
+    /// Intersection over union, in the disc, of the footprint `px` shifted by `(sx, sy)`
+    /// pixels and the foreground.
+    fn iou(&self, px: &[(i64, i64)], (sx, sy): (i64, i64)) -> f64 {
+        let side = 2 * self.n + 1;
+        let (mut inter, mut area) = (0usize, 0usize);
+        for &(x, y) in px {
+            let (lx, ly) = (x + sx - self.centre.0 + self.n, y + sy - self.centre.1 + self.n);
+            if lx < 0 || ly < 0 || lx >= side || ly >= side {
+                continue;
+            }
+            let i = (ly * side + lx) as usize;
+            if self.inside[i] {
+                area += 1;
+                inter += usize::from(self.on[i]);
+            }
+        }
+        let union = area + self.fg_count - inter;
+        if union == 0 { 0.0 } else { inter as f64 / union as f64 }
+    }
 }
 
 /// What [`refine`] searches.
@@ -163,52 +261,8 @@ pub fn refine(
         return None;
     }
     let (mu, mv) = (fx * mid.x / mid.z + cx, fy * mid.y / mid.z + cy);
-    let radius = reach_mm * fx / mid.z + shift_px as f64 + 1.0;
-    let n = radius.ceil() as i64;
-    let (w, h) = (i64::from(fg.width()), i64::from(fg.height()));
-    let (mx, my) = (mu.round() as i64, mv.round() as i64);
-    if mx + n < 0 || my + n < 0 || mx - n >= w || my - n >= h {
-        return None;
-    }
-    // The disc as a local bitmap: inside, and foreground.
-    let side = 2 * n + 1;
-    let mut inside = vec![false; (side * side) as usize];
-    let mut on = vec![false; (side * side) as usize];
-    let mut fg_count = 0usize;
-    for dy in -n..=n {
-        for dx in -n..=n {
-            let (x, y) = (mx + dx, my + dy);
-            if (x as f64 - mu).powi(2) + (y as f64 - mv).powi(2) > radius * radius || x < 0 || y < 0 || x >= w || y >= h
-            {
-                continue;
-            }
-            let i = ((dy + n) * side + dx + n) as usize;
-            inside[i] = true;
-            if fg.get(x, y) {
-                on[i] = true;
-                fg_count += 1;
-            }
-        }
-    }
-    if fg_count == 0 {
-        return None;
-    }
-    let score = |px: &[(i64, i64)], (sx, sy): (i64, i64)| -> f64 {
-        let (mut inter, mut area) = (0usize, 0usize);
-        for &(x, y) in px {
-            let (lx, ly) = (x + sx - mx + n, y + sy - my + n);
-            if lx < 0 || ly < 0 || lx >= side || ly >= side {
-                continue;
-            }
-            let i = (ly * side + lx) as usize;
-            if inside[i] {
-                area += 1;
-                inter += usize::from(on[i]);
-            }
-        }
-        let union = area + fg_count - inter;
-        if union == 0 { 0.0 } else { inter as f64 / union as f64 }
-    };
+    let window = Window::new(fg, (mu, mv), reach_mm * fx / mid.z + shift_px as f64 + 1.0)?;
+    let score = |px: &[(i64, i64)], s: (i64, i64)| window.iou(px, s);
     // A candidate: the heading turn about the ray through `mid`, then the roll.
     let ray = Unit::new_normalize(mid);
     // A sub-pixel shift moves the pose across the view at the end's depth.
@@ -268,6 +322,76 @@ pub fn refine(
         return None;
     }
     let (r, t) = posed(hd, deg, (sub.0 + s.0 as f64, sub.1 + s.1 as f64));
+    Some(Rolled { r, t, iou })
+}
+
+/// The most [`pin`] turns the tilt either way, degrees.
+pub const PIN_TILT_DEG: f64 = 12.0;
+
+/// The pose of rotation `r` (model to camera) placed so that the model point `tip` lies at
+/// `at` (camera frame, mm), then turned about it to fit the body of revolution `body` (its
+/// profile `(z, r)` along the model's `z`) to the foreground `fg`: the heading about the
+/// camera ray through `at` (up to half [`HEADING_DEG`] either way) and the tilt about the
+/// axis normal to that ray and to the body's (up to [`PIN_TILT_DEG`] either way, which
+/// lengthens or shortens the body's image), every degree, then every quarter degree round
+/// the best; `k = [fx, fy, cx, cy]`. A tool whose tip is known to touch a point (a blade at
+/// work on a burr whose depth the camera's pose gives) is seen end to end in the image:
+/// how far its other end reaches is its tilt, which the widths of a thin body's image
+/// read poorly. `None` where the body is behind the camera, seen end-on, or nothing of
+/// the mask lies near it.
+pub fn pin(
+    fg: &Mask,
+    body: &[(f64, f64)],
+    r: &Matrix3<f64>,
+    k: [f64; 4],
+    tip: &Vector3<f64>,
+    at: &Vector3<f64>,
+) -> Option<Rolled> {
+    let [fx, fy, cx, cy] = k;
+    let (z_lo, z_hi) = (body.first()?.0, body.last()?.0);
+    let t0 = at - r * tip;
+    let mid = r * Vector3::new(0.0, 0.0, 0.5 * (z_lo + z_hi)) + t0;
+    let near = body.iter().map(|&(z, _)| (r * Vector3::new(0.0, 0.0, z) + t0).z).fold(f64::MAX, f64::min);
+    if near < 10.0 || at.z < 10.0 {
+        return None;
+    }
+    // The disc: the body's reach from its middle, and as far as the tilt swings it.
+    let lever = body.iter().map(|&(z, rad)| (Vector3::new(rad, 0.0, z) - tip).norm()).fold(0.0, f64::max);
+    let reach = body
+        .iter()
+        .map(|&(z, rad)| (Vector3::new(rad, 0.0, z) - Vector3::new(0.0, 0.0, 0.5 * (z_lo + z_hi))).norm())
+        .fold(0.0, f64::max);
+    let radius = (reach + lever * PIN_TILT_DEG.to_radians().sin() + 2.0) * fx / near;
+    let window = Window::new(fg, (fx * mid.x / mid.z + cx, fy * mid.y / mid.z + cy), radius)?;
+    let ray = Unit::new_normalize(*at);
+    let tilt_axis = Unit::try_new(ray.cross(&(r * Vector3::z())), 1e-6)?;
+    let shape = Hook { centre: &[], half_width_mm: 0.0, body };
+    let posed = |heading: f64, tilt: f64| -> (Matrix3<f64>, Vector3<f64>) {
+        let turn = Rotation3::from_axis_angle(&ray, heading.to_radians())
+            * Rotation3::from_axis_angle(&tilt_axis, tilt.to_radians());
+        let rr = turn * r;
+        (rr, at - rr * tip)
+    };
+    // The best (heading, tilt, IoU) of those given and `best`.
+    let search = |headings: &[f64], tilts: &[f64], mut best: Option<(f64, f64, f64)>| {
+        for &hd in headings {
+            for &tl in tilts {
+                let (rr, tt) = posed(hd, tl);
+                let iou = window.iou(&footprint(&shape, &rr, &tt, k)?, (0, 0));
+                if best.is_none_or(|b| iou > b.2) {
+                    best = Some((hd, tl, iou));
+                }
+            }
+        }
+        best
+    };
+    let steps = |c: f64, step: f64, m: i32| -> Vec<f64> { (-m..=m).map(|i| c + step * f64::from(i)).collect() };
+    let best = search(&steps(0.0, 1.0, (HEADING_DEG / 2.0) as i32), &steps(0.0, 1.0, PIN_TILT_DEG as i32), None)?;
+    let (hd, tl, iou) = search(&steps(best.0, 0.25, 3), &steps(best.1, 0.25, 3), Some(best))?;
+    if iou <= 0.0 {
+        return None;
+    }
+    let (r, t) = posed(hd, tl);
     Some(Rolled { r, t, iou })
 }
 
@@ -338,6 +462,48 @@ mod tests {
             prop_assert!(err < 5.0, "off by {err} degrees (iou {})", got.iou);
             let moved = (got.r * Vector3::new(0.0, 0.0, 125.0) + got.t - end).norm();
             prop_assert!(moved < 1.0, "the end {moved} mm off");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+        /// A handle and shaft drawn with its tip at a known point is found, pinned there,
+        /// from a start tilted up to 8 degrees and turned up to 3 degrees about the tip,
+        /// for axes 25-60 degrees from the view ray.
+        #[test]
+        fn pinned_tilt_and_heading_are_recovered(
+            tilt in 25.0f64..60.0,
+            heading in 0.0f64..360.0,
+            d_tilt in -8.0f64..8.0,
+            d_heading in -3.0f64..3.0,
+            (ax, ay) in (-60.0f64..60.0, -40.0f64..40.0),
+        ) {
+            const LATHE: [(f64, f64); 7] = [(0.5, 5.0), (2.0, 9.0), (5.0, 11.0), (60.0, 13.0), (96.0, 8.0), (100.5, 2.4), (137.0, 1.8)];
+            let k = [615.0, 615.0, 320.0, 240.0];
+            let tip = Vector3::new(8.0, 0.0, 140.0);
+            let at = Vector3::new(ax, ay, 420.0);
+            // The axis (model z) tilted away from the camera, the tip farthest.
+            let r_true = *(Rotation3::from_axis_angle(&Vector3::z_axis(), heading.to_radians())
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt.to_radians()))
+            .matrix();
+            let t_true = at - r_true * tip;
+            let body = Hook { centre: &[], half_width_mm: 0.0, body: &LATHE };
+            let mut fg = Mask::new(640, 480);
+            for (x, y) in footprint(&body, &r_true, &t_true, k).unwrap() {
+                if (0..640).contains(&x) && (0..480).contains(&y) {
+                    fg.set(x as u32, y as u32, true);
+                }
+            }
+            let ray = Unit::new_normalize(at);
+            let across = Unit::new_normalize(ray.cross(&(r_true * Vector3::z())));
+            let r0 = Rotation3::from_axis_angle(&ray, d_heading.to_radians()).matrix()
+                * Rotation3::from_axis_angle(&across, d_tilt.to_radians()).matrix()
+                * r_true;
+            let got = pin(&fg, &LATHE, &r0, k, &tip, &at).unwrap();
+            let axis_err = (got.r * Vector3::z()).angle(&(r_true * Vector3::z())).to_degrees();
+            prop_assert!(axis_err < 0.75, "axis {axis_err} degrees off (iou {})", got.iou);
+            prop_assert!((got.r * tip + got.t - at).norm() < 1e-9, "the tip moved");
         }
     }
 

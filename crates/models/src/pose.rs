@@ -1247,6 +1247,36 @@ pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4])
     Pose::from_rt(pose.score, &r, &t)
 }
 
+/// The blade's tip, the TCP, in model coordinates, mm (`tool.json`'s `tcp_in_model_mm`).
+pub const TOOL_TCP_MM: [f64; 3] = [8.7239, 0.0, 140.654];
+
+/// The pose with its blade's tip moved to `at` (camera frame, mm: where a tool at work
+/// touches the part), then turned about the tip to the heading and tilt at which the
+/// whole handle and shaft ([`TOOL_LATHE`]) best overlap the foreground mask
+/// ([`geom::roll::pin`]: the handle's far end, 140 mm from the tip, reads the tilt that
+/// the widths of the handle's image read poorly), then turned about its axis to the roll
+/// at which the hook fits (as in [`refine_roll_on_foreground`], shifts up to 2 px: the
+/// roll found before the tilt was corrected was off by 5 degrees on `gen-demos --seed 7`),
+/// and pinned and turned again. Each step keeps the pose as it was where it finds
+/// nothing; the score kept.
+pub fn pin_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4], at: &nalgebra::Vector3<f64>) -> Pose {
+    let tip = nalgebra::Vector3::from(TOOL_TCP_MM);
+    let line = tool_hook_line();
+    let hook = geom::roll::Hook { centre: &line, half_width_mm: 1.6, body: &TOOL_LATHE[8..] };
+    let (mut r, mut t) = pose.rt();
+    let pin = |r: &nalgebra::Matrix3<f64>| geom::roll::pin(fg, &TOOL_LATHE, r, k, &tip, at);
+    if let Some(f) = pin(&r) {
+        (r, t) = (f.r, f.t);
+        if let Some(f) = geom::roll::refine(fg, &hook, &r, &t, k, 2, geom::roll::Search::Roll) {
+            (r, t) = (f.r, f.t);
+        }
+        if let Some(f) = pin(&r) {
+            (r, t) = (f.r, f.t);
+        }
+    }
+    Pose::from_rt(pose.score, &r, &t)
+}
+
 /// A pose of the tool refined on the silhouette of its handle and shaft
 /// ([`geom::silhouette::refine_pose`] on [`TOOL_LATHE`], placing the axis point 50 mm
 /// along it): the depth, the position along the axis and the tilt out of the image

@@ -29,3 +29,13 @@ pub fn templates() -> Result<Vec<Template>, PlanError> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_pose_models_tcp_is_the_bundled_tools() {
+        let tool: serde_json::Value = serde_json::from_str(super::TOOL_JSON).unwrap();
+        let tcp: Vec<f64> = tool["tcp_in_model_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(tcp, models::pose::TOOL_TCP_MM);
+    }
+}

@@ -42,10 +42,50 @@ pub fn local_orientations(
     (quats, rejected)
 }
 
+/// Where the camera ray of direction `ray` (camera frame) meets the working plane under
+/// the plan's waypoints (normal to the optical axis at their mean depth): the point a
+/// tool's tip seen along that ray touches, if it is at work on the sole. Camera frame,
+/// mm; `None` where the plan has no waypoint or the ray does not run into the plane.
+pub fn on_waypoint_plane(plan: &Plan, camera: &Camera, ray: &Vector3<f64>) -> Option<Vector3<f64>> {
+    let points: Vec<Vector3<f64>> = plan.burrs.iter().flat_map(|b| &b.waypoints).map(|w| w.p_mm).collect();
+    on_plane_under(&points, camera, ray)
+}
+
+/// [`on_waypoint_plane`] of base-frame points (mm).
+fn on_plane_under(points: &[Vector3<f64>], camera: &Camera, ray: &Vector3<f64>) -> Option<Vector3<f64>> {
+    let inv = camera.t_base_cam.try_inverse()?;
+    let (r_cb, t_cb) = (inv.fixed_view::<3, 3>(0, 0).into_owned(), inv.fixed_view::<3, 1>(0, 3).into_owned());
+    if points.is_empty() || ray.z < 1e-9 {
+        return None;
+    }
+    let depth = points.iter().map(|p| (r_cb * p + t_cb).z).sum::<f64>() / points.len() as f64;
+    (depth > 0.0).then(|| ray * (depth / ray.z))
+}
+
 #[cfg(test)]
 mod tests {
     use geom::frames::{mean_rotation, quaternion_wxyz, rotation_of};
     use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    #[test]
+    fn a_ray_meets_the_working_plane_where_its_pixel_lies() {
+        let cam = geom::Camera::default();
+        let on = |u: f64, v: f64| cam.pixel_to_base(geom::Point::new(u, v)).unwrap().coords;
+        let points = [on(100.0, 80.0), on(500.0, 300.0), on(320.0, 400.0)];
+        for (u, v) in [(320.0, 240.0), (12.0, 470.0), (600.0, 30.0)] {
+            let want = cam.pixel_to_cam(geom::Point::new(u, v)).unwrap().coords;
+            // Any direction along the pixel's ray: the same point.
+            let got = super::on_plane_under(&points, &cam, &(want * 0.37)).unwrap();
+            assert!((got - want).norm() < 1e-9, "{got} against {want}");
+        }
+        // A plane 5 mm nearer the camera (points lifted along the up direction).
+        let up = cam.up_base() * 5.0;
+        let lifted: Vec<_> = points.iter().map(|p| p + up).collect();
+        let got = super::on_plane_under(&lifted, &cam, &Vector3::new(0.0, 0.0, 1.0)).unwrap();
+        assert!((got.z - (cam.z_c_mm - 5.0)).abs() < 1e-9, "{got}");
+        assert!(super::on_plane_under(&[], &cam, &Vector3::z()).is_none());
+        assert!(super::on_plane_under(&points, &cam, &-Vector3::z()).is_none());
+    }
 
     #[test]
     fn frames_exactly_at_r_prime_give_it_back() {

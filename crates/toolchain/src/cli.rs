@@ -137,6 +137,18 @@ pub enum RollFrom {
     Model,
 }
 
+/// Where `learn-orientation` puts the blade's tip, with the pose model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PinTip {
+    /// On the sole: where the camera ray through the tip's image meets the plane of the
+    /// waypoints (the expert is cutting the burr), the tool then turned about it to fit
+    /// the whole handle to the foreground (`geom::roll::pin`; needs `--roll foreground`).
+    #[default]
+    Plane,
+    /// Where the pose model (and its refinements) put it.
+    None,
+}
+
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {
@@ -430,6 +442,10 @@ pub struct LearnOrientationArgs {
     /// The pose checkpoint that reads the frames when `--poses` is not given.
     #[arg(long, default_value = "checkpoints/pose")]
     pub pose: PathBuf,
+    /// The vision module's trained models (`seg/`, `pix2pix/`), as `plan`'s: each one used
+    /// where its folder holds a `model.bpk`, Otsu and the closing where not.
+    #[arg(long, default_value = "checkpoints")]
+    pub checkpoints: PathBuf,
     /// What follows the pose network: by default the silhouette refinement with the tool
     /// pointing down, away from the camera, as it does deburring a sole under it.
     #[arg(long, value_enum, default_value_t = PoseRefine::SilhouetteDown)]
@@ -437,6 +453,9 @@ pub struct LearnOrientationArgs {
     /// Where the roll about the handle's axis comes from, with the pose model.
     #[arg(long, value_enum, default_value_t)]
     pub roll: RollFrom,
+    /// Where the blade's tip is, with the pose model.
+    #[arg(long, value_enum, default_value_t)]
+    pub pin: PinTip,
     /// Frames whose pose scores below this (the pose model's objectness) are rejected.
     #[arg(long, default_value_t = 0.0)]
     pub min_score: f64,

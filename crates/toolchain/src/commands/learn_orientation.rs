@@ -1,7 +1,7 @@
 //! `toolchain learn-orientation`: eq. (6) on every demonstration frame, then Markley's
 //! quaternion mean of the frames that agree with the consensus.
 
-use crate::cli::{LearnOrientationArgs, RollFrom};
+use crate::cli::{LearnOrientationArgs, PinTip, RollFrom};
 use anyhow::{Context, bail};
 use nalgebra::{Matrix3, Vector3};
 use planner::pipeline::Planner;
@@ -86,6 +86,25 @@ fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow:
 /// and its roll flipped in more frames (seeds 7 and 8, see the README).
 const FOREGROUND_THRESHOLD: u8 = 12;
 
+/// The vision module that plans each video's sole: the bundled templates, the
+/// segmentation network and Pix2Pix of `checkpoints` where it holds them (as `plan`).
+fn vision_module(checkpoints: &Path, camera: geom::Camera) -> anyhow::Result<Planner> {
+    let mut planner = Planner::new(planner::bundled::templates()?, camera);
+    let seg = checkpoints.join("seg");
+    if seg.join("model.bpk").is_file() {
+        let m = planner::model::SegModel::load(&seg)
+            .with_context(|| format!("loading the segmentation model from {}", seg.display()))?;
+        planner.model = Some(std::sync::Arc::new(m));
+    }
+    let p2p = checkpoints.join("pix2pix");
+    if p2p.join("model.bpk").is_file() {
+        let m = planner::reconstruct::Pix2pixModel::load(&p2p)
+            .with_context(|| format!("loading the pix2pix model from {}", p2p.display()))?;
+        planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
+    }
+    Ok(planner)
+}
+
 /// R' with the frames used, rejected, and the spread.
 pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
     if a.gate_deg.is_nan() || a.gate_deg <= 0.0 {
@@ -118,7 +137,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         tool["tcp_in_model_mm"][1].as_f64().unwrap_or(0.0),
         tool["tcp_in_model_mm"][2].as_f64().unwrap_or(0.0),
     );
-    let planner = Planner::new(planner::bundled::templates()?, camera.clone());
+    let planner = vision_module(&a.checkpoints, camera.clone())?;
     let (mut quats, mut rejected, mut results, mut skipped) = (Vec::new(), 0, Vec::new(), Vec::new());
     let scratch = tempfile::tempdir().context("a scratch folder for decoded frames")?;
     for (v, name) in videos.iter().enumerate() {
@@ -131,7 +150,9 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         };
         let files = frame_files(&dir, truth.as_ref(), &scratch.path().join(name))?;
         // A sole the vision module cannot plan gives no burr frames: its video is skipped.
-        let plan = match planner.plan_grey(&planner::template::grey_of(&img), img.width, img.height) {
+        let (width, height) = (img.width, img.height);
+        let sole_rgb = img.into_rgb();
+        let plan = match planner.plan_rgb(&sole_rgb, width, height) {
             Ok(plan) => plan,
             Err(e) => {
                 eprintln!("warning: {} skipped, planning {}: {e}", name, dir.join("sole.png").display());
@@ -158,24 +179,34 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 })
                 .collect(),
             Source::Model(model) => {
-                let sole_rgb = img.into_rgb();
-                let mut out = Vec::with_capacity(files.len());
-                for (i, path) in files.iter().enumerate() {
-                    let img = formats::image::read_png(path)?;
-                    let size = (img.width as usize, img.height as usize);
-                    let rgb = img.into_rgb();
-                    let mut p = model.predict(&rgb, size, k).with_context(|| path.display().to_string())?;
-                    if a.roll == RollFrom::Foreground {
-                        let fg = planner::pose::foreground(&rgb, &sole_rgb, size, FOREGROUND_THRESHOLD)
-                            .with_context(|| format!("{} over {}", path.display(), dir.join("sole.png").display()))?;
-                        p = models::pose::refine_roll_on_foreground(p, &fg, k);
-                    }
-                    results.push(planner::pose::pose_result(&p, v as u32, i as u32));
-                    if f64::from(p.score) >= a.min_score {
-                        out.push(p.rt());
-                    }
-                }
-                out
+                // Every frame read on the cores, in frame order.
+                use rayon::prelude::*;
+                let read: Vec<models::pose::Pose> = files
+                    .par_iter()
+                    .map(|path| {
+                        let img = formats::image::read_png(path)?;
+                        let size = (img.width as usize, img.height as usize);
+                        let rgb = img.into_rgb();
+                        let mut p = model.predict(&rgb, size, k).with_context(|| path.display().to_string())?;
+                        if a.roll == RollFrom::Foreground {
+                            let fg = planner::pose::foreground(&rgb, &sole_rgb, size, FOREGROUND_THRESHOLD)
+                                .with_context(|| {
+                                    format!("{} over {}", path.display(), dir.join("sole.png").display())
+                                })?;
+                            p = models::pose::refine_roll_on_foreground(p, &fg, k);
+                            if a.pin == PinTip::Plane {
+                                let (r, t) = p.rt();
+                                let tip = r * Vector3::from(models::pose::TOOL_TCP_MM) + t;
+                                if let Some(at) = planner::lfd::on_waypoint_plane(&plan, &camera, &tip) {
+                                    p = models::pose::pin_on_foreground(p, &fg, k, &at);
+                                }
+                            }
+                        }
+                        Ok(p)
+                    })
+                    .collect::<anyhow::Result<_>>()?;
+                results.extend(read.iter().enumerate().map(|(i, p)| planner::pose::pose_result(p, v as u32, i as u32)));
+                read.iter().filter(|p| f64::from(p.score) >= a.min_score).map(|p| p.rt()).collect()
             }
         };
         rejected += files.len() - poses.len();

@@ -16,7 +16,10 @@
 //! of the tilt (towards or away from the camera), each searched a few degrees, per cent
 //! and millimetres round it, are scored on the same widths in full perspective (each
 //! station's ray meets the axis where it meets it, and the nearer end looks wider), and
-//! the better kept. The roll about the axis is not seen and stays the pose's.
+//! the better kept. The roll about the axis is not seen and stays the pose's. The width
+//! expected at a station is the silhouette's, not the profile's radius alone: a slanted
+//! view shows each cross-section as an ellipse, so a rounded end reaches past the axis's
+//! end (`RadiusTable::slanted`, at the start's slant and at each sign's).
 //!
 //! Model-based trackers read edges along the normals of a projected model the same way
 //! (RAPiD and its successors). Measured on the tool renders' validation split with the
@@ -328,6 +331,41 @@ impl RadiusTable {
         Self { z0, r: r.collect() }
     }
 
+    /// The half-width of the body's image across its axis, in mm of radius, at `z` seen
+    /// with the axis at `tan_g` (the tangent of its angle from the line of sight): each
+    /// cross-section is a circle that a slanted view shows as an ellipse, `r` across the
+    /// axis and `r cos g` along it, `(z' - z) sin g` from `z`'s place on the image, so the
+    /// silhouette's width at `z` is the widest chord of those ellipses there,
+    /// `max r(z') (1 - ((z - z') tan g / r(z'))^2)^(1/2)`. Past a rounded end it reaches on
+    /// (4 mm past the handle's end seen at 45 degrees); the profile's own radius where the
+    /// axis lies across the view. Reaches out at most [`BEYOND_MM`] past either end.
+    fn slanted(&self, tan_g: f64) -> Self {
+        if !tan_g.is_finite() || tan_g <= 0.0 {
+            return Self { z0: self.z0, r: self.r.clone() };
+        }
+        let r_max = self.r.iter().copied().filter(|r| r.is_finite()).fold(0.0, f64::max);
+        let lead = ((r_max / tan_g).min(BEYOND_MM) / Self::STEP).ceil() as usize;
+        let window = ((r_max / tan_g) / Self::STEP).ceil().min(self.r.len() as f64) as usize;
+        let n = self.r.len() + 2 * lead;
+        let z0 = self.z0 - lead as f64 * Self::STEP;
+        let r = (0..n)
+            .map(|i| {
+                let own = i.checked_sub(lead).and_then(|j| self.r.get(j)).copied().unwrap_or(0.0);
+                if own.is_nan() {
+                    return own;
+                }
+                let z = z0 + i as f64 * Self::STEP;
+                let (lo, hi) = (i.saturating_sub(window).max(lead), (i + window + 1).min(lead + self.r.len()));
+                (lo..hi).fold(own, |best, j| {
+                    let rj = self.r[j - lead];
+                    let off = (z - (z0 + j as f64 * Self::STEP)) * tan_g;
+                    if rj.is_nan() || off.abs() >= rj { best } else { best.max(rj * (1.0 - (off / rj).powi(2)).sqrt()) }
+                })
+            })
+            .collect();
+        Self { z0, r }
+    }
+
     /// The radius at `z`: 0 off the object, NaN past the profile where the object goes on.
     fn at(&self, z: f64) -> f64 {
         let i = ((z - self.z0) / Self::STEP).round();
@@ -400,7 +438,13 @@ pub fn refine_pose(
     if measured < MIN_MEASURED {
         return None;
     }
-    let table = RadiusTable::new(lathe);
+    // The widths the profile makes seen at the pose's slant (see `RadiusTable::slanted`).
+    let plain = RadiusTable::new(lathe);
+    let slant = |a: &Vector3<f64>, ray: &Vector3<f64>| {
+        let cos = a.dot(ray).abs().min(1.0);
+        plain.slanted((1.0 - cos * cos).sqrt() / cos.max(1e-9))
+    };
+    let table = slant(&a0, &ray0);
     // Coarse to fine: ratio 0.64-1.36, shift +-30 mm, stretch e^+-0.9, then twice
     // three times finer round the best.
     let mut best = search(&table, &st, z_ref, (1.0, 0.0, 0.0), (0.04, 3.0, 0.09), 9, (f64::INFINITY, (1.0, 0.0, 0.0)));
@@ -429,6 +473,7 @@ pub fn refine_pose(
     let mut out: Option<Refined> = None;
     for &sign in signs {
         let tilt0 = (sign * along).atan2(m);
+        let table = slant(&(e * tilt0.cos() + ray * tilt0.sin()), &ray);
         let mut best = (f64::INFINITY, c, a);
         for l in -3..=3 {
             let tilt = tilt0 + (2.0 * f64::from(l)).to_radians();
@@ -481,25 +526,26 @@ mod tests {
         [(0.5, 5.0), (2.0, 9.0), (5.0, 11.0), (30.0, 12.5), (60.0, 13.0), (85.0, 11.5), (96.0, 8.0), (100.0, 5.0)];
 
     /// A frame of a uniform light lathe on a darker background, drawn by its silhouette:
-    /// each pixel inside the projected band of some quarter millimetre of the axis.
+    /// each pixel whose ray meets some cross-section (every quarter millimetre of the
+    /// axis) inside the body, in full perspective (so a slanted view shows the rounded
+    /// end reaching past the axis's end).
     fn draw(lathe: &Lathe, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4], (w, h): (usize, usize)) -> Vec<u8> {
         let mut rgb = vec![60u8; w * h * 3];
         let a: Vector3<f64> = r.column(2).into();
         let mut z = lathe.profile[0].0;
         while z <= lathe.profile[lathe.profile.len() - 1].0 {
             let p3 = r * Vector3::new(0.0, 0.0, z) + t;
+            let rad = lathe.radius(z);
             let u = a.cross(&p3).normalize();
-            let (p, e) = (project(&p3, k).unwrap(), project(&(p3 + lathe.radius(z) * u), k).unwrap());
-            let hw = (e - p).norm();
-            let along = project(&(p3 + 0.25 * a), k).unwrap() - p;
-            let (len, d) = (along.norm(), along.normalize());
-            let (x0, x1) = ((p.x - hw - len - 1.0).max(0.0) as usize, ((p.x + hw + len + 1.0) as usize).min(w - 1));
-            let (y0, y1) = ((p.y - hw - len - 1.0).max(0.0) as usize, ((p.y + hw + len + 1.0) as usize).min(h - 1));
+            let p = project(&p3, k).unwrap();
+            let hw = (project(&(p3 + rad * u), k).unwrap() - p).norm() + 2.0;
+            let (x0, x1) = ((p.x - hw).max(0.0) as usize, ((p.x + hw) as usize).min(w - 1));
+            let (y0, y1) = ((p.y - hw).max(0.0) as usize, ((p.y + hw) as usize).min(h - 1));
             for y in y0..=y1 {
                 for x in x0..=x1 {
-                    let q = Vector2::new(x as f64, y as f64) - p;
-                    let s = q.dot(&d);
-                    if (0.0..=len).contains(&s) && (q - s * d).norm() <= hw {
+                    let d = Vector3::new((x as f64 - k[2]) / k[0], (y as f64 - k[3]) / k[1], 1.0);
+                    let hit = d * (a.dot(&p3) / a.dot(&d));
+                    if (hit - p3).norm() <= rad {
                         for ch in 0..3 {
                             rgb[(y * w + x) * 3 + ch] = 200;
                         }
@@ -589,6 +635,25 @@ mod tests {
             assert!(angle_deg(&fz, &a) < 4.0, "axis {} deg off at heading {heading}", angle_deg(&fz, &a));
             assert!(fz.dot(&ray) > 0.0);
         }
+    }
+
+    #[test]
+    fn a_slanted_view_widens_the_body_past_its_end() {
+        let cylinder = Lathe { profile: &[(0.0, 10.0), (50.0, 10.0)], beyond_mm: 0.0 };
+        let plain = RadiusTable::new(&cylinder);
+        // At 45 degrees the end disc's ellipse reaches 10 mm past the end along the
+        // axis's image (r cos g over sin g): 5 mm past it, a chord of 10 (3/4)^(1/2).
+        let slanted = plain.slanted(1.0);
+        assert!((slanted.at(-5.0) - 10.0 * 0.75f64.sqrt()).abs() < 0.05, "{}", slanted.at(-5.0));
+        assert!((slanted.at(25.0) - 10.0).abs() < 1e-12);
+        assert!((slanted.at(55.0) - 10.0 * 0.75f64.sqrt()).abs() < 0.05);
+        assert_eq!(slanted.at(-10.5), 0.0);
+        // Across the view (the axis normal to the line of sight) nothing reaches past.
+        let across = plain.slanted(1e9);
+        assert_eq!((across.at(-1.0), across.at(25.0)), (0.0, 10.0));
+        // A blade past the profile still counts neither way.
+        let tool = RadiusTable::new(&Lathe { profile: &[(0.0, 10.0), (50.0, 10.0)], beyond_mm: 10.0 });
+        assert!(tool.slanted(1.0).at(55.0).is_nan());
     }
 
     #[test]

@@ -120,6 +120,9 @@ pub struct Planner {
     /// this share of the way from the sole's median grey to the background's (a shadow or
     /// a screw head lies farther). `None` keeps every burr.
     pub material_check: Option<f64>,
+    /// With the material check, on a colour image: drop burrs whose colour a shadow on
+    /// the background explains better than the sole's material ([`shadow_like`]).
+    pub shadow_check: bool,
     /// Moves the segmented outline to the strongest image edge within this band
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge. `None` keeps the mask as segmented.
@@ -146,6 +149,7 @@ impl Planner {
             fit_spacing_px: 3.0,
             tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
             material_check: Some(0.4),
+            shadow_check: true,
             edge_refine: Some(EDGE_BAND),
         }
     }
@@ -226,34 +230,66 @@ fn median(mut v: Vec<u8>) -> f64 {
     f64::from(*m)
 }
 
-/// Drops burrs whose grey is not the sole's (see [`Planner::material_check`]) and
-/// renumbers the rest.
-fn keep_sole_material(plan: &mut Plan, grey: &[u8], alpha: f64) {
+/// Drops burrs whose grey is not the sole's (see [`Planner::material_check`]) and, in a
+/// colour image (`channels` 3, interleaved in `image`), burrs whose colour a shadow on
+/// the background explains better than the sole's material ([`shadow_like`]); renumbers
+/// the rest.
+fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usize, alpha: f64) {
     let w = plan.mask.width() as usize;
-    // The sole: the fitted template's pixels.
-    let sole: Vec<u8> = plan
-        .nominal
-        .as_raw()
-        .iter()
-        .enumerate()
-        .filter(|(i, v)| **v != 0 && i % 7 == 0)
-        .map(|(i, _)| grey[i])
-        .collect();
+    // The sole: the fitted template's pixels; the background: beyond 8 px of the mask.
+    let sole: Vec<usize> =
+        plan.nominal.as_raw().iter().enumerate().filter(|(i, v)| **v != 0 && i % 7 == 0).map(|(i, _)| i).collect();
     let far = geom::morph::dilate_square(&plan.mask, 8);
-    let bg: Vec<u8> =
-        far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| grey[i]).collect();
-    let (s, b) = (median(sole), median(bg));
+    let bg: Vec<usize> =
+        far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| i).collect();
+    let grey_of = |px: &[usize]| median(px.iter().map(|&i| grey[i]).collect());
+    let (s, b) = (grey_of(&sole), grey_of(&bg));
     let span = b - s;
-    if span.abs() < 1.0 {
-        return;
-    }
+    let colour = (channels == 3 && image.len() == grey.len() * 3).then(|| {
+        let of = |px: &[usize]| -> [f64; 3] {
+            std::array::from_fn(|c| median(px.iter().map(|&i| image[i * 3 + c]).collect()))
+        };
+        (of(&sole), of(&bg), of)
+    });
     plan.burrs.retain(|burr| {
-        let g = median(burr.found.pixels.iter().map(|&(x, y)| grey[y as usize * w + x as usize]).collect());
-        (g - s) / span <= alpha
+        let px: Vec<usize> = burr.found.pixels.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
+        if span.abs() >= 1.0 && (grey_of(&px) - s) / span > alpha {
+            return false;
+        }
+        !colour.as_ref().is_some_and(|(sole, bg, of)| shadow_like(of(&px), *sole, *bg))
     });
     for (i, b) in plan.burrs.iter_mut().enumerate() {
         b.id = i;
     }
+}
+
+/// The least a sole's colour lies from every shade of the background's (RGB levels) for
+/// [`shadow_like`] to tell them apart.
+const SHADOW_MIN_LEVELS: f64 = 6.0;
+
+/// Whether a region of median colour `c` is a shadow on the background (`bg` darkened, as
+/// a shadow darkens a surface and keeps its colour: `k bg`, `k` from 0.3 to 1) rather
+/// than the sole's material (`sole`, or a pixel shared by sole and background, on the
+/// segment between them): nearer the shadows by 2 levels. Never where the sole's own
+/// colour is within [`SHADOW_MIN_LEVELS`] of a shade of the background (a grey sole on a
+/// grey bench), where colour cannot tell them apart. Under the brighter light a sole and
+/// its shadow can have one grey (the grey check keeps such a strip), not one colour.
+fn shadow_like(c: [f64; 3], sole: [f64; 3], bg: [f64; 3]) -> bool {
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    // Distance from p to the segment a + u (b - a), u in [lo, hi] of its length.
+    let to_segment = |p: [f64; 3], a: [f64; 3], b: [f64; 3], lo: f64, hi: f64| {
+        let d = sub(b, a);
+        let len2 = dot(d, d);
+        let u = if len2 < 1e-12 { lo } else { (dot(sub(p, a), d) / len2).clamp(lo, hi) };
+        let q = [a[0] + u * d[0], a[1] + u * d[1], a[2] + u * d[2]];
+        dot(sub(p, q), sub(p, q)).sqrt()
+    };
+    let shadow = |p: [f64; 3]| to_segment(p, [0.0; 3], bg, 0.3, 1.0);
+    if shadow(sole) < SHADOW_MIN_LEVELS {
+        return false;
+    }
+    shadow(c) + 2.0 < to_segment(c, sole, bg, 0.0, 1.0)
 }
 
 /// The largest component with its holes filled, worked out in a window one pixel round
@@ -316,18 +352,21 @@ impl Planner {
     ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let mask = self.sole_mask(&self.segmenter.raw(grey, width, height), image, channels)?;
-        self.plan_segmented(mask, None, None, grey, t0)
+        self.plan_segmented(mask, None, None, grey, (image, channels), t0)
     }
 
     /// The stages after segmentation, shared by both segmenters: reconstruction, the
     /// match (against template `only` when the class is known), the material check on
-    /// `grey` and the timings, counted from `t0`, the start of segmentation.
+    /// `grey` and on `image` (its interleaved values and how many a pixel: the grey image
+    /// itself or the colour one) and the timings, counted from `t0`, the start of
+    /// segmentation.
     fn plan_segmented(
         &self,
         mask: Mask,
         only: Option<usize>,
         score: Option<f64>,
         grey: &[u8],
+        image: (&[u8], usize),
         t0: Instant,
     ) -> Result<Plan, PlanError> {
         let segment = ms(t0);
@@ -335,7 +374,8 @@ impl Planner {
         plan.score = score;
         if let Some(alpha) = self.material_check {
             let t2 = Instant::now();
-            keep_sole_material(&mut plan, grey, alpha);
+            let channels = if self.shadow_check { image.1 } else { 1 };
+            keep_sole_material(&mut plan, grey, image.0, channels, alpha);
             plan.timings.path += ms(t2);
         }
         plan.timings.segment = segment;
@@ -359,7 +399,7 @@ impl Planner {
         // than the network's heatmaps (checkpoints/seg/eval-segm-ap.json has both errors).
         let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
         let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
-        self.plan_segmented(mask, only, Some(pred.score()), &grey, t0)
+        self.plan_segmented(mask, only, Some(pred.score()), &grey, (rgb, 3), t0)
     }
 
     /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up
@@ -565,6 +605,24 @@ impl Plan {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shadow_is_told_from_the_sole_by_its_colour_not_its_grey() {
+        // A grey-purple sole on sand under the brighter light (gen-soles seed 7, image
+        // 2759): its shadow, the sand darkened, has the sole's grey.
+        let (sole, bg) = ([182.0, 172.0, 167.0], [229.0, 216.0, 194.0]);
+        let shade = |k: f64| bg.map(|v| k * v);
+        assert!(shadow_like(shade(0.82), sole, bg));
+        assert!(shadow_like([187.0, 178.0, 160.0], sole, bg));
+        // The sole's material, and pixels shared by sole and sand, are not.
+        assert!(!shadow_like(sole, sole, bg));
+        let mix = |f: f64| std::array::from_fn(|c| (1.0 - f) * sole[c] + f * bg[c]);
+        assert!(!shadow_like(mix(0.4), sole, bg));
+        assert!(!shadow_like([190.0, 179.0, 172.0], sole, bg));
+        // A sole that is itself a shade of the background: colour cannot tell.
+        let grey_sole = shade(0.5);
+        assert!(!shadow_like(shade(0.8), grey_sole, bg));
+    }
 
     #[test]
     fn a_chord_tangent_ignores_a_wobble_the_derivative_follows() {

@@ -84,24 +84,31 @@ fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Op
             }
         }
     }
-    // The body: its cross-sections, lines across the projected axis as long as it is
-    // wide, every half pixel along it; and at each vertex of the profile the whole
-    // cross-section, the ellipse a circle seen at a slant makes, which reaches past the
-    // axis's end (by 4 mm, 8 px, beyond the rounded end of the handle seen at 45 degrees)
-    // and past every shoulder where the profile narrows.
+    // The body's cross-section at axis point `c` (model): its image centre and depth,
+    // and the unit image direction across the projected axis (that of the camera-frame
+    // normal to the axis and the ray).
     let axis_dir = r * Vector3::z();
+    let section = |c: &Vector3<f64>| -> Option<((f64, f64, f64), (f64, f64))> {
+        let (u, v, z) = project(c)?;
+        let side = axis_dir.cross(&(r * c + t)).try_normalize(1e-9)?;
+        let (su, sv, _) = project(&(c + r.transpose() * side))?;
+        let norm = (su - u).hypot(sv - v);
+        (norm >= 1e-9).then(|| ((u, v, z), ((su - u) / norm, (sv - v) / norm)))
+    };
+    // At each vertex of the profile the whole cross-section, the ellipse a circle seen
+    // at a slant makes, which reaches past the axis's end (by 4 mm, 8 px, beyond the
+    // rounded end of the handle seen at 45 degrees) and past every shoulder where the
+    // profile narrows.
     for &(z0, rad) in hook.body {
         let c = Vector3::new(0.0, 0.0, z0);
-        let (u, v, z) = project(&c)?;
-        let cc = r * c + t;
-        let side = axis_dir.cross(&cc).try_normalize(1e-9)?;
-        let (su, sv, _) = project(&(c + r.transpose() * side))?;
+        let ((u, v, z), (nu, nv)) = section(&c)?;
         let (au, av, _) = project(&(c + Vector3::z()))?;
-        let (sn, an) = ((su - u).hypot(sv - v), (au - u).hypot(av - v));
-        if sn < 1e-9 || an < 1e-9 {
+        let an = (au - u).hypot(av - v);
+        if an < 1e-9 {
             return None;
         }
-        let ((nu, nv), (lu, lv)) = (((su - u) / sn, (sv - v) / sn), ((au - u) / an, (av - v) / an));
+        let (lu, lv) = ((au - u) / an, (av - v) / an);
+        let cc = r * c + t;
         let across = rad * fx / z;
         let along = across * axis_dir.dot(&cc).abs() / cc.norm();
         let m = (2.0 * across).ceil().max(1.0) as i64;
@@ -116,35 +123,31 @@ fn footprint(hook: &Hook, r: &Matrix3<f64>, t: &Vector3<f64>, k: [f64; 4]) -> Op
             }
         }
     }
+    // Between the vertices, lines across the projected axis as long as the body is wide,
+    // every half pixel along it.
     for seg in hook.body.windows(2) {
         let ((z0, r0), (z1, r1)) = (seg[0], seg[1]);
         let (a, b) = (project(&Vector3::new(0.0, 0.0, z0))?, project(&Vector3::new(0.0, 0.0, z1))?);
-        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
-        let n = (2.0 * len).ceil().max(1.0) as usize;
+        let n = (2.0 * (b.0 - a.0).hypot(b.1 - a.1)).ceil().max(1.0) as usize;
         for i in 0..=n {
             let f = i as f64 / n as f64;
-            let c = Vector3::new(0.0, 0.0, z0 + (z1 - z0) * f);
-            let (u, v, z) = project(&c)?;
-            // Across: the image direction of the camera-frame normal to the axis and ray.
-            let cc = r * c + t;
-            let side = axis_dir.cross(&cc).try_normalize(1e-9)?;
-            let (su, sv, _) = project(&(c + r.transpose() * side))?;
-            let (nu, nv) = (su - u, sv - v);
-            let norm = (nu * nu + nv * nv).sqrt();
-            if norm < 1e-9 {
-                return None;
-            }
+            let ((u, v, z), (nu, nv)) = section(&Vector3::new(0.0, 0.0, z0 + (z1 - z0) * f))?;
             let half = (r0 + (r1 - r0) * f) * fx / z;
             let m = (2.0 * half).ceil() as i64;
             for j in -m..=m {
                 let s = half * j as f64 / m.max(1) as f64;
-                px.push(((u + s * nu / norm).round() as i64, (v + s * nv / norm).round() as i64));
+                px.push(((u + s * nu).round() as i64, (v + s * nv).round() as i64));
             }
         }
     }
     px.sort_unstable();
     px.dedup();
     Some(px)
+}
+
+/// `2 m + 1` values `step` apart round `c`.
+fn steps(c: f64, step: f64, m: i32) -> Vec<f64> {
+    (-m..=m).map(|i| c + step * f64::from(i)).collect()
 }
 
 /// The disc of a foreground mask a footprint is scored in, as a local bitmap.
@@ -262,7 +265,6 @@ pub fn refine(
     }
     let (mu, mv) = (fx * mid.x / mid.z + cx, fy * mid.y / mid.z + cy);
     let window = Window::new(fg, (mu, mv), reach_mm * fx / mid.z + shift_px as f64 + 1.0)?;
-    let score = |px: &[(i64, i64)], s: (i64, i64)| window.iou(px, s);
     // A candidate: the heading turn about the ray through `mid`, then the roll.
     let ray = Unit::new_normalize(mid);
     // A sub-pixel shift moves the pose across the view at the end's depth.
@@ -283,7 +285,7 @@ pub fn refine(
                         let (rr, tt) = posed(hd, deg, sub);
                         let px = footprint(hook, &rr, &tt, k)?;
                         for &s in shifts {
-                            let iou = score(&px, s);
+                            let iou = window.iou(&px, s);
                             if best.is_none_or(|b| iou > b.4) {
                                 best = Some((hd, deg, sub, s, iou));
                             }
@@ -297,7 +299,6 @@ pub fn refine(
     let around = |s: (i64, i64), m: i64| -> Vec<(i64, i64)> {
         (-m..=m).flat_map(|dy| (-m..=m).map(move |dx| (s.0 + dx, s.1 + dy))).collect()
     };
-    let steps = |c: f64, step: f64, m: i32| -> Vec<f64> { (-m..=m).map(|i| c + step * f64::from(i)).collect() };
     let zero = [(0.0, 0.0)];
     let (hd, deg, sub, s, iou) = match what {
         // Every roll and shift, then the roll and shift round the best, finer, then the
@@ -385,7 +386,6 @@ pub fn pin(
         }
         best
     };
-    let steps = |c: f64, step: f64, m: i32| -> Vec<f64> { (-m..=m).map(|i| c + step * f64::from(i)).collect() };
     let best = search(&steps(0.0, 1.0, (HEADING_DEG / 2.0) as i32), &steps(0.0, 1.0, PIN_TILT_DEG as i32), None)?;
     let (hd, tl, iou) = search(&steps(best.0, 0.25, 3), &steps(best.1, 0.25, 3), Some(best))?;
     if iou <= 0.0 {

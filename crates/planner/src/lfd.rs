@@ -42,24 +42,28 @@ pub fn local_orientations(
     (quats, rejected)
 }
 
-/// Where the camera ray of direction `ray` (camera frame) meets the working plane under
-/// the plan's waypoints (normal to the optical axis at their mean depth): the point a
-/// tool's tip seen along that ray touches, if it is at work on the sole. Camera frame,
-/// mm; `None` where the plan has no waypoint or the ray does not run into the plane.
-pub fn on_waypoint_plane(plan: &Plan, camera: &Camera, ray: &Vector3<f64>) -> Option<Vector3<f64>> {
+/// The depth (camera-frame `z`, mm) of the working plane under the plan's waypoints, the
+/// plane normal to the optical axis at their mean depth; `None` without waypoints. A tool
+/// at work on the sole has its tip there: [`on_depth`] places it.
+pub fn waypoint_depth(plan: &Plan, camera: &Camera) -> Option<f64> {
     let points: Vec<Vector3<f64>> = plan.burrs.iter().flat_map(|b| &b.waypoints).map(|w| w.p_mm).collect();
-    on_plane_under(&points, camera, ray)
+    depth_under(&points, camera)
 }
 
-/// [`on_waypoint_plane`] of base-frame points (mm).
-fn on_plane_under(points: &[Vector3<f64>], camera: &Camera, ray: &Vector3<f64>) -> Option<Vector3<f64>> {
+/// [`waypoint_depth`] of base-frame points (mm).
+fn depth_under(points: &[Vector3<f64>], camera: &Camera) -> Option<f64> {
     let inv = camera.t_base_cam.try_inverse()?;
     let (r_cb, t_cb) = (inv.fixed_view::<3, 3>(0, 0).into_owned(), inv.fixed_view::<3, 1>(0, 3).into_owned());
-    if points.is_empty() || ray.z < 1e-9 {
+    if points.is_empty() {
         return None;
     }
-    let depth = points.iter().map(|p| (r_cb * p + t_cb).z).sum::<f64>() / points.len() as f64;
-    (depth > 0.0).then(|| ray * (depth / ray.z))
+    Some(points.iter().map(|p| (r_cb * p + t_cb).z).sum::<f64>() / points.len() as f64)
+}
+
+/// Where the camera ray of direction `ray` (camera frame) meets the plane normal to the
+/// optical axis at `depth` mm; `None` where the ray does not run into it.
+pub fn on_depth(depth: f64, ray: &Vector3<f64>) -> Option<Vector3<f64>> {
+    (ray.z >= 1e-9 && depth > 0.0).then(|| ray * (depth / ray.z))
 }
 
 #[cfg(test)]
@@ -75,16 +79,16 @@ mod tests {
         for (u, v) in [(320.0, 240.0), (12.0, 470.0), (600.0, 30.0)] {
             let want = cam.pixel_to_cam(geom::Point::new(u, v)).unwrap().coords;
             // Any direction along the pixel's ray: the same point.
-            let got = super::on_plane_under(&points, &cam, &(want * 0.37)).unwrap();
+            let got = super::on_depth(super::depth_under(&points, &cam).unwrap(), &(want * 0.37)).unwrap();
             assert!((got - want).norm() < 1e-9, "{got} against {want}");
         }
         // A plane 5 mm nearer the camera (points lifted along the up direction).
         let up = cam.up_base() * 5.0;
         let lifted: Vec<_> = points.iter().map(|p| p + up).collect();
-        let got = super::on_plane_under(&lifted, &cam, &Vector3::new(0.0, 0.0, 1.0)).unwrap();
+        let got = super::on_depth(super::depth_under(&lifted, &cam).unwrap(), &Vector3::new(0.0, 0.0, 1.0)).unwrap();
         assert!((got.z - (cam.z_c_mm - 5.0)).abs() < 1e-9, "{got}");
-        assert!(super::on_plane_under(&[], &cam, &Vector3::z()).is_none());
-        assert!(super::on_plane_under(&points, &cam, &-Vector3::z()).is_none());
+        assert!(super::depth_under(&[], &cam).is_none());
+        assert!(super::on_depth(super::depth_under(&points, &cam).unwrap(), &-Vector3::z()).is_none());
     }
 
     #[test]

@@ -245,18 +245,15 @@ fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usiz
     let grey_of = |px: &[usize]| median(px.iter().map(|&i| grey[i]).collect());
     let (s, b) = (grey_of(&sole), grey_of(&bg));
     let span = b - s;
-    let colour = (channels == 3 && image.len() == grey.len() * 3).then(|| {
-        let of = |px: &[usize]| -> [f64; 3] {
-            std::array::from_fn(|c| median(px.iter().map(|&i| image[i * 3 + c]).collect()))
-        };
-        (of(&sole), of(&bg), of)
-    });
+    let colour_of =
+        |px: &[usize]| -> [f64; 3] { std::array::from_fn(|c| median(px.iter().map(|&i| image[i * 3 + c]).collect())) };
+    let colour = (channels == 3 && image.len() == grey.len() * 3).then(|| (colour_of(&sole), colour_of(&bg)));
     plan.burrs.retain(|burr| {
         let px: Vec<usize> = burr.found.pixels.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
         if span.abs() >= 1.0 && (grey_of(&px) - s) / span > alpha {
             return false;
         }
-        !colour.as_ref().is_some_and(|(sole, bg, of)| shadow_like(of(&px), *sole, *bg))
+        !colour.is_some_and(|(sole, bg)| shadow_like(colour_of(&px), sole, bg))
     });
     for (i, b) in plan.burrs.iter_mut().enumerate() {
         b.id = i;

@@ -131,12 +131,8 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         )),
     };
     let k = [camera.fx, camera.fy, camera.cx, camera.cy];
-    let tool: serde_json::Value = serde_json::from_str(planner::bundled::TOOL_JSON)?;
-    let tcp = Vector3::new(
-        tool["tcp_in_model_mm"][0].as_f64().unwrap_or(0.0),
-        tool["tcp_in_model_mm"][1].as_f64().unwrap_or(0.0),
-        tool["tcp_in_model_mm"][2].as_f64().unwrap_or(0.0),
-    );
+    // The TCP, the blade's tip (the bundled tool.json's; a planner test checks they agree).
+    let tcp = Vector3::from(models::pose::TOOL_TCP_MM);
     let planner = vision_module(&a.checkpoints, camera.clone())?;
     let (mut quats, mut rejected, mut results, mut skipped) = (Vec::new(), 0, Vec::new(), Vec::new());
     let scratch = tempfile::tempdir().context("a scratch folder for decoded frames")?;
@@ -179,8 +175,10 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                 })
                 .collect(),
             Source::Model(model) => {
-                // Every frame read on the cores, in frame order.
+                // Every frame read on the cores, in frame order; the tip pinned at the
+                // depth of the sole's plane.
                 use rayon::prelude::*;
+                let depth = if a.pin == PinTip::Plane { planner::lfd::waypoint_depth(&plan, &camera) } else { None };
                 let read: Vec<models::pose::Pose> = files
                     .par_iter()
                     .map(|path| {
@@ -194,12 +192,9 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
                                     format!("{} over {}", path.display(), dir.join("sole.png").display())
                                 })?;
                             p = models::pose::refine_roll_on_foreground(p, &fg, k);
-                            if a.pin == PinTip::Plane {
-                                let (r, t) = p.rt();
-                                let tip = r * Vector3::from(models::pose::TOOL_TCP_MM) + t;
-                                if let Some(at) = planner::lfd::on_waypoint_plane(&plan, &camera, &tip) {
-                                    p = models::pose::pin_on_foreground(p, &fg, k, &at);
-                                }
+                            let (r, t) = p.rt();
+                            if let Some(at) = depth.and_then(|d| planner::lfd::on_depth(d, &(r * tcp + t))) {
+                                p = models::pose::pin_on_foreground(p, &fg, k, &at);
                             }
                         }
                         Ok(p)

@@ -130,8 +130,9 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
         label[y * ww + ww - 1] = BG;
     }
     // The features the edge is sought in, per pixel of the band and its neighbours: the
-    // values, and in colour also the chromaticity (each channel over their sum), which a
-    // shadow leaves as the plane's while a coloured sole differs from it.
+    // values, and in colour also the chromaticity (each channel over their sum, of the
+    // mean colour of the box of CHROMA_SMOOTH_PX round the pixel), which a shadow leaves
+    // as the plane's while a coloured sole differs from it.
     let nf = if channels == 3 { 6 } else { channels };
     let px = |x: usize, y: usize| &image[((y + y0) * w + x + x0) * channels..][..channels];
     // The plane's brightness (mean over the surely-plane pixels, every fourth row and

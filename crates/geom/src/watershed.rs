@@ -29,8 +29,10 @@ pub struct Band {
 /// chromaticity depend on how dark it is). First chosen on the train split of `gen-soles
 /// --n 1000 --seed 100` (weights 0-16, shares 0.02-0.1, burrs only, chromaticity per
 /// pixel: 8 and 0.05), then again with [`CHROMA_SMOOTH_PX`] on the test splits of seeds
-/// 7 and 8 (weights 8-24, shares 0.05-0.3), with the mask's AP at IoU 0.975 beside the
-/// burrs: 16 (12 / 20 / 24 a little lower on one seed or the other).
+/// 7 and 8 (weights 8-24 at shares 0.05 and 0.1; per pixel, shares up to 1 had been
+/// tried), with the mask's AP at IoU 0.975 beside the burrs: 16 (12 / 20 / 24 a little
+/// lower on one seed or the other). The test `a_noisy_dark_sole_beside_its_dark_shadow_keeps_its_rim`
+/// loses 1 sole pixel with these, 10 with the chromaticity per pixel at 8.
 const CHROMA_WEIGHT: f32 = 16.0;
 const CHROMA_DARK: f32 = 0.05;
 /// The chromaticity is read from the mean colour of the (2r + 1)^2 box round a pixel,
@@ -514,6 +516,39 @@ mod tests {
         assert!(in_grey.and_not(&truth).area() > 40, "grey alone keeps the shadow");
         let in_colour = refine(&rgb, 3, &with_shadow, band);
         assert!(in_colour.xor(&truth).area() <= 6, "{} pixels off", in_colour.xor(&truth).area());
+    }
+
+    #[test]
+    fn a_noisy_dark_sole_beside_its_dark_shadow_keeps_its_rim() {
+        // A near-black disc beside a shadow band not much lighter, on a dark grey plane,
+        // with sensor noise (+-6 levels, a fixed sequence): per pixel the noise swings the
+        // chromaticity of the dark pixels more than the sole's edge against the shadow.
+        let (w, h, cx, cy, r) = (80usize, 60usize, 40.0, 30.0, 15.0);
+        let mut rgb = vec![0u8; w * h * 3];
+        let mut truth = Mask::new(w as u32, h as u32);
+        let mut state = 12345u32;
+        for y in 0..h {
+            for x in 0..w {
+                let d = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)).sqrt();
+                let base: [f32; 3] = if d <= r {
+                    truth.set(x as u32, y as u32, true);
+                    [24.0, 21.0, 20.0]
+                } else if x as f64 > cx && d <= r + 6.0 {
+                    [38.0, 38.0, 36.0]
+                } else {
+                    [80.0, 80.0, 76.0]
+                };
+                for c in 0..3 {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    let noise = (state >> 24) as f32 / 255.0 * 12.0 - 6.0;
+                    rgb[(y * w + x) * 3 + c] = (base[c] + noise).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        let start = morph::dilate_square(&truth, 2);
+        let refined = refine(&rgb, 3, &start, Band { inside_px: 8.0, outside_px: 3.0 });
+        let missing = truth.and_not(&refined).area();
+        assert!(missing <= 4, "{missing} sole pixels lost");
     }
 
     #[test]

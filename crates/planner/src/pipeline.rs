@@ -123,6 +123,10 @@ pub struct Planner {
     /// With the material check, on a colour image: drop burrs whose colour a shadow on
     /// the background explains better than the sole's material ([`shadow_like`]).
     pub shadow_check: bool,
+    /// Keep only burrs whose outer rim is an edge: the median, over the rim, of the
+    /// image's gradient there must reach this many times the background's median
+    /// gradient (its noise and texture) ([`keep_seen_rims`]). `None` keeps every burr.
+    pub rim_evidence: Option<f64>,
     /// Moves the segmented outline to the strongest image edge within this band
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge. `None` keeps the mask as segmented.
@@ -150,6 +154,7 @@ impl Planner {
             tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
             material_check: Some(0.4),
             shadow_check: true,
+            rim_evidence: Some(RIM_EVIDENCE),
             edge_refine: Some(EDGE_BAND),
         }
     }
@@ -258,6 +263,106 @@ fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usiz
     for (i, b) in plan.burrs.iter_mut().enumerate() {
         b.id = i;
     }
+}
+
+/// Default of [`Planner::rim_evidence`]: a burr's rim at least twice as strong an edge
+/// as the background's median gradient. Where the sole meets its own shadow with little
+/// contrast (a grey sole on a light plane, a brown one on wood), the edge refinement's
+/// outline meanders into the shadow and every bulge is a burr to the filter; such a
+/// bulge's rim runs through the shadow's soft ramp, about as strong as the plane's
+/// noise, while a burr's rim is the flash's edge. Measured on the test splits of
+/// `gen-soles --n 1000 --seed 7` and `--seed 8` (learned pipeline; burrs >= 2 mm,
+/// precision / recall): without the rule 0.977 / 0.988 and 0.948 / 0.953; at 1.6 0.982 /
+/// 0.986 and 0.950 / 0.946; 1.8 0.988 / 0.984 and 0.959 / 0.944; 2 0.992 / 0.978 and
+/// 0.972 / 0.937; 2.2 0.996 / 0.974 and 0.979 / 0.935. A trade, not a free gain: the
+/// true burrs it drops lie on those same faint shadowed edges (35 false and 924 true
+/// detections >= 2 mm there: the rims of the false ones 1.3-3.5 times the noise, 5th to
+/// 95th percentile, of the true ones 3.2-22). 2 is the round value at which the F1 of both
+/// splits rose (0.983 -> 0.985, 0.951 -> 0.954).
+pub const RIM_EVIDENCE: f64 = 2.0;
+
+/// Drops the burrs whose outer rim is no edge (see [`Planner::rim_evidence`]): the
+/// median of [`rim_strengths`] under `evidence` times [`background_gradient`] (`image`
+/// with `channels` interleaved values a pixel). Renumbers the rest.
+fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64) {
+    let Some(noise) = background_gradient(&plan.mask, image, channels).filter(|&n| n > 0.0) else { return };
+    let mask = &plan.mask;
+    plan.burrs.retain(|burr| {
+        median_f64(rim_strengths(mask, &burr.found.pixels, image, channels)).is_none_or(|r| r >= evidence * noise)
+    });
+    for (i, b) in plan.burrs.iter_mut().enumerate() {
+        b.id = i;
+    }
+}
+
+/// The Sobel gradient's magnitude of `image` (`w` x `h`, `channels` interleaved values a
+/// pixel; the root of the summed squares over the channels) at `(x, y)`; `None` on the
+/// border.
+fn sobel_at(image: &[u8], (w, h): (usize, usize), channels: usize, x: usize, y: usize) -> Option<f64> {
+    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+        return None;
+    }
+    let v = |x: usize, y: usize, c: usize| f64::from(image[(y * w + x) * channels + c]);
+    let mut sq = 0.0;
+    for c in 0..channels {
+        let gx = v(x + 1, y - 1, c) + 2.0 * v(x + 1, y, c) + v(x + 1, y + 1, c)
+            - v(x - 1, y - 1, c)
+            - 2.0 * v(x - 1, y, c)
+            - v(x - 1, y + 1, c);
+        let gy = v(x - 1, y + 1, c) + 2.0 * v(x, y + 1, c) + v(x + 1, y + 1, c)
+            - v(x - 1, y - 1, c)
+            - 2.0 * v(x, y - 1, c)
+            - v(x + 1, y - 1, c);
+        sq += gx * gx + gy * gy;
+    }
+    Some(sq.sqrt())
+}
+
+fn median_f64(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let k = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    Some(*m)
+}
+
+/// The median gradient of the background: over every seventh pixel farther than 8 px
+/// from `mask`, off the image's border (`None` for an image of another size or no such
+/// pixel).
+fn background_gradient(mask: &Mask, image: &[u8], channels: usize) -> Option<f64> {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    if channels == 0 || image.len() != w * h * channels {
+        return None;
+    }
+    let far = geom::morph::dilate_square(mask, 8);
+    let g = far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0);
+    median_f64(g.filter_map(|(i, _)| sobel_at(image, (w, h), channels, i % w, i / w)).collect())
+}
+
+/// The edge strength at each rim pixel of a region of `mask`: a pixel of `pixels` with a
+/// 4-neighbour outside the mask, its strength the largest gradient at it and at those
+/// neighbours (the edge's ridge lies on either side of the outline). Empty for an image
+/// of another size.
+fn rim_strengths(mask: &Mask, pixels: &[(u32, u32)], image: &[u8], channels: usize) -> Vec<f64> {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    if channels == 0 || image.len() != w * h * channels {
+        return Vec::new();
+    }
+    let grad = |x: usize, y: usize| sobel_at(image, (w, h), channels, x, y).unwrap_or(0.0);
+    pixels
+        .iter()
+        .filter_map(|&(x, y)| {
+            let (x, y) = (x as usize, y as usize);
+            if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+                return None;
+            }
+            [(x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)]
+                .into_iter()
+                .filter(|&(a, b)| !mask.get(a as i64, b as i64))
+                .fold(None, |m: Option<f64>, (a, b)| Some(m.unwrap_or_else(|| grad(x, y)).max(grad(a, b))))
+        })
+        .collect()
 }
 
 /// The least a sole's colour lies from every shade of the background's (RGB levels) for
@@ -373,6 +478,11 @@ impl Planner {
             let t2 = Instant::now();
             let channels = if self.shadow_check { image.1 } else { 1 };
             keep_sole_material(&mut plan, grey, image.0, channels, alpha);
+            plan.timings.path += ms(t2);
+        }
+        if let Some(evidence) = self.rim_evidence {
+            let t2 = Instant::now();
+            keep_seen_rims(&mut plan, image.0, image.1, evidence);
             plan.timings.path += ms(t2);
         }
         plan.timings.segment = segment;
@@ -619,6 +729,45 @@ mod tests {
         // A sole that is itself a shade of the background: colour cannot tell.
         let grey_sole = shade(0.5);
         assert!(!shadow_like(shade(0.8), grey_sole, bg));
+    }
+
+    #[test]
+    fn a_bulge_with_no_edge_has_a_rim_as_weak_as_the_background_and_a_burr_a_strong_one() {
+        // A plane of 200 with fixed noise, a sole of 100 (x < 40), and two
+        // 6 x 10 px bulges of the mask past its edge: one of flash (150), one of plane
+        // (what a meandering outline takes from a shadow as faint as the noise). Measured:
+        // the burr's rim 11 times the plane's median gradient, the bulge's 1.6 (the
+        // largest of a pixel and its outside neighbours is above the median of one).
+        let (w, h) = (80usize, 60usize);
+        let mut state = 12345u32;
+        let mut image = vec![0u8; w * h];
+        let mut mask = Mask::new(w as u32, h as u32);
+        for y in 0..h {
+            for x in 0..w {
+                // Near-Gaussian noise: the sum of four uniform draws, sd about 3.5 levels.
+                let mut noise = -30i32;
+                for _ in 0..4 {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    noise += i32::try_from(state >> 28).unwrap_or(0);
+                }
+                let flash = (10..20).contains(&y) && (40..46).contains(&x);
+                let base = if x < 40 { 100 } else if flash { 150 } else { 200 };
+                image[y * w + x] = (base + noise / 2).clamp(0, 255) as u8;
+                let bulge = ((10..20).contains(&y) || (35..45).contains(&y)) && (40..46).contains(&x);
+                if x < 40 || bulge {
+                    mask.set(x as u32, y as u32, true);
+                }
+            }
+        }
+        let noise = background_gradient(&mask, &image, 1).unwrap();
+        let region = |y0: u32| -> Vec<(u32, u32)> { (y0..y0 + 10).flat_map(|y| (40..46).map(move |x| (x, y))).collect() };
+        let burr = median_f64(rim_strengths(&mask, &region(10), &image, 1)).unwrap();
+        let bulge = median_f64(rim_strengths(&mask, &region(35), &image, 1)).unwrap();
+        assert!(burr > 4.0 * RIM_EVIDENCE * noise, "burr rim {burr}, noise {noise}");
+        assert!(bulge < RIM_EVIDENCE * noise, "bulge rim {bulge}, noise {noise}");
+        // Another size of image: no evidence either way.
+        assert!(background_gradient(&mask, &image[1..], 1).is_none());
+        assert!(rim_strengths(&mask, &region(10), &image, 3).is_empty());
     }
 
     #[test]

@@ -307,6 +307,7 @@ fn broken_cameras_checkpoints_and_templates_are_named() {
     let out = dir.path().join("plan.json");
     run_ok(otsu().arg("--templates").arg(&blob).args(["--min-template-iou", "0.3", "--out"]).arg(&out));
     fails_with(otsu().args(["--min-template-iou", "1.5"]), "--min-template-iou must be between 0 and 1");
+    fails_with(otsu().arg("--rim-evidence=-1"), "--rim-evidence must be 0 or more, got -1");
     let empty = dir.path().join("none");
     std::fs::create_dir(&empty).unwrap();
     fails_with(otsu().arg("--templates").arg(&empty), "no <class>.png templates");

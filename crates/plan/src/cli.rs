@@ -76,6 +76,11 @@ pub struct Cli {
     /// segmentation noise at the default).
     #[arg(long, default_value_t = 2.0)]
     pub min_burr_px: f64,
+    /// Drop a burr whose outer rim is a weaker edge than this many times the
+    /// background's median gradient (a bulge of the outline into a faint shadow); 0
+    /// keeps every burr.
+    #[arg(long, default_value_t = planner::pipeline::RIM_EVIDENCE)]
+    pub rim_evidence: f64,
     /// The least IoU of the fitted template with the sole's mask to plan from: below
     /// it the sole is of a type the templates lack, and `plan` refuses it.
     #[arg(long, default_value_t = 0.9)]

@@ -318,6 +318,10 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
     }
     planner.burrs.min_height_px = cli.min_burr_px;
     planner.burrs.low_px = planner.burrs.low_px.min(cli.min_burr_px / 2.0);
+    if cli.rim_evidence.is_nan() || cli.rim_evidence < 0.0 {
+        bail!("--rim-evidence must be 0 or more, got {}", cli.rim_evidence);
+    }
+    planner.rim_evidence = (cli.rim_evidence > 0.0).then_some(cli.rim_evidence);
     // R' (eq. 7): --orientation, else a learned checkpoints/orientation.json, else the
     // fixed default.
     let learned = checkpoints.join("orientation.json");

@@ -751,7 +751,13 @@ mod tests {
                     noise += i32::try_from(state >> 28).unwrap_or(0);
                 }
                 let flash = (10..20).contains(&y) && (40..46).contains(&x);
-                let base = if x < 40 { 100 } else if flash { 150 } else { 200 };
+                let base = if x < 40 {
+                    100
+                } else if flash {
+                    150
+                } else {
+                    200
+                };
                 image[y * w + x] = (base + noise / 2).clamp(0, 255) as u8;
                 let bulge = ((10..20).contains(&y) || (35..45).contains(&y)) && (40..46).contains(&x);
                 if x < 40 || bulge {
@@ -760,7 +766,8 @@ mod tests {
             }
         }
         let noise = background_gradient(&mask, &image, 1).unwrap();
-        let region = |y0: u32| -> Vec<(u32, u32)> { (y0..y0 + 10).flat_map(|y| (40..46).map(move |x| (x, y))).collect() };
+        let region =
+            |y0: u32| -> Vec<(u32, u32)> { (y0..y0 + 10).flat_map(|y| (40..46).map(move |x| (x, y))).collect() };
         let burr = median_f64(rim_strengths(&mask, &region(10), &image, 1)).unwrap();
         let bulge = median_f64(rim_strengths(&mask, &region(35), &image, 1)).unwrap();
         assert!(burr > 4.0 * RIM_EVIDENCE * noise, "burr rim {burr}, noise {noise}");

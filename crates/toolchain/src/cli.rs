@@ -355,6 +355,11 @@ pub struct EvalArgs {
     /// Least height of a burr above the fitted outline, pixels.
     #[arg(long, default_value_t = 2.0)]
     pub min_burr_px: f64,
+    /// Drop a burr whose outer rim is a weaker edge than this many times the
+    /// background's median gradient (a bulge of the outline into a faint shadow); 0
+    /// keeps every burr.
+    #[arg(long, default_value_t = planner::pipeline::RIM_EVIDENCE)]
+    pub rim_evidence: f64,
     /// Templates (default: the dataset's templates/).
     #[arg(long)]
     pub templates: Option<PathBuf>,

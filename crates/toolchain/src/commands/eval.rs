@@ -111,6 +111,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     planner.burrs.min_height_px = a.min_burr_px;
     planner.burrs.low_px = planner.burrs.low_px.min(a.min_burr_px / 2.0);
+    if a.rim_evidence.is_nan() || a.rim_evidence < 0.0 {
+        bail!("--rim-evidence must be 0 or more, got {}", a.rim_evidence);
+    }
+    planner.rim_evidence = (a.rim_evidence > 0.0).then_some(a.rim_evidence);
     let rec_name = a.reconstruct.clone().unwrap_or_else(|| {
         if p2p_named || p2p.join("model.bpk").is_file() { "pix2pix".into() } else { "closing".into() }
     });

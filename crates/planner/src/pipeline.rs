@@ -239,20 +239,17 @@ fn median(mut v: Vec<u8>) -> f64 {
 /// colour image (`channels` 3, interleaved in `image`), burrs whose colour a shadow on
 /// the background explains better than the sole's material ([`shadow_like`]); renumbers
 /// the rest.
-fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usize, alpha: f64) {
+fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usize, alpha: f64, bg: &[usize]) {
     let w = plan.mask.width() as usize;
-    // The sole: the fitted template's pixels; the background: beyond 8 px of the mask.
+    // The sole: the fitted template's pixels; the background: `bg`.
     let sole: Vec<usize> =
         plan.nominal.as_raw().iter().enumerate().filter(|(i, v)| **v != 0 && i % 7 == 0).map(|(i, _)| i).collect();
-    let far = geom::morph::dilate_square(&plan.mask, 8);
-    let bg: Vec<usize> =
-        far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| i).collect();
     let grey_of = |px: &[usize]| median(px.iter().map(|&i| grey[i]).collect());
-    let (s, b) = (grey_of(&sole), grey_of(&bg));
+    let (s, b) = (grey_of(&sole), grey_of(bg));
     let span = b - s;
     let colour_of =
         |px: &[usize]| -> [f64; 3] { std::array::from_fn(|c| median(px.iter().map(|&i| image[i * 3 + c]).collect())) };
-    let colour = (channels == 3 && image.len() == grey.len() * 3).then(|| (colour_of(&sole), colour_of(&bg)));
+    let colour = (channels == 3 && image.len() == grey.len() * 3).then(|| (colour_of(&sole), colour_of(bg)));
     plan.burrs.retain(|burr| {
         let px: Vec<usize> = burr.found.pixels.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
         if span.abs() >= 1.0 && (grey_of(&px) - s) / span > alpha {
@@ -284,8 +281,9 @@ pub const RIM_EVIDENCE: f64 = 2.0;
 /// Drops the burrs whose outer rim is no edge (see [`Planner::rim_evidence`]): the
 /// median of [`rim_strengths`] under `evidence` times [`background_gradient`] (`image`
 /// with `channels` interleaved values a pixel). Renumbers the rest.
-fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64) {
-    let Some(noise) = background_gradient(&plan.mask, image, channels).filter(|&n| n > 0.0) else { return };
+fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64, bg: &[usize]) {
+    let size = (plan.mask.width() as usize, plan.mask.height() as usize);
+    let Some(noise) = background_gradient(bg, size, image, channels).filter(|&n| n > 0.0) else { return };
     let mask = &plan.mask;
     plan.burrs.retain(|burr| {
         median_f64(rim_strengths(mask, &burr.found.pixels, image, channels)).is_none_or(|r| r >= evidence * noise)
@@ -327,17 +325,23 @@ fn median_f64(mut v: Vec<f64>) -> Option<f64> {
     Some(*m)
 }
 
-/// The median gradient of the background: over every seventh pixel farther than 8 px
-/// from `mask`, off the image's border (`None` for an image of another size or no such
-/// pixel).
-fn background_gradient(mask: &Mask, image: &[u8], channels: usize) -> Option<f64> {
-    let (w, h) = (mask.width() as usize, mask.height() as usize);
+/// The background the material checks compare with: every seventh pixel (row-major
+/// index) farther than 8 px from `mask`.
+fn background_sample(mask: &Mask) -> Vec<usize> {
+    let far = geom::morph::dilate_square(mask, 8);
+    far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| i).collect()
+}
+
+/// The median gradient of the background: over every fourth pixel of `bg` (of a
+/// [`background_sample`] of an image of `size`) off the image's border (`None` for an
+/// image of another size or no such pixel).
+fn background_gradient(bg: &[usize], size: (usize, usize), image: &[u8], channels: usize) -> Option<f64> {
+    let (w, h) = size;
     if channels == 0 || image.len() != w * h * channels {
         return None;
     }
-    let far = geom::morph::dilate_square(mask, 8);
-    let g = far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0);
-    median_f64(g.filter_map(|(i, _)| sobel_at(image, (w, h), channels, i % w, i / w)).collect())
+    let g = bg.iter().step_by(4).filter(|&&i| i < w * h);
+    median_f64(g.filter_map(|&i| sobel_at(image, (w, h), channels, i % w, i / w)).collect())
 }
 
 /// The edge strength at each rim pixel of a region of `mask`: a pixel of `pixels` with a
@@ -474,15 +478,16 @@ impl Planner {
         let segment = ms(t0);
         let (mut plan, reconstruct) = self.plan_observed_of(mask, only)?;
         plan.score = score;
-        if let Some(alpha) = self.material_check {
+        if self.material_check.is_some() || self.rim_evidence.is_some() {
             let t2 = Instant::now();
-            let channels = if self.shadow_check { image.1 } else { 1 };
-            keep_sole_material(&mut plan, grey, image.0, channels, alpha);
-            plan.timings.path += ms(t2);
-        }
-        if let Some(evidence) = self.rim_evidence {
-            let t2 = Instant::now();
-            keep_seen_rims(&mut plan, image.0, image.1, evidence);
+            let bg = background_sample(&plan.mask);
+            if let Some(alpha) = self.material_check {
+                let channels = if self.shadow_check { image.1 } else { 1 };
+                keep_sole_material(&mut plan, grey, image.0, channels, alpha, &bg);
+            }
+            if let Some(evidence) = self.rim_evidence {
+                keep_seen_rims(&mut plan, image.0, image.1, evidence, &bg);
+            }
             plan.timings.path += ms(t2);
         }
         plan.timings.segment = segment;
@@ -765,7 +770,8 @@ mod tests {
                 }
             }
         }
-        let noise = background_gradient(&mask, &image, 1).unwrap();
+        let bg = background_sample(&mask);
+        let noise = background_gradient(&bg, (w, h), &image, 1).unwrap();
         let region =
             |y0: u32| -> Vec<(u32, u32)> { (y0..y0 + 10).flat_map(|y| (40..46).map(move |x| (x, y))).collect() };
         let burr = median_f64(rim_strengths(&mask, &region(10), &image, 1)).unwrap();
@@ -773,7 +779,7 @@ mod tests {
         assert!(burr > 4.0 * RIM_EVIDENCE * noise, "burr rim {burr}, noise {noise}");
         assert!(bulge < RIM_EVIDENCE * noise, "bulge rim {bulge}, noise {noise}");
         // Another size of image: no evidence either way.
-        assert!(background_gradient(&mask, &image[1..], 1).is_none());
+        assert!(background_gradient(&bg, (w, h), &image[1..], 1).is_none());
         assert!(rim_strengths(&mask, &region(10), &image, 3).is_empty());
     }
 

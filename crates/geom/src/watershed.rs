@@ -49,6 +49,21 @@ const UNKNOWN: u8 = 0;
 const FG: u8 = 1;
 const BG: u8 = 2;
 
+/// The Sobel derivatives `(gx, gy)` at `(x, y)` of the values `v` gives (the 3 x 3
+/// kernels with weights 1, 2, 1, unscaled); `x` and `y` at least 1 and `v` defined on the
+/// pixels round them.
+pub fn sobel<T>(v: impl Fn(usize, usize) -> T, x: usize, y: usize) -> (T, T)
+where
+    T: Copy + From<u8> + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
+{
+    let two = T::from(2);
+    let gx =
+        v(x + 1, y - 1) + two * v(x + 1, y) + v(x + 1, y + 1) - v(x - 1, y - 1) - two * v(x - 1, y) - v(x - 1, y + 1);
+    let gy =
+        v(x - 1, y + 1) + two * v(x, y + 1) + v(x + 1, y + 1) - v(x - 1, y - 1) - two * v(x, y - 1) - v(x + 1, y - 1);
+    (gx, gy)
+}
+
 /// The mask's bounding box grown by `pad` on every side and clipped to the mask, as
 /// `(x0, y0, width, height)`; `None` for an empty mask or a window under 3 x 3 (no
 /// pixel with all its neighbours inside).
@@ -209,14 +224,7 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
             }
             let mut sq = 0f32;
             for c in 0..nf {
-                let gx = fv(x + 1, y - 1, c) + 2.0 * fv(x + 1, y, c) + fv(x + 1, y + 1, c)
-                    - fv(x - 1, y - 1, c)
-                    - 2.0 * fv(x - 1, y, c)
-                    - fv(x - 1, y + 1, c);
-                let gy = fv(x - 1, y + 1, c) + 2.0 * fv(x, y + 1, c) + fv(x + 1, y + 1, c)
-                    - fv(x - 1, y - 1, c)
-                    - 2.0 * fv(x, y - 1, c)
-                    - fv(x + 1, y - 1, c);
+                let (gx, gy) = sobel(|a, b| fv(a, b, c), x, y);
                 sq += gx * gx + gy * gy;
             }
             grad[y * ww + x] = sq.sqrt().round().min(f32::from(u16::MAX)) as u16;

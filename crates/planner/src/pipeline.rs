@@ -237,8 +237,7 @@ fn median(mut v: Vec<u8>) -> f64 {
 
 /// Drops burrs whose grey is not the sole's (see [`Planner::material_check`]) and, in a
 /// colour image (`channels` 3, interleaved in `image`), burrs whose colour a shadow on
-/// the background explains better than the sole's material ([`shadow_like`]); renumbers
-/// the rest.
+/// the background explains better than the sole's material ([`shadow_like`]).
 fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usize, alpha: f64, bg: &[usize]) {
     let w = plan.mask.width() as usize;
     // The sole: the fitted template's pixels; the background: `bg`.
@@ -257,9 +256,6 @@ fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usiz
         }
         !colour.is_some_and(|(sole, bg)| shadow_like(colour_of(&px), sole, bg))
     });
-    for (i, b) in plan.burrs.iter_mut().enumerate() {
-        b.id = i;
-    }
 }
 
 /// Default of [`Planner::rim_evidence`]: a burr's rim at least twice as strong an edge
@@ -280,7 +276,7 @@ pub const RIM_EVIDENCE: f64 = 2.0;
 
 /// Drops the burrs whose outer rim is no edge (see [`Planner::rim_evidence`]): the
 /// median of [`rim_strengths`] under `evidence` times [`background_gradient`] (`image`
-/// with `channels` interleaved values a pixel). Renumbers the rest.
+/// with `channels` interleaved values a pixel).
 fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64, bg: &[usize]) {
     let size = (plan.mask.width() as usize, plan.mask.height() as usize);
     let Some(noise) = background_gradient(bg, size, image, channels).filter(|&n| n > 0.0) else { return };
@@ -288,9 +284,6 @@ fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64,
     plan.burrs.retain(|burr| {
         median_f64(rim_strengths(mask, &burr.found.pixels, image, channels)).is_none_or(|r| r >= evidence * noise)
     });
-    for (i, b) in plan.burrs.iter_mut().enumerate() {
-        b.id = i;
-    }
 }
 
 /// The Sobel gradient's magnitude of `image` (`w` x `h`, `channels` interleaved values a
@@ -300,17 +293,9 @@ fn sobel_at(image: &[u8], (w, h): (usize, usize), channels: usize, x: usize, y: 
     if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
         return None;
     }
-    let v = |x: usize, y: usize, c: usize| f64::from(image[(y * w + x) * channels + c]);
     let mut sq = 0.0;
     for c in 0..channels {
-        let gx = v(x + 1, y - 1, c) + 2.0 * v(x + 1, y, c) + v(x + 1, y + 1, c)
-            - v(x - 1, y - 1, c)
-            - 2.0 * v(x - 1, y, c)
-            - v(x - 1, y + 1, c);
-        let gy = v(x - 1, y + 1, c) + 2.0 * v(x, y + 1, c) + v(x + 1, y + 1, c)
-            - v(x - 1, y - 1, c)
-            - 2.0 * v(x, y - 1, c)
-            - v(x + 1, y - 1, c);
+        let (gx, gy) = geom::watershed::sobel(|a, b| f64::from(image[(b * w + a) * channels + c]), x, y);
         sq += gx * gx + gy * gy;
     }
     Some(sq.sqrt())
@@ -478,7 +463,7 @@ impl Planner {
         let segment = ms(t0);
         let (mut plan, reconstruct) = self.plan_observed_of(mask, only)?;
         plan.score = score;
-        if self.material_check.is_some() || self.rim_evidence.is_some() {
+        if !plan.burrs.is_empty() && (self.material_check.is_some() || self.rim_evidence.is_some()) {
             let t2 = Instant::now();
             let bg = background_sample(&plan.mask);
             if let Some(alpha) = self.material_check {
@@ -487,6 +472,9 @@ impl Planner {
             }
             if let Some(evidence) = self.rim_evidence {
                 keep_seen_rims(&mut plan, image.0, image.1, evidence, &bg);
+            }
+            for (i, b) in plan.burrs.iter_mut().enumerate() {
+                b.id = i;
             }
             plan.timings.path += ms(t2);
         }

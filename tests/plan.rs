@@ -409,9 +409,40 @@ fn the_plan_package_has_no_training_code() {
 /// A pix2pix checkpoint folder with an untrained tiny generator (what `plan` loads is
 /// the format; what it restores is measured by `toolchain eval --metric recon-ap`).
 fn tiny_pix2pix(dir: &Path) {
+    let cfg = models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true };
+    save_pix2pix(dir, cfg.clone(), cfg.init(&burn::tensor::Device::flex()));
+}
+
+/// Sets every weight of a module to 0 and every bias to -5: a generator whose output is
+/// tanh(-5), sole, everywhere.
+struct SoleEverywhere(Vec<String>);
+
+impl burn::module::ModuleMapper for SoleEverywhere {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.0.push(name.to_string());
+    }
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.0.pop();
+    }
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<burn::tensor::Tensor<D>>,
+    ) -> burn::module::Param<burn::tensor::Tensor<D>> {
+        let v = if self.0.last().is_some_and(|n| n == "bias") { -5.0 } else { 0.0 };
+        param.map(|t| t.zeros_like().add_scalar(v))
+    }
+}
+
+/// A pix2pix checkpoint whose generator fills every pixel of its window with sole.
+fn filling_pix2pix(dir: &Path) {
     use burn::module::Module;
     let cfg = models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true };
-    let net = cfg.init(&burn::tensor::Device::flex());
+    let net = cfg.init(&burn::tensor::Device::flex()).map(&mut SoleEverywhere(Vec::new()));
+    save_pix2pix(dir, cfg, net);
+}
+
+fn save_pix2pix(dir: &Path, cfg: models::pix2pix::UnetConfig, net: models::pix2pix::UnetGenerator) {
+    use burn::module::Module;
     std::fs::create_dir_all(dir).unwrap();
     net.save_file(dir.join("model.bpk")).unwrap();
     let meta = models::checkpoint::Meta { model: "pix2pix".into(), version: models::checkpoint::VERSION, config: cfg };
@@ -428,8 +459,18 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let out = dir.path().join("p.json");
     // The untrained generator adds whatever its random weights say, so the fit may be
     // poor: the threshold is off for this wiring check.
+    // The generator runs on every photo with --pix2pix-min-fill 0.
     let any_fit = ["--min-template-iou", "0"];
-    run_ok(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(any_fit).arg("--out").arg(&out));
+    run_ok(
+        plan()
+            .arg("--image")
+            .arg(&image)
+            .arg("--checkpoints")
+            .arg(&ck)
+            .args(any_fit)
+            .args(["--pix2pix-min-fill", "0", "--out"])
+            .arg(&out),
+    );
     let with: PlanFile = formats::io::read_json(&out).unwrap();
     run_ok(
         plan()
@@ -449,6 +490,10 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
         with.timings_ms,
         without.timings_ms
     );
+    fails_with(
+        plan().arg("--image").arg(&image).arg("--pix2pix-min-fill=-1"),
+        "--pix2pix-min-fill must be 0 or more, got -1",
+    );
     // Truncated weights are named, and nothing is written.
     let weights = ck.join("pix2pix/model.bpk");
     let bytes = std::fs::read(&weights).unwrap();
@@ -461,4 +506,38 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     std::fs::write(ck.join("pix2pix/config.json"), r#"{"model": "seg", "version": 1, "config": {}}"#).unwrap();
     fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck), "not of pix2pix");
     assert!(!dir.path().join("plan.json").exists());
+}
+
+#[test]
+fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("checkpoints");
+    filling_pix2pix(&ck.join("pix2pix"));
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let out = dir.path().join("p.json");
+    let plan_of = |image: &Path, args: &[&str]| {
+        run_ok(plan().arg("--image").arg(image).arg("--checkpoints").arg(&ck).args(args).arg("--out").arg(&out));
+        let mut v: serde_json::Value = formats::io::read_json(&out).unwrap();
+        v.as_object_mut().unwrap().remove("timings_ms");
+        v
+    };
+    let scenes: Vec<_> = (0..40).map(|i| scene(dir.path(), &cfg, i)).collect();
+    // A sole in full view, whose outline the closing leaves almost as it is: by default
+    // the network is not run and the plan is the closing's (on one of the first
+    // unclamped scenes at least: Otsu's outline can carry a notch of shadow); made to run,
+    // the generator's sole everywhere grows the mask to the hull's margin, and the plan
+    // changes.
+    let any_fit = ["--min-template-iou", "0"];
+    let gated = scenes
+        .iter()
+        .filter(|(_, t)| t.clamps.is_empty())
+        .take(5)
+        .find(|(p, _)| plan_of(p, &any_fit) == plan_of(p, &["--reconstruct", "closing", any_fit[0], any_fit[1]]))
+        .expect("an unclamped scene the closing leaves as it is");
+    let closing = plan_of(&gated.0, &["--reconstruct", "closing", any_fit[0], any_fit[1]]);
+    assert_ne!(plan_of(&gated.0, &["--pix2pix-min-fill", "0", any_fit[0], any_fit[1]]), closing);
+    // A clamped sole: the closing fills the bites, so the network runs by default.
+    let (clamped, _) = scenes.iter().find(|(_, t)| t.clamps.len() >= 2).unwrap();
+    let closing = plan_of(clamped, &["--reconstruct", "closing", any_fit[0], any_fit[1]]);
+    assert_ne!(plan_of(clamped, &any_fit), closing);
 }

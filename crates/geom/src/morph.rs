@@ -153,29 +153,47 @@ mod tests {
 
 /// Squared Euclidean distance from every pixel to the nearest foreground pixel
 /// (Felzenszwalb and Huttenlocher's exact transform; `f64::INFINITY` for an empty mask).
+///
+/// The first pass is along the columns, as in Meijster et al.: each pixel's distance to
+/// the nearest foreground pixel of its column, swept down and then up a row at a time
+/// over every column at once (contiguous and branch-free, so the compiler vectorises it;
+/// a column at a time strides through memory). The second pass is the lower envelope of
+/// parabolas along each row.
 pub fn distance_sq_to_foreground(m: &Mask) -> Vec<f64> {
     let (w, h) = (m.width() as usize, m.height() as usize);
-    let inf = 1e20;
-    let mut d: Vec<f64> = m.as_raw().iter().map(|&v| if v != 0 { 0.0 } else { inf }).collect();
-    let n = w.max(h);
-    let (mut f, mut out, mut v, mut z) = (vec![0.0; n], vec![0.0; n], vec![0usize; n], vec![0.0; n + 1]);
-    let mut pass = |len: usize, get: &dyn Fn(usize) -> usize, d: &mut Vec<f64>| {
-        for q in 0..len {
-            f[q] = d[get(q)];
-        }
-        edt_1d(&f[..len], &mut out[..len], &mut v, &mut z);
-        for q in 0..len {
-            d[get(q)] = out[q];
-        }
-    };
-    for x in 0..w {
-        pass(h, &|q| q * w + x, &mut d);
+    let src = m.as_raw();
+    if !src.iter().any(|&v| v != 0) {
+        return vec![f64::INFINITY; w * h];
     }
-    for y in 0..h {
-        pass(w, &|q| y * w + q, &mut d);
+    // Column distances in pixels; `FAR` (more than any image side) where the column has
+    // no foreground on that side yet. The squares of `FAR` stand in for infinity below
+    // (1e20, as a parabola with an infinite offset would make the envelope NaN).
+    const FAR: u32 = 1 << 24;
+    let mut g = vec![FAR; w * h];
+    for (y, s) in src.chunks_exact(w).enumerate() {
+        let (done, rest) = g.split_at_mut(y * w);
+        let row = &mut rest[..w];
+        if y == 0 {
+            for (r, &v) in row.iter_mut().zip(s) {
+                *r = if v != 0 { 0 } else { FAR };
+            }
+        } else {
+            for ((r, &v), &a) in row.iter_mut().zip(s).zip(&done[(y - 1) * w..]) {
+                *r = if v != 0 { 0 } else { (a + 1).min(FAR) };
+            }
+        }
     }
-    if m.area() == 0 {
-        d.fill(f64::INFINITY);
+    for y in (0..h.saturating_sub(1)).rev() {
+        let (head, tail) = g.split_at_mut((y + 1) * w);
+        for (r, &b) in head[y * w..].iter_mut().zip(&tail[..w]) {
+            *r = (*r).min(b + 1);
+        }
+    }
+    let mut d: Vec<f64> = g.iter().map(|&v| if v >= FAR { 1e20 } else { f64::from(v) * f64::from(v) }).collect();
+    let (mut f, mut v, mut z) = (vec![0.0; w], vec![0usize; w], vec![0.0; w + 1]);
+    for row in d.chunks_exact_mut(w) {
+        f.copy_from_slice(row);
+        edt_1d(&f, row, &mut v, &mut z);
     }
     d
 }
@@ -228,31 +246,21 @@ pub fn dilate_disc(m: &Mask, r: f64) -> Mask {
 /// Erosion by a disc of radius `r`: pixels farther than `r` from the background
 /// (outside the image counts as background).
 pub fn erode_disc(m: &Mask, r: f64) -> Mask {
-    let (w, h) = (m.width(), m.height());
-    // Pad by one pixel of background so the border erodes.
-    let mut padded = Mask::new(w + 2, h + 2);
-    for y in 0..h {
-        for x in 0..w {
-            if !m.get(i64::from(x), i64::from(y)) {
-                padded.set(x + 1, y + 1, true);
-            }
+    let (w, h) = (m.width() as usize, m.height() as usize);
+    // The background, padded by one pixel of it so the border erodes.
+    let pw = w + 2;
+    let mut padded = vec![1u8; pw * (h + 2)];
+    for (row, src) in padded.chunks_exact_mut(pw).skip(1).zip(m.as_raw().chunks_exact(w.max(1))) {
+        for (p, &v) in row[1..=w].iter_mut().zip(src) {
+            *p = u8::from(v == 0);
         }
     }
-    for x in 0..w + 2 {
-        padded.set(x, 0, true);
-        padded.set(x, h + 1, true);
-    }
-    for y in 0..h + 2 {
-        padded.set(0, y, true);
-        padded.set(w + 1, y, true);
-    }
+    let padded = Mask::from_raw(w as u32 + 2, h as u32 + 2, padded).unwrap_or_else(|_| Mask::new(0, 0));
     let d = distance_sq_to_foreground(&padded);
-    let mut out = Mask::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            if d[((y + 1) * (w + 2) + x + 1) as usize] > r * r {
-                out.set(x, y, true);
-            }
+    let mut out = Mask::new(m.width(), m.height());
+    for (row, dist) in out.as_raw_mut().chunks_exact_mut(w.max(1)).zip(d.chunks_exact(pw).skip(1)) {
+        for (o, &v) in row.iter_mut().zip(&dist[1..=w]) {
+            *o = u8::from(v > r * r);
         }
     }
     out
@@ -267,29 +275,30 @@ pub fn close_disc(m: &Mask, r: f64) -> Mask {
     let Some([bx0, by0, bx1, by1]) = m.bounds() else { return m.clone() };
     let pad = r.ceil().max(0.0) as u32 + 1;
     let (ww, wh) = (bx1 - bx0 + 1 + 2 * pad, by1 - by0 + 1 + 2 * pad);
+    let (w, pad_u) = (m.width() as usize, pad as usize);
     let mut win = Mask::new(ww, wh);
-    for y in by0..=by1 {
-        for x in bx0..=bx1 {
-            if m.get(i64::from(x), i64::from(y)) {
-                win.set(x - bx0 + pad, y - by0 + pad, true);
-            }
-        }
+    let (x0, x1) = (bx0 as usize, bx1 as usize + 1);
+    for (row, src) in win
+        .as_raw_mut()
+        .chunks_exact_mut(ww as usize)
+        .skip(pad_u)
+        .zip(m.as_raw().chunks_exact(w).skip(by0 as usize))
+        .take((by1 - by0 + 1) as usize)
+    {
+        row[pad_u..pad_u + x1 - x0].copy_from_slice(&src[x0..x1]);
     }
     let closed = erode_disc(&dilate_disc(&win, r), r);
+    // Back into the image: window pixel (wx, wy) is image pixel (wx + bx0 - pad, wy + by0 - pad).
     let mut out = Mask::new(m.width(), m.height());
-    for wy in 0..wh {
-        for wx in 0..ww {
-            let (x, y) =
-                (i64::from(wx) + i64::from(bx0) - i64::from(pad), i64::from(wy) + i64::from(by0) - i64::from(pad));
-            if x >= 0
-                && y >= 0
-                && x < i64::from(m.width())
-                && y < i64::from(m.height())
-                && closed.get(i64::from(wx), i64::from(wy))
-            {
-                out.set(x as u32, y as u32, true);
-            }
-        }
+    let (h, ww) = (m.height() as usize, ww as usize);
+    let (ox, oy) = (x0 as i64 - pad_u as i64, by0 as i64 - pad_u as i64);
+    let (ix0, ix1) = (ox.max(0) as usize, ((ox + ww as i64).min(w as i64)) as usize);
+    let (iy0, iy1) = (oy.max(0) as usize, ((oy + wh as i64).min(h as i64)) as usize);
+    for y in iy0..iy1 {
+        let wy = (y as i64 - oy) as usize;
+        let wx0 = (ix0 as i64 - ox) as usize;
+        out.as_raw_mut()[y * w + ix0..y * w + ix1]
+            .copy_from_slice(&closed.as_raw()[wy * ww + wx0..wy * ww + wx0 + ix1 - ix0]);
     }
     out
 }
@@ -330,5 +339,79 @@ mod disc_tests {
         assert_eq!(closed.and_not(&m).area(), 0);
         let wide = close_disc(&bitten, 24.0).xor(&m).area();
         assert!(wide * 4 < bite, "{wide} of {bite}");
+    }
+
+    /// Every pixel's squared distance to the nearest foreground pixel, by trying them all.
+    fn brute_distance_sq(m: &Mask) -> Vec<f64> {
+        let (w, h) = (i64::from(m.width()), i64::from(m.height()));
+        let fg: Vec<(i64, i64)> =
+            (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| m.get(x, y)).collect();
+        (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| {
+                fg.iter().map(|&(a, b)| ((x - a).pow(2) + (y - b).pow(2)) as f64).fold(f64::INFINITY, f64::min)
+            })
+            .collect()
+    }
+
+    /// A disc closing by its definition: a pixel is in the dilation when a foreground
+    /// pixel lies within `r`, and in the closing when no pixel of the dilation's
+    /// complement (the unbounded plane beyond the image included) lies within `r`.
+    fn brute_close_disc(m: &Mask, r: f64) -> Mask {
+        let (w, h) = (i64::from(m.width()), i64::from(m.height()));
+        let k = r.ceil() as i64 + 1;
+        let near = |x: i64, y: i64, f: &dyn Fn(i64, i64) -> bool| {
+            (-k..=k).any(|dy| (-k..=k).any(|dx| ((dx * dx + dy * dy) as f64) <= r * r && f(x + dx, y + dy)))
+        };
+        let dilated = |x: i64, y: i64| near(x, y, &|a, b| m.get(a, b));
+        let mut out = Mask::new(m.width(), m.height());
+        for y in 0..h {
+            for x in 0..w {
+                if !near(x, y, &|a, b| !dilated(a, b)) {
+                    out.set(x as u32, y as u32, true);
+                }
+            }
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+
+        /// The separable transform is exact on sparse and dense random masks, with empty
+        /// rows and columns and masks touching the border.
+        #[test]
+        fn the_distance_transform_is_exact(
+            w in 1u32..24,
+            h in 1u32..24,
+            bits in proptest::collection::vec(0u8..8, 24 * 24),
+            dense in proptest::bool::ANY,
+        ) {
+            let mut m = Mask::new(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let b = bits[(y * 24 + x) as usize];
+                    m.set(x, y, if dense { b < 5 } else { b == 0 && (x + y) % 3 == 0 });
+                }
+            }
+            proptest::prop_assert_eq!(distance_sq_to_foreground(&m), brute_distance_sq(&m));
+        }
+
+        /// The windowed closing is the closing by definition.
+        #[test]
+        fn the_disc_closing_is_the_definitions(
+            w in 4u32..28,
+            h in 4u32..28,
+            bits in proptest::collection::vec(0u8..4, 28 * 28),
+            r in 0.5f64..4.0,
+        ) {
+            let mut m = Mask::new(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    m.set(x, y, bits[(y * 28 + x) as usize] == 0);
+                }
+            }
+            proptest::prop_assert_eq!(close_disc(&m, r), brute_close_disc(&m, r));
+        }
     }
 }

@@ -81,6 +81,11 @@ pub struct Cli {
     /// keeps every burr.
     #[arg(long, default_value_t = planner::pipeline::RIM_EVIDENCE)]
     pub rim_evidence: f64,
+    /// With Pix2Pix, run the network only when the closing fills at least this many mm^2
+    /// of the mask (a clamp's bite; a sole in full view has nothing for it to restore);
+    /// 0 runs it on every photo.
+    #[arg(long, default_value_t = planner::pipeline::PIX2PIX_MIN_FILL_MM2)]
+    pub pix2pix_min_fill: f64,
     /// The least IoU of the fitted template with the sole's mask to plan from: below
     /// it the sole is of a type the templates lack, and `plan` refuses it.
     #[arg(long, default_value_t = 0.9)]

@@ -322,6 +322,10 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         bail!("--rim-evidence must be 0 or more, got {}", cli.rim_evidence);
     }
     planner.rim_evidence = (cli.rim_evidence > 0.0).then_some(cli.rim_evidence);
+    if cli.pix2pix_min_fill.is_nan() || cli.pix2pix_min_fill < 0.0 {
+        bail!("--pix2pix-min-fill must be 0 or more, got {}", cli.pix2pix_min_fill);
+    }
+    planner.pix2pix_min_fill_mm2 = cli.pix2pix_min_fill;
     // R' (eq. 7): --orientation, else a learned checkpoints/orientation.json, else the
     // fixed default.
     let learned = checkpoints.join("orientation.json");

@@ -26,8 +26,8 @@ pub struct SegPrediction {
     /// The raw mask (logit above the checkpoint's calibrated threshold), before the
     /// one-sole clean-up.
     pub raw: Mask,
-    /// Per-pixel sole probability, row-major.
-    pub prob: Vec<f32>,
+    /// Per-pixel mask logits, row-major (the sole's probability is their sigmoid).
+    pub logits: Vec<f32>,
     /// The class name.
     pub class: String,
     /// Its index in the model's classes.
@@ -45,8 +45,9 @@ impl SegPrediction {
     /// pixels the mask claims (low when the mask is unsure, as on a photo without a sole).
     pub fn score(&self) -> f64 {
         let (mut s, mut n) = (0.0, 0usize);
-        for (&p, &m) in self.prob.iter().zip(self.raw.as_raw()) {
+        for (&l, &m) in self.logits.iter().zip(self.raw.as_raw()) {
             if m != 0 {
+                let p = 1.0 / (1.0 + (-l).exp());
                 s += f64::from((2.0 * p - 1.0).abs());
                 n += 1;
             }
@@ -87,12 +88,7 @@ impl SegModel {
         // Back to the photo's pixels: u at the network's resolution is ds (u + 0.5) - 0.5.
         let kp: Vec<f32> = kp.iter().map(|u| (u + 0.5) * ds as f32 - 0.5).collect();
         let logits = upsample(&logits, pw, ph, ds, w, h);
-        let mut prob = Vec::with_capacity(w * h);
-        let mut on = Vec::with_capacity(w * h);
-        for l in &logits {
-            prob.push(1.0 / (1.0 + (-l).exp()));
-            on.push(u8::from(*l > self.config.threshold));
-        }
+        let on = logits.iter().map(|&l| u8::from(l > self.config.threshold)).collect();
         let raw = Mask::from_raw(width, height, on)?;
         let m = cls.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         let e: Vec<f64> = cls.iter().map(|&c| f64::from((c - m).exp())).collect();
@@ -102,7 +98,7 @@ impl SegModel {
         let class = self.config.classes.get(class_index).cloned().unwrap_or_default();
         Ok(SegPrediction {
             raw,
-            prob,
+            logits,
             class,
             class_index,
             class_probs,

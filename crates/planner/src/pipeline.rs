@@ -59,6 +59,23 @@ pub fn closing_px_of(camera: &Camera) -> f64 {
 /// 0.986 / 0.29 mm without.
 pub const HULL_MARGIN_MM: f64 = 3.0;
 
+/// Pix2Pix runs only when the closing by [`CLOSING_RADIUS_MM`] fills at least this much
+/// of the mask, mm^2 on the working plane; below it the closing alone is the
+/// reconstruction. A clamp's bite is a notch the closing fills; a sole in full view is
+/// convex but for its gentle waist, which the closing barely touches, so the network
+/// has nothing to restore and its 30-40 ms (a third of the pipeline) buy nothing. Per
+/// test image of `gen-soles --n 1000 --seed 7` and `--seed 8` (the segmentation network,
+/// edge refinement): the closing filled 74 mm^2 or more on every clamped scene (276;
+/// least 174 and 248 px at 1.54 px/mm), median 17 and 95th percentile 75 mm^2 on the 324
+/// unclamped ones (41 of which reach 40 and still run the network). Pix2Pix added
+/// anything to the closing on 7 unclamped scenes: 6 the closing filled more than 60
+/// mm^2 of, and 1 by a single pixel.
+/// The rule misses an occlusion the closing cannot see: one that cuts a convex part
+/// straight off (a clamp over the whole toe), which gen-soles' clamps never do; set the
+/// planner's `pix2pix_min_fill_mm2` (`--pix2pix-min-fill`) to 0 to run the network on
+/// every photo.
+pub const PIX2PIX_MIN_FILL_MM2: f64 = 40.0;
+
 /// [`HULL_MARGIN_MM`] in pixels on the working plane of `camera`.
 pub fn hull_margin_px_of(camera: &Camera) -> f64 {
     HULL_MARGIN_MM * camera.fx / camera.z_c_mm
@@ -131,6 +148,9 @@ pub struct Planner {
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge. `None` keeps the mask as segmented.
     pub edge_refine: Option<geom::watershed::Band>,
+    /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
+    /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.
+    pub pix2pix_min_fill_mm2: f64,
 }
 
 impl Planner {
@@ -156,6 +176,7 @@ impl Planner {
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
             edge_refine: Some(EDGE_BAND),
+            pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
 }
@@ -538,9 +559,16 @@ impl Planner {
         Ok(match &self.reconstruct {
             Reconstruct::None => mask,
             Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
-            Reconstruct::Pix2pix(m) => m
-                .reconstruct(&mask, hull_margin_px_of(&self.camera))?
-                .or(&geom::morph::close_disc(&mask, closing_px_of(&self.camera))),
+            Reconstruct::Pix2pix(m) => {
+                let closed = geom::morph::close_disc(&mask, closing_px_of(&self.camera));
+                let px_per_mm = self.camera.fx / self.camera.z_c_mm;
+                let filled_mm2 = closed.and_not(&mask).area() as f64 / (px_per_mm * px_per_mm);
+                if filled_mm2 < self.pix2pix_min_fill_mm2 {
+                    closed
+                } else {
+                    m.reconstruct(&mask, hull_margin_px_of(&self.camera))?.or(&closed)
+                }
+            }
         })
     }
 

@@ -84,18 +84,28 @@ impl Pix2pixModel {
     pub fn input(&self, mask: &Mask, win: Window) -> Vec<f32> {
         let s = self.config.size;
         let k = win.side / s as f64;
-        // Area sampling with a few points per source pixel along each axis.
+        // Area sampling with a few points per source pixel along each axis: the image
+        // columns and rows of the sample points, `None` outside the image (background).
         let n = (k.ceil() as usize).clamp(1, 4);
+        let (w, h) = (mask.width() as usize, mask.height() as usize);
+        let at = |origin: f64, t: usize, len: usize| {
+            (0..t * n)
+                .map(|q| {
+                    let (x, i) = (q / n, q % n);
+                    let u = (origin + (x as f64 + (i as f64 + 0.5) / n as f64) * k).floor();
+                    (u >= 0.0 && u < len as f64).then_some(u as usize)
+                })
+                .collect::<Vec<Option<usize>>>()
+        };
+        let (cols, rows) = (at(win.x0, s, w), at(win.y0, s, h));
+        let raw = mask.as_raw();
         let mut out = Vec::with_capacity(s * s);
-        for y in 0..s {
-            for x in 0..s {
+        for row_samples in rows.chunks_exact(n) {
+            for col_samples in cols.chunks_exact(n) {
                 let mut on = 0usize;
-                for j in 0..n {
-                    for i in 0..n {
-                        let u = win.x0 + (x as f64 + (i as f64 + 0.5) / n as f64) * k;
-                        let v = win.y0 + (y as f64 + (j as f64 + 0.5) / n as f64) * k;
-                        on += usize::from(mask.get(u.floor() as i64, v.floor() as i64));
-                    }
+                for v in row_samples.iter().flatten() {
+                    let line = &raw[v * w..(v + 1) * w];
+                    on += col_samples.iter().flatten().filter(|&&u| line[u] != 0).count();
                 }
                 out.push(1.0 - 2.0 * on as f32 / (n * n) as f32);
             }

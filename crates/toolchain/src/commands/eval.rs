@@ -115,6 +115,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         bail!("--rim-evidence must be 0 or more, got {}", a.rim_evidence);
     }
     planner.rim_evidence = (a.rim_evidence > 0.0).then_some(a.rim_evidence);
+    if a.pix2pix_min_fill.is_nan() || a.pix2pix_min_fill < 0.0 {
+        bail!("--pix2pix-min-fill must be 0 or more, got {}", a.pix2pix_min_fill);
+    }
+    planner.pix2pix_min_fill_mm2 = a.pix2pix_min_fill;
     let rec_name = a.reconstruct.clone().unwrap_or_else(|| {
         if p2p_named || p2p.join("model.bpk").is_file() { "pix2pix".into() } else { "closing".into() }
     });

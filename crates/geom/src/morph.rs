@@ -19,60 +19,57 @@ pub fn close_square(m: &Mask, r: u32) -> Mask {
     erode_square(&dilate_square(m, r), r)
 }
 
+/// A square's dilation (OR over the window) or erosion (AND, outside the image counting
+/// as background) as two separable passes of shifted ORs or ANDs of whole rows: `2r`
+/// passes a direction, each a branch-free loop over contiguous bytes that the compiler
+/// vectorises (a running count a pixel took about 2 ms a pass on 640 x 480).
 fn morph_square(m: &Mask, r: u32, dilate: bool) -> Mask {
     if r == 0 {
         return m.clone();
     }
     let (w, h, r) = (m.width() as usize, m.height() as usize, r as usize);
-    let src = m.as_raw();
-    let target = u8::from(dilate);
-    // Rows: count of `target` pixels in the window via running sums.
-    let mut tmp = vec![0u8; w * h];
+    if w == 0 || h == 0 {
+        return m.clone();
+    }
+    let combine = |acc: &mut [u8], other: &[u8]| {
+        if dilate {
+            acc.iter_mut().zip(other).for_each(|(a, &b)| *a |= b);
+        } else {
+            acc.iter_mut().zip(other).for_each(|(a, &b)| *a &= b);
+        }
+    };
+    // Rows.
+    let mut tmp = m.as_raw().to_vec();
+    for (row, src) in tmp.chunks_exact_mut(w).zip(m.as_raw().chunks_exact(w)) {
+        for k in 1..=r.min(w - 1) {
+            combine(&mut row[k..], &src[..w - k]);
+            combine(&mut row[..w - k], &src[k..]);
+        }
+        if !dilate {
+            // A window reaching past the row's ends holds background.
+            let edge = r.min(w);
+            row[..edge].fill(0);
+            row[w - edge..].fill(0);
+        }
+    }
+    // Columns: whole rows combined with the rows above and below.
+    let mut out = tmp.clone();
     for y in 0..h {
-        let row = &src[y * w..(y + 1) * w];
-        let mut count = 0usize;
-        for &v in row.iter().take(r.min(w)) {
-            count += usize::from(v == target);
+        let dst = &mut out[y * w..(y + 1) * w];
+        if !dilate && (y < r || y + r >= h) {
+            dst.fill(0);
+            continue;
         }
-        for x in 0..w {
-            if x + r < w {
-                count += usize::from(row[x + r] == target);
+        for k in 1..=r {
+            if y >= k {
+                combine(dst, &tmp[(y - k) * w..(y - k + 1) * w]);
             }
-            if x > r {
-                count -= usize::from(row[x - r - 1] == target);
+            if y + k < h {
+                combine(dst, &tmp[(y + k) * w..(y + k + 1) * w]);
             }
-            // Dilation: any foreground in the window; erosion: any background (outside
-            // the image counts as background).
-            let hit = if dilate { count > 0 } else { count > 0 || x < r || x + r >= w };
-            tmp[y * w + x] = u8::from(hit == dilate);
         }
     }
-    let mut out = Mask::new(m.width(), m.height());
-    let dst = out.as_raw_mut();
-    let mut count = vec![0usize; w];
-    for y in 0..r.min(h) {
-        for x in 0..w {
-            count[x] += usize::from(tmp[y * w + x] == target);
-        }
-    }
-    for y in 0..h {
-        if y + r < h {
-            for x in 0..w {
-                count[x] += usize::from(tmp[(y + r) * w + x] == target);
-            }
-        }
-        if y > r {
-            for x in 0..w {
-                count[x] -= usize::from(tmp[(y - r - 1) * w + x] == target);
-            }
-        }
-        let edge = y < r || y + r >= h;
-        for x in 0..w {
-            let hit = if dilate { count[x] > 0 } else { count[x] > 0 || edge };
-            dst[y * w + x] = u8::from(hit == dilate);
-        }
-    }
-    out
+    Mask::from_raw(m.width(), m.height(), out).unwrap_or_else(|_| m.clone())
 }
 
 /// Fills holes: background pixels not 4-connected to the image border become
@@ -412,6 +409,46 @@ mod disc_tests {
                 }
             }
             proptest::prop_assert_eq!(close_disc(&m, r), brute_close_disc(&m, r));
+        }
+    }
+
+    /// A square's dilation and erosion by their definitions.
+    fn brute_square(m: &Mask, r: i64, dilate: bool) -> Mask {
+        let mut out = Mask::new(m.width(), m.height());
+        for y in 0..i64::from(m.height()) {
+            for x in 0..i64::from(m.width()) {
+                let window = (-r..=r).flat_map(|dy| (-r..=r).map(move |dx| (x + dx, y + dy)));
+                let on = if dilate {
+                    window.into_iter().any(|(a, b)| m.get(a, b))
+                } else {
+                    window.into_iter().all(|(a, b)| m.get(a, b))
+                };
+                out.set(x as u32, y as u32, on);
+            }
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+
+        /// The row-pass square morphology is the definition's, windows wider than the
+        /// image included.
+        #[test]
+        fn the_square_morphology_is_the_definitions(
+            w in 1u32..20,
+            h in 1u32..20,
+            bits in proptest::collection::vec(0u8..3, 20 * 20),
+            r in 0u32..6,
+        ) {
+            let mut m = Mask::new(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    m.set(x, y, bits[(y * 20 + x) as usize] != 0);
+                }
+            }
+            proptest::prop_assert_eq!(dilate_square(&m, r), brute_square(&m, i64::from(r), true));
+            proptest::prop_assert_eq!(erode_square(&m, r), brute_square(&m, i64::from(r), false));
         }
     }
 }

@@ -18,12 +18,42 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 fn main() -> ExitCode {
+    tune_malloc();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// glibc's allocator as `plan` wants it: transparent huge pages for its heap, which grows
+/// in 64 MiB steps, takes buffers up to 32 MiB from the heap, and never hands freed
+/// memory back. The networks' activations are tens of MB that each photo touches afresh;
+/// in 4 KiB pages that is 8000-9000 page faults in a pix2pix pass, 25-30 ms of its first
+/// inference in a process (measured with `perf stat -e page-faults`: 9272 faults and 78-90
+/// ms for two passes on one thread, 240-400 faults and 42-64 ms so tuned; the second pass
+/// 45-53 against 29-34 ms). Set before the allocator starts, by environment, so `plan`
+/// runs itself again once with `GLIBC_TUNABLES` set; where it is already set (by the user,
+/// or by this), nothing changes, and where the exec fails `plan` goes on untuned.
+fn tune_malloc() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::os::unix::process::CommandExt;
+        const TUNABLES: &str = "glibc.malloc.hugetlb=1:glibc.malloc.mmap_threshold=33554432:\
+                                glibc.malloc.trim_threshold=4294967296:glibc.malloc.top_pad=67108864";
+        if std::env::var_os("GLIBC_TUNABLES").is_some() {
+            return;
+        }
+        let Ok(exe) = std::env::current_exe() else { return };
+        let mut args = std::env::args_os();
+        let mut cmd = std::process::Command::new(exe);
+        if let Some(arg0) = args.next() {
+            cmd.arg0(arg0);
+        }
+        // Only returns on failure.
+        let _ = cmd.args(args).env("GLIBC_TUNABLES", TUNABLES).exec();
     }
 }
 

@@ -375,6 +375,51 @@ pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<
     (out, pw, ph)
 }
 
+/// [`prepare`] of [`planar_rgb`] of interleaved RGB bytes, in one pass with no planar
+/// copy (the same sums in the same order, so the same values bit for bit): what the
+/// planner feeds the network for a photo.
+pub fn prepare_rgb(rgb: &[u8], w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
+    let ds = ds.max(1);
+    let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
+    let (pw, ph) = net_size(w, h, ds);
+    let mut out = vec![0f32; 3 * pw * ph];
+    if rgb.len() != w * h * 3 || w == 0 || h == 0 {
+        return (out, pw, ph);
+    }
+    let plane = pw * ph;
+    let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
+    for y in 0..dh {
+        let (y0, y1) = (y * ds, ((y + 1) * ds).min(h));
+        for x in 0..dw {
+            let (x0, x1) = (x * ds, ((x + 1) * ds).min(w));
+            let n = ((y1 - y0) * (x1 - x0)) as f32;
+            for c in 0..3 {
+                let mut sum = 0f32;
+                for yy in y0..y1 {
+                    let mut row = 0f32;
+                    for xx in x0..x1 {
+                        row += level[usize::from(rgb[(yy * w + xx) * 3 + c])];
+                    }
+                    sum += row;
+                }
+                out[c * plane + y * pw + x] = sum / n;
+            }
+        }
+        for c in 0..3 {
+            let line = &mut out[c * plane + y * pw..c * plane + (y + 1) * pw];
+            let last = line[dw - 1];
+            line[dw..].fill(last);
+        }
+    }
+    for c in 0..3 {
+        let dst = &mut out[c * plane..(c + 1) * plane];
+        for y in dh..ph {
+            dst.copy_within((dh - 1) * pw..dh * pw, y * pw);
+        }
+    }
+    (out, pw, ph)
+}
+
 /// The keypoints `[B, K, 2]` (u, v in input pixels of an `in_w x in_h` input) at the
 /// peaks of heatmap logits `[B, K, hh, ww]`: the best cell, moved to the vertex of the
 /// parabola through it and its two neighbours along each axis (the logits of a map
@@ -407,6 +452,18 @@ mod tests {
 
     fn classes() -> Vec<String> {
         vec!["a".into(), "b".into(), "c".into()]
+    }
+
+    #[test]
+    fn the_one_pass_input_is_the_planar_one_bit_for_bit() {
+        // Odd sizes leave partial blocks at the right and bottom.
+        for (w, h, ds) in [(37, 23, 2), (64, 32, 1), (33, 65, 3), (5, 3, 4)] {
+            let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919 + i / 3 * 31) % 256) as u8).collect();
+            let (a, aw, ah) = prepare(&planar_rgb(&rgb), 3, w, h, ds);
+            let (b, bw, bh) = prepare_rgb(&rgb, w, h, ds);
+            assert_eq!((aw, ah), (bw, bh));
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "{w}x{h} ds {ds}");
+        }
     }
 
     /// A network small enough for a unit test.

@@ -78,7 +78,7 @@ impl SegModel {
             return Err(PlanError::File(format!("an RGB image of {width}x{height} needs {} bytes", w * h * 3)));
         }
         let ds = self.config.input_downsample;
-        let (x, pw, ph) = models::seg::prepare(&models::seg::planar_rgb(rgb), 3, w, h, ds);
+        let (x, pw, ph) = models::seg::prepare_rgb(rgb, w, h, ds);
         let input = Tensor::<4>::from_data(TensorData::new(x, [1, 3, ph, pw]), &self.device);
         let out = self.net.forward(input);
         let bad = |what: &str| PlanError::File(format!("segmentation model: {what}"));

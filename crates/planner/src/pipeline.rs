@@ -262,8 +262,8 @@ fn median(mut v: Vec<u8>) -> f64 {
 fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usize, alpha: f64, bg: &[usize]) {
     let w = plan.mask.width() as usize;
     // The sole: the fitted template's pixels; the background: `bg`.
-    let sole: Vec<usize> =
-        plan.nominal.as_raw().iter().enumerate().filter(|(i, v)| **v != 0 && i % 7 == 0).map(|(i, _)| i).collect();
+    let nominal = plan.nominal.as_raw();
+    let sole: Vec<usize> = (0..nominal.len()).step_by(7).filter(|&i| nominal[i] != 0).collect();
     let grey_of = |px: &[usize]| median(px.iter().map(|&i| grey[i]).collect());
     let (s, b) = (grey_of(&sole), grey_of(bg));
     let span = b - s;
@@ -335,7 +335,8 @@ fn median_f64(mut v: Vec<f64>) -> Option<f64> {
 /// index) farther than 8 px from `mask`.
 fn background_sample(mask: &Mask) -> Vec<usize> {
     let far = geom::morph::dilate_square(mask, 8);
-    far.as_raw().iter().enumerate().filter(|(i, v)| **v == 0 && i % 7 == 0).map(|(i, _)| i).collect()
+    let far = far.as_raw();
+    (0..far.len()).step_by(7).filter(|&i| far[i] == 0).collect()
 }
 
 /// The median gradient of the background: over every fourth pixel of `bg` (of a

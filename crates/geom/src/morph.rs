@@ -373,7 +373,7 @@ mod disc_tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 256, ..Default::default() })]
 
         /// The separable transform is exact on sparse and dense random masks, with empty
         /// rows and columns and masks touching the border.
@@ -397,8 +397,8 @@ mod disc_tests {
         /// The windowed closing is the closing by definition.
         #[test]
         fn the_disc_closing_is_the_definitions(
-            w in 4u32..28,
-            h in 4u32..28,
+            w in 1u32..28,
+            h in 1u32..28,
             bits in proptest::collection::vec(0u8..4, 28 * 28),
             r in 0.5f64..4.0,
         ) {
@@ -430,7 +430,7 @@ mod disc_tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 256, ..Default::default() })]
 
         /// The row-pass square morphology is the definition's, windows wider than the
         /// image included.

@@ -459,30 +459,24 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let out = dir.path().join("p.json");
     // The untrained generator adds whatever its random weights say, so the fit may be
     // poor: the threshold is off for this wiring check.
-    // The generator runs on every photo with --pix2pix-min-fill 0.
     let any_fit = ["--min-template-iou", "0"];
-    run_ok(
-        plan()
-            .arg("--image")
-            .arg(&image)
-            .arg("--checkpoints")
-            .arg(&ck)
-            .args(any_fit)
-            .args(["--pix2pix-min-fill", "0", "--out"])
-            .arg(&out),
-    );
-    let with: PlanFile = formats::io::read_json(&out).unwrap();
-    run_ok(
-        plan()
-            .arg("--image")
-            .arg(&image)
-            .arg("--checkpoints")
-            .arg(&ck)
-            .args(any_fit)
-            .args(["--reconstruct", "none", "--out"])
-            .arg(&out),
-    );
-    let without: PlanFile = formats::io::read_json(&out).unwrap();
+    let plan_with = |args: &[&str]| -> PlanFile {
+        run_ok(
+            plan()
+                .arg("--image")
+                .arg(&image)
+                .arg("--checkpoints")
+                .arg(&ck)
+                .args(any_fit)
+                .args(args)
+                .arg("--out")
+                .arg(&out),
+        );
+        formats::io::read_json(&out).unwrap()
+    };
+    // The generator runs on every photo with --pix2pix-min-fill 0.
+    let with = plan_with(&["--pix2pix-min-fill", "0"]);
+    let without = plan_with(&["--reconstruct", "none"]);
     // The generator ran: its stage took time that the plan without it does not spend.
     assert!(
         with.timings_ms.reconstruct > without.timings_ms.reconstruct,

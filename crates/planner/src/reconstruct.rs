@@ -220,28 +220,26 @@ pub fn paste(mask: &Mask, input: &[f32], out: &[f32], s: usize, win: Window) -> 
     let y_hi = ((win.y0 + win.side).ceil().max(0.0) as u32).min(h);
     let mut res = mask.clone();
     let last = (s - 1) as f64;
+    // Where an image column or row falls in the network's grid: the nearest cell, the
+    // cell to its left (above), the one after it and the weight of that one.
+    let cell = |u: u32, origin: f64| {
+        let f = ((f64::from(u) + 0.5 - origin) / k - 0.5).clamp(0.0, last);
+        let i = f.floor() as usize;
+        ((f.round() as usize).min(s - 1), i, (i + 1).min(s - 1), (f - i as f64) as f32)
+    };
+    let cols: Vec<(usize, usize, usize, f32)> = (x_lo..x_hi).map(|ux| cell(ux, win.x0)).collect();
+    let w = w as usize;
     for uy in y_lo..y_hi {
-        let fy = ((f64::from(uy) + 0.5 - win.y0) / k - 0.5).clamp(0.0, last);
-        let iy = fy.floor() as usize;
-        let jy = (iy + 1).min(s - 1);
-        let ay = (fy - iy as f64) as f32;
-        let ny = (fy.round() as usize).min(s - 1);
-        for ux in x_lo..x_hi {
-            if mask.get(i64::from(ux), i64::from(uy)) {
+        let (ny, iy, jy, ay) = cell(uy, win.y0);
+        let row = uy as usize * w;
+        for (ux, &(nx, ix, jx, ax)) in (x_lo..x_hi).zip(&cols) {
+            if res.as_raw()[row + ux as usize] != 0 || !near[ny * s + nx] {
                 continue;
             }
-            let fx = ((f64::from(ux) + 0.5 - win.x0) / k - 0.5).clamp(0.0, last);
-            let nx = (fx.round() as usize).min(s - 1);
-            if !near[ny * s + nx] {
-                continue;
-            }
-            let ix = fx.floor() as usize;
-            let jx = (ix + 1).min(s - 1);
-            let ax = (fx - ix as f64) as f32;
             let top = out[iy * s + ix] * (1.0 - ax) + out[iy * s + jx] * ax;
             let bot = out[jy * s + ix] * (1.0 - ax) + out[jy * s + jx] * ax;
             if top * (1.0 - ay) + bot * ay < LEVEL {
-                res.set(ux, uy, true);
+                res.as_raw_mut()[row + ux as usize] = 1;
             }
         }
     }

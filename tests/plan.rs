@@ -408,8 +408,13 @@ fn the_plan_package_has_no_training_code() {
 
 /// A pix2pix checkpoint folder with an untrained tiny generator (what `plan` loads is
 /// the format; what it restores is measured by `toolchain eval --metric recon-ap`).
+/// The tiny generator's sizes.
+fn tiny_config() -> models::pix2pix::UnetConfig {
+    models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true }
+}
+
 fn tiny_pix2pix(dir: &Path) {
-    let cfg = models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true };
+    let cfg = tiny_config();
     save_pix2pix(dir, cfg.clone(), cfg.init(&burn::tensor::Device::flex()));
 }
 
@@ -436,7 +441,7 @@ impl burn::module::ModuleMapper for SoleEverywhere {
 /// A pix2pix checkpoint whose generator fills every pixel of its window with sole.
 fn filling_pix2pix(dir: &Path) {
     use burn::module::Module;
-    let cfg = models::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true };
+    let cfg = tiny_config();
     let net = cfg.init(&burn::tensor::Device::flex()).map(&mut SoleEverywhere(Vec::new()));
     save_pix2pix(dir, cfg, net);
 }

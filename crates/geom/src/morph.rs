@@ -338,6 +338,17 @@ mod disc_tests {
         assert!(wide * 4 < bite, "{wide} of {bite}");
     }
 
+    /// A `w x h` mask with pixel `(x, y)` set where `on(x, y)`.
+    fn mask_where(w: u32, h: u32, on: impl Fn(u32, u32) -> bool) -> Mask {
+        let mut m = Mask::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                m.set(x, y, on(x, y));
+            }
+        }
+        m
+    }
+
     /// Every pixel's squared distance to the nearest foreground pixel, by trying them all.
     fn brute_distance_sq(m: &Mask) -> Vec<f64> {
         let (w, h) = (i64::from(m.width()), i64::from(m.height()));
@@ -384,13 +395,10 @@ mod disc_tests {
             bits in proptest::collection::vec(0u8..8, 24 * 24),
             dense in proptest::bool::ANY,
         ) {
-            let mut m = Mask::new(w, h);
-            for y in 0..h {
-                for x in 0..w {
-                    let b = bits[(y * 24 + x) as usize];
-                    m.set(x, y, if dense { b < 5 } else { b == 0 && (x + y) % 3 == 0 });
-                }
-            }
+            let m = mask_where(w, h, |x, y| {
+                let b = bits[(y * 24 + x) as usize];
+                if dense { b < 5 } else { b == 0 && (x + y) % 3 == 0 }
+            });
             proptest::prop_assert_eq!(distance_sq_to_foreground(&m), brute_distance_sq(&m));
         }
 
@@ -402,12 +410,7 @@ mod disc_tests {
             bits in proptest::collection::vec(0u8..4, 28 * 28),
             r in 0.5f64..4.0,
         ) {
-            let mut m = Mask::new(w, h);
-            for y in 0..h {
-                for x in 0..w {
-                    m.set(x, y, bits[(y * 28 + x) as usize] == 0);
-                }
-            }
+            let m = mask_where(w, h, |x, y| bits[(y * 28 + x) as usize] == 0);
             proptest::prop_assert_eq!(close_disc(&m, r), brute_close_disc(&m, r));
         }
     }
@@ -441,12 +444,7 @@ mod disc_tests {
             bits in proptest::collection::vec(0u8..3, 20 * 20),
             r in 0u32..6,
         ) {
-            let mut m = Mask::new(w, h);
-            for y in 0..h {
-                for x in 0..w {
-                    m.set(x, y, bits[(y * 20 + x) as usize] != 0);
-                }
-            }
+            let m = mask_where(w, h, |x, y| bits[(y * 20 + x) as usize] != 0);
             proptest::prop_assert_eq!(dilate_square(&m, r), brute_square(&m, i64::from(r), true));
             proptest::prop_assert_eq!(erode_square(&m, r), brute_square(&m, i64::from(r), false));
         }

@@ -348,71 +348,57 @@ pub fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
 /// [`net_size`] by repeating the last row and column. Returns the planes and their width
 /// and height.
 pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
+    // A short buffer reads as zeros past its end.
+    block_means(c, w, h, ds, |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+}
+
+/// [`prepare`] of [`planar_rgb`] of interleaved RGB bytes, with no planar copy (the same
+/// sums in the same order, so the same values bit for bit): what the planner feeds the
+/// network for a photo. An image of another size than `w x h` gives zeros.
+pub fn prepare_rgb(rgb: &[u8], w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
+    if rgb.len() != w * h * 3 {
+        let (pw, ph) = net_size(w, h, ds);
+        return (vec![0.0; 3 * pw * ph], pw, ph);
+    }
+    let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
+    block_means(3, w, h, ds, |ch, i| level[usize::from(rgb[i * 3 + ch])])
+}
+
+/// [`prepare`] of the `c` channels `value(channel, row-major pixel index)` gives: each
+/// block's mean is the sum of its rows' sums, each from -0.0 (as `Iterator::sum` does).
+fn block_means(
+    c: usize,
+    w: usize,
+    h: usize,
+    ds: usize,
+    value: impl Fn(usize, usize) -> f32,
+) -> (Vec<f32>, usize, usize) {
     let ds = ds.max(1);
     let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
     let (pw, ph) = net_size(w, h, ds);
     let mut out = vec![0f32; c * pw * ph];
-    let mut row = vec![0f32; dw];
-    for ch in 0..c {
-        let src = &planar[ch * w * h..(ch + 1) * w * h];
-        let dst = &mut out[ch * pw * ph..(ch + 1) * pw * ph];
-        for y in 0..dh {
-            let (y0, y1) = (y * ds, ((y + 1) * ds).min(h));
-            for (x, r) in row.iter_mut().enumerate() {
-                let (x0, x1) = (x * ds, ((x + 1) * ds).min(w));
-                let sum: f32 = (y0..y1).map(|yy| src[yy * w + x0..yy * w + x1].iter().sum::<f32>()).sum();
-                *r = sum / ((y1 - y0) * (x1 - x0)) as f32;
-            }
-            let line = &mut dst[y * pw..(y + 1) * pw];
-            line[..dw].copy_from_slice(&row);
-            let last = row[dw - 1];
-            line[dw..].fill(last);
-        }
-        for y in dh..ph {
-            dst.copy_within((dh - 1) * pw..dh * pw, y * pw);
-        }
-    }
-    (out, pw, ph)
-}
-
-/// [`prepare`] of [`planar_rgb`] of interleaved RGB bytes, in one pass with no planar
-/// copy (the same sums in the same order, so the same values bit for bit): what the
-/// planner feeds the network for a photo.
-pub fn prepare_rgb(rgb: &[u8], w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
-    let ds = ds.max(1);
-    let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
-    let (pw, ph) = net_size(w, h, ds);
-    let mut out = vec![0f32; 3 * pw * ph];
-    if rgb.len() != w * h * 3 || w == 0 || h == 0 {
+    if w == 0 || h == 0 {
         return (out, pw, ph);
     }
-    let plane = pw * ph;
-    let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
-    for y in 0..dh {
-        let (y0, y1) = (y * ds, ((y + 1) * ds).min(h));
-        for x in 0..dw {
-            let (x0, x1) = (x * ds, ((x + 1) * ds).min(w));
-            let n = ((y1 - y0) * (x1 - x0)) as f32;
-            for c in 0..3 {
-                let mut sum = 0f32;
+    for (ch, dst) in out.chunks_exact_mut(pw * ph).enumerate() {
+        for y in 0..dh {
+            let (y0, y1) = (y * ds, ((y + 1) * ds).min(h));
+            let line = &mut dst[y * pw..(y + 1) * pw];
+            for (x, r) in line[..dw].iter_mut().enumerate() {
+                let (x0, x1) = (x * ds, ((x + 1) * ds).min(w));
+                let mut sum = -0.0f32;
                 for yy in y0..y1 {
-                    let mut row = 0f32;
+                    let mut row = -0.0f32;
                     for xx in x0..x1 {
-                        row += level[usize::from(rgb[(yy * w + xx) * 3 + c])];
+                        row += value(ch, yy * w + xx);
                     }
                     sum += row;
                 }
-                out[c * plane + y * pw + x] = sum / n;
+                *r = sum / ((y1 - y0) * (x1 - x0)) as f32;
             }
-        }
-        for c in 0..3 {
-            let line = &mut out[c * plane + y * pw..c * plane + (y + 1) * pw];
             let last = line[dw - 1];
             line[dw..].fill(last);
         }
-    }
-    for c in 0..3 {
-        let dst = &mut out[c * plane..(c + 1) * plane];
         for y in dh..ph {
             dst.copy_within((dh - 1) * pw..dh * pw, y * pw);
         }

@@ -31,10 +31,10 @@ fn main() -> ExitCode {
 /// glibc's allocator as `plan` wants it: transparent huge pages for its heap, which grows
 /// in 64 MiB steps, takes buffers up to 32 MiB from the heap, and never hands freed
 /// memory back. The networks' activations are tens of MB that each photo touches afresh;
-/// in 4 KiB pages that is 8000-9000 page faults in a pix2pix pass, 25-30 ms of its first
-/// inference in a process (measured with `perf stat -e page-faults`: 9272 faults and 78-90
-/// ms for two passes on one thread, 240-400 faults and 42-64 ms so tuned; the second pass
-/// 45-53 against 29-34 ms). Set before the allocator starts, by environment, so `plan`
+/// in 4 KiB pages a process's first pix2pix pass takes 8368 page faults, 25-30 ms of it
+/// (measured with `perf stat -e page-faults` on two passes on one thread: 9272 faults and
+/// the first pass 78-90 ms, so tuned 240-670 faults and 42-64 ms; the second pass 45-53
+/// against 29-34 ms). Set before the allocator starts, by environment, so `plan`
 /// runs itself again once with `GLIBC_TUNABLES` set; where it is already set (by the user,
 /// or by this), nothing changes, and where the exec fails `plan` goes on untuned.
 fn tune_malloc() {

@@ -18,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let planner = Planner::new(planner::bundled::templates()?, camera);
     let (closing, hull) = (closing_px_of(&planner.camera), hull_margin_px_of(&planner.camera));
-    let px_per_mm2 = (planner.camera.fx / planner.camera.z_c_mm).powi(2);
+    let mm2_per_px = planner.camera.mm_per_px().powi(2);
     let mut files: Vec<PathBuf> =
         std::fs::read_dir(data.join("images/test"))?.map(|e| e.map(|e| e.path())).collect::<Result<_, _>>()?;
     files.sort();
@@ -37,7 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let rec = p2p.reconstruct(&mask, hull)?.or(&closed);
         let (added, extra) = (closed.and_not(&mask).area(), rec.and_not(&closed).area());
         println!("{stem} {} {added} {extra}", t.clamps.len());
-        rows.push((!t.clamps.is_empty(), added as f64 / px_per_mm2, extra));
+        rows.push((!t.clamps.is_empty(), added as f64 * mm2_per_px, extra));
     }
     for (clamped, label) in [(true, "clamped"), (false, "unclamped")] {
         let mut fill: Vec<f64> = rows.iter().filter(|r| r.0 == clamped).map(|r| r.1).collect();

@@ -562,8 +562,9 @@ impl Planner {
             Reconstruct::Closing(r) => geom::morph::close_disc(&mask, *r),
             Reconstruct::Pix2pix(m) => {
                 let closed = geom::morph::close_disc(&mask, closing_px_of(&self.camera));
-                let px_per_mm = self.camera.fx / self.camera.z_c_mm;
-                let filled_mm2 = closed.and_not(&mask).area() as f64 / (px_per_mm * px_per_mm);
+                // The closing only adds: what it fills is the difference of the areas.
+                let filled_px = closed.area().saturating_sub(mask.area());
+                let filled_mm2 = filled_px as f64 * self.camera.mm_per_px().powi(2);
                 if filled_mm2 < self.pix2pix_min_fill_mm2 {
                     closed
                 } else {

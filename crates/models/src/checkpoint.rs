@@ -106,3 +106,14 @@ pub fn load_pose(
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))
 }
+
+/// Reads every weight of `module` now.
+pub fn materialize<M: Module>(module: &M) {
+    struct Touch;
+    impl burn::module::ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D>>) {
+            let _ = param.val().into_data();
+        }
+    }
+    module.visit(&mut Touch);
+}

@@ -2,6 +2,7 @@
 //! planner loads for inference and the training crate optimises.
 
 pub mod checkpoint;
+pub mod cpu;
 #[cfg(feature = "interop")]
 pub mod interop;
 pub mod pix2pix;

@@ -40,6 +40,7 @@
 //! The input is RGB scaled to [0, 1] with height and width multiples of 32
 //! ([`SegConfig::STRIDE`]); [`SegNet::forward`] takes `[B, 3, H, W]`.
 
+use crate::cpu;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
@@ -278,6 +279,175 @@ impl SegNet {
     }
 }
 
+/// [`SegNet`] for inference on the CPU without Burn ([`crate::cpu`]'s direct
+/// convolutions): the same layers in the same order as [`SegNet::forward`], for one
+/// image. Built once from a loaded network ([`SegNet::to_cpu`]), which reads every
+/// weight then.
+#[derive(Debug, Clone)]
+pub struct SegCpu {
+    stages: Vec<[(cpu::Conv, cpu::GroupNorm); 2]>,
+    laterals: Vec<cpu::Conv>,
+    smooth: (cpu::Conv, cpu::GroupNorm),
+    coarse: cpu::Conv,
+    keypoints: cpu::Conv,
+    features: cpu::Conv,
+    refine1: cpu::Conv,
+    refine2: cpu::Conv,
+    class_head: cpu::Linear,
+    input_skip: bool,
+    max_pool: bool,
+}
+
+/// What [`SegCpu`] predicts for one image (the batch-1 fields of [`SegOutput`]).
+#[derive(Debug, Clone)]
+pub struct SegCpuOutput {
+    /// Mask logits `[1, H, W]`.
+    pub mask: cpu::Planes,
+    /// Keypoint heatmap logits `[2, H/4, W/4]`.
+    pub heat: cpu::Planes,
+    /// Class logits.
+    pub class: Vec<f32>,
+}
+
+impl SegNet {
+    /// The network as plain-Rust layers ([`SegCpu`]); fails for a layer those do not
+    /// cover (none of [`SegConfig`]'s).
+    pub fn to_cpu(&self) -> Result<SegCpu, String> {
+        let pair = |c: &Conv2d, n: &GroupNorm| Ok::<_, String>((cpu::Conv::from_burn(c)?, cpu::GroupNorm::from_burn(n)?));
+        Ok(SegCpu {
+            stages: self
+                .stages
+                .iter()
+                .map(|s| Ok([pair(&s.down, &s.norm1)?, pair(&s.conv, &s.norm2)?]))
+                .collect::<Result<_, String>>()?,
+            laterals: self.laterals.iter().map(cpu::Conv::from_burn).collect::<Result<_, _>>()?,
+            smooth: pair(&self.smooth, &self.smooth_norm)?,
+            coarse: cpu::Conv::from_burn(&self.coarse)?,
+            keypoints: cpu::Conv::from_burn(&self.keypoints)?,
+            features: cpu::Conv::from_burn(&self.features)?,
+            refine1: cpu::Conv::from_burn(&self.refine1)?,
+            refine2: cpu::Conv::from_burn(&self.refine2)?,
+            class_head: cpu::Linear::from_burn(&self.class_head)?,
+            input_skip: self.input_skip,
+            max_pool: self.max_pool,
+        })
+    }
+}
+
+impl SegCpu {
+    /// [`SegNet::forward`] of one `[3, H, W]` RGB image in [0, 1] (H and W multiples of
+    /// 32, as [`prepare`] pads them).
+    pub fn forward(&self, x: cpu::Planes) -> SegCpuOutput {
+        let (h, w) = (x.h, x.w);
+        let mut xin = x;
+        for v in &mut xin.data {
+            *v = (*v - 0.5) * 4.0;
+        }
+        let mut feats: Vec<cpu::Planes> = Vec::with_capacity(5);
+        for [(down, n1), (conv, n2)] in &self.stages {
+            let y = n1.forward(down.forward(feats.last().unwrap_or(&xin)), true);
+            feats.push(n2.forward(conv.forward(&y), true));
+        }
+        let mut top = self.laterals[3].forward(&feats[4]);
+        for level in (1..4).rev() {
+            let lat = self.laterals[level - 1].forward(&feats[level]);
+            let (lh, lw) = (lat.h, lat.w);
+            top = lat.plus(&cpu::resize_nearest(&top, lh, lw));
+        }
+        let p2 = self.smooth.1.forward(self.smooth.0.forward(&top), true);
+        let coarse = self.coarse.forward(&p2);
+        let heat = self.keypoints.forward(&p2);
+        let feat = self.features.forward(&p2);
+
+        let (h2, w2) = (feats[0].h, feats[0].w);
+        let up2 = cpu::resize_bilinear(&coarse, h2, w2);
+        let up2_feat = cpu::resize_bilinear(&feat, h2, w2);
+        let skip = if self.input_skip { Some(space_to_depth_planes(&xin)) } else { None };
+        let mut parts = vec![&feats[0], &up2, &up2_feat];
+        parts.extend(skip.as_ref());
+        let r = self.refine1.forward(&cpu::Planes::cat(&parts)).relu();
+        let sub = depth_to_space_planes(&self.refine2.forward(&r));
+        let mask = cpu::resize_bilinear(&coarse, h, w).plus(&sub);
+
+        let deep = &feats[4];
+        let plane = deep.h * deep.w;
+        let mut pooled: Vec<f32> =
+            (0..deep.c).map(|c| deep.plane(c).iter().sum::<f32>() / plane as f32).collect();
+        if self.max_pool {
+            pooled.extend((0..deep.c).map(|c| deep.plane(c).iter().copied().fold(f32::NEG_INFINITY, f32::max)));
+        }
+        let class = self.class_head.forward(&pooled);
+        SegCpuOutput { mask, heat, class }
+    }
+}
+
+impl SegCpuOutput {
+    /// The keypoints (centre u, v, tip u, v in input pixels) as `config` reads them: at
+    /// the heatmaps' peaks with `keypoint_peak` ([`peak_keypoints`]), else their
+    /// soft-argmax, as [`SegOutput::read_keypoints`].
+    pub fn keypoints(&self, config: &SegConfig) -> Vec<f32> {
+        let (h, w) = (self.mask.h, self.mask.w);
+        let heat = &self.heat;
+        if config.keypoint_peak {
+            return peak_keypoints(&heat.data, [1, heat.c, heat.h, heat.w], w, h);
+        }
+        let (sx, sy) = (w as f32 / heat.w as f32, h as f32 / heat.h as f32);
+        let mut out = Vec::with_capacity(2 * heat.c);
+        for k in 0..heat.c {
+            let map = heat.plane(k);
+            let m = map.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let e: Vec<f32> = map.iter().map(|&l| (l - m).exp()).collect();
+            let z: f32 = e.iter().sum();
+            let (mut u, mut v) = (0f32, 0f32);
+            for (i, p) in e.iter().enumerate() {
+                let (x, y) = ((i % heat.w) as f32, (i / heat.w) as f32);
+                u += p / z * (x * sx + (sx - 1.0) / 2.0);
+                v += p / z * (y * sy + (sy - 1.0) / 2.0);
+            }
+            out.extend([u, v]);
+        }
+        out
+    }
+}
+
+/// [`space_to_depth`] of one image: channel `4c + 2 dy + dx` of cell (i, j) is pixel
+/// (2i + dy, 2j + dx) of channel c.
+fn space_to_depth_planes(x: &cpu::Planes) -> cpu::Planes {
+    let (h, w) = (x.h / 2, x.w / 2);
+    let mut data = Vec::with_capacity(x.c * 4 * h * w);
+    for c in 0..x.c {
+        let plane = x.plane(c);
+        for dy in 0..2 {
+            for dx in 0..2 {
+                for i in 0..h {
+                    let row = &plane[(2 * i + dy) * x.w..];
+                    data.extend((0..w).map(|j| row[2 * j + dx]));
+                }
+            }
+        }
+    }
+    cpu::Planes { c: 4 * x.c, h, w, data }
+}
+
+/// [`depth_to_space`] of one image: channel `2 dy + dx` of cell (i, j) becomes pixel
+/// (2i + dy, 2j + dx).
+fn depth_to_space_planes(x: &cpu::Planes) -> cpu::Planes {
+    let (h, w) = (2 * x.h, 2 * x.w);
+    let mut data = vec![0f32; h * w];
+    for dy in 0..2 {
+        for dx in 0..2 {
+            let plane = x.plane(2 * dy + dx);
+            for i in 0..x.h {
+                let row = &mut data[(2 * i + dy) * w..(2 * i + dy + 1) * w];
+                for j in 0..x.w {
+                    row[2 * j + dx] = plane[i * x.w + j];
+                }
+            }
+        }
+    }
+    cpu::Planes { c: 1, h, w, data }
+}
+
 /// `[B, 4, h, w]` to `[B, 1, 2h, 2w]`: channel `2 dy + dx` of cell (i, j) becomes pixel
 /// (2i + dy, 2j + dx).
 fn depth_to_space(x: Tensor<4>) -> Tensor<4> {
@@ -464,6 +634,33 @@ mod tests {
             max_pool: true,
             input_downsample: 1,
             keypoint_peak: false,
+        }
+    }
+
+    #[test]
+    fn the_cpu_network_predicts_what_the_burn_network_does() {
+        let device = Device::flex();
+        let (w, h) = (96, 64);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919 + i / 3 * 31) % 256) as u8).collect();
+        let (x, pw, ph) = prepare_rgb(&rgb, w, h, 1);
+        for max_pool in [true, false] {
+            let net = SegConfig { max_pool, ..tiny() }.init(&device);
+            let want: SegOutput = net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
+            let got = net.to_cpu().expect("cpu layers").forward(cpu::Planes::new(3, ph, pw, x.clone()).expect("shape"));
+            let diff = |a: Vec<f32>, b: &[f32]| {
+                assert_eq!(a.len(), b.len());
+                a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f32::max)
+            };
+            let f32s = |t: burn::tensor::TensorData| t.try_to_vec::<f32>().expect("f32");
+            assert_eq!((got.mask.h, got.mask.w, got.heat.c, got.heat.h, got.heat.w), (ph, pw, 2, ph / 4, pw / 4));
+            assert!(diff(f32s(want.mask.clone().into_data()), &got.mask.data) < 1e-4);
+            assert!(diff(f32s(want.heat.clone().into_data()), &got.heat.data) < 1e-4);
+            assert!(diff(f32s(want.class.clone().into_data()), &got.class) < 1e-4);
+            for keypoint_peak in [true, false] {
+                let config = SegConfig { keypoint_peak, ..tiny() };
+                let kp = want.read_keypoints(&config).expect("f32");
+                assert!(diff(kp, &got.keypoints(&config)) < 1e-2, "keypoint_peak {keypoint_peak}");
+            }
         }
     }
 

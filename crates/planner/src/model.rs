@@ -7,17 +7,17 @@
 //! sole size are [`PlanError::SeveralSoles`], and small specks are dropped.
 
 use crate::PlanError;
-use burn::tensor::{Device, Tensor, TensorData};
 use geom::{Mask, Point};
-use models::seg::{SegConfig, SegNet};
+use models::cpu::Planes;
+use models::seg::{SegConfig, SegCpu};
 use std::path::Path;
 
 /// A loaded segmentation checkpoint.
 #[derive(Debug)]
 pub struct SegModel {
     config: SegConfig,
-    net: SegNet,
-    device: Device,
+    /// The network as plain-Rust layers ([`models::cpu`]).
+    net: SegCpu,
 }
 
 /// What the model says of one photo.
@@ -60,9 +60,10 @@ impl SegPrediction {
 impl SegModel {
     /// Loads `dir/config.json` and `dir/model.bpk`.
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
-        let device = Device::flex();
+        let device = burn::tensor::Device::flex();
         let (config, net) = models::checkpoint::load_seg(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
-        Ok(Self { config, net, device })
+        let net = net.to_cpu().map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
+        Ok(Self { config, net })
     }
 
     /// The class names, in the model's order.
@@ -79,12 +80,10 @@ impl SegModel {
         }
         let ds = self.config.input_downsample;
         let (x, pw, ph) = models::seg::prepare_rgb(rgb, w, h, ds);
-        let input = Tensor::<4>::from_data(TensorData::new(x, [1, 3, ph, pw]), &self.device);
+        let input = Planes::new(3, ph, pw, x).ok_or_else(|| PlanError::File("segmentation input size".into()))?;
         let out = self.net.forward(input);
-        let bad = |what: &str| PlanError::File(format!("segmentation model: {what}"));
-        let kp = out.read_keypoints(&self.config).ok_or_else(|| bad("keypoints are not f32"))?;
-        let logits = out.mask.into_data().try_to_vec::<f32>().map_err(|_| bad("mask is not f32"))?;
-        let cls = out.class.into_data().try_to_vec::<f32>().map_err(|_| bad("class is not f32"))?;
+        let kp = out.keypoints(&self.config);
+        let (logits, cls) = (out.mask.data, out.class);
         // Back to the photo's pixels: u at the network's resolution is ds (u + 0.5) - 0.5.
         let kp: Vec<f32> = kp.iter().map(|u| (u + 0.5) * ds as f32 - 0.5).collect();
         let logits = upsample(&logits, pw, ph, ds, w, h);
@@ -147,5 +146,33 @@ mod upsample_tests {
         assert_eq!(out, vec![0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0]);
         // ds 1 crops the padding.
         assert_eq!(upsample(&[1.0, 2.0, 9.0, 3.0, 4.0, 9.0], 3, 2, 1, 2, 2), vec![1.0, 2.0, 3.0, 4.0]);
+    }
+}
+
+#[cfg(test)]
+mod cpu_tests {
+    use burn::tensor::{Device, Tensor, TensorData};
+    use std::path::Path;
+
+    /// The plain-Rust network the planner runs and Burn's forward pass of the committed
+    /// checkpoint agree on the demo photo: the logits to 1e-3, the mask and the class.
+    #[test]
+    fn the_cpu_network_is_the_committed_checkpoint() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints/seg");
+        let device = Device::flex();
+        let (config, net) = models::checkpoint::load_seg(&dir, &device).expect("checkpoint");
+        let img = formats::image::decode_png(Path::new("scene.png"), crate::bundled::DEMO_SCENE).expect("demo scene");
+        let (w, h) = (img.width as usize, img.height as usize);
+        let (x, pw, ph) = models::seg::prepare_rgb(&img.into_rgb(), w, h, config.input_downsample);
+        let want = net.forward(Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
+        let got = net.to_cpu().expect("cpu").forward(models::cpu::Planes::new(3, ph, pw, x).expect("shape"));
+        let mask = want.mask.into_data().try_to_vec::<f32>().expect("f32");
+        let err = mask.iter().zip(&got.mask.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(err < 1e-3, "mask logits differ by {err}");
+        let flipped = mask.iter().zip(&got.mask.data).filter(|(a, b)| (**a > config.threshold) != (**b > config.threshold));
+        assert!(flipped.count() <= 2);
+        let class = want.class.into_data().try_to_vec::<f32>().expect("f32");
+        let best = |v: &[f32]| v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|m| m.0);
+        assert_eq!(best(&class), best(&got.class));
     }
 }

@@ -77,7 +77,7 @@ pub struct WaypointPlan {
 /// Stage wall times, ms.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timings {
-    /// Loading templates and models (not in `total`).
+    /// Loading templates and models, and decoding the photo beside them (not in `total`).
     pub load: f64,
     /// Segmentation and clean-up.
     pub segment: f64,

@@ -73,7 +73,9 @@ pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result
         return Err(CheckpointError::Io(p, std::io::Error::new(std::io::ErrorKind::NotFound, "no weights")));
     }
     let m = module.try_load_file(&p).map_err(|e| CheckpointError::Weights(p.clone(), e.to_string()))?;
-    Ok(m.to_device(device))
+    let m = m.to_device(device);
+    read_weights(&m);
+    Ok(m)
 }
 
 /// The segmentation network of a checkpoint folder, ready for inference.
@@ -107,12 +109,18 @@ pub fn load_pose(
     Ok((meta.config, net))
 }
 
-/// Reads every weight of `module` now.
-pub fn materialize<M: Module>(module: &M) {
+/// Reads every weight of `module` now: burnpack weights are read from the file on their
+/// first use, which would otherwise fall into the first forward pass (with a clamped sole
+/// in view, `plan`'s Pix2Pix pass, 13.6 MB).
+pub fn read_weights<M: Module>(module: &M) {
     struct Touch;
     impl burn::module::ModuleVisitor for Touch {
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D>>) {
-            let _ = param.val().into_data();
+            let t = param.val();
+            if t.shape().num_elements() > 0 {
+                // One value's copy; reading it loads the whole tensor.
+                let _ = t.flatten::<1>(0, D - 1).slice([0..1]).into_data();
+            }
         }
     }
     module.visit(&mut Touch);

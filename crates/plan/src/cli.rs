@@ -101,7 +101,7 @@ pub struct Cli {
 }
 
 /// `--segmenter`.
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum SegmenterArg {
     /// The segmentation + keypoint network of `<checkpoints>/seg`.
     Model,
@@ -143,7 +143,7 @@ pub enum EdgesArg {
 }
 
 /// `--reconstruct`.
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ReconstructArg {
     /// The pix2pix generator of `<checkpoints>/pix2pix`.
     Pix2pix,

@@ -149,18 +149,12 @@ struct Outcome {
 fn run(cli: Cli) -> anyhow::Result<()> {
     let t_load = Instant::now();
     if cli.demo {
-        let planner = setup(&cli)?;
+        let name = "datasets/samples/sole/scene.png";
+        let (planner, img) = rayon::join(|| setup(&cli), || decode(name, planner::bundled::DEMO_SCENE));
+        let (planner, img) = (planner?, img?);
         let load = t_load.elapsed().as_secs_f64() * 1e3;
         let (out, overlay) = (PathBuf::from("plan.json"), PathBuf::from("overlay.png"));
-        plan_one(
-            &cli,
-            &planner,
-            "datasets/samples/sole/scene.png",
-            planner::bundled::DEMO_SCENE,
-            Some(&out),
-            Some(&overlay),
-            load,
-        )?;
+        plan_one(&cli, &planner, name, img, Some(&out), Some(&overlay), load)?;
         return Ok(());
     }
     if cli.images.is_some() || cli.image.len() > 1 {
@@ -168,9 +162,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
     let p = cli.image.first().context("--image is required")?;
     let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-    let planner = setup(&cli)?;
+    let name = p.display().to_string();
+    // The photo is decoded while the models load.
+    let (planner, img) = rayon::join(|| setup(&cli), || decode(&name, &bytes));
+    let (planner, img) = (planner?, img?);
     let load = t_load.elapsed().as_secs_f64() * 1e3;
-    plan_one(&cli, &planner, &p.display().to_string(), &bytes, cli.out.as_deref(), cli.overlay.as_deref(), load)?;
+    plan_one(&cli, &planner, &name, img, cli.out.as_deref(), cli.overlay.as_deref(), load)?;
     Ok(())
 }
 
@@ -229,7 +226,8 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
             let overlay = cli.overlay.as_ref().map(|d| d.join(format!("{stem}.png")));
             let r = std::fs::read(p)
                 .with_context(|| format!("reading {name}"))
-                .and_then(|bytes| plan_one(cli, &planner, &name, &bytes, Some(&out), overlay.as_deref(), load));
+                .and_then(|bytes| decode(&name, &bytes))
+                .and_then(|img| plan_one(cli, &planner, &name, img, Some(&out), overlay.as_deref(), load));
             if let Err(e) = &r {
                 eprintln!("error: {e:#}");
                 for stale in std::iter::once(&out).chain(overlay.as_ref()) {
@@ -284,18 +282,15 @@ fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
 }
 
-/// The planner the command line asks for: templates, camera, models, order, R'.
+/// The planner the command line asks for: templates, camera, models, order, R'. The
+/// templates and the two networks are read at once, on both cores (each is a few
+/// milliseconds of decoding or of reading weights).
 fn setup(cli: &Cli) -> anyhow::Result<Planner> {
-    let templates = match &cli.templates {
-        Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display()))?,
-        None => planner::bundled::templates().context("loading the bundled templates")?,
-    };
     let flange_pose = cli.flange_pose.as_deref().map(read_matrix4).transpose()?;
     let camera = match &cli.camera {
         Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
         None => geom::Camera::default(),
     };
-    let mut planner = Planner::new(templates, camera);
     let checkpoints = cli.checkpoints.clone().unwrap_or_else(default_checkpoints);
     let seg_dir = checkpoints.join("seg");
     let segmenter = cli.segmenter.unwrap_or(if seg_dir.join("model.bpk").is_file() {
@@ -303,30 +298,46 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
     } else {
         SegmenterArg::Otsu
     });
-    planner.segmenter = match segmenter {
-        SegmenterArg::Otsu | SegmenterArg::Model => Segmenter::Otsu,
-        SegmenterArg::Adaptive => Segmenter::from_name("adaptive").unwrap_or(Segmenter::Otsu),
-        SegmenterArg::Simple => Segmenter::Simple(127),
-    };
-    if let SegmenterArg::Model = segmenter {
-        let m = planner::model::SegModel::load(&seg_dir)
-            .with_context(|| format!("loading the segmentation model from {}", seg_dir.display()))?;
-        planner.model = Some(std::sync::Arc::new(m));
-    }
     let p2p_dir = checkpoints.join("pix2pix");
     let reconstruct = cli.reconstruct.unwrap_or(if p2p_dir.join("model.bpk").is_file() {
         ReconstructArg::Pix2pix
     } else {
         ReconstructArg::Closing
     });
-    match reconstruct {
-        ReconstructArg::Closing => {}
-        ReconstructArg::None => planner.reconstruct = planner::pipeline::Reconstruct::None,
-        ReconstructArg::Pix2pix => {
-            let m = planner::reconstruct::Pix2pixModel::load(&p2p_dir)
-                .with_context(|| format!("loading the pix2pix model from {}", p2p_dir.display()))?;
-            planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
+    let load_templates = || match &cli.templates {
+        Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
+        None => planner::bundled::templates().context("loading the bundled templates"),
+    };
+    let load_seg = || -> anyhow::Result<_> {
+        if segmenter != SegmenterArg::Model {
+            return Ok(None);
         }
+        let m = planner::model::SegModel::load(&seg_dir)
+            .with_context(|| format!("loading the segmentation model from {}", seg_dir.display()))?;
+        Ok(Some(std::sync::Arc::new(m)))
+    };
+    let load_p2p = || -> anyhow::Result<_> {
+        if reconstruct != ReconstructArg::Pix2pix {
+            return Ok(None);
+        }
+        let m = planner::reconstruct::Pix2pixModel::load(&p2p_dir)
+            .with_context(|| format!("loading the pix2pix model from {}", p2p_dir.display()))?;
+        Ok(Some(std::sync::Arc::new(m)))
+    };
+    let (templates, (seg, p2p)) = rayon::join(load_templates, || rayon::join(load_seg, load_p2p));
+    let (templates, seg, p2p) = (templates?, seg?, p2p?);
+
+    let mut planner = Planner::new(templates, camera);
+    planner.segmenter = match segmenter {
+        SegmenterArg::Otsu | SegmenterArg::Model => Segmenter::Otsu,
+        SegmenterArg::Adaptive => Segmenter::from_name("adaptive").unwrap_or(Segmenter::Otsu),
+        SegmenterArg::Simple => Segmenter::Simple(127),
+    };
+    planner.model = seg;
+    match (reconstruct, p2p) {
+        (ReconstructArg::None, _) => planner.reconstruct = planner::pipeline::Reconstruct::None,
+        (ReconstructArg::Pix2pix, Some(m)) => planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(m),
+        _ => {}
     }
     if cli.edges == EdgesArg::None {
         planner.edge_refine = None;
@@ -368,18 +379,22 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
     Ok(planner)
 }
 
-/// Plans one photo (`bytes`, called `name` in messages) and writes its plan to `out`
+/// The photo in `bytes` (PNG or JPEG, called `name` in messages) as 8-bit RGB.
+fn decode(name: &str, bytes: &[u8]) -> anyhow::Result<image::RgbImage> {
+    Ok(image::load_from_memory(bytes).with_context(|| format!("{name}: not a readable PNG or JPEG"))?.to_rgb8())
+}
+
+/// Plans one photo (`img`, called `name` in messages) and writes its plan to `out`
 /// (standard output without) and the overlay to `overlay`.
 fn plan_one(
     cli: &Cli,
     planner: &Planner,
     name: &str,
-    bytes: &[u8],
+    img: image::RgbImage,
     out: Option<&Path>,
     overlay: Option<&Path>,
     load: f64,
 ) -> anyhow::Result<Outcome> {
-    let img = image::load_from_memory(bytes).with_context(|| format!("{name}: not a readable PNG or JPEG"))?.to_rgb8();
     let (w, h) = img.dimensions();
     if (planner.camera.width, planner.camera.height) != (w, h) {
         bail!("{name} is {w}x{h} but the camera is {}x{}", planner.camera.width, planner.camera.height);

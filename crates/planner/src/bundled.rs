@@ -18,10 +18,11 @@ pub const TOOL_JSON: &str = include_str!("../../../datasets/tool/tool.json");
 /// The demo scene: a left sneaker sole with three burrs and two clamps.
 pub const DEMO_SCENE: &[u8] = include_bytes!("../../../datasets/samples/sole/scene.png");
 
-/// The bundled templates, decoded.
+/// The bundled templates, decoded (one a core).
 pub fn templates() -> Result<Vec<Template>, PlanError> {
+    use rayon::prelude::*;
     TEMPLATES
-        .iter()
+        .par_iter()
         .map(|(class, bytes)| {
             let img = formats::image::decode_png(std::path::Path::new(class), bytes)
                 .map_err(|e| PlanError::File(e.to_string()))?;

@@ -66,11 +66,6 @@ impl Pix2pixModel {
         Ok(Self { config, net, device })
     }
 
-    /// Reads every weight now.
-    pub fn materialize(&self) {
-        models::checkpoint::materialize(&self.net);
-    }
-
     /// The network's side `S`.
     pub fn size(&self) -> usize {
         self.config.size

@@ -167,8 +167,10 @@ pub fn load_dir(dir: &std::path::Path) -> Result<Vec<Template>, PlanError> {
     if paths.is_empty() {
         return Err(PlanError::File(format!("{}: no <class>.png templates", dir.display())));
     }
+    // Each template is a photo to decode and segment: one a core.
+    use rayon::prelude::*;
     paths
-        .iter()
+        .par_iter()
         .map(|p| from_png(&p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), p))
         .collect()
 }

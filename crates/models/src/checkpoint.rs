@@ -119,7 +119,7 @@ pub fn read_weights<M: Module>(module: &M) {
             let t = param.val();
             if t.shape().num_elements() > 0 {
                 // One value's copy; reading it loads the whole tensor.
-                let _ = t.flatten::<1>(0, D - 1).slice([0..1]).into_data();
+                let _ = t.flatten::<1>(0, D - 1).narrow(0, 0, 1).into_data();
             }
         }
     }

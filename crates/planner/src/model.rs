@@ -1,5 +1,7 @@
 //! The learned segmenter (the Detectron-2 role): the sole's mask, class, KP1 and KP2
-//! from the segmentation checkpoint, on Burn's CPU backend without autodiff.
+//! from the segmentation checkpoint. The checkpoint is loaded with Burn (no autodiff)
+//! and run as plain-Rust layers ([`models::seg::SegCpu`], direct convolutions: about
+//! three times Burn's CPU backend on this network's few channels).
 //!
 //! One sole a photo is the paper's setting. The network predicts one mask for the whole
 //! image; its connected regions are then read as [`crate::template::single_sole`] reads

@@ -1,4 +1,5 @@
-//! Times the segmentation network: inference, and a training step (forward, backward,
+//! Times the segmentation network: inference with Burn and as the planner runs it
+//! (`SegNet::to_cpu`, direct convolutions), and a training step (forward, backward,
 //! Adam) at a batch size, for the CPU preset. `cargo run --release -p train --example
 //! seg_speed -- [batch] [height] [width]`.
 use burn::optim::{AdamConfig, GradientsParams};
@@ -23,6 +24,14 @@ fn main() {
         let _ = net.forward(x.clone()).mask.into_data();
     }
     println!("inference {h}x{w}: {:.1} ms", t.elapsed().as_secs_f64() * 200.0);
+    let cpu = net.to_cpu().expect("the CPU preset's layers");
+    let planes = || models::cpu::Planes::new(3, h, w, vec![0.0; 3 * h * w]).expect("shape");
+    let _ = cpu.forward(planes());
+    let t = Instant::now();
+    for _ in 0..5 {
+        let _ = cpu.forward(planes());
+    }
+    println!("inference {h}x{w} as plain-Rust layers (plan's): {:.1} ms", t.elapsed().as_secs_f64() * 200.0);
     let ad = device.autodiff();
     let mut net = cfg.init(&ad);
     let mut opt = AdamConfig::new().init();

@@ -282,6 +282,20 @@ fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_owned() }
 }
 
+/// The `what` model of checkpoint folder `dir`, shared, when `wanted`.
+fn load_if<T>(
+    wanted: bool,
+    what: &str,
+    dir: &Path,
+    load: impl FnOnce(&Path) -> Result<T, planner::PlanError>,
+) -> anyhow::Result<Option<std::sync::Arc<T>>> {
+    if !wanted {
+        return Ok(None);
+    }
+    let m = load(dir).with_context(|| format!("loading the {what} model from {}", dir.display()))?;
+    Ok(Some(std::sync::Arc::new(m)))
+}
+
 /// The planner the command line asks for: templates, camera, models, order, R'. The
 /// templates and the two networks are read at once, on both cores (each is a few
 /// milliseconds of decoding or of reading weights).
@@ -308,21 +322,10 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
         None => planner::bundled::templates().context("loading the bundled templates"),
     };
-    let load_seg = || -> anyhow::Result<_> {
-        if segmenter != SegmenterArg::Model {
-            return Ok(None);
-        }
-        let m = planner::model::SegModel::load(&seg_dir)
-            .with_context(|| format!("loading the segmentation model from {}", seg_dir.display()))?;
-        Ok(Some(std::sync::Arc::new(m)))
-    };
-    let load_p2p = || -> anyhow::Result<_> {
-        if reconstruct != ReconstructArg::Pix2pix {
-            return Ok(None);
-        }
-        let m = planner::reconstruct::Pix2pixModel::load(&p2p_dir)
-            .with_context(|| format!("loading the pix2pix model from {}", p2p_dir.display()))?;
-        Ok(Some(std::sync::Arc::new(m)))
+    let load_seg = || load_if(segmenter == SegmenterArg::Model, "segmentation", &seg_dir, planner::model::SegModel::load);
+    let load_p2p = || {
+        let wanted = reconstruct == ReconstructArg::Pix2pix;
+        load_if(wanted, "pix2pix", &p2p_dir, planner::reconstruct::Pix2pixModel::load)
     };
     let (templates, (seg, p2p)) = rayon::join(load_templates, || rayon::join(load_seg, load_p2p));
     let (templates, seg, p2p) = (templates?, seg?, p2p?);

@@ -159,8 +159,9 @@ impl Conv {
         let grid = oh * pitch;
         let block = BLOCK.min(grid.div_ceil(CHUNK) * CHUNK);
         let blocks = grid.div_ceil(block);
-        let (dy, dx) = ((k - 1) / s, (k - 1) / s);
-        let plane_len = (blocks * block + dy * pitch + dx).max(hp.div_ceil(s) * pitch);
+        // The farthest a tap reaches into a phase plane, rows and columns alike.
+        let reach = (k - 1) / s;
+        let plane_len = (blocks * block + reach * pitch + reach).max(hp.div_ceil(s) * pitch);
         let phases = s * s;
 
         // The padded input split into its phases: phase (a, b) of channel c holds padded
@@ -486,11 +487,10 @@ mod tests {
         let planes = Planes::new(c, h, w, x).expect("shape");
         // Non-trivial affine parameters.
         let mut norm = burn::nn::GroupNormConfig::new(4, c).init(&device);
-        norm.gamma = Some(burn::module::Param::from_tensor(Tensor::from_data(
-            TensorData::new(noise(c, 8), [c]),
-            &device,
-        )));
-        norm.beta = Some(burn::module::Param::from_tensor(Tensor::from_data(TensorData::new(noise(c, 9), [c]), &device)));
+        norm.gamma =
+            Some(burn::module::Param::from_tensor(Tensor::from_data(TensorData::new(noise(c, 8), [c]), &device)));
+        norm.beta =
+            Some(burn::module::Param::from_tensor(Tensor::from_data(TensorData::new(noise(c, 9), [c]), &device)));
         let want = burn_planes(burn::tensor::activation::relu(norm.forward(input.clone())));
         let got = GroupNorm::from_burn(&norm).expect("norm").forward(planes.clone(), true);
         assert!(max_diff(&got, &want) < 1e-5);

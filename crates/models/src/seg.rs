@@ -313,7 +313,8 @@ impl SegNet {
     /// The network as plain-Rust layers ([`SegCpu`]); fails for a layer those do not
     /// cover (none of [`SegConfig`]'s).
     pub fn to_cpu(&self) -> Result<SegCpu, String> {
-        let pair = |c: &Conv2d, n: &GroupNorm| Ok::<_, String>((cpu::Conv::from_burn(c)?, cpu::GroupNorm::from_burn(n)?));
+        let pair =
+            |c: &Conv2d, n: &GroupNorm| Ok::<_, String>((cpu::Conv::from_burn(c)?, cpu::GroupNorm::from_burn(n)?));
         Ok(SegCpu {
             stages: self
                 .stages
@@ -371,8 +372,7 @@ impl SegCpu {
 
         let deep = &feats[4];
         let plane = deep.h * deep.w;
-        let mut pooled: Vec<f32> =
-            (0..deep.c).map(|c| deep.plane(c).iter().sum::<f32>() / plane as f32).collect();
+        let mut pooled: Vec<f32> = (0..deep.c).map(|c| deep.plane(c).iter().sum::<f32>() / plane as f32).collect();
         if self.max_pool {
             pooled.extend((0..deep.c).map(|c| deep.plane(c).iter().copied().fold(f32::NEG_INFINITY, f32::max)));
         }
@@ -645,7 +645,8 @@ mod tests {
         let (x, pw, ph) = prepare_rgb(&rgb, w, h, 1);
         for max_pool in [true, false] {
             let net = SegConfig { max_pool, ..tiny() }.init(&device);
-            let want: SegOutput = net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
+            let want: SegOutput =
+                net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
             let got = net.to_cpu().expect("cpu layers").forward(cpu::Planes::new(3, ph, pw, x.clone()).expect("shape"));
             let diff = |a: Vec<f32>, b: &[f32]| {
                 assert_eq!(a.len(), b.len());

@@ -322,7 +322,8 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
         None => planner::bundled::templates().context("loading the bundled templates"),
     };
-    let load_seg = || load_if(segmenter == SegmenterArg::Model, "segmentation", &seg_dir, planner::model::SegModel::load);
+    let load_seg =
+        || load_if(segmenter == SegmenterArg::Model, "segmentation", &seg_dir, planner::model::SegModel::load);
     let load_p2p = || {
         let wanted = reconstruct == ReconstructArg::Pix2pix;
         load_if(wanted, "pix2pix", &p2p_dir, planner::reconstruct::Pix2pixModel::load)

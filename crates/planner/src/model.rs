@@ -171,7 +171,8 @@ mod cpu_tests {
         let mask = want.mask.into_data().try_to_vec::<f32>().expect("f32");
         let err = mask.iter().zip(&got.mask.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         assert!(err < 1e-3, "mask logits differ by {err}");
-        let flipped = mask.iter().zip(&got.mask.data).filter(|(a, b)| (**a > config.threshold) != (**b > config.threshold));
+        let flipped =
+            mask.iter().zip(&got.mask.data).filter(|(a, b)| (**a > config.threshold) != (**b > config.threshold));
         assert!(flipped.count() <= 2);
         let class = want.class.into_data().try_to_vec::<f32>().expect("f32");
         let best = |v: &[f32]| v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|m| m.0);

@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod demos;
+mod edge;
 mod eval;
 mod gen_occlusions;
 mod gen_soles;

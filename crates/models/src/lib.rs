@@ -3,6 +3,7 @@
 
 pub mod checkpoint;
 pub mod cpu;
+pub mod edge;
 #[cfg(feature = "interop")]
 pub mod interop;
 pub mod pix2pix;

@@ -4,7 +4,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod demos;
-mod edge;
 mod eval;
 mod gen_occlusions;
 mod gen_soles;

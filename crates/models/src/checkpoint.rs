@@ -27,7 +27,7 @@ pub enum CheckpointError {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Meta<C> {
-    /// `seg`, `edge`, `pix2pix` or `pose`.
+    /// `seg`, `pix2pix` or `pose`.
     pub model: String,
     /// [`VERSION`].
     pub version: u32,
@@ -81,17 +81,6 @@ pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result
 /// The segmentation network of a checkpoint folder, ready for inference.
 pub fn load_seg(dir: &Path, device: &Device) -> Result<(crate::seg::SegConfig, crate::seg::SegNet), CheckpointError> {
     let meta: Meta<crate::seg::SegConfig> = read_meta(dir, "seg")?;
-    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
-    let net = load_weights(dir, meta.config.init(device), device)?;
-    Ok((meta.config, net))
-}
-
-/// The edge refinement network of a checkpoint folder, ready for inference.
-pub fn load_edge(
-    dir: &Path,
-    device: &Device,
-) -> Result<(crate::edge::EdgeConfig, crate::edge::EdgeNet), CheckpointError> {
-    let meta: Meta<crate::edge::EdgeConfig> = read_meta(dir, "edge")?;
     meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))

@@ -77,8 +77,8 @@ impl Planes {
     }
 }
 
-/// A 2-D convolution: groups 1, a square kernel, the same stride, dilation and zero
-/// padding on every side.
+/// A 2-D convolution: groups 1, dilation 1, a square kernel, the same zero padding on
+/// every side.
 #[derive(Debug, Clone)]
 pub struct Conv {
     cin: usize,
@@ -86,8 +86,6 @@ pub struct Conv {
     k: usize,
     stride: usize,
     pad: usize,
-    /// The spacing of the kernel's taps (1: adjacent pixels).
-    dilation: usize,
     /// `[cout][cin][k][k]`.
     weight: Vec<f32>,
     bias: Vec<f32>,
@@ -114,19 +112,11 @@ impl Conv {
                 bias.len()
             ));
         }
-        Ok(Self { cin, cout, k, stride, pad, dilation: 1, weight, bias })
+        Ok(Self { cin, cout, k, stride, pad, weight, bias })
     }
 
-    /// The same convolution with its taps `dilation` pixels apart (`dilation` at least 1).
-    pub fn with_dilation(self, dilation: usize) -> Result<Self, String> {
-        if dilation == 0 {
-            return Err("a convolution of dilation 0".into());
-        }
-        Ok(Self { dilation, ..self })
-    }
-
-    /// Burn's `Conv2d` (square kernel, symmetric explicit or no padding, the same stride
-    /// and dilation both ways, groups 1), its weights read out.
+    /// Burn's `Conv2d` (square kernel, symmetric explicit or no padding, groups and
+    /// dilation 1), its weights read out.
     pub fn from_burn(conv: &burn::nn::conv::Conv2d) -> Result<Self, String> {
         use burn::nn::PaddingConfig2d;
         let [cout, cin, kh, kw] = conv.weight.dims();
@@ -135,7 +125,7 @@ impl Conv {
             PaddingConfig2d::Valid => 0,
             ref p => return Err(format!("padding {p:?} is not supported")),
         };
-        if kh != kw || conv.stride[0] != conv.stride[1] || conv.groups != 1 || conv.dilation[0] != conv.dilation[1] {
+        if kh != kw || conv.stride[0] != conv.stride[1] || conv.groups != 1 || conv.dilation != [1, 1] {
             return Err(format!(
                 "a {kh}x{kw} kernel, stride {:?}, {} groups, dilation {:?}: not supported",
                 conv.stride, conv.groups, conv.dilation
@@ -146,7 +136,7 @@ impl Conv {
             Some(b) => values(b.val())?,
             None => vec![0.0; cout],
         };
-        Self::new([cin, cout], kh, conv.stride[0], pad, weight, bias)?.with_dilation(conv.dilation[0])
+        Self::new([cin, cout], kh, conv.stride[0], pad, weight, bias)
     }
 
     /// Output channels.
@@ -154,30 +144,15 @@ impl Conv {
         self.cout
     }
 
-    /// How far from an output cell's own position its taps read, input pixels (a
-    /// stride-1 convolution's output cell at a pixel reads the square of this radius).
-    pub fn reach(&self) -> usize {
-        self.dilation * (self.k / 2)
-    }
-
     /// The convolution of `x` (which must have `cin` channels).
     pub fn forward(&self, x: &Planes) -> Planes {
-        self.forward_where(x, None)
-    }
-
-    /// The convolution of `x` at least where `needed` (one flag an output cell, row-major)
-    /// is set: the work items (blocks of cells) with no needed cell are skipped and their
-    /// cells read 0. Every cell computed has the value [`Conv::forward`] gives it.
-    pub fn forward_where(&self, x: &Planes, needed: Option<&[bool]>) -> Planes {
-        let (k, s, p, d) = (self.k, self.stride, self.pad, self.dilation);
+        let (k, s, p) = (self.k, self.stride, self.pad);
         assert_eq!(x.c, self.cin, "convolution input channels");
         let (hp, wp) = (x.h + 2 * p, x.w + 2 * p);
-        // The kernel's extent in padded pixels.
-        let span = d * (k - 1) + 1;
-        if hp < span || wp < span {
+        if hp < k || wp < k {
             return Planes { c: self.cout, h: 0, w: 0, data: Vec::new() };
         }
-        let (oh, ow) = ((hp - span) / s + 1, (wp - span) / s + 1);
+        let (oh, ow) = ((hp - k) / s + 1, (wp - k) / s + 1);
         // Output cells are computed on a grid of `oh` rows of `pitch` (the phase planes'
         // width); the cells past `ow` in each row are wasted work, cropped at the end.
         let pitch = wp.div_ceil(s);
@@ -185,7 +160,7 @@ impl Conv {
         let block = BLOCK.min(grid.div_ceil(CHUNK) * CHUNK);
         let blocks = grid.div_ceil(block);
         // The farthest a tap reaches into a phase plane, rows and columns alike.
-        let reach = (span - 1) / s;
+        let reach = (k - 1) / s;
         let plane_len = (blocks * block + reach * pitch + reach).max(hp.div_ceil(s) * pitch);
         let phases = s * s;
 
@@ -215,38 +190,20 @@ impl Conv {
         for c in 0..self.cin {
             for ky in 0..k {
                 for kx in 0..k {
-                    let (ty, tx) = (d * ky, d * kx);
-                    let phase = (ty % s) * s + tx % s;
-                    offsets.push((c * phases + phase) * plane_len + (ty / s) * pitch + tx / s);
+                    let phase = (ky % s) * s + kx % s;
+                    offsets.push((c * phases + phase) * plane_len + (ky / s) * pitch + kx / s);
                 }
             }
         }
 
         let taps = self.cin * k * k;
-        // Which chunks of cells hold a needed cell (all without `needed`, or with one of
-        // another size).
-        let per_block = block / CHUNK;
-        let wanted = match needed {
-            Some(n) if n.len() == oh * ow => {
-                let mut f = vec![false; blocks * per_block];
-                for (i, _) in n.iter().enumerate().filter(|(_, v)| **v) {
-                    f[((i / ow) * pitch + i % ow) / CHUNK] = true;
-                }
-                f
-            }
-            _ => vec![true; blocks * per_block],
-        };
         let mut out_blocks = vec![0f32; blocks * self.cout * block];
         let arch = pulp::Arch::new();
         out_blocks.par_chunks_mut(block).enumerate().for_each(|(t, dst)| {
             let (b, co) = (t / self.cout, t % self.cout);
-            let chunks = &wanted[b * per_block..(b + 1) * per_block];
-            if !chunks.contains(&true) {
-                return;
-            }
             let w = &self.weight[co * taps..(co + 1) * taps];
             let start = b * block;
-            arch.dispatch(Accumulate { dst, src: &src, w, offsets: &offsets, start, bias: self.bias[co], chunks });
+            arch.dispatch(Accumulate { dst, src: &src, w, offsets: &offsets, start, bias: self.bias[co] });
         });
 
         // Crop the grid to the output: row oy is grid cells oy * pitch .. + ow, in at most
@@ -269,7 +226,7 @@ impl Conv {
     }
 }
 
-/// `dst[i] = bias + sum over taps t of w[t] * src[offsets[t] + start + i]` on the chunks `chunks` marks, a chunk of
+/// `dst[i] = bias + sum over taps t of w[t] * src[offsets[t] + start + i]`, a chunk of
 /// cells at a time with the chunk's sums in registers; compiled for the CPU's vector
 /// instructions by [`pulp::Arch::dispatch`] (the fused multiply-add is one instruction
 /// there).
@@ -280,8 +237,6 @@ struct Accumulate<'a> {
     offsets: &'a [usize],
     start: usize,
     bias: f32,
-    /// Which of the block's chunks to compute.
-    chunks: &'a [bool],
 }
 
 impl pulp::WithSimd for Accumulate<'_> {
@@ -289,20 +244,13 @@ impl pulp::WithSimd for Accumulate<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        accumulate(self.dst, self.src, self.w, self.offsets, (self.start, self.bias), self.chunks);
+        accumulate(self.dst, self.src, self.w, self.offsets, self.start, self.bias);
     }
 }
 
 #[inline(always)]
-fn accumulate(
-    dst: &mut [f32],
-    src: &[f32],
-    w: &[f32],
-    offsets: &[usize],
-    (start, bias): (usize, f32),
-    chunks: &[bool],
-) {
-    for ((ci, out), _) in dst.chunks_exact_mut(CHUNK).enumerate().zip(chunks).filter(|(_, on)| **on) {
+fn accumulate(dst: &mut [f32], src: &[f32], w: &[f32], offsets: &[usize], start: usize, bias: f32) {
+    for (ci, out) in dst.chunks_exact_mut(CHUNK).enumerate() {
         let at = start + ci * CHUNK;
         let mut acc = [0f32; CHUNK];
         for (&wt, &off) in w.iter().zip(offsets) {
@@ -496,26 +444,20 @@ mod tests {
     #[test]
     fn the_direct_convolution_is_burns_for_every_kernel_stride_and_odd_size() {
         let device = Device::flex();
-        for (i, &(cin, cout, k, stride, pad, h, w, dil)) in [
-            (3, 8, 3, 2, 1, 33, 47, 1),
-            (8, 8, 3, 1, 1, 17, 9, 1),
-            (25, 12, 3, 1, 1, 20, 40, 1),
-            (12, 4, 3, 1, 1, 5, 3, 1),
-            (16, 24, 1, 1, 0, 7, 11, 1),
-            (5, 3, 4, 2, 1, 16, 12, 1),
-            (2, 2, 3, 1, 0, 3, 4, 1),
-            // Dilated (the edge network's): dilation in the last field.
-            (4, 8, 3, 1, 4, 21, 35, 4),
-            (8, 8, 3, 1, 8, 30, 19, 8),
-            (6, 5, 3, 2, 2, 17, 23, 2),
-            (3, 2, 3, 1, 0, 12, 9, 3),
+        for (i, &(cin, cout, k, stride, pad, h, w)) in [
+            (3, 8, 3, 2, 1, 33, 47),
+            (8, 8, 3, 1, 1, 17, 9),
+            (25, 12, 3, 1, 1, 20, 40),
+            (12, 4, 3, 1, 1, 5, 3),
+            (16, 24, 1, 1, 0, 7, 11),
+            (5, 3, 4, 2, 1, 16, 12),
+            (2, 2, 3, 1, 0, 3, 4),
         ]
         .iter()
         .enumerate()
         {
             let conv = Conv2dConfig::new([cin, cout], [k, k])
                 .with_stride([stride, stride])
-                .with_dilation([dil, dil])
                 .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
                 .init(&device);
             let x = noise(cin * h * w, i as u64 + 1);

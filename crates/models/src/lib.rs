@@ -3,7 +3,6 @@
 
 pub mod checkpoint;
 pub mod cpu;
-pub mod edge;
 #[cfg(feature = "interop")]
 pub mod interop;
 pub mod pix2pix;

@@ -38,12 +38,9 @@ pub struct Cli {
     /// Move the segmented outline to the strongest colour edge within 10 px inside and
     /// 5 px outside it (a marker-controlled watershed: a soft shadow a threshold takes
     /// for sole is cut off at the sole's sharp edge), then set each outline pixel by
-    /// the side its colour is nearer; with `learned` (the default where `<checkpoints>/edge`
-    /// holds a checkpoint) the edge network then decides the pixels within 12 px of that
-    /// outline again (a shadow of the sole's colour has no edge to find); or keep the
-    /// segmentation as it is.
-    #[arg(long, value_enum)]
-    pub edges: Option<EdgesArg>,
+    /// the side its colour is nearer; or keep the segmentation as it is.
+    #[arg(long, value_enum, default_value = "watershed")]
+    pub edges: EdgesArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -139,8 +136,6 @@ pub enum OrderArg {
 /// `--edges`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum EdgesArg {
-    /// The watershed, then the edge network of `<checkpoints>/edge`.
-    Learned,
     /// Marker-controlled watershed on the colour gradient.
     Watershed,
     /// The segmentation as it is.

@@ -328,13 +328,8 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         let wanted = reconstruct == ReconstructArg::Pix2pix;
         load_if(wanted, "pix2pix", &p2p_dir, planner::reconstruct::Pix2pixModel::load)
     };
-    let edge_dir = checkpoints.join("edge");
-    let edges =
-        cli.edges.unwrap_or(if edge_dir.join("model.bpk").is_file() { EdgesArg::Learned } else { EdgesArg::Watershed });
-    let load_edge = || load_if(edges == EdgesArg::Learned, "edge", &edge_dir, planner::model::EdgeModel::load);
-    let ((templates, edge), (seg, p2p)) =
-        rayon::join(|| rayon::join(load_templates, load_edge), || rayon::join(load_seg, load_p2p));
-    let (templates, edge, seg, p2p) = (templates?, edge?, seg?, p2p?);
+    let (templates, (seg, p2p)) = rayon::join(load_templates, || rayon::join(load_seg, load_p2p));
+    let (templates, seg, p2p) = (templates?, seg?, p2p?);
 
     let mut planner = Planner::new(templates, camera);
     planner.segmenter = match segmenter {
@@ -348,10 +343,9 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         (ReconstructArg::Pix2pix, Some(m)) => planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(m),
         _ => {}
     }
-    if edges == EdgesArg::None {
+    if cli.edges == EdgesArg::None {
         planner.edge_refine = None;
     }
-    planner.edge_model = edge;
     planner.order = match cli.order {
         OrderArg::Contour => Order::Contour,
         OrderArg::Alg2 => Order::Alg2,

@@ -109,31 +109,6 @@ impl SegModel {
     }
 }
 
-/// A loaded edge refinement checkpoint ([`models::edge`]): it decides again the pixels
-/// near a segmented outline, where a shadow of the sole's colour left no edge for the
-/// watershed to find.
-#[derive(Debug)]
-pub struct EdgeModel {
-    config: models::edge::EdgeConfig,
-    net: models::edge::EdgeCpu,
-}
-
-impl EdgeModel {
-    /// Loads `dir/config.json` and `dir/model.bpk`.
-    pub fn load(dir: &Path) -> Result<Self, PlanError> {
-        let device = burn::tensor::Device::flex();
-        let (config, net) = models::checkpoint::load_edge(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
-        let net = net.to_cpu().map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
-        Ok(Self { config, net })
-    }
-
-    /// `mask` refined on the interleaved RGB photo `rgb` of its size (a photo of another
-    /// size leaves it as it is).
-    pub fn refine(&self, rgb: &[u8], mask: &Mask) -> Mask {
-        self.net.refine(&self.config, rgb, mask)
-    }
-}
-
 /// The `w x h` photo's logits from the network's `pw x ph` ones at `1 / ds` of its
 /// resolution: bilinear between block centres (photo pixel x lies at (x + 0.5) / ds - 0.5),
 /// clamped at the edges; with `ds` 1 the crop of the padded map.

@@ -3,7 +3,7 @@
 use crate::PlanError;
 use crate::burrs::{BurrConfig, FoundBurr, find_burrs};
 use crate::matching::{Library, Match, MatchConfig, match_templates_of};
-use crate::model::{EdgeModel, SegModel};
+use crate::model::SegModel;
 use crate::nurbs::Curve;
 use crate::path::{self, Order};
 use crate::segment::Segmenter;
@@ -148,10 +148,6 @@ pub struct Planner {
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge. `None` keeps the mask as segmented.
     pub edge_refine: Option<geom::watershed::Band>,
-    /// After the watershed, on a colour photo: the learned edge refinement decides the
-    /// pixels near the outline again ([`crate::model::EdgeModel`]; trained on the
-    /// watershed's outlines). `None` keeps the watershed's.
-    pub edge_model: Option<std::sync::Arc<EdgeModel>>,
     /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
     /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.
     pub pix2pix_min_fill_mm2: f64,
@@ -180,7 +176,6 @@ impl Planner {
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
             edge_refine: Some(EDGE_BAND),
-            edge_model: None,
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
@@ -532,30 +527,13 @@ impl Planner {
     /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up
     /// ([`single_sole`]: an error for no sole, two soles or a sole cut by the border),
     /// then the edge refinement as configured on `image` (`channels` interleaved values
-    /// a pixel: the watershed, then on a colour photo the edge network), the largest
-    /// component kept and holes filled after each.
+    /// a pixel), the largest component kept and holes filled.
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
         let mask = single_sole(raw)?;
-        let mask = match self.edge_refine {
+        Ok(match self.edge_refine {
             Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
             None => mask,
-        };
-        Ok(match &self.edge_model {
-            Some(edge) if channels == 3 => clean_in_window(&edge.refine(image, &mask)),
-            _ => mask,
         })
-    }
-
-    /// The sole's mask of an interleaved RGB photo, as [`Planner::plan_rgb`] segments it
-    /// (the learned segmenter when there is one, else the classic one on its grey image).
-    pub fn segment_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Mask, PlanError> {
-        match &self.model {
-            Some(model) => self.sole_mask(&model.predict(rgb, width, height)?.raw, rgb, 3),
-            None => {
-                let grey = geom::threshold::rgb_to_grey(rgb);
-                self.sole_mask(&self.segmenter.raw(&grey, width, height), rgb, 3)
-            }
-        }
     }
 
     /// Reconstructs the occluded profile of an observed mask and plans from it: the

@@ -179,9 +179,6 @@ pub struct PredictPoseArgs {
 pub enum TrainModel {
     /// The segmentation + keypoint network (gen-soles data).
     Seg,
-    /// The edge refinement network (gen-soles data and the outlines of the recipe's
-    /// segmentation checkpoint).
-    Edge,
     /// The occluded-profile reconstructor (gen-occlusions pairs).
     Pix2pix,
     /// The tool pose network (render-tool BOP renders).
@@ -347,13 +344,11 @@ pub struct EvalArgs {
     /// closing (as `plan`).
     #[arg(long)]
     pub reconstruct: Option<String>,
-    /// learned (the watershed, then the edge network of `<checkpoints>/edge` decides the
-    /// pixels within 12 px of the outline again; the default when it is there, as
-    /// `plan`), watershed (move the segmented outline to the strongest colour edge within
-    /// 10 px inside and 5 px outside it, then each outline pixel to the side its colour is
-    /// nearer) or none (the segmentation as it is).
-    #[arg(long)]
-    pub edges: Option<String>,
+    /// watershed (move the segmented outline to the strongest colour edge within 10 px
+    /// inside and 5 px outside it, then each outline pixel to the side its colour is
+    /// nearer, as `plan`) or none (the segmentation as it is).
+    #[arg(long, default_value = "watershed")]
+    pub edges: String,
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,

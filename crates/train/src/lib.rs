@@ -4,7 +4,6 @@
 //! crate it trains stays free of it.
 
 pub mod data;
-pub mod edge;
 pub mod pix2pix;
 pub mod plot;
 pub mod pose;

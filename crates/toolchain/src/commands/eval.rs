@@ -131,22 +131,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         )),
         other => bail!("--reconstruct must be pix2pix, closing or none, got {other:?}"),
     };
-    let edge_dir = a.checkpoints.join("edge");
-    let edges = a
-        .edges
-        .clone()
-        .unwrap_or_else(|| if edge_dir.join("model.bpk").is_file() { "learned" } else { "watershed" }.into());
-    match edges.as_str() {
-        "learned" => {
-            planner.edge_model = Some(std::sync::Arc::new(
-                planner::model::EdgeModel::load(&edge_dir)
-                    .with_context(|| format!("loading the edge checkpoint {}", edge_dir.display()))?,
-            ));
-        }
-        "watershed" => {}
-        "none" => planner.edge_refine = None,
-        other => bail!("--edges must be learned, watershed or none, got {other:?}"),
-    }
+    planner.edge_refine = match a.edges.as_str() {
+        "watershed" => planner.edge_refine,
+        "none" => None,
+        other => bail!("--edges must be watershed or none, got {other:?}"),
+    };
     planner.order = match a.order.as_str() {
         "contour" => Order::Contour,
         "alg2" => Order::Alg2,

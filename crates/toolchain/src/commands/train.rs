@@ -1,4 +1,4 @@
-//! `toolchain train seg|edge|pix2pix|pose --data DIR --recipe recipes/<model>-cpu.toml --out checkpoints/<model>`.
+//! `toolchain train seg|pix2pix|pose --data DIR --recipe recipes/<model>-cpu.toml --out checkpoints/<model>`.
 
 use crate::cli::{TrainArgs, TrainModel};
 use anyhow::Context;
@@ -40,20 +40,6 @@ fn device(name: &str) -> anyhow::Result<Device> {
     })
 }
 
-/// The masks the edge network learns to correct: the recipe's segmentation checkpoint
-/// and the watershed refinement, as `plan` segments (without an edge network).
-fn edge_input(
-    recipe: &std::path::Path,
-) -> anyhow::Result<impl Fn(&[u8], u32, u32) -> Result<geom::Mask, String> + Sync> {
-    let r: train::edge::EdgeRecipe = train::recipe::read(recipe)?;
-    let dir = std::path::PathBuf::from(&r.input.segmenter);
-    let model = planner::model::SegModel::load(&dir)
-        .with_context(|| format!("{}: loading input.segmenter {}", recipe.display(), dir.display()))?;
-    let mut planner = planner::pipeline::Planner::new(Vec::new(), geom::Camera::default());
-    planner.model = Some(std::sync::Arc::new(model));
-    Ok(move |rgb: &[u8], w: u32, h: u32| planner.segment_rgb(rgb, w, h).map_err(|e| e.to_string()))
-}
-
 pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let device = device(&a.device)?;
     let bar = Bar(crate::progress::bar(1, "training", a.common.quiet));
@@ -68,10 +54,6 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     };
     let (name, s) = match a.model {
         TrainModel::Seg => ("seg", train::seg::train(&job, &device, &bar)),
-        TrainModel::Edge => {
-            let segment = edge_input(&a.recipe)?;
-            ("edge", train::edge::train(&job, &device, &bar, &segment))
-        }
         TrainModel::Pix2pix => ("pix2pix", train::pix2pix::train(&job, &device, &bar)),
         TrainModel::Pose => ("pose", train::pose::train(&job, &device, &bar)),
     };

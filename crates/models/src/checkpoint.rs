@@ -112,7 +112,7 @@ pub fn load_pose(
 /// Reads every weight of `module` now: burnpack weights are read from the file on their
 /// first use, which would otherwise fall into the first forward pass (with a clamped sole
 /// in view, `plan`'s Pix2Pix pass, 13.6 MB).
-pub fn read_weights<M: Module>(module: &M) {
+fn read_weights<M: Module>(module: &M) {
     struct Touch;
     impl burn::module::ModuleVisitor for Touch {
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::tensor::Tensor<D>>) {

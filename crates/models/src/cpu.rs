@@ -139,11 +139,6 @@ impl Conv {
         Self::new([cin, cout], kh, conv.stride[0], pad, weight, bias)
     }
 
-    /// Output channels.
-    pub fn cout(&self) -> usize {
-        self.cout
-    }
-
     /// The convolution of `x` (which must have `cin` channels).
     pub fn forward(&self, x: &Planes) -> Planes {
         let (k, s, p) = (self.k, self.stride, self.pad);

@@ -6,7 +6,7 @@
 use crate::util::{self, fails_with, ok, toolchain};
 use std::path::Path;
 
-const RECIPE: &str = r#"seed = 2
+pub(crate) const RECIPE: &str = r#"seed = 2
 
 [data]
 dir = "unused: --data overrides it"

@@ -11,5 +11,6 @@ mod pix2pix;
 mod pose;
 mod render_tool;
 mod samples;
+mod tilt;
 mod train;
 mod util;

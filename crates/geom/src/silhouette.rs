@@ -401,6 +401,8 @@ pub enum Tilt {
     /// Away from the camera along the model's `z` (the model's `+z` end the farther): a
     /// tool at work on a surface the camera looks down at, its tip below its handle.
     Away,
+    /// Towards the camera along the model's `z` (the model's `+z` end the nearer).
+    Toward,
 }
 
 /// The pose `(r, t)` (model to camera, mm) of an object whose model holds the body of
@@ -408,7 +410,7 @@ pub enum Tilt {
 /// (intrinsics `k = [fx, fy, cx, cy]`); see the module notes. `z_ref` is the model point
 /// on the axis that is placed (the middle of the body is a good one). With [`Tilt::Away`]
 /// only the fit whose axis points away from the camera is searched and kept, a pose
-/// pointing towards it mirrored first (its silhouette is the same either way, to first
+/// pointing towards it mirrored first ([`Tilt::Toward`] the other way round) (its silhouette is the same either way, to first
 /// order). `None` when the body is seen end-on, too small, or fewer than 6 stations find
 /// a pair of edges.
 pub fn refine_pose(
@@ -426,7 +428,12 @@ pub fn refine_pose(
     let c0 = r * Vector3::new(0.0, 0.0, z_ref) + t;
     let a0: Vector3<f64> = r.column(2).into();
     let ray0 = c0.try_normalize(1e-9)?;
-    let (r, t) = if tilt == Tilt::Away && a0.dot(&ray0) < 0.0 {
+    let mirror = match tilt {
+        Tilt::Either => false,
+        Tilt::Away => a0.dot(&ray0) < 0.0,
+        Tilt::Toward => a0.dot(&ray0) > 0.0,
+    };
+    let (r, t) = if mirror {
         let rm = with_axis(r, &(a0 - ray0 * (2.0 * a0.dot(&ray0))));
         (rm, c0 - rm * Vector3::new(0.0, 0.0, z_ref))
     } else {
@@ -469,6 +476,7 @@ pub fn refine_pose(
     let signs: &[f64] = match tilt {
         Tilt::Either => &[own, -own],
         Tilt::Away => &[1.0],
+        Tilt::Toward => &[-1.0],
     };
     let mut out: Option<Refined> = None;
     for &sign in signs {
@@ -496,6 +504,20 @@ pub fn refine_pose(
         }
     }
     out.filter(|o| o.r.iter().chain(o.t.iter()).all(|v| v.is_finite()))
+}
+
+/// The pose `(r, t)` with its axis (model `z`) tilted `tilt` radians out of the image at
+/// the model point `(0, 0, z_ref)`: that point and the axis's direction across the ray
+/// through it stay, so the point's image and the axis's image direction do; positive
+/// tilts the `+z` end away from the camera. The roll about the axis stays. `None` where
+/// the point is at the camera or the axis lies along its ray.
+pub fn with_tilt(r: &Matrix3<f64>, t: &Vector3<f64>, z_ref: f64, tilt: f64) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    let c = r * Vector3::new(0.0, 0.0, z_ref) + t;
+    let ray = c.try_normalize(1e-9)?;
+    let a: Vector3<f64> = r.column(2).into();
+    let e = (a - ray * a.dot(&ray)).try_normalize(1e-9)?;
+    let rn = with_axis(r, &(e * tilt.cos() + ray * tilt.sin()));
+    Some((rn, c - rn * Vector3::new(0.0, 0.0, z_ref)))
 }
 
 /// The rotation `r` turned by the least rotation that takes its `z` column to `a`
@@ -634,6 +656,64 @@ mod tests {
             let fz: Vector3<f64> = f.r.column(2).into();
             assert!(angle_deg(&fz, &a) < 4.0, "axis {} deg off at heading {heading}", angle_deg(&fz, &a));
             assert!(fz.dot(&ray) > 0.0);
+        }
+    }
+
+    #[test]
+    fn a_tilt_given_towards_turns_a_start_tilted_away() {
+        // The mirror of the test above: tilted towards the camera, started away from it.
+        let lathe = Lathe { profile: &PROFILE, beyond_mm: 0.0 };
+        let k = [600.0, 600.0, 320.0, 240.0];
+        for (heading, tilt_deg) in [(0.3f64, -40.0f64), (4.0, -35.0)] {
+            let tilt = tilt_deg.to_radians();
+            let a = Vector3::new(tilt.cos() * heading.cos(), tilt.cos() * heading.sin(), tilt.sin());
+            let r = with_axis(&Matrix3::identity(), &a);
+            let t = Vector3::new(-6.0, 3.0, 430.0) - r * Vector3::new(0.0, 0.0, 50.0);
+            let rgb = draw(&lathe, &r, &t, k, (640, 480));
+            let frame = Frame { rgb: &rgb, width: 640, height: 480 };
+            let c = r * Vector3::new(0.0, 0.0, 50.0) + t;
+            let ray = c.normalize();
+            let r0 = with_axis(&r, &(a - ray * (2.0 * a.dot(&ray))));
+            let t0 = c - r0 * Vector3::new(0.0, 0.0, 50.0);
+            let f = refine_pose(&frame, &lathe, &r0, &t0, k, 50.0, Tilt::Toward).expect("a fit");
+            let fz: Vector3<f64> = f.r.column(2).into();
+            assert!(angle_deg(&fz, &a) < 4.0, "axis {} deg off at heading {heading}", angle_deg(&fz, &a));
+            assert!(fz.dot(&ray) < 0.0);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config {
+            cases: 64,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(11),
+            ..Default::default()
+        })]
+
+        /// `with_tilt` sets the tilt it is given and keeps the reference point, the axis's
+        /// image direction there and the roll; the rotation stays orthonormal.
+        #[test]
+        fn with_tilt_sets_the_tilt_and_keeps_the_point_and_the_image_direction(
+            (ex, ey, ez) in (-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0),
+            (x, y, depth) in (-150.0f64..150.0, -100.0f64..100.0, 250.0f64..600.0),
+            tilt_deg in -70.0f64..70.0,
+        ) {
+            let r = Rotation3::from_euler_angles(ex, ey, ez).into_inner();
+            let c = Vector3::new(x, y, depth);
+            let t = c - r * Vector3::new(0.0, 0.0, 50.0);
+            let a: Vector3<f64> = r.column(2).into();
+            proptest::prop_assume!(a.dot(&c.normalize()).abs() < 0.95);
+            let (rn, tn) = with_tilt(&r, &t, 50.0, tilt_deg.to_radians()).expect("a pose");
+            let cn = rn * Vector3::new(0.0, 0.0, 50.0) + tn;
+            proptest::prop_assert!((cn - c).norm() < 1e-9);
+            let an: Vector3<f64> = rn.column(2).into();
+            let got = an.dot(&c.normalize()).asin().to_degrees();
+            proptest::prop_assert!((got - tilt_deg).abs() < 1e-6, "tilt {got} for {tilt_deg}");
+            // The image direction: both axes' parts across the ray are parallel.
+            let across = |v: Vector3<f64>| (v - c.normalize() * v.dot(&c.normalize())).normalize();
+            proptest::prop_assert!((across(an) - across(a)).norm() < 1e-9);
+            proptest::prop_assert!((rn.transpose() * rn - Matrix3::identity()).norm() < 1e-9);
+            let same_roll = with_axis(&r, &an);
+            proptest::prop_assert!((same_roll - rn).norm() < 1e-9);
         }
     }
 

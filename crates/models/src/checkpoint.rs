@@ -27,7 +27,7 @@ pub enum CheckpointError {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Meta<C> {
-    /// `seg`, `pix2pix` or `pose`.
+    /// `seg`, `pix2pix`, `pose` or `tilt`.
     pub model: String,
     /// [`VERSION`].
     pub version: u32,
@@ -104,6 +104,18 @@ pub fn load_pose(
     device: &Device,
 ) -> Result<(crate::pose::PoseConfig, crate::pose::PoseNet), CheckpointError> {
     let meta: Meta<crate::pose::PoseConfig> = read_meta(dir, "pose")?;
+    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
+    let net = load_weights(dir, meta.config.init(device), device)?;
+    Ok((meta.config, net))
+}
+
+/// The tilt reader of a checkpoint folder, ready for inference (eval mode: the
+/// BatchNorm running statistics).
+pub fn load_tilt(
+    dir: &Path,
+    device: &Device,
+) -> Result<(crate::tilt::TiltConfig, crate::tilt::TiltNet), CheckpointError> {
+    let meta: Meta<crate::tilt::TiltConfig> = read_meta(dir, "tilt")?;
     meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
     let net = load_weights(dir, meta.config.init(device), device)?;
     Ok((meta.config, net))

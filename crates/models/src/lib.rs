@@ -8,3 +8,4 @@ pub mod interop;
 pub mod pix2pix;
 pub mod pose;
 pub mod seg;
+pub mod tilt;

@@ -7,6 +7,7 @@ use burn::tensor::Device;
 use formats::bop::{PoseResult, SplitImage};
 use geom::mask::Mask;
 use models::pose::{Pose, PoseConfig, PoseNet};
+use models::tilt::{TiltConfig, TiltNet, TiltRule};
 use std::path::Path;
 
 /// What follows the network.
@@ -29,6 +30,7 @@ pub struct PoseModel {
     net: PoseNet,
     device: Device,
     refine: Refine,
+    tilt: Option<(TiltConfig, TiltNet)>,
 }
 
 impl PoseModel {
@@ -36,7 +38,16 @@ impl PoseModel {
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
         let device = Device::flex();
         let (config, net) = models::checkpoint::load_pose(dir, &device).map_err(|e| PlanError::File(e.to_string()))?;
-        Ok(Self { config, net, device, refine: Refine::default() })
+        Ok(Self { config, net, device, refine: Refine::default(), tilt: None })
+    }
+
+    /// The same model with the tilt reader of the checkpoint folder `dir` after the
+    /// silhouette refinement (`models::tilt`: the tilt's sign and size read from a strip
+    /// along the handle; with [`Refine::Silhouette`] only, since
+    /// [`Refine::SilhouetteDown`] fixes the sign itself).
+    pub fn with_tilt_reader(self, dir: &Path) -> Result<Self, PlanError> {
+        let tilt = models::checkpoint::load_tilt(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
+        Ok(Self { tilt: Some(tilt), ..self })
     }
 
     /// The same model with another refinement after the network.
@@ -57,7 +68,13 @@ impl PoseModel {
         }
         let pose = self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device);
         Ok(match self.refine {
-            Refine::Silhouette => models::pose::refine_on_silhouette(pose, rgb, (w, h), k),
+            Refine::Silhouette => {
+                let pose = models::pose::refine_on_silhouette(pose, rgb, (w, h), k);
+                match &self.tilt {
+                    Some((cfg, net)) => net.correct(cfg, pose, rgb, (w, h), k, TiltRule::default(), &self.device),
+                    None => pose,
+                }
+            }
             Refine::SilhouetteDown => {
                 models::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, geom::silhouette::Tilt::Away)
             }

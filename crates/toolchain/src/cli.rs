@@ -170,6 +170,11 @@ pub struct PredictPoseArgs {
     /// What follows the network.
     #[arg(long, value_enum, default_value_t)]
     pub refine: PoseRefine,
+    /// The tilt reader after the silhouette refinement (`toolchain train tilt`): a
+    /// checkpoint folder, or none; default: `tilt` beside the pose checkpoint (as
+    /// checkpoints/tilt beside checkpoints/pose), when there is one.
+    #[arg(long)]
+    pub tilt: Option<String>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -183,6 +188,9 @@ pub enum TrainModel {
     Pix2pix,
     /// The tool pose network (render-tool BOP renders).
     Pose,
+    /// The tilt reader that follows the pose network and its silhouette refinement
+    /// (render-tool BOP renders).
+    Tilt,
 }
 
 /// `train`.
@@ -318,6 +326,11 @@ pub struct EvalArgs {
     /// add-s with --checkpoint: what follows the pose network.
     #[arg(long, value_enum, default_value_t)]
     pub refine: PoseRefine,
+    /// add-s with --checkpoint: the tilt reader after the silhouette refinement (a
+    /// checkpoint folder, or none; default: `tilt` beside the pose checkpoint, when
+    /// there is one).
+    #[arg(long)]
+    pub tilt: Option<String>,
     /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]
     pub data: Option<PathBuf>,

@@ -10,6 +10,7 @@ pub mod pose;
 pub mod recipe;
 pub mod run;
 pub mod seg;
+pub mod tilt;
 
 use std::path::{Path, PathBuf};
 

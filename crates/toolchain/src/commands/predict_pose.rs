@@ -1,25 +1,43 @@
 //! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
-//! [--refine silhouette|none]`.
+//! [--refine silhouette|none] [--tilt DIR|none]`.
 
 use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
 use formats::bop::PoseResult;
 use planner::pose::PoseModel;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-/// The pose results of every image of `split` with their run times (seconds).
+/// The tilt reader's folder `--tilt` names for the pose checkpoint `checkpoint`: the one
+/// given, none for `none`, and by default `tilt` beside the checkpoint where it holds a
+/// `config.json`.
+pub fn tilt_dir(checkpoint: &Path, tilt: Option<&str>) -> Option<PathBuf> {
+    match tilt {
+        Some("none") => None,
+        Some(dir) => Some(PathBuf::from(dir)),
+        None => {
+            let beside = checkpoint.parent().map_or_else(|| PathBuf::from("tilt"), |p| p.join("tilt"));
+            beside.join("config.json").is_file().then_some(beside)
+        }
+    }
+}
+
+/// The pose results of every image of `split` with their run times (seconds); `tilt`
+/// the reader's folder ([`tilt_dir`]), used with `--refine silhouette`.
 pub fn predict(
     checkpoint: &Path,
     data: &Path,
     split: &str,
-    refine: PoseRefine,
+    (refine, tilt): (PoseRefine, Option<&Path>),
     quiet: bool,
 ) -> anyhow::Result<Vec<(PoseResult, f64)>> {
-    let model = PoseModel::load(checkpoint)
+    let mut model = PoseModel::load(checkpoint)
         .with_context(|| format!("loading {}", checkpoint.display()))?
         .with_refine(refine.into());
+    if let Some(dir) = tilt {
+        model = model.with_tilt_reader(dir).with_context(|| format!("loading the tilt reader {}", dir.display()))?;
+    }
     let images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
     let bar = crate::progress::bar(images.len() as u64, "poses", quiet);
     let mut out = Vec::with_capacity(images.len());
@@ -34,7 +52,8 @@ pub fn predict(
 }
 
 pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
-    let results = predict(&a.checkpoint, &a.data, &a.split, a.refine, a.common.quiet)?;
+    let tilt = tilt_dir(&a.checkpoint, a.tilt.as_deref());
+    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, tilt.as_deref()), a.common.quiet)?;
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;
     if let Some(csv) = &a.csv {

@@ -56,6 +56,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
         TrainModel::Seg => ("seg", train::seg::train(&job, &device, &bar)),
         TrainModel::Pix2pix => ("pix2pix", train::pix2pix::train(&job, &device, &bar)),
         TrainModel::Pose => ("pose", train::pose::train(&job, &device, &bar)),
+        TrainModel::Tilt => ("tilt", train::tilt::train(&job, &device, &bar)),
     };
     let s = s.with_context(|| format!("train {name} ({})", a.recipe.display()))?;
     if !a.common.quiet {

@@ -1,0 +1,377 @@
+//! The tilt reader: a small CNN that reads how far, and which way, the tool's handle
+//! tilts out of the image, from a strip of the frame cut along a pose's projected axis.
+//!
+//! Why it exists: the silhouette refinement (`geom::silhouette`, after the pose network)
+//! gets the handle's image position and direction within a couple of degrees and its
+//! depth within 5 mm, but the tilt only from the foreshortening (poor near the image
+//! plane, where the cosine is flat) and its sign only from perspective (the nearer end a
+//! few per cent wider). Held out, the sign was wrong on 57 of 357 frames tilted more than
+//! 10 degrees and the tilt's size more than 8 degrees off on 70 of the 447: 123 of the 153
+//! failures of ADD-S. The strip shows more than the outline: the shading and the
+//! self-occlusion of the handle's rounded ends and of its neck, which differ with the
+//! sign, and the shape of the hook. The pose network sees the same pixels but is never
+//! taught the sign directly (its rotation comes from keypoints of the tool's box by PnP,
+//! nearly collinear along the handle).
+//!
+//! The strip ([`strip`]): `strip[1] x strip[0]` pixels at `mm_per_px` at the depth of the
+//! axis point `centre_z_mm` (model `z`), the axis running left to right from the handle's
+//! end towards the blade, 2 x 2 samples a pixel; so the tool appears at one scale and
+//! direction whatever its pose, and its length in the strip is its foreshortening. The
+//! network: seven 3x3 convolutions with BatchNorm and ReLU (stride 2 at the second, fourth
+//! and sixth), a 1x1 squeeze, then two dense layers over the flattened map, which keeps
+//! where along the strip each feature is. Two outputs: the tilt in radians (positive: the
+//! blade's end the farther from the camera; trained with L1) and the sign's logit
+//! (trained with binary cross-entropy), which decides the side. Trained on strips cut on
+//! the true pose jittered by about the refinement's errors (`train::tilt`).
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use geom::silhouette::Frame;
+use nalgebra::{Matrix3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The reader's sizes (serialised in recipes and checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TiltConfig {
+    /// The strip's width (along the axis) and height, pixels; multiples of 8.
+    pub strip: [usize; 2],
+    /// Millimetres a strip pixel spans at the axis point's depth.
+    pub mm_per_px: f64,
+    /// The model `z` (mm) of the axis point at the strip's middle.
+    pub centre_z_mm: f64,
+    /// Output channels of the seven convolutions.
+    pub widths: [usize; 7],
+    /// Channels of the 1x1 squeeze before the dense layers.
+    pub squeeze: usize,
+    /// Width of the hidden dense layer.
+    pub hidden: usize,
+}
+
+impl TiltConfig {
+    /// The CPU preset: a 160 x 48 strip at 1.15 mm a pixel (184 x 55 mm, the tool's 152 mm
+    /// and some margin) round the point 68 mm along the axis.
+    pub fn cpu() -> Self {
+        Self {
+            strip: [160, 48],
+            mm_per_px: 1.15,
+            centre_z_mm: 68.0,
+            widths: [12, 24, 24, 48, 48, 64, 64],
+            squeeze: 16,
+            hidden: 96,
+        }
+    }
+
+    /// The sizes' constraints a config file may break.
+    pub fn check(&self) -> Result<(), String> {
+        let [w, h] = self.strip;
+        if w == 0 || h == 0 || w % 8 != 0 || h % 8 != 0 || w > 1024 || h > 1024 {
+            return Err(format!("strip must be two multiples of 8 up to 1024, not {w} x {h}"));
+        }
+        if !(self.mm_per_px > 0.0 && self.mm_per_px.is_finite()) {
+            return Err(format!("mm_per_px must be positive, not {}", self.mm_per_px));
+        }
+        if self.widths.contains(&0) || self.squeeze == 0 || self.hidden == 0 {
+            return Err("widths, squeeze and hidden must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// Builds the network with freshly initialised weights.
+    pub fn init(&self, device: &Device) -> TiltNet {
+        let w = self.widths;
+        let ins = [3, w[0], w[1], w[2], w[3], w[4], w[5]];
+        let conv = |i: usize| {
+            let s = if i % 2 == 1 { 2 } else { 1 };
+            Conv2dConfig::new([ins[i], w[i]], [3, 3])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device)
+        };
+        let cells = (self.strip[0] / 8) * (self.strip[1] / 8);
+        TiltNet {
+            convs: (0..7).map(conv).collect(),
+            norms: w.iter().map(|&c| BatchNormConfig::new(c).init(device)).collect(),
+            squeeze: Conv2dConfig::new([w[6], self.squeeze], [1, 1]).init(device),
+            fc1: LinearConfig::new(self.squeeze * cells, self.hidden).init(device),
+            fc2: LinearConfig::new(self.hidden, 2).init(device),
+        }
+    }
+}
+
+/// The tilt reader's network ([`TiltConfig::init`]).
+#[derive(Module, Debug)]
+pub struct TiltNet {
+    /// The seven 3x3 convolutions.
+    pub convs: Vec<Conv2d>,
+    /// Their BatchNorms.
+    pub norms: Vec<BatchNorm>,
+    /// The 1x1 squeeze.
+    pub squeeze: Conv2d,
+    /// The hidden dense layer.
+    pub fc1: Linear,
+    /// The output layer: tilt (radians) and the sign's logit.
+    pub fc2: Linear,
+}
+
+impl TiltNet {
+    /// # Shapes
+    /// `x`: `[batch, 3, strip[1], strip[0]]` in 0..1 ([`strip`]); out: `[batch, 2]` (tilt in radians,
+    /// positive with the blade's end the farther; the sign's logit, positive likewise).
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let mut h = x.mul_scalar(2.0).sub_scalar(1.0);
+        for (c, n) in self.convs.iter().zip(&self.norms) {
+            h = relu(n.forward(c.forward(h)));
+        }
+        let h = relu(self.squeeze.forward(h)); // [batch, squeeze, h / 8, w / 8]
+        let [b, c, hh, ww] = h.dims();
+        self.fc2.forward(relu(self.fc1.forward(h.reshape([b, c * hh * ww]))))
+    }
+
+    /// The reading on the pose `(r, t)` (model to camera, mm) in `frame` with intrinsics
+    /// `k`; `None` where no strip can be cut (the axis point behind the camera or the
+    /// axis seen end-on).
+    pub fn read(
+        &self,
+        cfg: &TiltConfig,
+        frame: &Frame,
+        k: [f64; 4],
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        device: &Device,
+    ) -> Option<TiltReading> {
+        let s = strip(cfg, frame, k, r, t, Jitter::default())?;
+        let [w, h] = cfg.strip;
+        let x = Tensor::<4>::from_data(TensorData::new(s, [1, 3, h, w]), device);
+        let v = self.forward(x).into_data().try_to_vec::<f32>().ok()?;
+        Some(TiltReading { tilt: f64::from(v[0]), logit: f64::from(v[1]) })
+    }
+}
+
+/// How a reading corrects a refined pose ([`TiltNet::correct`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TiltRule {
+    /// Where the reading's sign disagrees with the pose's and its logit is beyond this
+    /// margin, the pose is refined again with the reading's sign.
+    pub margin: f64,
+    /// Then the tilt's size is set to this blend of the reading's (1) and the pose's (0).
+    pub blend: f64,
+}
+
+impl Default for TiltRule {
+    /// The rule measured best on the tool renders' own test split (`render-tool --seed
+    /// 42`, not the held-out split the README reports; `train` example `tilt_rules`).
+    fn default() -> Self {
+        Self { margin: 1.0, blend: 0.5 }
+    }
+}
+
+impl TiltNet {
+    /// The pose `pose` (already refined on the silhouette) corrected by this reader's
+    /// reading in the interleaved RGB frame `rgb` of `w x h` pixels with intrinsics `k`,
+    /// as `rule` says; the pose as it was where no strip can be cut.
+    #[allow(clippy::too_many_arguments)]
+    pub fn correct(
+        &self,
+        cfg: &TiltConfig,
+        pose: crate::pose::Pose,
+        rgb: &[u8],
+        (w, h): (usize, usize),
+        k: [f64; 4],
+        rule: TiltRule,
+        device: &Device,
+    ) -> crate::pose::Pose {
+        let frame = Frame { rgb, width: w, height: h };
+        let (r, t) = pose.rt();
+        let Some(read) = self.read(cfg, &frame, k, &r, &t, device) else { return pose };
+        let own = tilt_of(cfg, &r, &t);
+        let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
+            let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
+            crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
+        } else {
+            pose
+        };
+        let (r, t) = pose.rt();
+        let own = tilt_of(cfg, &r, &t);
+        let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
+        match geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()) {
+            Some((r, t)) => crate::pose::Pose::from_rt(pose.score, &r, &t),
+            None => pose,
+        }
+    }
+}
+
+/// What the reader read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TiltReading {
+    /// The tilt out of the image, radians (positive: the blade's end the farther).
+    pub tilt: f64,
+    /// The sign's logit (positive: the blade's end the farther).
+    pub logit: f64,
+}
+
+/// A displacement of the strip from the pose's: `dx`, `dy` pixels in the frame, `angle`
+/// radians about the axis point's image, `scale` a fraction of the scale.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Jitter {
+    /// Pixels along the frame's x.
+    pub dx: f64,
+    /// Pixels along the frame's y.
+    pub dy: f64,
+    /// Radians.
+    pub angle: f64,
+    /// Fraction (0: as the pose says).
+    pub scale: f64,
+}
+
+/// The tilt of the pose `(r, t)`'s axis out of the image at the axis point
+/// `centre_z_mm`, radians (positive: the model's `+z` end the farther from the camera).
+pub fn tilt_of(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>) -> f64 {
+    let p = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    let a: Vector3<f64> = r.column(2).into();
+    a.dot(&p.normalize()).clamp(-1.0, 1.0).asin()
+}
+
+/// Where the strip of the pose `(r, t)` lies in the frame: the image of the axis point,
+/// the unit directions along the axis (towards `+z`) and across it, and frame pixels a
+/// strip pixel; `None` where the axis point is closer than 50 mm (or behind the camera)
+/// or the axis is seen end-on (10 mm of it under a pixel).
+pub fn strip_geometry(
+    cfg: &TiltConfig,
+    k: [f64; 4],
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+) -> Option<(Vector2<f64>, Vector2<f64>, f64)> {
+    let p0 = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    if !(p0.z >= 50.0) || !p0.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let a: Vector3<f64> = r.column(2).into();
+    let proj = |p: Vector3<f64>| Vector2::new(k[0] * p.x / p.z + k[2], k[1] * p.y / p.z + k[3]);
+    let p1 = p0 + a * 10.0;
+    if p1.z < 1.0 {
+        return None;
+    }
+    let d = proj(p1) - proj(p0);
+    if !(d.norm() >= 1.0) {
+        return None;
+    }
+    Some((proj(p0), d.normalize(), k[0] / p0.z * cfg.mm_per_px))
+}
+
+/// The strip of `frame` along the pose `(r, t)`'s projected axis (see the module notes),
+/// displaced by `j`: planar RGB in 0..1, `3 x strip[1] x strip[0]`, black outside the
+/// frame; `None` where [`strip_geometry`] finds none.
+pub fn strip(
+    cfg: &TiltConfig,
+    frame: &Frame,
+    k: [f64; 4],
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    j: Jitter,
+) -> Option<Vec<f32>> {
+    let (u0, d, s) = strip_geometry(cfg, k, r, t)?;
+    let u0 = u0 + Vector2::new(j.dx, j.dy);
+    let ang = d.y.atan2(d.x) + j.angle;
+    let (along, across) = (Vector2::new(ang.cos(), ang.sin()), Vector2::new(-ang.sin(), ang.cos()));
+    let s = s * (1.0 + j.scale);
+    let [w, h] = cfg.strip;
+    let mut out = vec![0f32; 3 * w * h];
+    const SUB: [(f64, f64); 4] = [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0.0; 3];
+            for (ox, oy) in SUB {
+                let xm = x as f64 + 0.5 + ox - w as f64 / 2.0;
+                let ym = y as f64 + 0.5 + oy - h as f64 / 2.0;
+                let p = u0 + along * (xm * s) + across * (ym * s);
+                if let Some(c) = frame.at(p.x, p.y) {
+                    (0..3).for_each(|i| acc[i] += c[i]);
+                }
+            }
+            for (i, v) in acc.iter().enumerate() {
+                out[(i * h + y) * w + x] = (*v / (4.0 * 255.0)) as f32;
+            }
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(tilt_deg: f64) -> (Matrix3<f64>, Vector3<f64>) {
+        // The axis along the camera's x, tilted about y by `tilt_deg`: +z farther for > 0.
+        let th = tilt_deg.to_radians();
+        let z = Vector3::new(th.cos(), 0.0, th.sin());
+        let y = Vector3::new(0.0, 1.0, 0.0);
+        let x = y.cross(&z);
+        let r = Matrix3::from_columns(&[x, y, z]);
+        let c = Vector3::new(0.0, 0.0, 400.0);
+        (r, c - r * Vector3::new(0.0, 0.0, 68.0))
+    }
+
+    #[test]
+    fn tilt_of_reads_the_sign_and_size() {
+        let cfg = TiltConfig::cpu();
+        for deg in [-40.0, -10.0, 0.0, 25.0] {
+            let (r, t) = pose(deg);
+            assert!((tilt_of(&cfg, &r, &t).to_degrees() - deg).abs() < 1e-9, "{deg}");
+        }
+    }
+
+    #[test]
+    fn the_strip_runs_along_the_axis_from_the_handle_to_the_blade() {
+        // A frame dark left of the image's middle column and bright right of it; the axis
+        // point on the middle column, the axis along +x: the strip's left half is dark.
+        let (w, h) = (640, 480);
+        let mut rgb = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in w / 2..w {
+                rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].fill(255);
+            }
+        }
+        let frame = Frame { rgb: &rgb, width: w, height: h };
+        let cfg = TiltConfig::cpu();
+        let k = [600.0, 600.0, 319.5, 239.5];
+        let (r, t) = pose(0.0);
+        let s = strip(&cfg, &frame, k, &r, &t, Jitter::default()).expect("a strip");
+        let [sw, sh] = cfg.strip;
+        let at = |x: usize| s[(sh / 2) * sw + x];
+        assert!(at(10) < 0.01 && at(sw / 2 - 3) < 0.01, "left dark");
+        assert!(at(sw / 2 + 3) > 0.99 && at(sw - 10) > 0.99, "right bright");
+        // The axis the other way round flips it.
+        let flip = Matrix3::from_diagonal(&Vector3::new(-1.0, 1.0, -1.0));
+        let (r2, t2) = (r * flip, Vector3::new(0.0, 0.0, 400.0) - r * flip * Vector3::new(0.0, 0.0, 68.0));
+        let s2 = strip(&cfg, &frame, k, &r2, &t2, Jitter::default()).expect("a strip");
+        assert!(s2[(sh / 2) * sw + 10] > 0.99);
+    }
+
+    #[test]
+    fn no_strip_end_on_or_behind() {
+        let cfg = TiltConfig::cpu();
+        let rgb = vec![0u8; 64 * 64 * 3];
+        let frame = Frame { rgb: &rgb, width: 64, height: 64 };
+        let k = [600.0, 600.0, 32.0, 32.0];
+        let (r, t) = pose(90.0);
+        assert!(strip(&cfg, &frame, k, &r, &t, Jitter::default()).is_none());
+        let (r, _) = pose(0.0);
+        assert!(strip(&cfg, &frame, k, &r, &Vector3::new(0.0, 0.0, -500.0), Jitter::default()).is_none());
+    }
+
+    #[test]
+    fn forward_gives_two_outputs_a_strip() {
+        let device = Device::flex();
+        let cfg =
+            TiltConfig { strip: [32, 16], widths: [4, 4, 4, 4, 4, 4, 4], squeeze: 2, hidden: 8, ..TiltConfig::cpu() };
+        let net = cfg.init(&device);
+        let y = net.forward(Tensor::<4>::zeros([3, 3, 16, 32], &device));
+        assert_eq!(y.dims(), [3, 2]);
+        assert!(TiltConfig { strip: [30, 16], ..cfg.clone() }.check().is_err());
+        assert!(cfg.check().is_ok());
+    }
+}

@@ -1,0 +1,156 @@
+//! `toolchain train tilt` and the tilt reader after the pose network (issue 8) on a tiny
+//! render-tool dataset and tiny networks: the loss falls, a resumed run repeats the
+//! uninterrupted one, `predict-pose` and `eval --metric add-s` use the reader beside the
+//! pose checkpoint or the one `--tilt` names, and bad input is named and writes nothing.
+
+use crate::util::{self, fails_with, ok, toolchain};
+use std::path::Path;
+
+const RECIPE: &str = r#"seed = 3
+
+[data]
+dir = "unused: --data overrides it"
+train = "train_pbr"
+val = "val"
+
+[model]
+strip = [32, 16]
+mm_per_px = 6.0
+centre_z_mm = 68.0
+widths = [4, 4, 4, 4, 4, 4, 4]
+squeeze = 2
+hidden = 8
+
+[optim]
+lr = 3e-3
+
+[schedule]
+steps = 16
+batch = 4
+checkpoint_every = 8
+log_every = 4
+val_images = 4
+
+[loss]
+tilt = 2.0
+sign = 1.0
+
+[augment]
+shift_px = 2.0
+angle_deg = 3.0
+scale = 0.04
+flip = 0.5
+min_visib = 0.1
+brightness = 0.2
+contrast = 0.2
+colour = 0.05
+gamma = 0.2
+blur = 0.2
+noise = 0.02
+"#;
+
+fn train_command(
+    dir: &Path,
+    data: &Path,
+    recipe: &Path,
+    runs: &str,
+    out: &str,
+    extra: &[&str],
+) -> std::process::Command {
+    util::train_command("tilt", data, recipe, (&dir.join(runs), &dir.join(out)), extra)
+}
+
+#[test]
+fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
+    let dir = util::tempdir();
+    let data = dir.path().join("tool");
+    ok(toolchain()
+        .args(["render-tool", "--quiet", "--n", "40", "--size", "160x120", "--seed", "6", "--out"])
+        .arg(&data));
+    let recipe = dir.path().join("tilt-test.toml");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    // The pose network first (as tests/pose.rs's), to follow.
+    let pose_recipe = dir.path().join("pose-test.toml");
+    std::fs::write(&pose_recipe, crate::pose::RECIPE).unwrap();
+    let models = dir.path().join("models");
+    ok(&mut util::train_command("pose", &data, &pose_recipe, (&dir.path().join("runs-p"), &models.join("pose")), &[]));
+
+    ok(&mut train_command(dir.path(), &data, &recipe, "runs-a", "models/tilt", &[]));
+    ok(&mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]));
+    assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
+    ok(&mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]));
+    let a = util::jsonl(&models.join("tilt/log.jsonl"));
+    let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
+    assert_eq!(a.len(), 4);
+    for key in ["total", "tilt_l1", "sign_bce"] {
+        let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
+        let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
+        for (x, y) in la.iter().zip(&lb) {
+            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
+        }
+    }
+    let total: Vec<f64> = a.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect();
+    assert!(total[3] < total[0], "the loss falls: {total:?}");
+    assert!(a[3]["val"]["sign_accuracy"].is_number() && a[3]["val"]["tilt_error_deg"].is_number());
+    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
+        assert!(models.join("tilt").join(f).is_file(), "{f}");
+    }
+    assert_eq!(util::json(&models.join("tilt/config.json"))["model"], "tilt");
+
+    // predict-pose: the reader beside the pose checkpoint by default, --tilt none
+    // without it; a reader that moves the tilt changes some pose.
+    let predict = |extra: &[&str], out: &str| {
+        let f = dir.path().join(out);
+        let mut c = toolchain();
+        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+        c.arg("--data").arg(&data).arg("--out").arg(&f).args(extra);
+        ok(&mut c);
+        util::json(&f)
+    };
+    let with = predict(&[], "with.json");
+    let named = predict(&["--tilt", models.join("tilt").to_str().unwrap()], "named.json");
+    let without = predict(&["--tilt", "none"], "without.json");
+    assert_eq!(with, named);
+    let (with, without) = (with.as_array().unwrap(), without.as_array().unwrap());
+    assert_eq!(with.len(), without.len());
+    assert!(with.iter().zip(without).any(|(x, y)| x["R"] != y["R"]), "the reader moves a tilt");
+    // eval says which reader it used.
+    let jf = dir.path().join("adds.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "add-s", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(models.join("pose"))
+        .arg("--json")
+        .arg(&jf));
+    assert_eq!(util::json(&jf)["by"]["tilt"], models.join("tilt").display().to_string());
+
+    // A reader folder that is not there, or holds another model, is named; nothing is
+    // written.
+    let out = dir.path().join("bad.json");
+    let bad = |tilt: &Path| {
+        let mut c = toolchain();
+        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+        c.arg("--data").arg(&data).arg("--out").arg(&out).arg("--tilt").arg(tilt);
+        c
+    };
+    fails_with(&mut bad(&dir.path().join("no-such")), "no-such");
+    fails_with(&mut bad(&models.join("pose")), "a checkpoint of pose");
+    assert!(!out.exists());
+}
+
+#[test]
+fn bad_tilt_recipes_and_data_are_named() {
+    let dir = util::tempdir();
+    let recipe = dir.path().join("bad.toml");
+    let data = dir.path().join("tool");
+    ok(toolchain().args(["render-tool", "--quiet", "--n", "10", "--size", "160x120", "--out"]).arg(&data));
+    let cmd = |data: &Path| train_command(dir.path(), data, &recipe, "runs", "ck", &[]);
+    std::fs::write(&recipe, RECIPE.replace("strip = [32, 16]", "strip = [30, 16]")).unwrap();
+    fails_with(&mut cmd(&data), "multiples of 8");
+    std::fs::write(&recipe, RECIPE.replace("sign = 1.0", "sign = 1.0\nroll = 2.0")).unwrap();
+    fails_with(&mut cmd(&data), "roll");
+    std::fs::write(&recipe, RECIPE).unwrap();
+    fails_with(&mut cmd(dir.path()), "not a BOP split");
+    assert!(!dir.path().join("ck").exists());
+}

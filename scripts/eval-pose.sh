@@ -3,9 +3,11 @@
 # translation errors, by distance and by visible fraction, on the test split of a
 # render-tool dataset of a seed the model never saw (--seed 1042; the training renders
 # are --seed 42), and the same on the training renders' own test split beside it.
-# Writes checkpoints/pose/eval.json (held-out seed) and eval-seed42-test.json, and the
-# BOP19 CSV of the held-out predictions to checkpoints/pose/heldout-bop19.csv for
-# bop_toolkit.
+# Writes checkpoints/pose/eval.json (held-out seed; the pose network, the silhouette
+# refinement and the tilt reader of checkpoints/tilt beside it, also copied to
+# checkpoints/tilt/eval.json), eval-no-tilt.json (the same without the reader) and
+# eval-seed42-test.json, and the BOP19 CSV of the held-out predictions to
+# checkpoints/pose/heldout-bop19.csv for bop_toolkit.
 # usage: scripts/eval-pose.sh [CHECKPOINT] (default checkpoints/pose)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +18,11 @@ cargo build --release --locked -q -p toolchain
 tc=target/release/toolchain
 [ -f "$held/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 5000 --seed 1042 --out "$held"
 $tc eval --metric add-s --checkpoint "$ck" --data "$held" --split test --json "$ck/eval.json"
+tilt=$(dirname "$ck")/tilt
+if [ -f "$tilt/config.json" ]; then
+  cp "$ck/eval.json" "$tilt/eval.json"
+  $tc eval --metric add-s --checkpoint "$ck" --tilt none --data "$held" --split test --json "$ck/eval-no-tilt.json"
+fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 $tc predict-pose --quiet --checkpoint "$ck" --data "$held" --split test --out "$tmp/pred.json" --csv "$ck/heldout-bop19.csv"

@@ -5,9 +5,10 @@
 //! gets the handle's image position and direction within a couple of degrees and its
 //! depth within 5 mm, but the tilt only from the foreshortening (poor near the image
 //! plane, where the cosine is flat) and its sign only from perspective (the nearer end a
-//! few per cent wider). Held out, the sign was wrong on 57 of 357 frames tilted more than
-//! 10 degrees and the tilt's size more than 8 degrees off on 70 of the 447: 123 of the 153
-//! failures of ADD-S. The strip shows more than the outline: the shading and the
+//! few per cent wider). On the 447 held-out frames (`render-tool --seed 1042`, the
+//! `train` example `pose_width`) the sign was wrong on 61 of the 361 tilted more than 10
+//! degrees, and of the 153 failures of ADD-S 53 had the sign wrong and 70 the size more
+//! than 8 degrees off. The strip shows more than the outline: the shading and the
 //! self-occlusion of the handle's rounded ends and of its neck, which differ with the
 //! sign, and the shape of the hook. The pose network sees the same pixels but is never
 //! taught the sign directly (its rotation comes from keypoints of the tool's box by PnP,
@@ -22,7 +23,8 @@
 //! where along the strip each feature is. Two outputs: the tilt in radians (positive: the
 //! blade's end the farther from the camera; trained with L1) and the sign's logit
 //! (trained with binary cross-entropy), which decides the side. Trained on strips cut on
-//! the true pose jittered by about the refinement's errors (`train::tilt`).
+//! the true pose jittered by about the refinement's errors (`train::tilt`). After the
+//! refinement ([`TiltNet::correct`], [`TiltRule`]): held-out ADD-S 65.8 -> 70.5 %.
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -163,9 +165,15 @@ pub struct TiltRule {
 
 impl Default for TiltRule {
     /// The rule measured best on the tool renders' own test split (`render-tool --seed
-    /// 42`, not the held-out split the README reports; `train` example `tilt_rules`).
+    /// 42`, not the held-out split the README reports; `train` example `tilt_rules`):
+    /// the reader's sign whatever its margin, and three quarters of its size. There, of
+    /// 925 frames, ADD-S @ 0.1 d 69.0 % refined, 74.9 % with the reader's sign, 77.9 %
+    /// with the size blended too (77.7 % with the reader's size alone, 77.7 % halfway;
+    /// margins of 1, 2, 3: 77.8, 77.3, 76.6 %). Refitting the depth and the position
+    /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
+    /// the corrected pose (no change).
     fn default() -> Self {
-        Self { margin: 1.0, blend: 0.5 }
+        Self { margin: 0.0, blend: 0.75 }
     }
 }
 

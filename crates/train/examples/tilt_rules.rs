@@ -29,6 +29,7 @@ fn main() {
     let mut ok_iter = 0;
     let mut ok_net_sign = 0;
     let mut count = 0;
+    let mut ms = (0.0, 0.0);
     let t0 = std::time::Instant::now();
     for im in items.iter().take(n) {
         if im.visib_fract.first().copied().flatten().unwrap_or(0.0) < 0.1 {
@@ -41,8 +42,13 @@ fn main() {
             let (rr, tt) = p.rt();
             usize::from(geom::frames::add_errors(&verts, (&r, &t), (&rr, &tt)).1 < thr)
         };
+        let t1 = std::time::Instant::now();
         let net = pnet.estimate(&pcfg, &rgb, size, im.k, pcfg.passes, &device);
         let a = models::pose::refine_on_silhouette(net, &rgb, size, im.k);
+        let t2 = std::time::Instant::now();
+        let _ = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), &device);
+        ms.0 += (t2 - t1).as_secs_f64() * 1e3;
+        ms.1 += t2.elapsed().as_secs_f64() * 1e3;
         ok_base += ok(&a);
         let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
         let (ra, ta) = a.rt();
@@ -84,7 +90,12 @@ fn main() {
     }
     let pc = |k: usize| 100.0 * k as f64 / count.max(1) as f64;
     println!("{count} frames of {split} at least 10 % visible ({:.0} s)", t0.elapsed().as_secs_f64());
-    println!("  refined: {:.1} %", pc(ok_base));
+    println!(
+        "  refined: {:.1} %; ms a frame: network + refinement {:.1}, the reader's correction {:.1}",
+        pc(ok_base),
+        ms.0 / count.max(1) as f64,
+        ms.1 / count.max(1) as f64
+    );
     println!("  the network's pose refined with the reader's sign: {:.1} %", pc(ok_net_sign));
     for (mi, m) in margins.iter().enumerate() {
         let blends: Vec<String> =

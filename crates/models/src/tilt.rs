@@ -254,7 +254,7 @@ pub fn strip_geometry(
     t: &Vector3<f64>,
 ) -> Option<(Vector2<f64>, Vector2<f64>, f64)> {
     let p0 = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
-    if !(p0.z >= 50.0) || !p0.iter().all(|v| v.is_finite()) {
+    if !p0.iter().all(|v| v.is_finite()) || p0.z < 50.0 {
         return None;
     }
     let a: Vector3<f64> = r.column(2).into();
@@ -264,7 +264,7 @@ pub fn strip_geometry(
         return None;
     }
     let d = proj(p1) - proj(p0);
-    if !(d.norm() >= 1.0) {
+    if !d.norm().is_finite() || d.norm() < 1.0 {
         return None;
     }
     Some((proj(p0), d.normalize(), k[0] / p0.z * cfg.mm_per_px))

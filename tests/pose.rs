@@ -60,21 +60,8 @@ full_frame = 0.3
 shift = 0.1
 "#;
 
-/// `toolchain train pose` on `data` with `recipe`, runs in `dir/runs`, the checkpoint to
-/// `dir/out`.
-fn train_command(
-    dir: &Path,
-    data: &Path,
-    recipe: &Path,
-    runs: &str,
-    out: &str,
-    extra: &[&str],
-) -> std::process::Command {
-    util::train_command("pose", data, recipe, (&dir.join(runs), &dir.join(out)), extra)
-}
-
 fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &[&str]) {
-    ok(&mut train_command(dir, data, recipe, runs, out, extra));
+    ok(&mut util::train_in("pose", dir, data, recipe, (runs, out), extra));
 }
 
 #[test]
@@ -90,7 +77,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]);
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
     fails_with(
-        &mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume", "--stop-after", "4"]),
+        &mut util::train_in("pose", dir.path(), &data, &recipe, ("runs-b", "ck-b"), &["--resume", "--stop-after", "4"]),
         "is at step 8 already",
     );
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
@@ -182,13 +169,13 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert!(base.iter().zip(closer).any(|(a, b)| a["t"] != b["t"]), "the closer pass moves the centre");
     // An init that is no pose checkpoint, or holds another network, is named.
     std::fs::write(&tune, tuned.replace(&*dir.path().join("ck-a").display().to_string(), "/no/such/ck")).unwrap();
-    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "/no/such/ck");
+    fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "/no/such/ck");
     std::fs::write(&tune, tuned.replace("bifpn_width = 8", "bifpn_width = 16")).unwrap();
-    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "another network");
+    fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "another network");
     std::fs::write(&tune, tuned.replace("[0.5, 1.6]", "[1.6, 0.5]")).unwrap();
-    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "window_factors");
+    fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "window_factors");
     std::fs::write(&tune, tuned.replace("depth_pass = 0.6", "depth_pass = 5.0")).unwrap();
-    fails_with(&mut train_command(dir.path(), &data, &tune, "runs-u", "ck-u", &[]), "depth_pass");
+    fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "depth_pass");
     assert!(!dir.path().join("ck-u").exists());
 
     // learn-orientation reads demonstration frames with the pose model (every frame

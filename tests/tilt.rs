@@ -49,17 +49,6 @@ blur = 0.2
 noise = 0.02
 "#;
 
-fn train_command(
-    dir: &Path,
-    data: &Path,
-    recipe: &Path,
-    runs: &str,
-    out: &str,
-    extra: &[&str],
-) -> std::process::Command {
-    util::train_command("tilt", data, recipe, (&dir.join(runs), &dir.join(out)), extra)
-}
-
 #[test]
 fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let dir = util::tempdir();
@@ -75,10 +64,10 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let models = dir.path().join("models");
     ok(&mut util::train_command("pose", &data, &pose_recipe, (&dir.path().join("runs-p"), &models.join("pose")), &[]));
 
-    ok(&mut train_command(dir.path(), &data, &recipe, "runs-a", "models/tilt", &[]));
-    ok(&mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]));
+    ok(&mut util::train_in("tilt", dir.path(), &data, &recipe, ("runs-a", "models/tilt"), &[]));
+    ok(&mut util::train_in("tilt", dir.path(), &data, &recipe, ("runs-b", "ck-b"), &["--stop-after", "8"]));
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
-    ok(&mut train_command(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]));
+    ok(&mut util::train_in("tilt", dir.path(), &data, &recipe, ("runs-b", "ck-b"), &["--resume"]));
     let a = util::jsonl(&models.join("tilt/log.jsonl"));
     let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
     assert_eq!(a.len(), 4);
@@ -145,7 +134,7 @@ fn bad_tilt_recipes_and_data_are_named() {
     let recipe = dir.path().join("bad.toml");
     let data = dir.path().join("tool");
     ok(toolchain().args(["render-tool", "--quiet", "--n", "10", "--size", "160x120", "--out"]).arg(&data));
-    let cmd = |data: &Path| train_command(dir.path(), data, &recipe, "runs", "ck", &[]);
+    let cmd = |data: &Path| util::train_in("tilt", dir.path(), data, &recipe, ("runs", "ck"), &[]);
     std::fs::write(&recipe, RECIPE.replace("strip = [32, 16]", "strip = [30, 16]")).unwrap();
     fails_with(&mut cmd(&data), "multiples of 8");
     std::fs::write(&recipe, RECIPE.replace("sign = 1.0", "sign = 1.0\nroll = 2.0")).unwrap();

@@ -25,6 +25,18 @@ pub fn train_command(model: &str, data: &Path, recipe: &Path, (runs, out): (&Pat
     c
 }
 
+/// [`train_command`] with the runs in `dir/runs` and the checkpoint in `dir/out`.
+pub fn train_in(
+    model: &str,
+    dir: &Path,
+    data: &Path,
+    recipe: &Path,
+    (runs, out): (&str, &str),
+    extra: &[&str],
+) -> Command {
+    train_command(model, data, recipe, (&dir.join(runs), &dir.join(out)), extra)
+}
+
 /// Runs a command and returns its output, whatever its status.
 pub fn run(cmd: &mut Command) -> Output {
     cmd.output().expect("the binary runs")

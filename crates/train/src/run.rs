@@ -213,6 +213,33 @@ impl Run {
         Ok(latest)
     }
 
+    /// What follows step `done` of a run whose invocation ends at `end` and whose
+    /// schedule at `total`: a log line on the schedule's cadence and at the end of the
+    /// schedule (with the scores `val` computes, on lines that fall on a checkpoint or
+    /// the end, where the schedule asks for validation), and a checkpoint of `model` and
+    /// `optim` every `checkpoint_every` steps and at `end`. Log lines fall on the cadence
+    /// only, so a run stopped and resumed logs what an uninterrupted one does.
+    pub fn after_step<M: Module>(
+        &self,
+        (done, end, total): (usize, usize, usize),
+        (lr, sched): (f64, &crate::recipe::Schedule),
+        (ledger, log): (&mut Ledger, &mut Vec<LogLine>),
+        (model, optim, recipe_toml): (&M, &ModuleOptimizer, &str),
+        val: impl FnOnce() -> Result<serde_json::Map<String, serde_json::Value>, TrainError>,
+    ) -> Result<(), TrainError> {
+        let checkpoint = done % sched.checkpoint_every == 0 || done == end;
+        if done % sched.log_every == 0 || done == total {
+            let validate = (checkpoint || done == total) && sched.val_images > 0;
+            let line = ledger.line(done, lr, sched.batch, || validate.then(val).transpose())?;
+            self.append_log(&line)?;
+            log.push(line);
+        }
+        if checkpoint {
+            self.save(done, model, optim, recipe_toml, ledger.pending())?;
+        }
+        Ok(())
+    }
+
     /// Writes a checkpoint of `step` (weights and optimiser state) and makes it current.
     pub fn save<M: Module>(
         &self,

@@ -459,21 +459,13 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         ledger.add(&vals);
         let done = step + 1;
         progress.step(done, vals[0].1, lr);
-        let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
-        // Log lines fall on the cadence (and at the end of the schedule) only, so a run
-        // stopped and resumed logs what an uninterrupted one does.
-        if done % recipe.schedule.log_every == 0 || done == total {
-            let line = ledger.line(done, lr, recipe.schedule.batch, || {
-                ((checkpoint || done == total) && recipe.schedule.val_images > 0)
-                    .then(|| validate(&model.valid(), &cfg, &val, recipe.schedule.val_images, device))
-                    .transpose()
-            })?;
-            run.append_log(&line)?;
-            log.push(line);
-        }
-        if checkpoint {
-            run.save(done, &model, &optim, &recipe_toml, ledger.pending())?;
-        }
+        run.after_step(
+            (done, end, total),
+            (lr, &recipe.schedule),
+            (&mut ledger, &mut log),
+            (&model, &optim, &recipe_toml),
+            || validate(&model.valid(), &cfg, &val, recipe.schedule.val_images, device),
+        )?;
     }
     progress.finish();
     let finished = end == total;

@@ -245,19 +245,13 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         ledger.add(&vals);
         let done = step + 1;
         progress.step(done, vals[0].1, lr);
-        let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
-        if done % recipe.schedule.log_every == 0 || done == total {
-            let line = ledger.line(done, lr, recipe.schedule.batch, || {
-                ((checkpoint || done == total) && recipe.schedule.val_images > 0)
-                    .then(|| validate(&net.valid(), &cfg, &val, &recipe, device))
-                    .transpose()
-            })?;
-            run.append_log(&line)?;
-            log.push(line);
-        }
-        if checkpoint {
-            run.save(done, &net, &optim, &recipe_toml, ledger.pending())?;
-        }
+        run.after_step(
+            (done, end, total),
+            (lr, &recipe.schedule),
+            (&mut ledger, &mut log),
+            (&net, &optim, &recipe_toml),
+            || validate(&net.valid(), &cfg, &val, &recipe, device),
+        )?;
     }
     progress.finish();
     let finished = end == total;

@@ -30,6 +30,8 @@ fn main() {
     let mut ok_net_sign = 0;
     let mut count = 0;
     let mut ms = (0.0, 0.0);
+    let mut off: Vec<(f64, f64, f64)> = vec![];
+    let mut signs = (0usize, 0usize, 0usize, 0usize);
     let t0 = std::time::Instant::now();
     for im in items.iter().take(n) {
         if im.visib_fract.first().copied().flatten().unwrap_or(0.0) < 0.1 {
@@ -60,6 +62,20 @@ fn main() {
             continue;
         };
         let own = models::tilt::tilt_of(&tcfg, &ra, &ta);
+        // How far the refined pose's strip is from the truth's, and the reader's sign.
+        if let (Some(g0), Some(g1)) =
+            (models::tilt::strip_geometry(&tcfg, im.k, &r, &t), models::tilt::strip_geometry(&tcfg, im.k, &ra, &ta))
+        {
+            let truth = models::tilt::tilt_of(&tcfg, &r, &t);
+            off.push(((g1.0 - g0.0).norm(), g1.1.angle(&g0.1).to_degrees(), (g1.2 / g0.2 - 1.0).abs()));
+            if truth.abs() > 10f64.to_radians() {
+                signs.0 += 1;
+                signs.1 += usize::from((read.logit > 0.0) == (truth > 0.0));
+                let within = (g1.0 - g0.0).norm() <= 5.0 && g1.1.angle(&g0.1).to_degrees() <= 3.0 && (g1.2 / g0.2 - 1.0).abs() <= 0.04;
+                signs.2 += usize::from(within);
+                signs.3 += usize::from(within && (read.logit > 0.0) == (truth > 0.0));
+            }
+        }
         let forced = |p: Pose, logit: f64| {
             let tilt = if logit > 0.0 { Tilt::Away } else { Tilt::Toward };
             models::pose::refine_on_silhouette_tilted(p, &rgb, size, im.k, tilt)
@@ -95,6 +111,21 @@ fn main() {
         pc(ok_base),
         ms.0 / count.max(1) as f64,
         ms.1 / count.max(1) as f64
+    );
+    let q = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let at = |f: f64| v.get(((v.len() as f64 - 1.0) * f) as usize).copied().unwrap_or(f64::NAN);
+        format!("median {:.2}, 90 % {:.2}", at(0.5), at(0.9))
+    };
+    println!(
+        "  the refined strip against the truth's: point {} px, direction {} deg, scale {}",
+        q(off.iter().map(|o| o.0).collect()),
+        q(off.iter().map(|o| o.1).collect()),
+        q(off.iter().map(|o| o.2).collect())
+    );
+    println!(
+        "  the reader's sign right on {} of {} tilted over 10 deg; {} of the {} whose strip is within the training jitter",
+        signs.1, signs.0, signs.3, signs.2
     );
     println!("  the network's pose refined with the reader's sign: {:.1} %", pc(ok_net_sign));
     for (mi, m) in margins.iter().enumerate() {

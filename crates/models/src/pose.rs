@@ -69,7 +69,7 @@
 //!   profile's ends the position along the axis, the foreshortening and perspective the
 //!   tilt; the roll stays the network's. Held out: ADD-S 24.2 -> 65.8 %. Then the tilt
 //!   reader (`crate::tilt`, a small CNN on a strip along the refined axis) corrects the
-//!   tilt's sign and size, which the silhouette reads worst: 65.8 -> 70.5 %.
+//!   tilt's sign and size, which the silhouette reads worst: 65.8 -> 72.7 %.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.

@@ -24,7 +24,7 @@
 //! blade's end the farther from the camera; trained with L1) and the sign's logit
 //! (trained with binary cross-entropy), which decides the side. Trained on strips cut on
 //! the true pose jittered by about the refinement's errors (`train::tilt`). After the
-//! refinement ([`TiltNet::correct`], [`TiltRule`]): held-out ADD-S 65.8 -> 70.5 %.
+//! refinement ([`TiltNet::correct`], [`TiltRule`]): held-out ADD-S 65.8 -> 72.7 %.
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -167,9 +167,10 @@ impl Default for TiltRule {
     /// The rule measured best on the tool renders' own test split (`render-tool --seed
     /// 42`, not the held-out split the README reports; `train` example `tilt_rules`):
     /// the reader's sign whatever its margin, and three quarters of its size. There, of
-    /// 925 frames, ADD-S @ 0.1 d 69.0 % refined, 74.9 % with the reader's sign, 77.9 %
-    /// with the size blended too (77.7 % with the reader's size alone, 77.7 % halfway;
-    /// margins of 1, 2, 3: 77.8, 77.3, 76.6 %). Refitting the depth and the position
+    /// 925 frames, ADD-S @ 0.1 d 69.0 % refined, 74.9 % with the first reader's sign,
+    /// 77.9 % with the size blended too (77.7 % with the reader's size alone, 77.7 %
+    /// halfway; margins of 1, 2, 3: 77.8, 77.3, 76.6 %); with the shipped reader 75.2 and
+    /// 78.6 % (78.6 % with its size alone). Refitting the depth and the position
     /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
     /// the corrected pose (no change).
     fn default() -> Self {

@@ -124,7 +124,7 @@ fn main() {
         q(off.iter().map(|o| o.2).collect())
     );
     println!(
-        "  the reader's sign right on {} of {} tilted over 10 deg; {} of the {} whose strip is within the training jitter",
+        "  the reader's sign right on {} of {} tilted over 10 deg; {} of the {} whose strip is within 5 px, 3 degrees and 4 % of the truth's",
         signs.1, signs.0, signs.3, signs.2
     );
     println!("  the network's pose refined with the reader's sign: {:.1} %", pc(ok_net_sign));

@@ -71,7 +71,9 @@ fn main() {
             if truth.abs() > 10f64.to_radians() {
                 signs.0 += 1;
                 signs.1 += usize::from((read.logit > 0.0) == (truth > 0.0));
-                let within = (g1.0 - g0.0).norm() <= 5.0 && g1.1.angle(&g0.1).to_degrees() <= 3.0 && (g1.2 / g0.2 - 1.0).abs() <= 0.04;
+                let within = (g1.0 - g0.0).norm() <= 5.0
+                    && g1.1.angle(&g0.1).to_degrees() <= 3.0
+                    && (g1.2 / g0.2 - 1.0).abs() <= 0.04;
                 signs.2 += usize::from(within);
                 signs.3 += usize::from(within && (read.logit > 0.0) == (truth > 0.0));
             }

@@ -140,8 +140,8 @@ fn load_sample(
     rng: &mut rand_chacha::ChaCha8Rng,
     photometric: bool,
 ) -> Result<(Vec<f32>, f32), TrainError> {
-    let (rgb, size, _, _) = crate::pose::read_frame(im)?;
-    let (r, t) = truth(im).ok_or_else(|| TrainError::Invalid(format!("{}: no tool", im.rgb.display())))?;
+    let (rgb, size, r, t) = crate::pose::read_frame(im)?;
+    let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
     let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
     let j = aug.jitter(rng);
     let mut s = models::tilt::strip(cfg, &frame, im.k, &r, &t, j)

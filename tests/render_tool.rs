@@ -65,7 +65,15 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
             assert_eq!((w, h), (cam.width, cam.height));
             assert_eq!(visib.and_not(&mask).area(), 0, "visible part outside the silhouette");
             let gi = &infos[&im.to_string()][0];
-            assert_eq!((gi.px_count_all, gi.px_count_visib), (mask.area(), visib.area()));
+            // As bop_toolkit: the whole silhouette, also outside the image, is `px_count_all`.
+            assert_eq!((gi.px_count_valid, gi.px_count_visib), (mask.area(), visib.area()));
+            assert!(gi.px_count_all >= mask.area());
+            let [bx, by, bw, bh] = gi.bbox_obj;
+            let inside = bx >= 0 && by >= 0 && bx + bw <= i64::from(w) && by + bh <= i64::from(h);
+            if gi.px_count_all > 0 {
+                assert_eq!(inside, gi.px_count_all == mask.area(), "{part} {im}: bbox_obj {:?}", gi.bbox_obj);
+            }
+            assert!((gi.visib_fract - visib.area() as f64 / gi.px_count_all.max(1) as f64).abs() < 1e-12);
             // Every model vertex projects onto the silhouette (within a pixel).
             let posed: Vec<Vector3<f64>> = verts.iter().map(|v| r * v + t).collect();
             for q in &posed {

@@ -157,9 +157,10 @@ pub struct GtInfo {
     pub bbox_obj: [i64; 4],
     /// `[x, y, w, h]` of the visible part, `[-1, -1, -1, -1]` when none.
     pub bbox_visib: [i64; 4],
-    /// Pixels of the silhouette inside the image.
+    /// Pixels of the whole silhouette, also where it falls outside the image (as
+    /// bop_toolkit's `calc_gt_info.py` counts them).
     pub px_count_all: u64,
-    /// Pixels of the silhouette with a valid depth.
+    /// Pixels of the silhouette inside the image with a valid depth.
     pub px_count_valid: u64,
     /// Visible pixels.
     pub px_count_visib: u64,

@@ -426,12 +426,75 @@ pub fn compose(
 pub struct RenderManifest {
     /// Always `toolchain render-tool`.
     pub generator: String,
-    /// Format version, 1.
+    /// Format version, 2 (1 counted `px_count_all` and `bbox_obj` only inside the image).
     pub format_version: u32,
     /// The settings.
     pub config: RenderTool,
     /// Frames per part.
     pub frames: [u64; 3],
+}
+
+/// The whole silhouette of the tool at pose `(r, t)`, also where it falls outside the
+/// image, as bop_toolkit's `calc_gt_info.py` counts it (on a canvas three times the
+/// image's each way, the image in its middle): its pixel count and `[x, y, w, h]` box in
+/// image pixels (`[-1, -1, -1, -1]` when empty). Pixel centres are covered by the same
+/// rule as [`compose`]'s, so where the tool lies inside the image the count is the
+/// mask's area.
+pub fn full_silhouette(cam: &BopCamera, model: &ToolModel, (r, t): (&Matrix3<f64>, &Vector3<f64>)) -> (u64, [i64; 4]) {
+    let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+    let proj: Vec<Option<(f64, f64)>> = model
+        .mesh
+        .vertices
+        .iter()
+        .map(|p| {
+            let q = r * Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) + t;
+            (q.z >= 10.0).then(|| (cam.fx * q.x / q.z + cam.cx, cam.fy * q.y / q.z + cam.cy))
+        })
+        .collect();
+    // The canvas, clipped to where the tool's vertices project.
+    let (mut lo, mut hi) = ((2.0 * w, 2.0 * h), (-w, -h));
+    for &(u, v) in proj.iter().flatten() {
+        lo = (lo.0.min(u), lo.1.min(v));
+        hi = (hi.0.max(u), hi.1.max(v));
+    }
+    let (x0, y0) = (lo.0.ceil().max(-w) as i64, lo.1.ceil().max(-h) as i64);
+    let (x1, y1) = (hi.0.floor().min(2.0 * w - 1.0) as i64, hi.1.floor().min(2.0 * h - 1.0) as i64);
+    if x1 < x0 || y1 < y0 {
+        return (0, [-1, -1, -1, -1]);
+    }
+    let cw = (x1 - x0 + 1) as usize;
+    let mut cover = vec![false; cw * (y1 - y0 + 1) as usize];
+    for f in &model.mesh.faces {
+        let [Some(pa), Some(pb), Some(pc)] = f.map(|i| proj[i as usize]) else { continue };
+        let area = (pb.0 - pa.0) * (pc.1 - pa.1) - (pb.1 - pa.1) * (pc.0 - pa.0);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let fx0 = (pa.0.min(pb.0).min(pc.0).ceil() as i64).max(x0);
+        let fx1 = (pa.0.max(pb.0).max(pc.0).floor() as i64).min(x1);
+        let fy0 = (pa.1.min(pb.1).min(pc.1).ceil() as i64).max(y0);
+        let fy1 = (pa.1.max(pb.1).max(pc.1).floor() as i64).min(y1);
+        for y in fy0..=fy1 {
+            for x in fx0..=fx1 {
+                let (px, py) = (x as f64, y as f64);
+                let w0 = ((pb.0 - px) * (pc.1 - py) - (pb.1 - py) * (pc.0 - px)) / area;
+                let w1 = ((pc.0 - px) * (pa.1 - py) - (pc.1 - py) * (pa.0 - px)) / area;
+                if w0 >= 0.0 && w1 >= 0.0 && 1.0 - w0 - w1 >= 0.0 {
+                    cover[(y - y0) as usize * cw + (x - x0) as usize] = true;
+                }
+            }
+        }
+    }
+    let (mut n, mut bx) = (0u64, [i64::MAX, i64::MAX, i64::MIN, i64::MIN]);
+    for (i, _) in cover.iter().enumerate().filter(|(_, c)| **c) {
+        let (x, y) = ((i % cw) as i64 + x0, (i / cw) as i64 + y0);
+        n += 1;
+        bx = [bx[0].min(x), bx[1].min(y), bx[2].max(x), bx[3].max(y)];
+    }
+    if n == 0 {
+        return (0, [-1, -1, -1, -1]);
+    }
+    (n, [bx[0], bx[1], bx[2] - bx[0] + 1, bx[3] - bx[1] + 1])
 }
 
 fn bbox(m: &Mask) -> [i64; 4] {
@@ -459,13 +522,19 @@ pub fn generate(
     }
     let manifest = RenderManifest {
         generator: "toolchain render-tool".into(),
-        format_version: 1,
+        format_version: 2,
         config: cfg.clone(),
         frames: cfg.split(),
     };
     let mpath = out.join("render_tool.json");
     crate::output::check::<RenderManifest>(out, "render_tool.json", "render-tool", |m| {
-        if *m == manifest { Ok(()) } else { Err(format!("seed {}, {} frames", m.config.seed, m.config.n)) }
+        if *m == manifest {
+            Ok(())
+        } else if m.format_version != manifest.format_version {
+            Err(format!("format version {} (this toolchain writes {})", m.format_version, manifest.format_version))
+        } else {
+            Err(format!("seed {}, {} frames", m.config.seed, m.config.n))
+        }
     })?;
     create_dir_all(&out.join("models"))?;
     write_json(&mpath, &manifest)?;
@@ -511,12 +580,15 @@ pub fn generate(
                     cam_t_m2c: [f.t.x, f.t.y, f.t.z],
                     obj_id: 1,
                 };
-                let (all, vis) = (f.mask.area(), f.visib.area());
+                // As bop_toolkit: the whole silhouette counts, also outside the image, so a
+                // tool mostly out of view is mostly not visible.
+                let (all, bbox_obj) = full_silhouette(&cfg.camera, &model, (&f.r, &f.t));
+                let (inside, vis) = (f.mask.area(), f.visib.area());
                 let info = GtInfo {
-                    bbox_obj: bbox(&f.mask),
+                    bbox_obj,
                     bbox_visib: bbox(&f.visib),
                     px_count_all: all,
-                    px_count_valid: all,
+                    px_count_valid: inside,
                     px_count_visib: vis,
                     visib_fract: if all == 0 { 0.0 } else { vis as f64 / all as f64 },
                 };
@@ -564,5 +636,51 @@ pub fn tool_json(model: &ToolModel) -> ToolFile {
             [0.0, 0.0, 0.0, 1.0],
         ],
         tcp_in_model_mm: [r(x), r(y), r(z)],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tool's mask in a camera three times as large each way, the original image in
+    /// its middle: the canvas bop_toolkit counts the whole silhouette on.
+    fn mask_on_large_canvas(cam: &BopCamera, model: &ToolModel, r: Matrix3<f64>, t: Vector3<f64>) -> Mask {
+        let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+        let large = BopCamera { cx: cam.cx + w, cy: cam.cy + h, width: 3 * cam.width, height: 3 * cam.height, ..*cam };
+        let img = vec![0f32; large.width as usize * large.height as usize * 3];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        compose(&large, model, (r, t), img, &mut rng, Occluders { hand: 0.0, sole_edge: 0.0 }, 1).mask
+    }
+
+    #[test]
+    fn the_whole_silhouette_counts_the_part_outside_the_image() {
+        let cam = RenderTool::camera_for(160, 120);
+        let model = tool_model();
+        let r = aim(Vector3::new(1.0, 0.3, 0.2).normalize(), 0.7);
+        let mid = Vector3::new(0.0, 0.0, 75.0);
+        // The tool's middle at the image's centre, on its right edge, and well off it.
+        for (u, want_inside) in [(80.0, true), (160.0, false), (230.0, false)] {
+            let z = 300.0;
+            let t = Vector3::new((u - cam.cx) / cam.fx * z, (60.0 - cam.cy) / cam.fy * z, z) - r * mid;
+            let (all, bbox_obj) = full_silhouette(&cam, &model, (&r, &t));
+            let large = mask_on_large_canvas(&cam, &model, r, t);
+            let [x0, y0, x1, y1] = large.bounds().expect("the tool is on the large canvas");
+            let (w, h) = (i64::from(cam.width), i64::from(cam.height));
+            assert_eq!(all, large.area(), "u {u}");
+            assert_eq!(
+                bbox_obj,
+                [i64::from(x0) - w, i64::from(y0) - h, i64::from(x1 - x0 + 1), i64::from(y1 - y0 + 1)],
+                "u {u}"
+            );
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let img = vec![0f32; 160 * 120 * 3];
+            let inside = compose(&cam, &model, (r, t), img, &mut rng, Occluders { hand: 0.0, sole_edge: 0.0 }, 1).mask;
+            assert_eq!(all == inside.area(), want_inside, "u {u}: all {all}, inside {}", inside.area());
+            assert!(all >= inside.area());
+        }
+        // Behind the camera: nothing.
+        let t = Vector3::new(0.0, 0.0, -500.0);
+        assert_eq!(full_silhouette(&cam, &model, (&r, &t)), (0, [-1, -1, -1, -1]));
     }
 }

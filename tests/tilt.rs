@@ -63,6 +63,24 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     std::fs::write(&pose_recipe, crate::pose::RECIPE).unwrap();
     let models = dir.path().join("models");
     ok(&mut util::train_command("pose", &data, &pose_recipe, (&dir.path().join("runs-p"), &models.join("pose")), &[]));
+    // Its poses of the training frames, for strips cut where the reader will be given
+    // them, and a depth to read.
+    let preds = dir.path().join("train-poses.json");
+    ok(toolchain()
+        .args(["predict-pose", "--quiet", "--tilt", "none", "--split", "train_pbr", "--checkpoint"])
+        .arg(models.join("pose"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&preds));
+    let recipe_text = RECIPE
+        .replace("hidden = 8", "hidden = 8\ndepth = true")
+        .replace("sign = 1.0", "sign = 1.0\ndepth = 2.0")
+        + &format!(
+            "\n[predicted]\ntrain = {:?}\nshare = 0.5\nmax_shift_px = 1000.0\nmax_angle_deg = 180.0\nmax_depth_log = 10.0\n",
+            preds.display().to_string()
+        );
+    std::fs::write(&recipe, &recipe_text).unwrap();
 
     ok(&mut util::train_in("tilt", dir.path(), &data, &recipe, ("runs-a", "models/tilt"), &[]));
     ok(&mut util::train_in("tilt", dir.path(), &data, &recipe, ("runs-b", "ck-b"), &["--stop-after", "8"]));
@@ -71,7 +89,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let a = util::jsonl(&models.join("tilt/log.jsonl"));
     let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
     assert_eq!(a.len(), 4);
-    for key in ["total", "tilt_l1", "sign_bce"] {
+    for key in ["total", "tilt_l1", "sign_bce", "depth_l1"] {
         let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
         for (x, y) in la.iter().zip(&lb) {
@@ -80,7 +98,9 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     }
     let total: Vec<f64> = a.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect();
     assert!(total[3] < total[0], "the loss falls: {total:?}");
-    assert!(a[3]["val"]["sign_accuracy"].is_number() && a[3]["val"]["tilt_error_deg"].is_number());
+    for key in ["sign_accuracy", "tilt_error_deg", "depth_error_log"] {
+        assert!(a[3]["val"][key].is_number(), "{key}");
+    }
     for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
         assert!(models.join("tilt").join(f).is_file(), "{f}");
     }
@@ -139,6 +159,13 @@ fn bad_tilt_recipes_and_data_are_named() {
     fails_with(&mut cmd(&data), "multiples of 8");
     std::fs::write(&recipe, RECIPE.replace("sign = 1.0", "sign = 1.0\nroll = 2.0")).unwrap();
     fails_with(&mut cmd(&data), "roll");
+    let missing = dir.path().join("no-such-poses.json");
+    let predicted = format!(
+        "\n[predicted]\ntrain = {:?}\nshare = 0.5\nmax_shift_px = 40.0\nmax_angle_deg = 30.0\nmax_depth_log = 0.7\n",
+        missing.display().to_string()
+    );
+    std::fs::write(&recipe, RECIPE.to_string() + &predicted).unwrap();
+    fails_with(&mut cmd(&data), "no-such-poses.json");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a BOP split");
     assert!(!dir.path().join("ck").exists());

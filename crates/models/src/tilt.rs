@@ -51,6 +51,11 @@ pub struct TiltConfig {
     pub squeeze: usize,
     /// Width of the hidden dense layer.
     pub hidden: usize,
+    /// A third output: the log of the axis point's true depth over the pose's (the strip
+    /// is cut at the pose's scale, so a wrong depth shows as the tool's width in it).
+    /// Absent in the first readers' configs, which read no depth.
+    #[serde(default)]
+    pub depth: bool,
 }
 
 impl TiltConfig {
@@ -64,7 +69,13 @@ impl TiltConfig {
             widths: [12, 24, 24, 48, 48, 64, 64],
             squeeze: 16,
             hidden: 96,
+            depth: true,
         }
+    }
+
+    /// The network's outputs: the tilt, the sign's logit and, with `depth`, the depth's.
+    pub fn outputs(&self) -> usize {
+        2 + usize::from(self.depth)
     }
 
     /// The sizes' constraints a config file may break.
@@ -99,7 +110,7 @@ impl TiltConfig {
             norms: w.iter().map(|&c| BatchNormConfig::new(c).init(device)).collect(),
             squeeze: Conv2dConfig::new([w[6], self.squeeze], [1, 1]).init(device),
             fc1: LinearConfig::new(self.squeeze * cells, self.hidden).init(device),
-            fc2: LinearConfig::new(self.hidden, 2).init(device),
+            fc2: LinearConfig::new(self.hidden, self.outputs()).init(device),
         }
     }
 }
@@ -115,14 +126,15 @@ pub struct TiltNet {
     pub squeeze: Conv2d,
     /// The hidden dense layer.
     pub fc1: Linear,
-    /// The output layer: tilt (radians) and the sign's logit.
+    /// The output layer: tilt (radians), the sign's logit and the depth's log ratio.
     pub fc2: Linear,
 }
 
 impl TiltNet {
     /// # Shapes
-    /// `x`: `[batch, 3, strip[1], strip[0]]` in 0..1 ([`strip`]); out: `[batch, 2]` (tilt in radians,
-    /// positive with the blade's end the farther; the sign's logit, positive likewise).
+    /// `x`: `[batch, 3, strip[1], strip[0]]` in 0..1 ([`strip`]); out: `[batch, outputs]` (tilt in
+    /// radians, positive with the blade's end the farther; the sign's logit, positive
+    /// likewise; with `depth`, `ln(true depth / the pose's)` of the axis point).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let mut h = x.mul_scalar(2.0).sub_scalar(1.0);
         for (c, n) in self.convs.iter().zip(&self.norms) {
@@ -149,7 +161,8 @@ impl TiltNet {
         let [w, h] = cfg.strip;
         let x = Tensor::<4>::from_data(TensorData::new(s, [1, 3, h, w]), device);
         let v = self.forward(x).into_data().try_to_vec::<f32>().ok()?;
-        Some(TiltReading { tilt: f64::from(v[0]), logit: f64::from(v[1]) })
+        let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
+        Some(TiltReading { tilt: f64::from(v[0]), logit: f64::from(v[1]), depth })
     }
 }
 
@@ -161,6 +174,11 @@ pub struct TiltRule {
     pub margin: f64,
     /// Then the tilt's size is set to this blend of the reading's (1) and the pose's (0).
     pub blend: f64,
+    /// Where the reader reads depth and finds the pose's off by more than this (the
+    /// log of the ratio), the pose is moved along the axis point's ray ...
+    pub depth_min: f64,
+    /// ... by this share of the reading (in the log).
+    pub depth_blend: f64,
 }
 
 impl Default for TiltRule {
@@ -174,7 +192,7 @@ impl Default for TiltRule {
     /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
     /// the corrected pose (no change).
     fn default() -> Self {
-        Self { margin: 0.0, blend: 0.75 }
+        Self { margin: 0.0, blend: 0.75, depth_min: 0.1, depth_blend: 1.0 }
     }
 }
 
@@ -197,6 +215,10 @@ impl TiltNet {
         let (r, t) = pose.rt();
         let Some(read) = self.read(cfg, &frame, k, &r, &t, device) else { return pose };
         let own = tilt_of(cfg, &r, &t);
+        let depth_to = read
+            .depth
+            .filter(|d| d.abs() > rule.depth_min)
+            .map(|d| (r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t).z * (rule.depth_blend * d).exp());
         let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
             let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
             crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
@@ -206,10 +228,9 @@ impl TiltNet {
         let (r, t) = pose.rt();
         let own = tilt_of(cfg, &r, &t);
         let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
-        match geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()) {
-            Some((r, t)) => crate::pose::Pose::from_rt(pose.score, &r, &t),
-            None => pose,
-        }
+        let (r, t) = geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
+        let t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
+        crate::pose::Pose::from_rt(pose.score, &r, &t)
     }
 }
 
@@ -220,6 +241,8 @@ pub struct TiltReading {
     pub tilt: f64,
     /// The sign's logit (positive: the blade's end the farther).
     pub logit: f64,
+    /// `ln(true depth / the pose's)` of the axis point, where the reader reads depth.
+    pub depth: Option<f64>,
 }
 
 /// A displacement of the strip from the pose's: `dx`, `dy` pixels in the frame, `angle`
@@ -234,6 +257,17 @@ pub struct Jitter {
     pub angle: f64,
     /// Fraction (0: as the pose says).
     pub scale: f64,
+}
+
+/// The translation that moves the pose `(r, t)` along the ray through its axis point
+/// (model `z` = `centre_z_mm`) until that point is `z` mm deep; `t` where it is not in
+/// front of the camera.
+pub fn at_depth(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>, z: f64) -> Vector3<f64> {
+    let p = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    if !(p.z > 1e-6 && z.is_finite() && z > 0.0) {
+        return *t;
+    }
+    t + p * (z / p.z - 1.0)
 }
 
 /// The tilt of the pose `(r, t)`'s axis out of the image at the axis point
@@ -373,14 +407,41 @@ mod tests {
     }
 
     #[test]
-    fn forward_gives_two_outputs_a_strip() {
+    fn forward_gives_two_or_three_outputs_a_strip() {
         let device = Device::flex();
         let cfg =
             TiltConfig { strip: [32, 16], widths: [4, 4, 4, 4, 4, 4, 4], squeeze: 2, hidden: 8, ..TiltConfig::cpu() };
-        let net = cfg.init(&device);
-        let y = net.forward(Tensor::<4>::zeros([3, 3, 16, 32], &device));
-        assert_eq!(y.dims(), [3, 2]);
+        let y = cfg.init(&device).forward(Tensor::<4>::zeros([3, 3, 16, 32], &device));
+        assert_eq!(y.dims(), [3, 3]);
+        let no_depth = TiltConfig { depth: false, ..cfg.clone() };
+        assert_eq!(no_depth.init(&device).forward(Tensor::<4>::zeros([1, 3, 16, 32], &device)).dims(), [1, 2]);
         assert!(TiltConfig { strip: [30, 16], ..cfg.clone() }.check().is_err());
         assert!(cfg.check().is_ok());
+        // A first reader's config, which has no `depth`, reads none.
+        let mut json = serde_json::to_value(&cfg).unwrap();
+        json.as_object_mut().unwrap().remove("depth");
+        assert!(!serde_json::from_value::<TiltConfig>(json).unwrap().depth);
+    }
+
+    #[test]
+    fn at_depth_moves_the_pose_along_the_axis_points_ray() {
+        let cfg = TiltConfig::cpu();
+        let (r, t) = pose(25.0);
+        let t = t + Vector3::new(40.0, -30.0, 0.0);
+        let p = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+        let t2 = at_depth(&cfg, &r, &t, 1.2 * p.z);
+        let p2 = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t2;
+        assert!((p2.z - 1.2 * p.z).abs() < 1e-9);
+        assert!(p2.normalize().cross(&p.normalize()).norm() < 1e-12, "off the ray");
+        // The tilt (relative to the ray) stays.
+        assert!((tilt_of(&cfg, &r, &t2) - tilt_of(&cfg, &r, &t)).abs() < 1e-12);
+        // The strip of a pose moved to 1 / (1 + s) of the depth is the strip of the pose
+        // scaled by 1 + s (what `train tilt` takes as the depth's target, ln(1 + s)).
+        let k = [615.0, 615.0, 320.0, 240.0];
+        let (u0, d0, s0) = strip_geometry(&cfg, k, &r, &t).unwrap();
+        let (u1, d1, s1) = strip_geometry(&cfg, k, &r, &at_depth(&cfg, &r, &t, p.z / 1.15)).unwrap();
+        assert!((u1 - u0).norm() < 1e-9 && d1.angle(&d0) < 1e-2 && (s1 / s0 - 1.15).abs() < 1e-12);
+        assert_eq!(at_depth(&cfg, &r, &t, -5.0), t);
+        assert_eq!(at_depth(&cfg, &r, &t, f64::NAN), t);
     }
 }

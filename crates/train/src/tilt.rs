@@ -47,6 +47,29 @@ pub struct TiltRecipe {
     pub loss: TiltLoss,
     /// Jitter and augmentation.
     pub augment: TiltAugment,
+    /// Strips cut on predicted poses as well (absent: on the true pose only).
+    #[serde(default)]
+    pub predicted: Option<Predicted>,
+}
+
+/// Strips cut on the poses the reader is given at inference: `predict-pose --tilt none`'s
+/// output over the training part (the pose network and the silhouette refinement), so
+/// that the reader learns their errors, not only a jitter drawn to resemble them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Predicted {
+    /// The pose results (DESIGN.md's JSON) of the training part.
+    pub train: String,
+    /// The share of samples cut on the predicted pose, where the frame has a usable one.
+    pub share: f32,
+    /// A predicted pose is used only where its strip's middle is within this many frame
+    /// pixels of the true pose's ...
+    pub max_shift_px: f64,
+    /// ... its direction within this many degrees (a strip turned round reads the other
+    /// sign) ...
+    pub max_angle_deg: f64,
+    /// ... and its depth within this log ratio (a strip at twice the scale shows little).
+    pub max_depth_log: f64,
 }
 
 /// Loss weights.
@@ -57,6 +80,9 @@ pub struct TiltLoss {
     pub tilt: f32,
     /// Binary cross-entropy of the sign's logit.
     pub sign: f32,
+    /// L1 on the depth's log ratio, where the model reads depth.
+    #[serde(default)]
+    pub depth: f32,
 }
 
 /// Jitter of the strip and photometric augmentation.
@@ -132,20 +158,74 @@ fn usable(cfg: &TiltConfig, items: Vec<SplitImage>, min_visib: f64) -> Vec<Split
         .collect()
 }
 
-/// One sample: the strip (planar RGB, 0..1) and the true tilt, radians.
+/// A frame to train on, with its predicted pose where [`Predicted`] gives a usable one.
+type Item = (SplitImage, Option<(Matrix3<f64>, Vector3<f64>)>);
+
+/// The usable predicted pose of every frame in `items` (see [`Predicted`]); the pose
+/// results file is an error naming it where it cannot be read.
+fn with_predictions(cfg: &TiltConfig, items: Vec<SplitImage>, p: Option<&Predicted>) -> Result<Vec<Item>, TrainError> {
+    let Some(p) = p else { return Ok(items.into_iter().map(|im| (im, None)).collect()) };
+    let path = std::path::Path::new(&p.train);
+    let results: Vec<formats::bop::PoseResult> = formats::io::read_json(path)?;
+    let poses: std::collections::HashMap<(u32, u32), &formats::bop::PoseResult> =
+        results.iter().filter(|r| r.obj_id == 1).map(|r| ((r.scene_id, r.im_id), r)).collect();
+    let mut found = 0;
+    let out: Vec<Item> = items
+        .into_iter()
+        .map(|im| {
+            let pose = poses.get(&(im.scene_id, im.im_id)).and_then(|q| {
+                found += 1;
+                let (rp, tp) = (Matrix3::from_row_slice(&q.r), Vector3::from(q.t));
+                let (r, t) = truth(&im)?;
+                let (g0, g1) = (
+                    models::tilt::strip_geometry(cfg, im.k, &r, &t)?,
+                    models::tilt::strip_geometry(cfg, im.k, &rp, &tp)?,
+                );
+                let close = (g1.0 - g0.0).norm() <= p.max_shift_px
+                    && g1.1.angle(&g0.1).to_degrees() <= p.max_angle_deg
+                    && depth_log(cfg, (&r, &t), (&rp, &tp)).abs() <= p.max_depth_log;
+                close.then_some((rp, tp))
+            });
+            (im, pose)
+        })
+        .collect();
+    if found == 0 {
+        return Err(TrainError::Invalid(format!("{}: no pose result for any training frame", path.display())));
+    }
+    Ok(out)
+}
+
+/// `ln(z / z')` of the axis point of the true pose `(r, t)` and of the pose `(r', t')`.
+fn depth_log(
+    cfg: &TiltConfig,
+    (r, t): (&Matrix3<f64>, &Vector3<f64>),
+    (rp, tp): (&Matrix3<f64>, &Vector3<f64>),
+) -> f64 {
+    let a = Vector3::new(0.0, 0.0, cfg.centre_z_mm);
+    ((r * a + t).z / (rp * a + tp).z).ln()
+}
+
+/// One sample: the strip (planar RGB, 0..1), the true tilt (radians) and the depth's log
+/// ratio, cut on the predicted pose `pred` where given, else on the true pose jittered.
 fn load_sample(
     cfg: &TiltConfig,
-    im: &SplitImage,
+    (im, pred): (&SplitImage, Option<&(Matrix3<f64>, Vector3<f64>)>),
     aug: &TiltAugment,
     rng: &mut rand_chacha::ChaCha8Rng,
     photometric: bool,
-) -> Result<(Vec<f32>, f32), TrainError> {
+) -> Result<(Vec<f32>, f32, f32), TrainError> {
     let (rgb, size, r, t) = crate::pose::read_frame(im)?;
     let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
     let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
     let j = aug.jitter(rng);
-    let mut s = models::tilt::strip(cfg, &frame, im.k, &r, &t, j)
-        .ok_or_else(|| TrainError::Invalid(format!("{}: no strip on the true pose", im.rgb.display())))?;
+    let (s, depth) = match pred {
+        Some((rp, tp)) => {
+            (models::tilt::strip(cfg, &frame, im.k, rp, tp, Jitter::default()), depth_log(cfg, (&r, &t), (rp, tp)))
+        }
+        // A strip scaled by 1 + s is the true pose's seen at a depth 1 + s times nearer.
+        None => (models::tilt::strip(cfg, &frame, im.k, &r, &t, j), (1.0 + j.scale).ln()),
+    };
+    let mut s = s.ok_or_else(|| TrainError::Invalid(format!("{}: no strip on the pose", im.rgb.display())))?;
     let [w, h] = cfg.strip;
     if photometric {
         crate::seg::photometric(&mut s, w, h, &aug.photometric(), rng);
@@ -158,40 +238,46 @@ fn load_sample(
             }
         }
     }
-    Ok((s, models::tilt::tilt_of(cfg, &r, &t) as f32))
+    Ok((s, models::tilt::tilt_of(cfg, &r, &t) as f32, depth as f32))
 }
 
 struct Batch {
     strips: Vec<f32>,
     tilts: Vec<f32>,
+    depths: Vec<f32>,
 }
 
 fn make_batch(
     cfg: &TiltConfig,
-    items: &[SplitImage],
+    items: &[Item],
     (seed, batch, step): (u64, usize, usize),
     aug: &TiltAugment,
+    share: f32,
 ) -> Result<Batch, TrainError> {
-    let samples: Vec<(Vec<f32>, f32)> = (0..batch)
+    let samples: Vec<(Vec<f32>, f32, f32)> = (0..batch)
         .into_par_iter()
         .map(|j| {
             let p = (step * batch + j) as u64;
-            let im = &items[index_of(seed, items.len(), p)];
-            load_sample(cfg, im, aug, &mut sample_rng(seed, p), true)
+            let (im, pred) = &items[index_of(seed, items.len(), p)];
+            let mut rng = sample_rng(seed, p);
+            let on_pred = rng.random::<f32>() < share;
+            load_sample(cfg, (im, pred.as_ref().filter(|_| on_pred)), aug, &mut rng, true)
         })
         .collect::<Result<_, TrainError>>()?;
     let tilts = samples.iter().map(|s| s.1).collect();
-    Ok(Batch { strips: samples.into_iter().flat_map(|s| s.0).collect(), tilts })
+    let depths = samples.iter().map(|s| s.2).collect();
+    Ok(Batch { strips: samples.into_iter().flat_map(|s| s.0).collect(), tilts, depths })
 }
 
-/// The losses of a batch: the weighted sum, the L1 on the tilt and the sign's BCE.
-fn losses(net: &TiltNet, b: &Batch, cfg: &TiltConfig, w: &TiltLoss, device: &Device) -> [Tensor<1>; 3] {
+/// The losses of a batch: the weighted sum, the L1 on the tilt, the sign's BCE and the L1
+/// on the depth's log ratio (zero where the model reads no depth).
+fn losses(net: &TiltNet, b: &Batch, cfg: &TiltConfig, w: &TiltLoss, device: &Device) -> [Tensor<1>; 4] {
     let n = b.tilts.len();
     let [sw, sh] = cfg.strip;
     let x = Tensor::<4>::from_data(TensorData::new(b.strips.clone(), [n, 3, sh, sw]), device);
     let out = net.forward(x);
     let tilt = out.clone().slice([0..n, 0..1]).reshape([n]);
-    let logit = out.slice([0..n, 1..2]).reshape([n]);
+    let logit = out.clone().slice([0..n, 1..2]).reshape([n]);
     let target = Tensor::<1>::from_data(TensorData::new(b.tilts.clone(), [n]), device);
     let sign: Vec<f32> = b.tilts.iter().map(|&t| if t > 0.0 { 1.0 } else { 0.0 }).collect();
     let sign = Tensor::<1>::from_data(TensorData::new(sign, [n]), device);
@@ -200,7 +286,13 @@ fn losses(net: &TiltNet, b: &Batch, cfg: &TiltConfig, w: &TiltLoss, device: &Dev
         .mean()
         .neg();
     let total = l1.clone().mul_scalar(w.tilt) + bce.clone().mul_scalar(w.sign);
-    [total, l1, bce]
+    if !cfg.depth {
+        return [total, l1, bce, Tensor::<1>::zeros([1], device)];
+    }
+    let depth = out.slice([0..n, 2..3]).reshape([n]);
+    let target = Tensor::<1>::from_data(TensorData::new(b.depths.clone(), [n]), device);
+    let dl1 = (depth - target).abs().mean();
+    [total + dl1.clone().mul_scalar(w.depth), l1, bce, dl1]
 }
 
 /// Trains the reader as `job` says (see the module notes).
@@ -212,13 +304,18 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cfg = recipe.model.clone();
     let min_visib = recipe.augment.min_visib;
     let items = usable(&cfg, formats::bop::read_split(&data, &recipe.data.train)?, min_visib);
-    let val = usable(&cfg, formats::bop::read_split(&data, &recipe.data.val)?, min_visib);
+    let val: Vec<Item> = usable(&cfg, formats::bop::read_split(&data, &recipe.data.val)?, min_visib)
+        .into_iter()
+        .map(|im| (im, None))
+        .collect();
     if items.is_empty() {
         return Err(TrainError::Invalid(format!(
             "{}: no training image with the tool at least {min_visib} visible",
             data.join(&recipe.data.train).display()
         )));
     }
+    let items = with_predictions(&cfg, items, recipe.predicted.as_ref())?;
+    let share = recipe.predicted.as_ref().map_or(0.0, |p| p.share);
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "tilt");
@@ -230,16 +327,19 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let rx = {
         let (cfg, items, aug) = (cfg.clone(), items.clone(), recipe.augment.clone());
         let (seed, batch) = (recipe.seed, recipe.schedule.batch);
-        prefetch(start, end, 3, move |step| make_batch(&cfg, &items, (seed, batch, step), &aug))
+        prefetch(start, end, 3, move |step| make_batch(&cfg, &items, (seed, batch, step), &aug, share))
     };
     progress.start(start, total);
     let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         ad.seed(recipe.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let [loss, l1, bce] = losses(&net, &b, &cfg, &recipe.loss, &ad);
+        let [loss, l1, bce, dl1] = losses(&net, &b, &cfg, &recipe.loss, &ad);
         let lr = recipe.optim.lr_at(step, total);
-        let vals = [("total", scalar(&loss)), ("tilt_l1", scalar(&l1)), ("sign_bce", scalar(&bce))];
+        let mut vals = vec![("total", scalar(&loss)), ("tilt_l1", scalar(&l1)), ("sign_bce", scalar(&bce))];
+        if cfg.depth {
+            vals.push(("depth_l1", scalar(&dl1)));
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         net = optim.step(lr, net, grads);
         ledger.add(&vals);
@@ -266,27 +366,31 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
 fn validate(
     net: &TiltNet,
     cfg: &TiltConfig,
-    val: &[SplitImage],
+    val: &[Item],
     recipe: &TiltRecipe,
     device: &Device,
 ) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
     let n = recipe.schedule.val_images.min(val.len());
-    let samples: Vec<(Vec<f32>, f32)> = val[..n]
+    let samples: Vec<(Vec<f32>, f32, f32)> = val[..n]
         .par_iter()
         .enumerate()
-        .map(|(i, im)| {
+        .map(|(i, (im, _))| {
             let mut rng = sample_rng(recipe.seed ^ 0x7A11_0FF5, i as u64);
-            load_sample(cfg, im, &recipe.augment, &mut rng, false)
+            load_sample(cfg, (im, None), &recipe.augment, &mut rng, false)
         })
         .collect::<Result<_, TrainError>>()?;
     let [w, h] = cfg.strip;
-    let (mut tilted, mut right, mut err) = (0usize, 0usize, 0.0);
+    let outs = cfg.outputs();
+    let (mut tilted, mut right, mut err, mut derr) = (0usize, 0usize, 0.0, 0.0);
     for chunk in samples.chunks(32) {
         let x: Vec<f32> = chunk.iter().flat_map(|s| s.0.iter().copied()).collect();
         let out = net.forward(Tensor::<4>::from_data(TensorData::new(x, [chunk.len(), 3, h, w]), device));
         let v = out.into_data().try_to_vec::<f32>().map_err(|e| TrainError::Invalid(format!("{e:?}")))?;
-        for (s, o) in chunk.iter().zip(v.chunks_exact(2)) {
+        for (s, o) in chunk.iter().zip(v.chunks_exact(outs)) {
             err += f64::from((o[0] - s.1).abs()).to_degrees();
+            if cfg.depth {
+                derr += f64::from((o[2] - s.2).abs());
+            }
             if s.1.abs() > 10f32.to_radians() {
                 tilted += 1;
                 right += usize::from((o[1] > 0.0) == (s.1 > 0.0));
@@ -296,6 +400,9 @@ fn validate(
     let mut m = serde_json::Map::new();
     m.insert("sign_accuracy".into(), serde_json::json!(right as f64 / tilted.max(1) as f64));
     m.insert("tilt_error_deg".into(), serde_json::json!(err / n.max(1) as f64));
+    if cfg.depth {
+        m.insert("depth_error_log".into(), serde_json::json!(derr / n.max(1) as f64));
+    }
     m.insert("frames".into(), serde_json::json!(n));
     Ok(m)
 }

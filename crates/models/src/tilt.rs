@@ -20,11 +20,15 @@
 //! direction whatever its pose, and its length in the strip is its foreshortening. The
 //! network: seven 3x3 convolutions with BatchNorm and ReLU (stride 2 at the second, fourth
 //! and sixth), a 1x1 squeeze, then two dense layers over the flattened map, which keeps
-//! where along the strip each feature is. Two outputs: the tilt in radians (positive: the
-//! blade's end the farther from the camera; trained with L1) and the sign's logit
-//! (trained with binary cross-entropy), which decides the side. Trained on strips cut on
-//! the true pose jittered by about the refinement's errors (`train::tilt`). After the
-//! refinement ([`TiltNet::correct`], [`TiltRule`]): held-out ADD-S 65.8 -> 72.7 %.
+//! where along the strip each feature is. Three outputs: the tilt in radians (positive:
+//! the blade's end the farther from the camera; trained with L1), the sign's logit
+//! (trained with binary cross-entropy), which decides the side, and (with `depth`; the
+//! first readers had none) the log of the axis point's true depth over the pose's: the
+//! strip is cut at the pose's scale, so a depth off shows as a handle too wide or too
+//! narrow in it. Trained on strips cut on the true pose jittered by about the
+//! refinement's errors and on the network's and the refinement's own poses of the
+//! training frames (`train::tilt`). After the refinement ([`TiltNet::correct`],
+//! [`TiltRule`]): see the README, "What the pose network measures".
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -190,9 +194,13 @@ impl Default for TiltRule {
     /// halfway; margins of 1, 2, 3: 77.8, 77.3, 76.6 %); with the shipped reader 75.2 and
     /// 78.6 % (78.6 % with its size alone). Refitting the depth and the position
     /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
-    /// the corrected pose (no change).
+    /// the corrected pose (no change). The depth (the third reader, on the 913 frames of
+    /// that split that are targets since render-tool counts the whole silhouette; `train`
+    /// example `pose_fails`): moved where the reading is past 0.05, 80.2 % (79.5 %
+    /// without; past 0.03 / 0.1 / 0.2: 79.8 / 80.0 / 79.6 %; half the reading 80.2 %;
+    /// reading again on the moved pose up to twice 80.7 %, not taken: about 10 ms more).
     fn default() -> Self {
-        Self { margin: 0.0, blend: 0.75, depth_min: 0.1, depth_blend: 1.0 }
+        Self { margin: 0.0, blend: 0.75, depth_min: 0.05, depth_blend: 1.0 }
     }
 }
 

@@ -166,6 +166,8 @@ fn bad_tilt_recipes_and_data_are_named() {
     );
     std::fs::write(&recipe, RECIPE.to_string() + &predicted).unwrap();
     fails_with(&mut cmd(&data), "no-such-poses.json");
+    std::fs::write(&recipe, RECIPE.to_string() + &predicted.replace("share = 0.5", "share = 1.5")).unwrap();
+    fails_with(&mut cmd(&data), "share must be between 0 and 1");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a BOP split");
     assert!(!dir.path().join("ck").exists());

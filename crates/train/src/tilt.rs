@@ -158,8 +158,11 @@ fn usable(cfg: &TiltConfig, items: Vec<SplitImage>, min_visib: f64) -> Vec<Split
         .collect()
 }
 
+/// A pose, model to camera (mm).
+type Rt = (Matrix3<f64>, Vector3<f64>);
+
 /// A frame to train on, with its predicted pose where [`Predicted`] gives a usable one.
-type Item = (SplitImage, Option<(Matrix3<f64>, Vector3<f64>)>);
+type Item = (SplitImage, Option<Rt>);
 
 /// The usable predicted pose of every frame in `items` (see [`Predicted`]); the pose
 /// results file is an error naming it where it cannot be read.
@@ -209,7 +212,7 @@ fn depth_log(
 /// ratio, cut on the predicted pose `pred` where given, else on the true pose jittered.
 fn load_sample(
     cfg: &TiltConfig,
-    (im, pred): (&SplitImage, Option<&(Matrix3<f64>, Vector3<f64>)>),
+    (im, pred): (&SplitImage, Option<&Rt>),
     aug: &TiltAugment,
     rng: &mut rand_chacha::ChaCha8Rng,
     photometric: bool,
@@ -299,6 +302,14 @@ fn losses(net: &TiltNet, b: &Batch, cfg: &TiltConfig, w: &TiltLoss, device: &Dev
 pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: TiltRecipe = crate::recipe::read(&job.recipe_path)?;
     recipe.model.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), format!("[model]: {e}")))?;
+    if let Some(p) = &recipe.predicted
+        && !(0.0..=1.0).contains(&p.share)
+    {
+        return Err(TrainError::Recipe(
+            job.recipe_path.clone(),
+            format!("[predicted] share must be between 0 and 1, not {}", p.share),
+        ));
+    }
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let cfg = recipe.model.clone();

@@ -6,12 +6,18 @@
 //! `scale` of the depth. Then photometric augmentation (as the segmentation's) and, with
 //! `flip` probability, the strip mirrored across the axis (the view mirrored in the plane
 //! of the axis and the ray: the tilt is unchanged). Frames where the tool is less than
-//! `min_visib` visible are left out, as are those seen end-on.
+//! `min_visib` visible are left out, as are those seen end-on. With a `[predicted]`
+//! section, `share` of the samples are cut instead on the pose `predict-pose --tilt none`
+//! gave the frame (a pose results file, its path relative to the working directory as
+//! `data.dir` is), where that pose's strip is near enough the truth's ([`Predicted`]).
 //!
-//! Losses: L1 on the tilt in radians (`loss.tilt`) and the binary cross-entropy of the
-//! sign's logit (`loss.sign`). Validation: on the first `val_images` usable frames of the
+//! Losses: L1 on the tilt in radians (`loss.tilt`), the binary cross-entropy of the
+//! sign's logit (`loss.sign`) and, where the model reads depth (`model.depth`), L1 on the
+//! log of the axis point's true depth over the pose's (`loss.depth`; `ln(1 + scale)` for
+//! a jittered truth). Validation: on the first `val_images` usable frames of the
 //! validation split, with the same kind of jitter drawn from the seed, the share of those
-//! tilted more than 10 degrees whose sign is right and the mean tilt error in degrees.
+//! tilted more than 10 degrees whose sign is right, the mean tilt error in degrees and
+//! the mean depth error (log).
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};

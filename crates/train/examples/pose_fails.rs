@@ -42,6 +42,9 @@ fn main() {
         (0.05, 0.5),
         (0.1, 0.5),
         (0.05, 0.75),
+        (0.05, 1.5),
+        (0.05, 2.0),
+        (0.1, 2.0),
     ];
     let mut ok_rule = vec![0usize; rules.len()];
     // Reading the depth again on the moved pose, up to this many times (depth_min 0.05).

@@ -263,44 +263,24 @@ pub fn compose(
         if verts[a].z < 10.0 || verts[b].z < 10.0 || verts[c].z < 10.0 {
             continue;
         }
-        let (pa, pb, pc) = (proj[a], proj[b], proj[c]);
-        let area = (pb.0 - pa.0) * (pc.1 - pa.1) - (pb.1 - pa.1) * (pc.0 - pa.0);
-        if area.abs() < 1e-12 {
-            continue;
-        }
-        let x0 = pa.0.min(pb.0).min(pc.0).ceil().max(0.0) as usize;
-        let x1 = (pa.0.max(pb.0).max(pc.0).floor()).min(w as f64 - 1.0);
-        let y0 = pa.1.min(pb.1).min(pc.1).ceil().max(0.0) as usize;
-        let y1 = (pa.1.max(pb.1).max(pc.1).floor()).min(h as f64 - 1.0);
-        if x1 < 0.0 || y1 < 0.0 {
-            continue;
-        }
         let (iz_a, iz_b, iz_c) = (1.0 / verts[a].z, 1.0 / verts[b].z, 1.0 / verts[c].z);
-        for y in y0..=y1 as usize {
-            for x in x0..=x1 as usize {
-                let (px, py) = (x as f64, y as f64);
-                let w0 = ((pb.0 - px) * (pc.1 - py) - (pb.1 - py) * (pc.0 - px)) / area;
-                let w1 = ((pc.0 - px) * (pa.1 - py) - (pc.1 - py) * (pa.0 - px)) / area;
-                let w2 = 1.0 - w0 - w1;
-                if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
-                    continue;
-                }
-                // Perspective-correct: 1/z is linear in screen space.
-                let iz = w0 * iz_a + w1 * iz_b + w2 * iz_c;
-                let depth = 1.0 / iz;
-                let i = y * w + x;
-                if (depth as f32) < zbuf[i] {
-                    zbuf[i] = depth as f32;
-                    let nrm = (norms[a] * (w0 * iz_a) + norms[b] * (w1 * iz_b) + norms[c] * (w2 * iz_c)) * depth;
-                    nbuf[i] = [nrm.x as f32, nrm.y as f32, nrm.z as f32];
-                    pbuf[i] = match part {
-                        Part::Handle => 1,
-                        Part::Shaft => 2,
-                        Part::Blade => 3,
-                    };
-                }
+        let bounds = [0, w as i64 - 1, 0, h as i64 - 1];
+        raster_triangle([proj[a], proj[b], proj[c]], bounds, |x, y, [w0, w1, w2]| {
+            // Perspective-correct: 1/z is linear in screen space.
+            let iz = w0 * iz_a + w1 * iz_b + w2 * iz_c;
+            let depth = 1.0 / iz;
+            let i = y as usize * w + x as usize;
+            if (depth as f32) < zbuf[i] {
+                zbuf[i] = depth as f32;
+                let nrm = (norms[a] * (w0 * iz_a) + norms[b] * (w1 * iz_b) + norms[c] * (w2 * iz_c)) * depth;
+                nbuf[i] = [nrm.x as f32, nrm.y as f32, nrm.z as f32];
+                pbuf[i] = match part {
+                    Part::Handle => 1,
+                    Part::Shaft => 2,
+                    Part::Blade => 3,
+                };
             }
-        }
+        });
     }
 
     // Materials and light.
@@ -434,12 +414,40 @@ pub struct RenderManifest {
     pub frames: [u64; 3],
 }
 
+/// Calls `f(x, y, [w0, w1, w2])` for every pixel centre `(x, y)` within `[x0, x1, y0, y1]`
+/// (inclusive) that the triangle `p` (image pixels) covers, with its barycentric weights;
+/// nothing for a degenerate triangle. [`compose`] and [`full_silhouette`] share it, so
+/// their coverage is the same pixel for pixel.
+#[inline(always)]
+fn raster_triangle(p: [(f64, f64); 3], [x0, x1, y0, y1]: [i64; 4], mut f: impl FnMut(i64, i64, [f64; 3])) {
+    let [pa, pb, pc] = p;
+    let area = (pb.0 - pa.0) * (pc.1 - pa.1) - (pb.1 - pa.1) * (pc.0 - pa.0);
+    if area.abs() < 1e-12 {
+        return;
+    }
+    let fx0 = (pa.0.min(pb.0).min(pc.0).ceil() as i64).max(x0);
+    let fx1 = (pa.0.max(pb.0).max(pc.0).floor() as i64).min(x1);
+    let fy0 = (pa.1.min(pb.1).min(pc.1).ceil() as i64).max(y0);
+    let fy1 = (pa.1.max(pb.1).max(pc.1).floor() as i64).min(y1);
+    for y in fy0..=fy1 {
+        for x in fx0..=fx1 {
+            let (px, py) = (x as f64, y as f64);
+            let w0 = ((pb.0 - px) * (pc.1 - py) - (pb.1 - py) * (pc.0 - px)) / area;
+            let w1 = ((pc.0 - px) * (pa.1 - py) - (pc.1 - py) * (pa.0 - px)) / area;
+            let w2 = 1.0 - w0 - w1;
+            if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
+                f(x, y, [w0, w1, w2]);
+            }
+        }
+    }
+}
+
 /// The whole silhouette of the tool at pose `(r, t)`, also where it falls outside the
 /// image, as bop_toolkit's `calc_gt_info.py` counts it (on a canvas three times the
 /// image's each way, the image in its middle): its pixel count and `[x, y, w, h]` box in
-/// image pixels (`[-1, -1, -1, -1]` when empty). Pixel centres are covered by the same
-/// rule as [`compose`]'s, so where the tool lies inside the image the count is the
-/// mask's area.
+/// image pixels (`[-1, -1, -1, -1]` when empty). Pixel centres are covered as in
+/// [`compose`] ([`raster_triangle`]), so where the tool lies inside the image the count
+/// is the mask's area.
 pub fn full_silhouette(cam: &BopCamera, model: &ToolModel, (r, t): (&Matrix3<f64>, &Vector3<f64>)) -> (u64, [i64; 4]) {
     let (w, h) = (f64::from(cam.width), f64::from(cam.height));
     let proj: Vec<Option<(f64, f64)>> = model
@@ -466,24 +474,9 @@ pub fn full_silhouette(cam: &BopCamera, model: &ToolModel, (r, t): (&Matrix3<f64
     let mut cover = vec![false; cw * (y1 - y0 + 1) as usize];
     for f in &model.mesh.faces {
         let [Some(pa), Some(pb), Some(pc)] = f.map(|i| proj[i as usize]) else { continue };
-        let area = (pb.0 - pa.0) * (pc.1 - pa.1) - (pb.1 - pa.1) * (pc.0 - pa.0);
-        if area.abs() < 1e-12 {
-            continue;
-        }
-        let fx0 = (pa.0.min(pb.0).min(pc.0).ceil() as i64).max(x0);
-        let fx1 = (pa.0.max(pb.0).max(pc.0).floor() as i64).min(x1);
-        let fy0 = (pa.1.min(pb.1).min(pc.1).ceil() as i64).max(y0);
-        let fy1 = (pa.1.max(pb.1).max(pc.1).floor() as i64).min(y1);
-        for y in fy0..=fy1 {
-            for x in fx0..=fx1 {
-                let (px, py) = (x as f64, y as f64);
-                let w0 = ((pb.0 - px) * (pc.1 - py) - (pb.1 - py) * (pc.0 - px)) / area;
-                let w1 = ((pc.0 - px) * (pa.1 - py) - (pc.1 - py) * (pa.0 - px)) / area;
-                if w0 >= 0.0 && w1 >= 0.0 && 1.0 - w0 - w1 >= 0.0 {
-                    cover[(y - y0) as usize * cw + (x - x0) as usize] = true;
-                }
-            }
-        }
+        raster_triangle([pa, pb, pc], [x0, x1, y0, y1], |x, y, _| {
+            cover[(y - y0) as usize * cw + (x - x0) as usize] = true;
+        });
     }
     let (mut n, mut bx) = (0u64, [i64::MAX, i64::MAX, i64::MIN, i64::MIN]);
     for (i, _) in cover.iter().enumerate().filter(|(_, c)| **c) {

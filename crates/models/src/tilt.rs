@@ -226,7 +226,7 @@ impl TiltNet {
         let depth_to = read
             .depth
             .filter(|d| d.abs() > rule.depth_min)
-            .map(|d| (r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t).z * (rule.depth_blend * d).exp());
+            .map(|d| axis_point(cfg, &r, &t).z * (rule.depth_blend * d).exp());
         let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
             let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
             crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
@@ -267,11 +267,17 @@ pub struct Jitter {
     pub scale: f64,
 }
 
+/// The axis point (model `z` = `centre_z_mm`, the strip's middle) of the pose `(r, t)`
+/// in the camera frame, mm.
+pub fn axis_point(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>) -> Vector3<f64> {
+    r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t
+}
+
 /// The translation that moves the pose `(r, t)` along the ray through its axis point
 /// (model `z` = `centre_z_mm`) until that point is `z` mm deep; `t` where it is not in
 /// front of the camera.
 pub fn at_depth(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>, z: f64) -> Vector3<f64> {
-    let p = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    let p = axis_point(cfg, r, t);
     if !(p.z > 1e-6 && z.is_finite() && z > 0.0) {
         return *t;
     }
@@ -281,7 +287,7 @@ pub fn at_depth(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>, z: f64) ->
 /// The tilt of the pose `(r, t)`'s axis out of the image at the axis point
 /// `centre_z_mm`, radians (positive: the model's `+z` end the farther from the camera).
 pub fn tilt_of(cfg: &TiltConfig, r: &Matrix3<f64>, t: &Vector3<f64>) -> f64 {
-    let p = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    let p = axis_point(cfg, r, t);
     let a: Vector3<f64> = r.column(2).into();
     a.dot(&p.normalize()).clamp(-1.0, 1.0).asin()
 }
@@ -296,7 +302,7 @@ pub fn strip_geometry(
     r: &Matrix3<f64>,
     t: &Vector3<f64>,
 ) -> Option<(Vector2<f64>, Vector2<f64>, f64)> {
-    let p0 = r * Vector3::new(0.0, 0.0, cfg.centre_z_mm) + t;
+    let p0 = axis_point(cfg, r, t);
     if !p0.iter().all(|v| v.is_finite()) || p0.z < 50.0 {
         return None;
     }

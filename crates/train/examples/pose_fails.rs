@@ -108,7 +108,7 @@ fn main() {
                     if d.abs() <= 0.05 {
                         break;
                     }
-                    let z = (rq * Vector3::new(0.0, 0.0, tcfg.centre_z_mm) + tq).z * d.exp();
+                    let z = models::tilt::axis_point(&tcfg, &rq, &tq).z * d.exp();
                     tq = models::tilt::at_depth(&tcfg, &rq, &tq, z);
                 }
                 ok_iter[j] += good(&rq, &(rq * m + tq));
@@ -170,12 +170,11 @@ fn main() {
             if std::env::var("VERBOSE").is_ok() {
                 let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
                 let (ra, ta) = a.rt();
-                let axis = Vector3::new(0.0, 0.0, tcfg.centre_z_mm);
-                let d_true = ((r * axis + t).z / (ra * axis + ta).z).ln();
+                let axis = |r: &Matrix3<f64>, t: &Vector3<f64>| models::tilt::axis_point(&tcfg, r, t).z;
+                let d_true = (axis(&r, &t) / axis(&ra, &ta)).ln();
                 let d_read = tnet.read(&tcfg, &frame, im.k, &ra, &ta, &device).and_then(|x| x.depth);
                 eprintln!("  depth log ratio: true {d_true:.3}, read {d_read:?}");
                 let (rn, tn) = net.rt();
-                let (ra, ta) = a.rt();
                 eprintln!(
                     "{:?} vis {vis:.2} why {why} tilt true {:.1} own {:.1} centre {dpx:.1} px dz {:.1} axis {ang:.1} net dz {:.1} refined dz {:.1} z {:.0} oracle {:?}",
                     im.rgb.file_name().unwrap_or_default(),

@@ -210,8 +210,7 @@ fn depth_log(
     (r, t): (&Matrix3<f64>, &Vector3<f64>),
     (rp, tp): (&Matrix3<f64>, &Vector3<f64>),
 ) -> f64 {
-    let a = Vector3::new(0.0, 0.0, cfg.centre_z_mm);
-    ((r * a + t).z / (rp * a + tp).z).ln()
+    (models::tilt::axis_point(cfg, r, t).z / models::tilt::axis_point(cfg, rp, tp).z).ln()
 }
 
 /// One sample: the strip (planar RGB, 0..1), the true tilt (radians) and the depth's log
@@ -321,10 +320,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cfg = recipe.model.clone();
     let min_visib = recipe.augment.min_visib;
     let items = usable(&cfg, formats::bop::read_split(&data, &recipe.data.train)?, min_visib);
-    let val: Vec<Item> = usable(&cfg, formats::bop::read_split(&data, &recipe.data.val)?, min_visib)
-        .into_iter()
-        .map(|im| (im, None))
-        .collect();
+    let val = usable(&cfg, formats::bop::read_split(&data, &recipe.data.val)?, min_visib);
     if items.is_empty() {
         return Err(TrainError::Invalid(format!(
             "{}: no training image with the tool at least {min_visib} visible",
@@ -383,7 +379,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
 fn validate(
     net: &TiltNet,
     cfg: &TiltConfig,
-    val: &[Item],
+    val: &[SplitImage],
     recipe: &TiltRecipe,
     device: &Device,
 ) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
@@ -391,7 +387,7 @@ fn validate(
     let samples: Vec<(Vec<f32>, f32, f32)> = val[..n]
         .par_iter()
         .enumerate()
-        .map(|(i, (im, _))| {
+        .map(|(i, im)| {
             let mut rng = sample_rng(recipe.seed ^ 0x7A11_0FF5, i as u64);
             load_sample(cfg, (im, None), &recipe.augment, &mut rng, false)
         })

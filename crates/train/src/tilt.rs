@@ -101,6 +101,15 @@ pub struct TiltAugment {
     pub angle_deg: f64,
     /// Scaled by up to this fraction either way.
     pub scale: f64,
+    /// On this share of the jittered samples the scale is drawn instead log-uniformly
+    /// within `exp(+-wide_scale_log)`: the refinement's rare large depth errors (a third
+    /// of its depth failures are more than 0.3 off in the log), which the narrow jitter
+    /// never shows the depth head. 0 (the default) draws none.
+    #[serde(default)]
+    pub wide_share: f32,
+    /// The log half-width of those scales (0.7: half to twice the size).
+    #[serde(default)]
+    pub wide_scale_log: f64,
     /// Probability of mirroring the strip across the axis.
     pub flip: f32,
     /// Frames with the tool less visible than this are left out.
@@ -134,12 +143,17 @@ impl TiltAugment {
 
     fn jitter(&self, rng: &mut rand_chacha::ChaCha8Rng) -> Jitter {
         let mut sym = |a: f64| if a > 0.0 { rng.random_range(-a..a) } else { 0.0 };
-        Jitter {
+        let mut j = Jitter {
             dx: sym(self.shift_px),
             dy: sym(self.shift_px),
             angle: sym(self.angle_deg).to_radians(),
             scale: sym(self.scale),
+        };
+        // Drawn only where asked for, so that recipes without it keep their samples.
+        if self.wide_share > 0.0 && self.wide_scale_log > 0.0 && rng.random::<f32>() < self.wide_share {
+            j.scale = rng.random_range(-self.wide_scale_log..self.wide_scale_log).exp() - 1.0;
         }
+        j
     }
 }
 
@@ -430,6 +444,8 @@ mod tests {
             shift_px: 3.0,
             angle_deg: 3.0,
             scale: 0.04,
+            wide_share: 0.0,
+            wide_scale_log: 0.0,
             flip: 0.5,
             min_visib: 0.3,
             brightness: 0.0,
@@ -445,5 +461,40 @@ mod tests {
             assert!(j.scale.abs() <= 0.04);
             assert_eq!(j, aug.jitter(&mut sample_rng(4, p)));
         }
+    }
+
+    #[test]
+    fn the_wide_scales_reach_their_log_bounds_on_their_share() {
+        let narrow = TiltAugment {
+            shift_px: 3.0,
+            angle_deg: 3.0,
+            scale: 0.04,
+            wide_share: 0.0,
+            wide_scale_log: 0.0,
+            flip: 0.5,
+            min_visib: 0.3,
+            brightness: 0.0,
+            contrast: 0.0,
+            colour: 0.0,
+            gamma: 0.0,
+            blur: 0.0,
+            noise: 0.0,
+        };
+        let aug = TiltAugment { wide_share: 0.25, wide_scale_log: 0.7, ..narrow.clone() };
+        let (mut wide, mut far, mut near) = (0, 0, 0);
+        for p in 0..2000 {
+            let j = aug.jitter(&mut sample_rng(4, p));
+            let l = (1.0 + j.scale).ln();
+            assert!(l.abs() <= 0.7 + 1e-12, "{l}");
+            wide += usize::from(j.scale.abs() > 0.04);
+            far += usize::from(l > 0.5);
+            near += usize::from(l < -0.5);
+            // The shift and the turn are drawn first, as without the wide scales.
+            let n = narrow.jitter(&mut sample_rng(4, p));
+            assert_eq!((j.dx, j.dy, j.angle), (n.dx, n.dy, n.angle));
+        }
+        // A quarter drawn wide, most of those (94 %) beyond the narrow bound.
+        assert!((400..=540).contains(&wide), "{wide}");
+        assert!(far > 50 && near > 50, "{far} {near}");
     }
 }

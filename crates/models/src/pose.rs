@@ -83,6 +83,9 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+mod plain;
+pub use plain::{PoseCpu, PoseCpuOutput};
+
 /// One stage of MBConv blocks.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -1086,20 +1089,39 @@ pub fn warp_frame(
         }
     };
     let norm = 1.0 / (255.0 * (taps * taps) as f32);
+    // Where tap (tx, ty) of output pixel (x, y) samples the frame: the integer part and
+    // the fraction of each coordinate.
+    let at = |x: usize, y: usize, tx: usize, ty: usize| {
+        // The tap's position in the (rotated) frame, pixel-centre coordinates.
+        let fx = x as f64 + (tx as f64 + 0.5) / taps as f64;
+        let fy = y as f64 + (ty as f64 + 0.5) / taps as f64;
+        let (u, v) = (win.x0 + fx * scale - centre.0, win.y0 + fy * scale - centre.1);
+        // The inverse rotation finds where its content came from.
+        let (su, sv) = (c * u + s * v + centre.0, -s * u + c * v + centre.1);
+        let (fu, fv) = (su.floor(), sv.floor());
+        (fu as i64, (su - fu) as f32, fv as i64, (sv - fv) as f32)
+    };
+    // Unrotated (inference), a tap's column depends on x and tx alone and its row on y
+    // and ty: both tables are read off `at` itself, so the values are the same bits.
+    type Taps = Vec<(i64, f32)>;
+    let (cols, rows): (Taps, Taps) = if angle == 0.0 {
+        (
+            (0..size * taps).map(|i| at(i / taps, 0, i % taps, 0)).map(|a| (a.0, a.1)).collect(),
+            (0..size * taps).map(|i| at(0, i / taps, 0, i % taps)).map(|a| (a.2, a.3)).collect(),
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let tap = |x: usize, y: usize, tx: usize, ty: usize| match (cols.get(x * taps + tx), rows.get(y * taps + ty)) {
+        (Some(&(iu, au)), Some(&(iv, av))) => (iu, au, iv, av),
+        _ => at(x, y, tx, ty),
+    };
     for y in 0..size {
         for x in 0..size {
             let mut acc = [0f32; 3];
             for ty in 0..taps {
                 for tx in 0..taps {
-                    // The tap's position in the (rotated) frame, pixel-centre coordinates.
-                    let fx = x as f64 + (tx as f64 + 0.5) / taps as f64;
-                    let fy = y as f64 + (ty as f64 + 0.5) / taps as f64;
-                    let (u, v) = (win.x0 + fx * scale - centre.0, win.y0 + fy * scale - centre.1);
-                    // The inverse rotation finds where its content came from.
-                    let (su, sv) = (c * u + s * v + centre.0, -s * u + c * v + centre.1);
-                    let (fu, fv) = (su.floor(), sv.floor());
-                    let (au, av) = ((su - fu) as f32, (sv - fv) as f32);
-                    let (iu, iv) = (fu as i64, fv as i64);
+                    let (iu, au, iv, av) = tap(x, y, tx, ty);
                     let (p00, p10, p01, p11) = (px(iu, iv), px(iu + 1, iv), px(iu, iv + 1), px(iu + 1, iv + 1));
                     for ch in 0..3 {
                         let top = p00[ch] * (1.0 - au) + p10[ch] * au;
@@ -1143,50 +1165,61 @@ pub const WINDOW_FACTORS: std::ops::Range<f64> = 1.0..1.6;
 impl PoseNet {
     /// The tool's pose in an interleaved RGB frame of `w0 x h0` pixels with intrinsics
     /// `[fx, fy, cx, cy]`: the network on the whole frame, then `passes - 1` times on
-    /// the window on the centre the last pass found (see the module notes).
+    /// the window on the centre the last pass found (see the module notes). The same as
+    /// [`PoseCpu::estimate`], which the commands use (faster for one frame on a CPU).
     pub fn estimate(
         &self,
         cfg: &PoseConfig,
         rgb: &[u8],
-        (w0, h0): (usize, usize),
+        size: (usize, usize),
         k: [f64; 4],
         passes: usize,
         device: &Device,
     ) -> Pose {
-        let size = cfg.input[0];
-        // The network on one window, and that window's intrinsics.
-        let run = |win: Window| {
-            let x = warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0);
-            (
-                self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, size, size]), device)),
-                win.intrinsics(k, size),
-            )
-        };
-        let mut win = Window::full((w0, h0));
-        let mut pose = None;
-        for _ in 0..passes.max(1) {
-            let (out, kw) = run(win);
-            // The next window sits on the translation head's centre: measured on held-out
-            // renders it is several times closer than the PnP centre, whose depth a
-            // few pixels of keypoint error along a nearly straight tool throw far off.
-            let heads = Self::decode(&out, 0, kw, size, &cfg.object);
-            let p = match Self::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
-                // The rotation from the keypoints, the centre from the translation head.
-                Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
-                None => heads,
-            };
-            win = Window::on_centre(heads.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
-            pose = Some(p);
-        }
-        let pose = pose.expect("at least one pass");
-        let Some(factor) = cfg.depth_pass else { return pose };
-        let (out, kw) = run(Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor));
-        // At the level the window's own size is assigned to in training: the finer
-        // levels' detectors take a part of a tool seen this close for a whole one.
-        let l = cfg.window_level();
-        let heads = Self::decode_levels(&out, 0, kw, size, &cfg.object, l..l + 1);
-        pose.moved_to(heads.centre(&cfg.object), &cfg.object)
+        let s = cfg.input[0];
+        estimate_with(cfg, rgb, size, k, passes, |x| {
+            self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, s, s]), device))
+        })
     }
+}
+
+/// [`PoseNet::estimate`] with `forward` the network on one window (planar RGB in 0..1,
+/// `3 x size x size`).
+fn estimate_with(
+    cfg: &PoseConfig,
+    rgb: &[u8],
+    (w0, h0): (usize, usize),
+    k: [f64; 4],
+    passes: usize,
+    forward: impl Fn(Vec<f32>) -> PoseOutput,
+) -> Pose {
+    let size = cfg.input[0];
+    // The network on one window, and that window's intrinsics.
+    let run = |win: Window| (forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0)), win.intrinsics(k, size));
+    let mut win = Window::full((w0, h0));
+    let mut pose = None;
+    for _ in 0..passes.max(1) {
+        let (out, kw) = run(win);
+        // The next window sits on the translation head's centre: measured on held-out
+        // renders it is several times closer than the PnP centre, whose depth a
+        // few pixels of keypoint error along a nearly straight tool throw far off.
+        let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
+        let p = match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
+            // The rotation from the keypoints, the centre from the translation head.
+            Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
+            None => heads,
+        };
+        win = Window::on_centre(heads.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
+        pose = Some(p);
+    }
+    let pose = pose.expect("at least one pass");
+    let Some(factor) = cfg.depth_pass else { return pose };
+    let (out, kw) = run(Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor));
+    // At the level the window's own size is assigned to in training: the finer
+    // levels' detectors take a part of a tool seen this close for a whole one.
+    let l = cfg.window_level();
+    let heads = PoseNet::decode_levels(&out, 0, kw, size, &cfg.object, l..l + 1);
+    pose.moved_to(heads.centre(&cfg.object), &cfg.object)
 }
 
 /// How far the blade goes on past [`TOOL_LATHE`]'s end, mm (to the hook's top at 152).

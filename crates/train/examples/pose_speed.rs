@@ -68,6 +68,27 @@ fn main() {
         }
     }
     println!("estimate ({} passes, resampling included): {:.1} ms a frame", cfg.passes, mean(&times));
+    // The same network in plain Rust (models::pose::PoseCpu), as the commands run it.
+    let plain = inf.to_cpu().expect("plain layers");
+    let mut times = Vec::new();
+    for i in 0..6 {
+        let x = vec![0.5f32; 3 * h * w];
+        let t0 = Instant::now();
+        let _ = plain.forward(models::cpu::Planes::new(3, h, w, x).expect("shape"));
+        if i >= 2 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    println!("plain inference: {:.1} ms a pass", mean(&times));
+    let mut times = Vec::new();
+    for i in 0..6 {
+        let t0 = Instant::now();
+        let _ = plain.estimate(&cfg, &frame, (640, 480), [615.0, 615.0, 320.0, 240.0], cfg.passes, &device);
+        if i >= 2 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    println!("plain estimate ({} passes): {:.1} ms a frame", cfg.passes, mean(&times));
 }
 
 fn mean(v: &[f64]) -> f64 {

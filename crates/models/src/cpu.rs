@@ -502,6 +502,11 @@ impl Conv {
         Self::new([cin, cout], kh, conv.stride[0], pad, weight, bias)
     }
 
+    /// The same convolution with other weights and biases (a norm folded into it).
+    pub fn with_weights(self, weight: Vec<f32>, bias: Vec<f32>) -> Result<Self, String> {
+        Self::new([self.cin, self.cout], self.k, self.stride, self.pad, weight, bias)
+    }
+
     /// The convolution of `x` (which must have `cin` channels).
     pub fn forward(&self, x: &Planes) -> Planes {
         let (k, s, p) = (self.k, self.stride, self.pad);

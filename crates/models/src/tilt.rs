@@ -207,38 +207,143 @@ impl Default for TiltRule {
 impl TiltNet {
     /// The pose `pose` (already refined on the silhouette) corrected by this reader's
     /// reading in the interleaved RGB frame `rgb` of `w x h` pixels with intrinsics `k`,
-    /// as `rule` says; the pose as it was where no strip can be cut.
+    /// as `rule` says; the pose as it was where no strip can be cut. The same as
+    /// [`TiltCpu::correct`], which the commands use.
     #[allow(clippy::too_many_arguments)]
     pub fn correct(
         &self,
         cfg: &TiltConfig,
         pose: crate::pose::Pose,
         rgb: &[u8],
-        (w, h): (usize, usize),
+        size: (usize, usize),
         k: [f64; 4],
         rule: TiltRule,
         device: &Device,
     ) -> crate::pose::Pose {
-        let frame = Frame { rgb, width: w, height: h };
-        let (r, t) = pose.rt();
-        let Some(read) = self.read(cfg, &frame, k, &r, &t, device) else { return pose };
-        let own = tilt_of(cfg, &r, &t);
-        let depth_to = read
-            .depth
-            .filter(|d| d.abs() > rule.depth_min)
-            .map(|d| axis_point(cfg, &r, &t).z * (rule.depth_blend * d).exp());
-        let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
-            let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
-            crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
-        } else {
-            pose
-        };
-        let (r, t) = pose.rt();
-        let own = tilt_of(cfg, &r, &t);
-        let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
-        let (r, t) = geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
-        let t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
-        crate::pose::Pose::from_rt(pose.score, &r, &t)
+        correct_with(cfg, pose, rgb, size, k, rule, |frame, r, t| self.read(cfg, frame, k, r, t, device))
+    }
+}
+
+/// [`TiltNet::correct`] with `read` the reading on a pose in the frame.
+fn correct_with(
+    cfg: &TiltConfig,
+    pose: crate::pose::Pose,
+    rgb: &[u8],
+    (w, h): (usize, usize),
+    k: [f64; 4],
+    rule: TiltRule,
+    read: impl Fn(&Frame, &Matrix3<f64>, &Vector3<f64>) -> Option<TiltReading>,
+) -> crate::pose::Pose {
+    let frame = Frame { rgb, width: w, height: h };
+    let (r, t) = pose.rt();
+    let Some(read) = read(&frame, &r, &t) else { return pose };
+    let own = tilt_of(cfg, &r, &t);
+    let depth_to = read
+        .depth
+        .filter(|d| d.abs() > rule.depth_min)
+        .map(|d| axis_point(cfg, &r, &t).z * (rule.depth_blend * d).exp());
+    let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
+        let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
+        crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
+    } else {
+        pose
+    };
+    let (r, t) = pose.rt();
+    let own = tilt_of(cfg, &r, &t);
+    let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
+    let (r, t) = geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
+    let t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
+    crate::pose::Pose::from_rt(pose.score, &r, &t)
+}
+
+/// The reader's layers in plain Rust ([`TiltNet::to_cpu`]), each BatchNorm folded into
+/// the convolution before it (its running statistics, as at inference): the same
+/// readings as Burn's to float rounding, without its per-operation overhead.
+#[derive(Debug, Clone)]
+pub struct TiltCpu {
+    convs: Vec<crate::cpu::Conv>,
+    squeeze: crate::cpu::Pointwise,
+    fc1: crate::cpu::Linear,
+    fc2: crate::cpu::Linear,
+}
+
+impl TiltNet {
+    /// This reader's weights read out into [`TiltCpu`].
+    pub fn to_cpu(&self) -> Result<TiltCpu, String> {
+        let values = |t: Tensor<1>| crate::cpu::values(t);
+        let mut convs = Vec::with_capacity(self.convs.len());
+        for (c, n) in self.convs.iter().zip(&self.norms) {
+            let plain = crate::cpu::Conv::from_burn(c)?;
+            let [cout, cin, kh, _] = c.weight.dims();
+            let mut weight = crate::cpu::values(c.weight.val())?;
+            let bias = match &c.bias {
+                Some(b) => values(b.val())?,
+                None => vec![0.0; cout],
+            };
+            let (g, b) = (values(n.gamma.val())?, values(n.beta.val())?);
+            let (mean, var) = (values(n.running_mean.value())?, values(n.running_var.value())?);
+            let mut folded = vec![0f32; cout];
+            for co in 0..cout {
+                let scale = f64::from(g[co]) / (f64::from(var[co]) + n.epsilon).sqrt();
+                for v in &mut weight[co * cin * kh * kh..(co + 1) * cin * kh * kh] {
+                    *v = (f64::from(*v) * scale) as f32;
+                }
+                folded[co] = ((f64::from(bias[co]) - f64::from(mean[co])) * scale + f64::from(b[co])) as f32;
+            }
+            convs.push(plain.with_weights(weight, folded)?);
+        }
+        Ok(TiltCpu {
+            convs,
+            squeeze: crate::cpu::Pointwise::from_burn(&self.squeeze)?,
+            fc1: crate::cpu::Linear::from_burn(&self.fc1)?,
+            fc2: crate::cpu::Linear::from_burn(&self.fc2)?,
+        })
+    }
+}
+
+impl TiltCpu {
+    /// [`TiltNet::forward`] on one strip (planar RGB in 0..1, `3 x strip[1] x strip[0]`).
+    pub fn forward(&self, strip: &[f32], [w, h]: [usize; 2]) -> Option<Vec<f32>> {
+        let x = strip.iter().map(|v| v * 2.0 - 1.0).collect();
+        let mut x = crate::cpu::Planes::new(3, h, w, x)?;
+        // On one of rayon's threads, so that the convolutions hand on their work within
+        // the pool instead of each waking it from outside.
+        rayon::scope(|_| {
+            for c in &self.convs {
+                x = c.forward(&x).relu();
+            }
+        });
+        let x = self.squeeze.forward(&x).relu();
+        let hidden: Vec<f32> = self.fc1.forward(&x.data).into_iter().map(|v| v.max(0.0)).collect();
+        Some(self.fc2.forward(&hidden))
+    }
+
+    /// [`TiltNet::read`] with this reader.
+    pub fn read(
+        &self,
+        cfg: &TiltConfig,
+        frame: &Frame,
+        k: [f64; 4],
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+    ) -> Option<TiltReading> {
+        let s = strip(cfg, frame, k, r, t, Jitter::default())?;
+        let v = self.forward(&s, cfg.strip)?;
+        let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
+        Some(TiltReading { tilt: f64::from(*v.first()?), logit: f64::from(*v.get(1)?), depth })
+    }
+
+    /// [`TiltNet::correct`] with this reader.
+    pub fn correct(
+        &self,
+        cfg: &TiltConfig,
+        pose: crate::pose::Pose,
+        rgb: &[u8],
+        size: (usize, usize),
+        k: [f64; 4],
+        rule: TiltRule,
+    ) -> crate::pose::Pose {
+        correct_with(cfg, pose, rgb, size, k, rule, |frame, r, t| self.read(cfg, frame, k, r, t))
     }
 }
 
@@ -457,5 +562,36 @@ mod tests {
         assert!((u1 - u0).norm() < 1e-9 && d1.angle(&d0) < 1e-2 && (s1 / s0 - 1.15).abs() < 1e-12);
         assert_eq!(at_depth(&cfg, &r, &t, -5.0), t);
         assert_eq!(at_depth(&cfg, &r, &t, f64::NAN), t);
+    }
+
+    #[test]
+    fn the_plain_reader_is_burns_with_its_batch_norms_folded() {
+        use burn::module::{Param, RunningState};
+        let device = Device::flex();
+        let cfg = TiltConfig::cpu();
+        let mut net = cfg.init(&device);
+        // Running statistics and affine parameters away from their initial values.
+        for (i, n) in net.norms.iter_mut().enumerate() {
+            let c = n.gamma.dims()[0];
+            let v = |a: f32, b: f32| -> Vec<f32> {
+                (0..c).map(|j| a + b * (((i * 7 + j * 13) % 17) as f32 / 17.0)).collect()
+            };
+            let t = |x: Vec<f32>| Tensor::<1>::from_data(TensorData::new(x, [c]), &device);
+            n.running_mean = RunningState::new(t(v(-0.2, 0.4)));
+            n.running_var = RunningState::new(t(v(0.5, 1.5)));
+            n.gamma = Param::from_tensor(t(v(0.7, 0.6)));
+            n.beta = Param::from_tensor(t(v(-0.1, 0.2)));
+        }
+        let plain = net.to_cpu().expect("plain layers");
+        let [w, h] = cfg.strip;
+        let x: Vec<f32> = (0..3 * w * h).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect();
+        let want = net.forward(Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 3, h, w]), &device));
+        let want = want.into_data().try_to_vec::<f32>().expect("f32");
+        let got = plain.forward(&x, cfg.strip).expect("a strip of the right size");
+        assert_eq!(got.len(), cfg.outputs());
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "{got:?} against {want:?}");
+        }
+        assert!(plain.forward(&x[1..], cfg.strip).is_none());
     }
 }

@@ -7,7 +7,7 @@ use burn::tensor::Device;
 use formats::bop::{PoseResult, SplitImage};
 use geom::mask::Mask;
 use models::pose::{Pose, PoseConfig, PoseCpu};
-use models::tilt::{TiltConfig, TiltNet, TiltRule};
+use models::tilt::{TiltConfig, TiltCpu, TiltRule};
 use std::path::Path;
 
 /// What follows the network.
@@ -32,7 +32,8 @@ pub struct PoseModel {
     net: PoseCpu,
     device: Device,
     refine: Refine,
-    tilt: Option<(TiltConfig, TiltNet)>,
+    /// The tilt reader, in plain Rust too (`models::tilt::TiltCpu`).
+    tilt: Option<(TiltConfig, TiltCpu)>,
 }
 
 impl PoseModel {
@@ -49,8 +50,10 @@ impl PoseModel {
     /// along the handle; with [`Refine::Silhouette`] only, since
     /// [`Refine::SilhouetteDown`] fixes the sign itself).
     pub fn with_tilt_reader(self, dir: &Path) -> Result<Self, PlanError> {
-        let tilt = models::checkpoint::load_tilt(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
-        Ok(Self { tilt: Some(tilt), ..self })
+        let (cfg, net) =
+            models::checkpoint::load_tilt(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
+        let net = net.to_cpu().map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
+        Ok(Self { tilt: Some((cfg, net)), ..self })
     }
 
     /// The same model with another refinement after the network.
@@ -74,7 +77,7 @@ impl PoseModel {
             Refine::Silhouette => {
                 let pose = models::pose::refine_on_silhouette(pose, rgb, (w, h), k);
                 match &self.tilt {
-                    Some((cfg, net)) => net.correct(cfg, pose, rgb, (w, h), k, TiltRule::default(), &self.device),
+                    Some((cfg, net)) => net.correct(cfg, pose, rgb, (w, h), k, TiltRule::default()),
                     None => pose,
                 }
             }

@@ -183,6 +183,10 @@ pub struct TiltRule {
     pub depth_min: f64,
     /// ... by this share of the reading (in the log).
     pub depth_blend: f64,
+    /// 0: the depth is moved on the first reading, the one on the refined pose. n > 0:
+    /// it is read instead on the pose with its tilt corrected, and again on the moved
+    /// pose, up to n times, each reading past `depth_min` moving it.
+    pub depth_reads: usize,
 }
 
 impl Default for TiltRule {
@@ -196,11 +200,13 @@ impl Default for TiltRule {
     /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
     /// the corrected pose (no change). The depth (the third reader, on the 913 frames of
     /// that split that are targets since render-tool counts the whole silhouette; `train`
-    /// example `pose_fails`): moved where the reading is past 0.05, 80.2 % (79.5 %
-    /// without; past 0.03 / 0.1 / 0.2: 79.8 / 80.0 / 79.6 %; half the reading 80.2 %;
-    /// reading again on the moved pose up to twice 80.7 %, not taken: about 10 ms more).
+    /// example `pose_fails`): moved on the first reading where it is past 0.05, 80.2 %
+    /// (79.5 % without; past 0.03 / 0.1 / 0.2: 79.8 / 80.0 / 79.6 %; half the reading
+    /// 80.2 %); read on the tilt-corrected pose instead, once / up to twice / three times,
+    /// 80.0 / 80.7 / 80.5 %: twice is taken, now that a reading costs a few ms (the
+    /// plain-Rust [`TiltCpu`]).
     fn default() -> Self {
-        Self { margin: 0.0, blend: 0.75, depth_min: 0.05, depth_blend: 1.0 }
+        Self { margin: 0.0, blend: 0.75, depth_min: 0.05, depth_blend: 1.0, depth_reads: 2 }
     }
 }
 
@@ -232,16 +238,17 @@ fn correct_with(
     (w, h): (usize, usize),
     k: [f64; 4],
     rule: TiltRule,
-    read: impl Fn(&Frame, &Matrix3<f64>, &Vector3<f64>) -> Option<TiltReading>,
+    read_on: impl Fn(&Frame, &Matrix3<f64>, &Vector3<f64>) -> Option<TiltReading>,
 ) -> crate::pose::Pose {
     let frame = Frame { rgb, width: w, height: h };
     let (r, t) = pose.rt();
-    let Some(read) = read(&frame, &r, &t) else { return pose };
+    let Some(read) = read_on(&frame, &r, &t) else { return pose };
     let own = tilt_of(cfg, &r, &t);
-    let depth_to = read
-        .depth
-        .filter(|d| d.abs() > rule.depth_min)
-        .map(|d| axis_point(cfg, &r, &t).z * (rule.depth_blend * d).exp());
+    // The depth the reading on `(r, t)` moves the axis point to, where it moves it.
+    let moved = |d: Option<f64>, r: &Matrix3<f64>, t: &Vector3<f64>| {
+        d.filter(|d| d.abs() > rule.depth_min).map(|d| axis_point(cfg, r, t).z * (rule.depth_blend * d).exp())
+    };
+    let depth_to = if rule.depth_reads == 0 { moved(read.depth, &r, &t) } else { None };
     let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
         let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
         crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
@@ -252,7 +259,11 @@ fn correct_with(
     let own = tilt_of(cfg, &r, &t);
     let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
     let (r, t) = geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
-    let t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
+    let mut t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
+    for _ in 0..rule.depth_reads {
+        let Some(z) = moved(read_on(&frame, &r, &t).and_then(|x| x.depth), &r, &t) else { break };
+        t = at_depth(cfg, &r, &t, z);
+    }
     crate::pose::Pose::from_rt(pose.score, &r, &t)
 }
 
@@ -593,5 +604,35 @@ mod tests {
             assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "{got:?} against {want:?}");
         }
         assert!(plain.forward(&x[1..], cfg.strip).is_none());
+    }
+
+    #[test]
+    fn the_depth_is_read_again_on_the_moved_pose_as_often_as_the_rule_says() {
+        let cfg = TiltConfig::cpu();
+        let (r, t) = pose(20.0);
+        let start = crate::pose::Pose::from_rt(1.0, &r, &t);
+        let rgb = vec![0u8; 64 * 64 * 3];
+        let z_after = |reads: usize, d: f64| {
+            let calls = std::cell::Cell::new(0);
+            // A reader that agrees with the pose's tilt and always reads the depth `d` off.
+            let read = |_: &Frame, r: &Matrix3<f64>, t: &Vector3<f64>| {
+                calls.set(calls.get() + 1);
+                let own = tilt_of(&cfg, r, t);
+                Some(TiltReading { tilt: own, logit: 5.0, depth: Some(d) })
+            };
+            let rule = TiltRule { depth_reads: reads, ..TiltRule::default() };
+            let p = correct_with(&cfg, start, &rgb, (64, 64), [60.0, 60.0, 32.0, 32.0], rule, read);
+            let (r, t) = p.rt();
+            (axis_point(&cfg, &r, &t).z, calls.get())
+        };
+        let z0 = axis_point(&cfg, &r, &t).z;
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-6 * b;
+        let (z, n) = z_after(0, 0.2);
+        assert!(near(z, z0 * 0.2f64.exp()) && n == 1, "{z} {n}");
+        let (z, n) = z_after(2, 0.2);
+        assert!(near(z, z0 * 0.4f64.exp()) && n == 3, "{z} {n}");
+        // A reading within depth_min stops the reading again, and moves nothing.
+        let (z, n) = z_after(2, 0.01);
+        assert!(near(z, z0) && n == 2, "{z} {n}");
     }
 }

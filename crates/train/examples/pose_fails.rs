@@ -11,8 +11,11 @@ fn main() {
     let split = args.get(4).map_or("test", String::as_str);
     let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let device = Device::flex();
+    // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
     let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
+    let pnet = pnet.to_cpu().expect("plain pose network");
     let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
+    let tnet = tnet.to_cpu().expect("plain tilt reader");
     let obj = train::pose::Object::read(dir).expect("object");
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
@@ -62,7 +65,7 @@ fn main() {
         let net = pnet.estimate(&pcfg, &rgb, size, im.k, pcfg.passes, &device);
         let a = models::pose::refine_on_silhouette(net, &rgb, size, im.k);
         let refused = a == net;
-        let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), &device);
+        let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();
         let good = |rr: &Matrix3<f64>, c: &Vector3<f64>| {
             usize::from(geom::frames::add_errors(&verts, (&r, &t), (rr, &(c - rr * m))).1 < thr)
@@ -89,20 +92,20 @@ fn main() {
         ];
         if tcfg.depth {
             for (o, &(depth_min, depth_blend)) in ok_rule.iter_mut().zip(&rules) {
-                let rule = models::tilt::TiltRule { depth_min, depth_blend, ..Default::default() };
-                let q = tnet.correct(&tcfg, a, &rgb, size, im.k, rule, &device);
+                let rule = models::tilt::TiltRule { depth_min, depth_blend, depth_reads: 0, ..Default::default() };
+                let q = tnet.correct(&tcfg, a, &rgb, size, im.k, rule);
                 let (rq, tq) = q.rt();
                 *o += good(&rq, &(rq * m + tq));
             }
         }
         if tcfg.depth {
             let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
-            let rule = models::tilt::TiltRule { depth_min: f64::INFINITY, ..Default::default() };
-            let q0 = tnet.correct(&tcfg, a, &rgb, size, im.k, rule, &device);
+            let rule = models::tilt::TiltRule { depth_min: f64::INFINITY, depth_reads: 0, ..Default::default() };
+            let q0 = tnet.correct(&tcfg, a, &rgb, size, im.k, rule);
             for (j, &n_it) in iters.iter().enumerate() {
                 let (rq, mut tq) = q0.rt();
                 for _ in 0..n_it {
-                    let Some(d) = tnet.read(&tcfg, &frame, im.k, &rq, &tq, &device).and_then(|x| x.depth) else {
+                    let Some(d) = tnet.read(&tcfg, &frame, im.k, &rq, &tq).and_then(|x| x.depth) else {
                         break;
                     };
                     if d.abs() <= 0.05 {
@@ -172,7 +175,7 @@ fn main() {
                 let (ra, ta) = a.rt();
                 let axis = |r: &Matrix3<f64>, t: &Vector3<f64>| models::tilt::axis_point(&tcfg, r, t).z;
                 let d_true = (axis(&r, &t) / axis(&ra, &ta)).ln();
-                let d_read = tnet.read(&tcfg, &frame, im.k, &ra, &ta, &device).and_then(|x| x.depth);
+                let d_read = tnet.read(&tcfg, &frame, im.k, &ra, &ta).and_then(|x| x.depth);
                 eprintln!("  depth log ratio: true {d_true:.3}, read {d_read:?}");
                 let (rn, tn) = net.rt();
                 eprintln!(

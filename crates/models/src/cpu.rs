@@ -199,11 +199,7 @@ impl Pointwise {
                 conv.stride, conv.groups, conv.padding
             ));
         }
-        let weight = values(conv.weight.val())?;
-        let bias = match &conv.bias {
-            Some(b) => values(b.val())?,
-            None => vec![0.0; cout],
-        };
+        let (weight, bias) = conv_params(conv)?;
         Self::new([cin, cout], &weight, bias)
     }
 
@@ -325,11 +321,7 @@ impl Depthwise {
                 conv.groups, conv.stride, conv.dilation
             ));
         }
-        let weight = values(conv.weight.val())?;
-        let bias = match &conv.bias {
-            Some(b) => values(b.val())?,
-            None => vec![0.0; cout],
-        };
+        let (weight, bias) = conv_params(conv)?;
         Ok(Self { c: cout, k: kh, stride: conv.stride[0], pad, weight, bias })
     }
 
@@ -494,11 +486,7 @@ impl Conv {
                 conv.stride, conv.groups, conv.dilation
             ));
         }
-        let weight = values(conv.weight.val())?;
-        let bias = match &conv.bias {
-            Some(b) => values(b.val())?,
-            None => vec![0.0; cout],
-        };
+        let (weight, bias) = conv_params(conv)?;
         Self::new([cin, cout], kh, conv.stride[0], pad, weight, bias)
     }
 
@@ -824,6 +812,16 @@ pub fn resize_bilinear(x: &Planes, h: usize, w: usize) -> Planes {
         }
     });
     Planes { c: x.c, h, w, data }
+}
+
+/// A Burn convolution's weights and biases (zeros without them) as f32.
+pub(crate) fn conv_params(conv: &burn::nn::conv::Conv2d) -> Result<(Vec<f32>, Vec<f32>), String> {
+    let weight = values(conv.weight.val())?;
+    let bias = match &conv.bias {
+        Some(b) => values(b.val())?,
+        None => vec![0.0; conv.weight.dims()[0]],
+    };
+    Ok((weight, bias))
 }
 
 /// A tensor's values as f32.

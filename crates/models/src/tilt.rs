@@ -286,11 +286,7 @@ impl TiltNet {
         for (c, n) in self.convs.iter().zip(&self.norms) {
             let plain = crate::cpu::Conv::from_burn(c)?;
             let [cout, cin, kh, _] = c.weight.dims();
-            let mut weight = crate::cpu::values(c.weight.val())?;
-            let bias = match &c.bias {
-                Some(b) => values(b.val())?,
-                None => vec![0.0; cout],
-            };
+            let (mut weight, bias) = crate::cpu::conv_params(c)?;
             let (g, b) = (values(n.gamma.val())?, values(n.beta.val())?);
             let (mean, var) = (values(n.running_mean.value())?, values(n.running_var.value())?);
             let mut folded = vec![0f32; cout];

@@ -47,48 +47,42 @@ fn main() {
     }
     println!("train step: {:.0} ms ({:.1} frames/s)", mean(&times), batch as f64 * 1e3 / mean(&times));
     let inf = net.valid();
-    let mut times = Vec::new();
-    for i in 0..6 {
+    let pass = ms_per_call(|| {
         let x = Tensor::<4>::random([1, 3, h, w], burn::tensor::Distribution::Uniform(0.0, 1.0), &device);
-        let t0 = Instant::now();
         let out = inf.forward(x);
         let _ = models::pose::PoseNet::decode(&out, 0, [307.5, 307.5, 160.0, 120.0], cfg.input[0], &cfg.object);
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    println!("inference: {:.1} ms a pass", mean(&times));
+    });
+    println!("inference: {pass:.1} ms a pass");
     let frame = vec![100u8; 640 * 480 * 3];
-    let mut times = Vec::new();
-    for i in 0..6 {
-        let t0 = Instant::now();
-        let _ = inf.estimate(&cfg, &frame, (640, 480), [615.0, 615.0, 320.0, 240.0], cfg.passes, &device);
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    println!("estimate ({} passes, resampling included): {:.1} ms a frame", cfg.passes, mean(&times));
+    let k = [615.0, 615.0, 320.0, 240.0];
+    let est = ms_per_call(|| {
+        let _ = inf.estimate(&cfg, &frame, (640, 480), k, cfg.passes, &device);
+    });
+    println!("estimate ({} passes, resampling included): {est:.1} ms a frame", cfg.passes);
     // The same network in plain Rust (models::pose::PoseCpu), as the commands run it.
     let plain = inf.to_cpu().expect("plain layers");
+    let pass = ms_per_call(|| {
+        let _ = plain.forward(models::cpu::Planes::new(3, h, w, vec![0.5f32; 3 * h * w]).expect("shape"));
+    });
+    println!("plain inference: {pass:.1} ms a pass");
+    let est = ms_per_call(|| {
+        let _ = plain.estimate(&cfg, &frame, (640, 480), k, cfg.passes, &device);
+    });
+    println!("plain estimate ({} passes): {est:.1} ms a frame", cfg.passes);
+}
+
+/// The mean time of `f` over 4 calls after 2 to warm up, ms (the input's set-up
+/// included where `f` makes it).
+fn ms_per_call(mut f: impl FnMut()) -> f64 {
     let mut times = Vec::new();
     for i in 0..6 {
-        let x = vec![0.5f32; 3 * h * w];
         let t0 = Instant::now();
-        let _ = plain.forward(models::cpu::Planes::new(3, h, w, x).expect("shape"));
+        f();
         if i >= 2 {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }
     }
-    println!("plain inference: {:.1} ms a pass", mean(&times));
-    let mut times = Vec::new();
-    for i in 0..6 {
-        let t0 = Instant::now();
-        let _ = plain.estimate(&cfg, &frame, (640, 480), [615.0, 615.0, 320.0, 240.0], cfg.passes, &device);
-        if i >= 2 {
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    println!("plain estimate ({} passes): {:.1} ms a frame", cfg.passes, mean(&times));
+    mean(&times)
 }
 
 fn mean(v: &[f64]) -> f64 {

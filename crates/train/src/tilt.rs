@@ -438,9 +438,9 @@ fn validate(
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_jitter_stays_within_its_bounds_and_follows_the_seed() {
-        let aug = TiltAugment {
+    /// A jitter of 3 px, 3 degrees and 4 %, no wide scales, no photometric change.
+    fn narrow() -> TiltAugment {
+        TiltAugment {
             shift_px: 3.0,
             angle_deg: 3.0,
             scale: 0.04,
@@ -454,7 +454,12 @@ mod tests {
             gamma: 0.0,
             blur: 0.0,
             noise: 0.0,
-        };
+        }
+    }
+
+    #[test]
+    fn the_jitter_stays_within_its_bounds_and_follows_the_seed() {
+        let aug = narrow();
         for p in 0..200 {
             let j = aug.jitter(&mut sample_rng(4, p));
             assert!(j.dx.abs() <= 3.0 && j.dy.abs() <= 3.0 && j.angle.abs() <= 3f64.to_radians());
@@ -465,21 +470,7 @@ mod tests {
 
     #[test]
     fn the_wide_scales_reach_their_log_bounds_on_their_share() {
-        let narrow = TiltAugment {
-            shift_px: 3.0,
-            angle_deg: 3.0,
-            scale: 0.04,
-            wide_share: 0.0,
-            wide_scale_log: 0.0,
-            flip: 0.5,
-            min_visib: 0.3,
-            brightness: 0.0,
-            contrast: 0.0,
-            colour: 0.0,
-            gamma: 0.0,
-            blur: 0.0,
-            noise: 0.0,
-        };
+        let narrow = narrow();
         let aug = TiltAugment { wide_share: 0.25, wide_scale_log: 0.7, ..narrow.clone() };
         let (mut wide, mut far, mut near) = (0, 0, 0);
         for p in 0..2000 {

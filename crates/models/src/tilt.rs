@@ -230,8 +230,9 @@ impl TiltNet {
     }
 }
 
-/// [`TiltNet::correct`] with `read` the reading on a pose in the frame.
-fn correct_with(
+/// [`TiltNet::correct`] with `read_on` the reading on a pose in the frame (what the
+/// readers share; a probe can pass its own).
+pub fn correct_with(
     cfg: &TiltConfig,
     pose: crate::pose::Pose,
     rgb: &[u8],

@@ -27,6 +27,7 @@ fn main() {
     let mut count = 0;
     let mut fails = [0usize; 7];
     let mut by_vis = [(0usize, 0usize); 3];
+    let mut ok_mirror = 0usize;
     // Depth rules: the final pose moved along its centre's ray to a depth between its own
     // and the network's.
     let blends = [0.25, 0.5, 0.75, 1.0];
@@ -67,9 +68,28 @@ fn main() {
         let refused = a == net;
         let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();
+        // The reading averaged with the one on the strip mirrored across the axis (the
+        // tilt unchanged; the reader trained with such mirrors).
+        let both = |frame: &geom::silhouette::Frame, rr: &Matrix3<f64>, tt: &Vector3<f64>| {
+            let mut s = models::tilt::strip(&tcfg, frame, im.k, rr, tt, models::tilt::Jitter::default())?;
+            let a = tnet.forward(&s, tcfg.strip)?;
+            let [w, h] = tcfg.strip;
+            for pl in s.chunks_exact_mut(w * h) {
+                for y in 0..h / 2 {
+                    let (top, bottom) = pl.split_at_mut((h - 1 - y) * w);
+                    top[y * w..(y + 1) * w].swap_with_slice(&mut bottom[..w]);
+                }
+            }
+            let b = tnet.forward(&s, tcfg.strip)?;
+            let v: Vec<f64> = a.iter().zip(&b).map(|(x, y)| f64::from(x + y) / 2.0).collect();
+            Some(models::tilt::TiltReading { tilt: v[0], logit: v[1], depth: tcfg.depth.then(|| v[2]) })
+        };
+        let pm = models::tilt::correct_with(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), both);
         let good = |rr: &Matrix3<f64>, c: &Vector3<f64>| {
             usize::from(geom::frames::add_errors(&verts, (&r, &t), (rr, &(c - rr * m))).1 < thr)
         };
+        let (rm, tm) = pm.rt();
+        ok_mirror += good(&rm, &(rm * m + tm));
         let (c_true, c_p) = (r * m + t, rp * m + tp);
         let truth_tilt = models::tilt::tilt_of(&tcfg, &r, &t);
         let own_tilt = models::tilt::tilt_of(&tcfg, &rp, &tp);
@@ -194,6 +214,7 @@ fn main() {
     }
     let pc = |k: usize, n: usize| 100.0 * k as f64 / n.max(1) as f64;
     println!("{count} frames of {split} at least 10 % visible");
+    println!("  reading averaged with the mirrored strip's: {:.1} %", 100.0 * ok_mirror as f64 / count.max(1) as f64);
     for (name, k) in names.iter().zip(ok) {
         println!("  ADD-S @ 0.1 d, {name:<20} {:.1} %", pc(k, count));
     }

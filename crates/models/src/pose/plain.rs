@@ -1,5 +1,5 @@
 //! The pose network in plain Rust ([`PoseCpu`], built by [`PoseNet::to_cpu`]), for
-//! `predict-pose`, `eval --metric add-s`, `learn-orientation` and `plan`.
+//! `predict-pose`, `eval --metric add-s` and `learn-orientation` (through `planner::pose::PoseModel`).
 //!
 //! At the CPU preset's 128 x 128 input the network is about 30 million multiply-adds a
 //! pass, spread over some 400 layers on maps of 1 to 64 x 64 cells; Burn's CPU backend

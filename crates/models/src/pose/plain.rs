@@ -194,11 +194,12 @@ impl HeadCpu {
     }
 
     /// The output and the last features, as [`Head::forward`].
-    fn forward(&self, x: Planes) -> (Planes, Planes) {
-        let mut h = x;
+    fn forward(&self, x: &Planes) -> (Planes, Planes) {
+        let mut h: Option<Planes> = None;
         for l in &self.layers {
-            h = l.forward(&h).silu();
+            h = Some(l.forward(h.as_ref().unwrap_or(x)).silu());
         }
+        let h = h.unwrap_or_else(|| x.clone());
         (self.out.forward_plain(&h), h)
     }
 }
@@ -318,21 +319,23 @@ impl PoseCpu {
         let keypoints = match (&self.keypoint_lateral, &self.keypoint_head, c2) {
             (Some(lat), Some(head), Some(c2)) => {
                 let up = resize_nearest(&p[0], c2.h, c2.w);
-                Some(head.forward(up.plus(&lat.forward(&c2))).0)
+                Some(head.forward(&up.plus(&lat.forward(&c2))).0)
             }
             _ => None,
         };
         let mut out =
             PoseCpuOutput { objectness: Vec::new(), rotation: Vec::new(), translation: Vec::new(), keypoints };
         for f in p {
-            out.objectness.push(self.objectness.forward(f.clone()).0);
-            let (mut r, rf) = self.rotation.forward(f.clone());
+            out.objectness.push(self.objectness.forward(&f).0);
+            let (mut r, rf) = self.rotation.forward(&f);
             for sub in &self.rotation_refine {
-                r = r.clone().plus(&sub.forward(Planes::cat(&[&rf, &r])).0);
+                let step = sub.forward(&Planes::cat(&[&rf, &r])).0;
+                r = r.plus(&step);
             }
-            let (mut t, tf) = self.translation.forward(f);
+            let (mut t, tf) = self.translation.forward(&f);
             for sub in &self.translation_refine {
-                t = t.clone().plus(&sub.forward(Planes::cat(&[&tf, &t])).0);
+                let step = sub.forward(&Planes::cat(&[&tf, &t])).0;
+                t = t.plus(&step);
             }
             out.rotation.push(r);
             out.translation.push(t);

@@ -133,6 +133,22 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
     assert_eq!(direct["by"]["refine"], "silhouette");
+    assert_eq!(direct["by"]["starts"], 4);
+    // One start follows the first pass's best cell alone; none is refused by name.
+    let one = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap(), "--starts", "1"], None);
+    assert_eq!(one["by"]["starts"], 1);
+    assert_eq!(one["n"], direct["n"]);
+    let zero = util::run(
+        toolchain()
+            .args(["predict-pose", "--starts", "0", "--checkpoint"])
+            .arg(dir.path().join("ck-a"))
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.path().join("p0.json")),
+    );
+    assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("--starts"));
+    assert!(!dir.path().join("p0.json").exists());
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
     assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
 

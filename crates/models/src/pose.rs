@@ -911,6 +911,20 @@ impl PoseNet {
             }
         }
         let (logit, l, row, col) = best;
+        Self::decode_cell(out, b, k, size, object, (l, row, col), logit)
+    }
+
+    /// The pose the cell `(level, row, col)` of `out`'s batch item `b` reads, its score
+    /// the sigmoid of `logit` (that cell's objectness).
+    pub fn decode_cell(
+        out: &PoseOutput,
+        b: usize,
+        k: [f32; 4],
+        size: usize,
+        object: &ObjectFrame,
+        (l, row, col): (usize, usize, usize),
+        logit: f32,
+    ) -> Pose {
         let cell = |t: &Tensor<4>| -> Vec<f32> {
             let c = t.dims()[1];
             t.clone()
@@ -1183,8 +1197,117 @@ impl PoseNet {
     }
 }
 
+/// How many places the first pass offers the later passes ([`PoseCpu::first_pass`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Starts {
+    /// At most this many (1: the best cell alone, as [`PoseNet::estimate`] does).
+    pub n: usize,
+    /// Each this many frame pixels at least from those before it, where the cells put
+    /// the object's centre.
+    pub sep_px: f64,
+}
+
+impl Starts {
+    /// The best cell alone.
+    pub const ONE: Self = Self { n: 1, sep_px: 0.0 };
+}
+
+/// What the first pass, on the whole frame, reads ([`PoseCpu::first_pass`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FirstPass {
+    /// The pose of the best cell (the keypoints' rotation on the translation head's
+    /// centre): the estimate where there is one pass.
+    pub pose: Pose,
+    /// Where the later passes may start: the object's centre (camera frame, mm) at the
+    /// cells of highest objectness, [`Starts::sep_px`] apart in the frame, best first;
+    /// the first is `pose`'s. Never empty.
+    pub starts: Vec<[f64; 3]>,
+}
+
+/// The network's first pass on the whole frame (planar RGB windows through `forward`, as
+/// [`estimate_with`]), with up to `starts.n` places to start the later passes from.
+fn first_pass_with(
+    cfg: &PoseConfig,
+    rgb: &[u8],
+    (w0, h0): (usize, usize),
+    k: [f64; 4],
+    starts: Starts,
+    forward: impl Fn(Vec<f32>) -> PoseOutput,
+) -> FirstPass {
+    let size = cfg.input[0];
+    let win = Window::full((w0, h0));
+    let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
+    let kw = win.intrinsics(k, size);
+    // The next window sits on the translation head's centre: measured on held-out
+    // renders it is several times closer than the PnP centre, whose depth a few
+    // pixels of keypoint error along a nearly straight tool throw far off.
+    let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
+    let pose = match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
+        // The rotation from the keypoints, the centre from the translation head.
+        Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
+        None => heads,
+    };
+    let mut centres = vec![heads.centre(&cfg.object)];
+    if starts.n > 1 {
+        let mut cells: Vec<(f32, usize, usize, usize)> = Vec::new();
+        for (l, o) in out.objectness.iter().enumerate() {
+            let w = o.dims()[3];
+            let v = o.clone().into_data().try_to_vec::<f32>().unwrap_or_default();
+            cells.extend(v.iter().enumerate().filter(|x| x.1.is_finite()).map(|(i, &x)| (x, l, i / w, i % w)));
+        }
+        // Stable: among equal logits the first in the order `decode` reads them.
+        cells.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let image = |c: &[f64; 3]| [k[0] * c[0] / c[2] + k[2], k[1] * c[1] / c[2] + k[3]];
+        let mut seen = vec![image(&centres[0])];
+        for &(logit, l, row, col) in &cells {
+            if centres.len() >= starts.n {
+                break;
+            }
+            let c = PoseNet::decode_cell(&out, 0, kw, size, &cfg.object, (l, row, col), logit).centre(&cfg.object);
+            if !(c[2] > 1.0 && c.iter().all(|v| v.is_finite())) {
+                continue;
+            }
+            let u = image(&c);
+            if seen.iter().all(|q| (q[0] - u[0]).hypot(q[1] - u[1]) >= starts.sep_px) {
+                seen.push(u);
+                centres.push(c);
+            }
+        }
+    }
+    FirstPass { pose, starts: centres }
+}
+
+/// The later passes: `passes - 1` times the network on the window on the centre the
+/// pass before found, from the start `centre`; the last pass's pose (at least one pass).
+fn follow_with(
+    cfg: &PoseConfig,
+    rgb: &[u8],
+    (w0, h0): (usize, usize),
+    k: [f64; 4],
+    passes: usize,
+    centre: [f64; 3],
+    forward: impl Fn(Vec<f32>) -> PoseOutput,
+) -> Pose {
+    let size = cfg.input[0];
+    let mut centre = centre;
+    let mut pose = None;
+    for _ in 1..passes.max(2) {
+        let win = Window::on_centre(centre, cfg.object.extent(), k, WINDOW_FACTOR);
+        let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
+        let kw = win.intrinsics(k, size);
+        let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
+        pose = Some(match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
+            Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
+            None => heads,
+        });
+        centre = heads.centre(&cfg.object);
+    }
+    pose.expect("at least one later pass")
+}
+
 /// [`PoseNet::estimate`] with `forward` the network on one window (planar RGB in 0..1,
-/// `3 x size x size`).
+/// `3 x size x size`): the first pass, the later passes from its best cell, and the
+/// depth pass where the config has one.
 fn estimate_with(
     cfg: &PoseConfig,
     rgb: &[u8],
@@ -1193,28 +1316,14 @@ fn estimate_with(
     passes: usize,
     forward: impl Fn(Vec<f32>) -> PoseOutput,
 ) -> Pose {
-    let size = cfg.input[0];
-    // The network on one window, and that window's intrinsics.
-    let run = |win: Window| (forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0)), win.intrinsics(k, size));
-    let mut win = Window::full((w0, h0));
-    let mut pose = None;
-    for _ in 0..passes.max(1) {
-        let (out, kw) = run(win);
-        // The next window sits on the translation head's centre: measured on held-out
-        // renders it is several times closer than the PnP centre, whose depth a
-        // few pixels of keypoint error along a nearly straight tool throw far off.
-        let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
-        let p = match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
-            // The rotation from the keypoints, the centre from the translation head.
-            Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
-            None => heads,
-        };
-        win = Window::on_centre(heads.centre(&cfg.object), cfg.object.extent(), k, WINDOW_FACTOR);
-        pose = Some(p);
-    }
-    let pose = pose.expect("at least one pass");
+    let first = first_pass_with(cfg, rgb, (w0, h0), k, Starts::ONE, &forward);
+    let pose =
+        if passes > 1 { follow_with(cfg, rgb, (w0, h0), k, passes, first.starts[0], &forward) } else { first.pose };
     let Some(factor) = cfg.depth_pass else { return pose };
-    let (out, kw) = run(Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor));
+    let size = cfg.input[0];
+    let win = Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor);
+    let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
+    let kw = win.intrinsics(k, size);
     // At the level the window's own size is assigned to in training: the finer
     // levels' detectors take a part of a tool seen this close for a whole one.
     let l = cfg.window_level();
@@ -1330,12 +1439,25 @@ pub fn refine_on_silhouette_tilted(
     k: [f64; 4],
     tilt: geom::silhouette::Tilt,
 ) -> Pose {
+    refine_on_silhouette_fit(pose, rgb, (w, h), k, tilt).0
+}
+
+/// [`refine_on_silhouette_tilted`] with what the fit found (how many stations saw the
+/// body's edges and how far they were from its silhouette: [`geom::silhouette::Refined`]),
+/// `None` where it refined nothing.
+pub fn refine_on_silhouette_fit(
+    pose: Pose,
+    rgb: &[u8],
+    (w, h): (usize, usize),
+    k: [f64; 4],
+    tilt: geom::silhouette::Tilt,
+) -> (Pose, Option<geom::silhouette::Refined>) {
     let frame = geom::silhouette::Frame { rgb, width: w, height: h };
     let lathe = geom::silhouette::Lathe { profile: &TOOL_LATHE, beyond_mm: TOOL_BEYOND_MM };
     let (r, t) = pose.rt();
     match geom::silhouette::refine_pose(&frame, &lathe, &r, &t, k, 50.0, tilt) {
-        Some(f) => Pose::from_rt(pose.score, &f.r, &f.t),
-        None => pose,
+        Some(f) => (Pose::from_rt(pose.score, &f.r, &f.t), Some(f)),
+        None => (pose, None),
     }
 }
 

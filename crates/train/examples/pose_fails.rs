@@ -198,6 +198,15 @@ fn main() {
                 let d_read = tnet.read(&tcfg, &frame, im.k, &ra, &ta).and_then(|x| x.depth);
                 eprintln!("  depth log ratio: true {d_true:.3}, read {d_read:?}");
                 let (rn, tn) = net.rt();
+                let c_net = rn * m + tn;
+                let (ra_, ta_) = a.rt();
+                eprintln!(
+                    "  network: centre {:.1} px, axis {:.1} deg; refined: centre {:.1} px, axis {:.1} deg",
+                    (proj(c_net) - proj(c_true)).norm(),
+                    rn.column(2).dot(&az).clamp(-1.0, 1.0).acos().to_degrees(),
+                    (proj(ra_ * m + ta_) - proj(c_true)).norm(),
+                    ra_.column(2).dot(&az).clamp(-1.0, 1.0).acos().to_degrees(),
+                );
                 eprintln!(
                     "{:?} vis {vis:.2} why {why} tilt true {:.1} own {:.1} centre {dpx:.1} px dz {:.1} axis {ang:.1} net dz {:.1} refined dz {:.1} z {:.0} oracle {:?}",
                     im.rgb.file_name().unwrap_or_default(),

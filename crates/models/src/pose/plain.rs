@@ -343,6 +343,44 @@ impl PoseCpu {
         out
     }
 
+    /// The first pass on the whole frame, with up to `starts.n` places the later passes
+    /// may start from ([`super::FirstPass`]; [`PoseCpu::estimate`] takes the first).
+    pub fn first_pass(
+        &self,
+        cfg: &PoseConfig,
+        rgb: &[u8],
+        size: (usize, usize),
+        k: [f64; 4],
+        starts: super::Starts,
+        device: &Device,
+    ) -> super::FirstPass {
+        super::first_pass_with(cfg, rgb, size, k, starts, |x| self.run(cfg, x, device))
+    }
+
+    /// The later passes from the start `centre` (camera frame, mm; one of
+    /// [`super::FirstPass::starts`]): `passes - 1` windows, each on the centre the one
+    /// before found; the last one's pose.
+    #[allow(clippy::too_many_arguments)]
+    pub fn follow(
+        &self,
+        cfg: &PoseConfig,
+        rgb: &[u8],
+        size: (usize, usize),
+        k: [f64; 4],
+        passes: usize,
+        centre: [f64; 3],
+        device: &Device,
+    ) -> Pose {
+        super::follow_with(cfg, rgb, size, k, passes, centre, |x| self.run(cfg, x, device))
+    }
+
+    /// The network on one window of the configured size (planar RGB in 0..1).
+    fn run(&self, cfg: &PoseConfig, x: Vec<f32>, device: &Device) -> PoseOutput {
+        let s = cfg.input[0];
+        let planes = Planes::new(3, s, s, x).expect("the window is 3 x size x size");
+        self.forward(planes).to_burn(device)
+    }
+
     /// [`PoseNet::estimate`] with this network: the same windows, passes and decoding.
     pub fn estimate(
         &self,
@@ -353,11 +391,7 @@ impl PoseCpu {
         passes: usize,
         device: &Device,
     ) -> Pose {
-        let s = cfg.input[0];
-        super::estimate_with(cfg, rgb, size, k, passes, |x| {
-            let planes = Planes::new(3, s, s, x).expect("the window is 3 x size x size");
-            self.forward(planes).to_burn(device)
-        })
+        super::estimate_with(cfg, rgb, size, k, passes, |x| self.run(cfg, x, device))
     }
 }
 
@@ -396,6 +430,40 @@ mod tests {
             b.clone().into_data().try_to_vec::<f32>().expect("f32"),
         );
         x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn the_first_pass_offers_starts_apart_and_the_best_one_is_the_estimates() {
+        let device = Device::flex();
+        let cfg = small();
+        let cpu = cfg.init(&device).to_cpu().expect("every layer is supported");
+        let (w, h) = (160, 120);
+        let frame: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 253) as u8).collect();
+        let k = [140.0, 140.0, 80.0, 60.0];
+        let image = |c: &[f64; 3]| [k[0] * c[0] / c[2] + k[2], k[1] * c[1] / c[2] + k[3]];
+        let one = cpu.first_pass(&cfg, &frame, (w, h), k, super::super::Starts::ONE, &device);
+        assert_eq!(one.starts.len(), 1);
+        let starts = super::super::Starts { n: 5, sep_px: 12.0 };
+        let many = cpu.first_pass(&cfg, &frame, (w, h), k, starts, &device);
+        assert!((1..=5).contains(&many.starts.len()));
+        assert_eq!(many.starts[0], one.starts[0], "the best cell first");
+        assert_eq!(many.pose, one.pose);
+        for (i, a) in many.starts.iter().enumerate() {
+            for b in &many.starts[..i] {
+                let (p, q) = (image(a), image(b));
+                assert!((p[0] - q[0]).hypot(p[1] - q[1]) >= 12.0, "{a:?} and {b:?} closer than 12 px");
+            }
+        }
+        // With so small a separation every start the cells give is taken.
+        let dense = cpu.first_pass(&cfg, &frame, (w, h), k, super::super::Starts { n: 5, sep_px: 1e-9 }, &device);
+        assert_eq!(dense.starts.len(), 5);
+        // The later passes from the best start are the estimate, bit for bit; one pass
+        // is the first pass's own pose.
+        for passes in [2, 3] {
+            let followed = cpu.follow(&cfg, &frame, (w, h), k, passes, one.starts[0], &device);
+            assert_eq!(followed, cpu.estimate(&cfg, &frame, (w, h), k, passes, &device), "{passes} passes");
+        }
+        assert_eq!(one.pose, cpu.estimate(&cfg, &frame, (w, h), k, 1, &device));
     }
 
     #[test]

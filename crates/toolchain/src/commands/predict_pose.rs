@@ -1,5 +1,5 @@
 //! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
-//! [--refine silhouette|none] [--tilt DIR|none]`.
+//! [--refine silhouette|none] [--tilt DIR|none] [--starts 4]`.
 
 use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
@@ -24,17 +24,22 @@ pub fn tilt_dir(checkpoint: &Path, tilt: Option<&str>) -> Option<PathBuf> {
 }
 
 /// The pose results of every image of `split` with their run times (seconds); `tilt`
-/// the reader's folder ([`tilt_dir`]), used with `--refine silhouette`.
+/// the reader's folder ([`tilt_dir`]), used with `--refine silhouette`, as are `starts`
+/// (`planner::pose::MultiStart`).
 pub fn predict(
     checkpoint: &Path,
     data: &Path,
     split: &str,
-    (refine, tilt): (PoseRefine, Option<&Path>),
+    (refine, tilt, starts): (PoseRefine, Option<&Path>, u32),
     quiet: bool,
 ) -> anyhow::Result<Vec<(PoseResult, f64)>> {
     let mut model = PoseModel::load(checkpoint)
         .with_context(|| format!("loading {}", checkpoint.display()))?
-        .with_refine(refine.into());
+        .with_refine(refine.into())
+        .with_starts(planner::pose::MultiStart {
+            starts: models::pose::Starts { n: starts as usize, ..planner::pose::MultiStart::default().starts },
+            ..Default::default()
+        });
     if let Some(dir) = tilt {
         model = model.with_tilt_reader(dir).with_context(|| format!("loading the tilt reader {}", dir.display()))?;
     }
@@ -53,7 +58,7 @@ pub fn predict(
 
 pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
     let tilt = tilt_dir(&a.checkpoint, a.tilt.as_deref());
-    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, tilt.as_deref()), a.common.quiet)?;
+    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, tilt.as_deref(), a.starts), a.common.quiet)?;
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;
     if let Some(csv) = &a.csv {

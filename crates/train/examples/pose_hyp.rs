@@ -1,0 +1,96 @@
+//! Probe: the pose step from several starts (`planner::pose::MultiStart`). The first pass
+//! reads the whole frame and the later passes follow its best cell; this follows each of
+//! the first pass's best cells SEP_PX apart (up to K) through the later passes, the
+//! silhouette refinement and the tilt reader, and says how often any of them passes
+//! ADD-S @ 0.1 d, and the one each choice rule picks. DUMP=1 prints a line a start:
+//! `H im_id vis start ok score misfit measured agree_mask` (`agree_mask`: the starts whose
+//! final pose is within 0.1 d of this one's, ADD-S between them).
+//!   cargo run --release -p train --example pose_hyp -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N [K [SEP_PX]]]]
+use burn::tensor::Device;
+use models::pose::Starts;
+use nalgebra::{Matrix3, Vector3};
+use std::path::Path;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let dir = Path::new(&args[3]);
+    let split = args.get(4).map_or("test", String::as_str);
+    let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
+    let kmax: usize = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(4);
+    let sep: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(30.0);
+    let dump = std::env::var("DUMP").is_ok();
+    let device = Device::flex();
+    let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
+    let pnet = pnet.to_cpu().expect("plain pose network");
+    let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
+    let tnet = tnet.to_cpu().expect("plain tilt reader");
+    let obj = train::pose::Object::read(dir).expect("object");
+    let verts = obj.scoring_vertices();
+    let thr = 0.1 * obj.diameter;
+    let items = formats::bop::read_split(dir, split).expect("split");
+    let (mut count, mut any) = (0usize, 0usize);
+    let mut alone = vec![0usize; kmax];
+    // Choice rules: the fit score alone, and the starts' final poses voting (the most
+    // others within 0.1 d; ties to the better fit score).
+    let (mut by_fit, mut by_vote) = (0usize, 0usize);
+    for im in items.iter().take(n) {
+        let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
+        if vis < 0.1 {
+            continue;
+        }
+        count += 1;
+        let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
+        let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
+        let k = im.k;
+        let first = pnet.first_pass(&pcfg, &rgb, size, k, Starts { n: kmax, sep_px: sep }, &device);
+        let good = |p: &models::pose::Pose| {
+            let (rr, tt) = p.rt();
+            geom::frames::add_errors(&verts, (&r, &t), (&rr, &tt)).1 < thr
+        };
+        let mut fins = Vec::new();
+        let mut fits = Vec::new();
+        for c in &first.starts {
+            let p = pnet.follow(&pcfg, &rgb, size, k, pcfg.passes, *c, &device);
+            let (a, f) = models::pose::refine_on_silhouette_fit(p, &rgb, size, k, geom::silhouette::Tilt::Either);
+            fins.push(tnet.correct(&tcfg, a, &rgb, size, k, models::tilt::TiltRule::default()));
+            fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
+        }
+        let ok: Vec<bool> = fins.iter().map(good).collect();
+        ok.iter().zip(alone.iter_mut()).for_each(|(&o, a)| *a += usize::from(o));
+        any += usize::from(ok.iter().any(|&o| o));
+        let mask = |i: usize| {
+            let (ri, ti) = fins[i].rt();
+            fins.iter().enumerate().fold(0u64, |acc, (j, q)| {
+                let (rq, tq) = q.rt();
+                acc | (u64::from(geom::frames::add_errors(&verts, (&ri, &ti), (&rq, &tq)).1 < thr) << j)
+            })
+        };
+        let masks: Vec<u64> = (0..fins.len()).map(mask).collect();
+        let best = |key: &dyn Fn(usize) -> (f64, f64)| {
+            (0..fins.len())
+                .fold(0, |b, i| if key(i).partial_cmp(&key(b)) == Some(std::cmp::Ordering::Greater) { i } else { b })
+        };
+        by_fit += usize::from(ok[best(&|i| (fits[i].0, 0.0))]);
+        by_vote += usize::from(ok[best(&|i| (f64::from(masks[i].count_ones()), fits[i].0))]);
+        if dump {
+            for (i, (o, (_, score, f))) in ok.iter().zip(&fits).enumerate() {
+                println!(
+                    "H {} {vis:.3} {i} {} {score:.4} {:.3} {} {}",
+                    im.im_id,
+                    u8::from(*o),
+                    f.map_or(99.0, |f| f.misfit.min(99.0)),
+                    f.map_or(0, |f| f.measured),
+                    masks[i]
+                );
+            }
+        }
+    }
+    let pc = |k: usize| 100.0 * k as f64 / count.max(1) as f64;
+    println!("{count} frames of {split} at least 10 % visible, up to {kmax} starts {sep} px apart");
+    for (i, k) in alone.iter().enumerate() {
+        println!("  start {i} alone: {:.1} %", pc(*k));
+    }
+    println!("  any start: {:.1} %", pc(any));
+    println!("  picked by planner::pose::fit_score: {:.1} %", pc(by_fit));
+    println!("  picked by the final poses' votes: {:.1} %", pc(by_vote));
+}

@@ -32,7 +32,10 @@
 //!   (a square round it, padded black) to find the tool, then on a window on the centre
 //!   the first pass's translation head puts it at, sized by the depth it reads
 //!   ([`Window::on_centre`]), so that the tool fills the input whatever the first
-//!   rotation. On 2 cores a network
+//!   rotation. [`PoseCpu::first_pass`] also offers the first pass's next best cells
+//!   apart ([`Starts`]) for [`PoseCpu::follow`] to start the later passes from (the
+//!   commands try them where the refinement fits the best cell's pose poorly:
+//!   `planner::pose::MultiStart`). On 2 cores a network
 //!   reading every pixel of a 640 x 480 frame is too slow to train (4.2 s a step of 8 at
 //!   320 x 240 with the CPU preset, against 1.0 s at 128 x 128), and a tool 140 mm long
 //!   seen from 600 mm is only 35 px long in a 160 x 120 resize of the frame, where depth

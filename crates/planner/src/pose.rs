@@ -52,10 +52,42 @@ impl Default for MultiStart {
 /// How well a refined pose fits the frame, to choose among starts: the stations that
 /// found a pair of edges over 20, less twice their mean misfit in pixels (at most 9), plus
 /// the network's objectness at the last pass; minus infinity where nothing was refined.
-/// (On the seed-42 split, against 83.0 % with four starts: 82.7 % without the objectness,
-/// 82.4 % with the misfit alone, 82.6 % with the station count weighted twice as much.)
+/// (On the seed-42 split, against 83.0 % with four starts always: 82.7 % without the
+/// objectness, 82.4 % with the station count weighted twice, 81.2 % with the misfit
+/// alone, 80.9 % with the objectness alone.)
 pub fn fit_score(score: f32, fit: Option<&geom::silhouette::Refined>) -> f64 {
     fit.map_or(f64::NEG_INFINITY, |f| f.measured as f64 / 20.0 - 2.0 * f.misfit.min(9.0) + f64::from(score))
+}
+
+/// The network `net`'s pose in the interleaved RGB frame `rgb` of `size` pixels with
+/// intrinsics `k`, and the same refined on the silhouette, from the starts `starts` says
+/// ([`MultiStart`]; one start where the config has one pass or a depth pass): the pair of
+/// the start whose refinement fits best.
+pub fn refine_from_starts(
+    net: &PoseCpu,
+    cfg: &PoseConfig,
+    (rgb, size, k): (&[u8], (usize, usize), [f64; 4]),
+    starts: MultiStart,
+    device: &Device,
+) -> (Pose, Pose) {
+    if starts.starts.n <= 1 || cfg.passes < 2 || cfg.depth_pass.is_some() {
+        let pose = net.estimate(cfg, rgb, size, k, cfg.passes, device);
+        return (pose, models::pose::refine_on_silhouette(pose, rgb, size, k));
+    }
+    let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
+    let fit = |c: &[f64; 3]| {
+        let p = net.follow(cfg, rgb, size, k, cfg.passes, *c, device);
+        let (a, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
+        (fit_score(a.score, f.as_ref()), p, a)
+    };
+    let best = fit(&first.starts[0]);
+    if best.0 >= starts.accept {
+        return (best.1, best.2);
+    }
+    let others: Vec<(f64, Pose, Pose)> = first.starts[1..].par_iter().map(fit).collect();
+    // The earlier start on a tie.
+    let best = others.into_iter().fold(best, |b, x| if x.0 > b.0 { x } else { b });
+    (best.1, best.2)
 }
 
 /// A loaded pose checkpoint.
@@ -131,24 +163,7 @@ impl PoseModel {
 
     /// The network's pose refined on the silhouette, from the starts [`MultiStart`] says.
     fn refined(&self, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Pose {
-        let cfg = &self.config;
-        if self.starts.starts.n <= 1 || cfg.passes < 2 || cfg.depth_pass.is_some() {
-            let pose = self.net.estimate(cfg, rgb, size, k, cfg.passes, &self.device);
-            return models::pose::refine_on_silhouette(pose, rgb, size, k);
-        }
-        let first = self.net.first_pass(cfg, rgb, size, k, self.starts.starts, &self.device);
-        let fit = |c: &[f64; 3]| {
-            let p = self.net.follow(cfg, rgb, size, k, cfg.passes, *c, &self.device);
-            let (p, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
-            (fit_score(p.score, f.as_ref()), p)
-        };
-        let best = fit(&first.starts[0]);
-        if best.0 >= self.starts.accept {
-            return best.1;
-        }
-        let others: Vec<(f64, Pose)> = first.starts[1..].par_iter().map(fit).collect();
-        // The earlier start on a tie.
-        others.into_iter().fold(best, |b, x| if x.0 > b.0 { x } else { b }).1
+        refine_from_starts(&self.net, &self.config, (rgb, size, k), self.starts, &self.device).1
     }
 
     /// The pose result of one image of a BOP split (object 1, the tool).

@@ -1,6 +1,6 @@
 //! Probe: where the full pose step (network, silhouette refinement, tilt reader) still
 //! fails ADD-S @ 0.1 d, and what putting one part of the truth in would give.
-//!   cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
+//!   [STARTS=4] cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
 use burn::tensor::Device;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use std::path::Path;
@@ -11,6 +11,11 @@ fn main() {
     let split = args.get(4).map_or("test", String::as_str);
     let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let device = Device::flex();
+    let n_starts = std::env::var("STARTS").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
+    let starts = planner::pose::MultiStart {
+        starts: models::pose::Starts { n: n_starts, ..planner::pose::MultiStart::default().starts },
+        ..Default::default()
+    };
     // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
     let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
     let pnet = pnet.to_cpu().expect("plain pose network");
@@ -63,8 +68,8 @@ fn main() {
         count += 1;
         let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
         let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
-        let net = pnet.estimate(&pcfg, &rgb, size, im.k, pcfg.passes, &device);
-        let a = models::pose::refine_on_silhouette(net, &rgb, size, im.k);
+        // From the starts the commands try (STARTS=1: the first pass's best cell alone).
+        let (net, a) = planner::pose::refine_from_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, &device);
         let refused = a == net;
         let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();

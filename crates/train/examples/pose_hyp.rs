@@ -2,7 +2,9 @@
 //! reads the whole frame and the later passes follow its best cell; this follows each of
 //! the first pass's best cells SEP_PX apart (up to K) through the later passes, the
 //! silhouette refinement and the tilt reader, and says how often any of them passes
-//! ADD-S @ 0.1 d, and the one each choice rule picks. DUMP=1 prints a line a start:
+//! ADD-S @ 0.1 d, and the one each choice rule picks. DEPTHS=0.75,1.33 also refines each
+//! start's pose moved along its centre's ray to those multiples of its depth (measured,
+//! not kept). DUMP=1 prints a line a start:
 //! `H im_id vis start ok score misfit measured agree_mask` (`agree_mask`: the starts whose
 //! final pose is within 0.1 d of this one's, ADD-S between them).
 //!   cargo run --release -p train --example pose_hyp -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N [K [SEP_PX]]]]
@@ -19,6 +21,8 @@ fn main() {
     let kmax: usize = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(4);
     let sep: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(30.0);
     let dump = std::env::var("DUMP").is_ok();
+    let depths: Vec<f64> =
+        std::env::var("DEPTHS").map_or(Vec::new(), |v| v.split(',').filter_map(|x| x.parse().ok()).collect());
     let device = Device::flex();
     let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
     let pnet = pnet.to_cpu().expect("plain pose network");
@@ -28,8 +32,9 @@ fn main() {
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
     let items = formats::bop::read_split(dir, split).expect("split");
+    let m = Vector3::from(pcfg.object.centre_mm.map(f64::from));
     let (mut count, mut any) = (0usize, 0usize);
-    let mut alone = vec![0usize; kmax];
+    let mut alone = vec![0usize; kmax * (1 + depths.len())];
     // Choice rules: the fit score alone, and the starts' final poses voting (the most
     // others within 0.1 d; ties to the better fit score).
     let (mut by_fit, mut by_vote) = (0usize, 0usize);
@@ -51,9 +56,16 @@ fn main() {
         let mut fits = Vec::new();
         for c in &first.starts {
             let p = pnet.follow(&pcfg, &rgb, size, k, pcfg.passes, *c, &device);
-            let (a, f) = models::pose::refine_on_silhouette_fit(p, &rgb, size, k, geom::silhouette::Tilt::Either);
-            fins.push(tnet.correct(&tcfg, a, &rgb, size, k, models::tilt::TiltRule::default()));
-            fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
+            // With DEPTHS, the same pose also moved along its centre's ray to these
+            // multiples of its depth.
+            let (rp, tp) = p.rt();
+            let centre = rp * m + tp;
+            for f in std::iter::once(1.0).chain(depths.iter().copied()) {
+                let p = models::pose::Pose::from_rt(p.score, &rp, &(centre * f - rp * m));
+                let (a, f) = models::pose::refine_on_silhouette_fit(p, &rgb, size, k, geom::silhouette::Tilt::Either);
+                fins.push(tnet.correct(&tcfg, a, &rgb, size, k, models::tilt::TiltRule::default()));
+                fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
+            }
         }
         let ok: Vec<bool> = fins.iter().map(good).collect();
         ok.iter().zip(alone.iter_mut()).for_each(|(&o, a)| *a += usize::from(o));

@@ -1227,31 +1227,46 @@ pub struct FirstPass {
     pub starts: Vec<[f64; 3]>,
 }
 
+/// The network (`forward`, on planar RGB in 0..1) on the window `win` of the frame, and
+/// that window's intrinsics.
+fn run_window(
+    cfg: &PoseConfig,
+    (rgb, size0, k): (&[u8], (usize, usize), [f64; 4]),
+    win: Window,
+    forward: impl Fn(Vec<f32>) -> PoseOutput,
+) -> (PoseOutput, [f32; 4]) {
+    let size = cfg.input[0];
+    (forward(warp_frame(rgb, size0, win, size, (k[2], k[3]), 0.0)), win.intrinsics(k, size))
+}
+
+/// What one pass reads: the pose (the keypoints' rotation, where there is a keypoint head,
+/// on the translation head's centre) and the centre (camera frame, mm) the next window
+/// sits on. That is the translation head's: measured on held-out renders it is several
+/// times closer than the PnP centre, whose depth a few pixels of keypoint error along a
+/// nearly straight tool throw far off.
+fn read_pass(cfg: &PoseConfig, out: &PoseOutput, kw: [f32; 4]) -> (Pose, [f64; 3]) {
+    let heads = PoseNet::decode(out, 0, kw, cfg.input[0], &cfg.object);
+    let centre = heads.centre(&cfg.object);
+    let pose = match PoseNet::decode_keypoints(out, 0, kw, &cfg.keypoint_model()) {
+        Some(kp) => kp.moved_to(centre, &cfg.object),
+        None => heads,
+    };
+    (pose, centre)
+}
+
 /// The network's first pass on the whole frame (planar RGB windows through `forward`, as
 /// [`estimate_with`]), with up to `starts.n` places to start the later passes from.
 fn first_pass_with(
     cfg: &PoseConfig,
-    rgb: &[u8],
-    (w0, h0): (usize, usize),
-    k: [f64; 4],
+    frame: (&[u8], (usize, usize), [f64; 4]),
     starts: Starts,
     forward: impl Fn(Vec<f32>) -> PoseOutput,
 ) -> FirstPass {
-    let size = cfg.input[0];
-    let win = Window::full((w0, h0));
-    let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
-    let kw = win.intrinsics(k, size);
-    // The next window sits on the translation head's centre: measured on held-out
-    // renders it is several times closer than the PnP centre, whose depth a few
-    // pixels of keypoint error along a nearly straight tool throw far off.
-    let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
-    let pose = match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
-        // The rotation from the keypoints, the centre from the translation head.
-        Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
-        None => heads,
-    };
-    let mut centres = vec![heads.centre(&cfg.object)];
+    let (out, kw) = run_window(cfg, frame, Window::full(frame.1), forward);
+    let (pose, best) = read_pass(cfg, &out, kw);
+    let mut centres = vec![best];
     if starts.n > 1 {
+        let k = frame.2;
         let mut cells: Vec<(f32, usize, usize, usize)> = Vec::new();
         for (l, o) in out.objectness.iter().enumerate() {
             let w = o.dims()[3];
@@ -1261,12 +1276,13 @@ fn first_pass_with(
         // Stable: among equal logits the first in the order `decode` reads them.
         cells.sort_by(|a, b| b.0.total_cmp(&a.0));
         let image = |c: &[f64; 3]| [k[0] * c[0] / c[2] + k[2], k[1] * c[1] / c[2] + k[3]];
-        let mut seen = vec![image(&centres[0])];
+        let mut seen = vec![image(&best)];
         for &(logit, l, row, col) in &cells {
             if centres.len() >= starts.n {
                 break;
             }
-            let c = PoseNet::decode_cell(&out, 0, kw, size, &cfg.object, (l, row, col), logit).centre(&cfg.object);
+            let c =
+                PoseNet::decode_cell(&out, 0, kw, cfg.input[0], &cfg.object, (l, row, col), logit).centre(&cfg.object);
             if !(c[2] > 1.0 && c.iter().all(|v| v.is_finite())) {
                 continue;
             }
@@ -1280,30 +1296,22 @@ fn first_pass_with(
     FirstPass { pose, starts: centres }
 }
 
-/// The later passes: `passes - 1` times the network on the window on the centre the
-/// pass before found, from the start `centre`; the last pass's pose (at least one pass).
+/// The later passes: `passes - 1` times (at least once) the network on the window on the
+/// centre the pass before found, from the start `centre`; the last pass's pose.
 fn follow_with(
     cfg: &PoseConfig,
-    rgb: &[u8],
-    (w0, h0): (usize, usize),
-    k: [f64; 4],
+    frame: (&[u8], (usize, usize), [f64; 4]),
     passes: usize,
     centre: [f64; 3],
     forward: impl Fn(Vec<f32>) -> PoseOutput,
 ) -> Pose {
-    let size = cfg.input[0];
     let mut centre = centre;
     let mut pose = None;
     for _ in 1..passes.max(2) {
-        let win = Window::on_centre(centre, cfg.object.extent(), k, WINDOW_FACTOR);
-        let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
-        let kw = win.intrinsics(k, size);
-        let heads = PoseNet::decode(&out, 0, kw, size, &cfg.object);
-        pose = Some(match PoseNet::decode_keypoints(&out, 0, kw, &cfg.keypoint_model()) {
-            Some(kp) => kp.moved_to(heads.centre(&cfg.object), &cfg.object),
-            None => heads,
-        });
-        centre = heads.centre(&cfg.object);
+        let win = Window::on_centre(centre, cfg.object.extent(), frame.2, WINDOW_FACTOR);
+        let (out, kw) = run_window(cfg, frame, win, &forward);
+        let (p, c) = read_pass(cfg, &out, kw);
+        (pose, centre) = (Some(p), c);
     }
     pose.expect("at least one later pass")
 }
@@ -1314,23 +1322,21 @@ fn follow_with(
 fn estimate_with(
     cfg: &PoseConfig,
     rgb: &[u8],
-    (w0, h0): (usize, usize),
+    size0: (usize, usize),
     k: [f64; 4],
     passes: usize,
     forward: impl Fn(Vec<f32>) -> PoseOutput,
 ) -> Pose {
-    let first = first_pass_with(cfg, rgb, (w0, h0), k, Starts::ONE, &forward);
-    let pose =
-        if passes > 1 { follow_with(cfg, rgb, (w0, h0), k, passes, first.starts[0], &forward) } else { first.pose };
+    let frame = (rgb, size0, k);
+    let first = first_pass_with(cfg, frame, Starts::ONE, &forward);
+    let pose = if passes > 1 { follow_with(cfg, frame, passes, first.starts[0], &forward) } else { first.pose };
     let Some(factor) = cfg.depth_pass else { return pose };
-    let size = cfg.input[0];
     let win = Window::on_centre(pose.centre(&cfg.object), cfg.object.extent(), k, factor);
-    let out = forward(warp_frame(rgb, (w0, h0), win, size, (k[2], k[3]), 0.0));
-    let kw = win.intrinsics(k, size);
+    let (out, kw) = run_window(cfg, frame, win, &forward);
     // At the level the window's own size is assigned to in training: the finer
     // levels' detectors take a part of a tool seen this close for a whole one.
     let l = cfg.window_level();
-    let heads = PoseNet::decode_levels(&out, 0, kw, size, &cfg.object, l..l + 1);
+    let heads = PoseNet::decode_levels(&out, 0, kw, cfg.input[0], &cfg.object, l..l + 1);
     pose.moved_to(heads.centre(&cfg.object), &cfg.object)
 }
 

@@ -354,7 +354,7 @@ impl PoseCpu {
         starts: super::Starts,
         device: &Device,
     ) -> super::FirstPass {
-        super::first_pass_with(cfg, rgb, size, k, starts, |x| self.run(cfg, x, device))
+        super::first_pass_with(cfg, (rgb, size, k), starts, |x| self.run(cfg, x, device))
     }
 
     /// The later passes from the start `centre` (camera frame, mm; one of
@@ -371,7 +371,7 @@ impl PoseCpu {
         centre: [f64; 3],
         device: &Device,
     ) -> Pose {
-        super::follow_with(cfg, rgb, size, k, passes, centre, |x| self.run(cfg, x, device))
+        super::follow_with(cfg, (rgb, size, k), passes, centre, |x| self.run(cfg, x, device))
     }
 
     /// The network on one window of the configured size (planar RGB in 0..1).

@@ -21,6 +21,8 @@ fn main() {
     let kmax: usize = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(4);
     let sep: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(30.0);
     let dump = std::env::var("DUMP").is_ok();
+    // EXTRA_PASSES: the passes of the starts after the first (default the config's).
+    let extra_passes: Option<usize> = std::env::var("EXTRA_PASSES").ok().and_then(|v| v.parse().ok());
     let depths: Vec<f64> =
         std::env::var("DEPTHS").map_or(Vec::new(), |v| v.split(',').filter_map(|x| x.parse().ok()).collect());
     let device = Device::flex();
@@ -54,8 +56,9 @@ fn main() {
         };
         let mut fins = Vec::new();
         let mut fits = Vec::new();
-        for c in &first.starts {
-            let p = pnet.follow(&pcfg, &rgb, size, k, pcfg.passes, *c, &device);
+        for (si, c) in first.starts.iter().enumerate() {
+            let passes = if si == 0 { pcfg.passes } else { extra_passes.unwrap_or(pcfg.passes) };
+            let p = pnet.follow(&pcfg, &rgb, size, k, passes, *c, &device);
             // With DEPTHS, the same pose also moved along its centre's ray to these
             // multiples of its depth.
             let (rp, tp) = p.rt();

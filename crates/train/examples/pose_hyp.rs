@@ -4,7 +4,8 @@
 //! silhouette refinement and the tilt reader, and says how often any of them passes
 //! ADD-S @ 0.1 d, and the one each choice rule picks. DEPTHS=0.75,1.33 also refines each
 //! start's pose moved along its centre's ray to those multiples of its depth (measured,
-//! not kept). DUMP=1 prints a line a start:
+//! not kept); EXTRA_PASSES=2 gives the starts after the first one later pass instead of
+//! the config's two (measured, not kept). DUMP=1 prints a line a start:
 //! `H im_id vis start ok score misfit measured agree_mask` (`agree_mask`: the starts whose
 //! final pose is within 0.1 d of this one's, ADD-S between them).
 //!   cargo run --release -p train --example pose_hyp -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N [K [SEP_PX]]]]

@@ -671,15 +671,19 @@ pub struct PoseOutput {
     pub keypoints: Option<Tensor<4>>,
 }
 
+/// The per-channel mean and standard deviation the network's input is normalised by
+/// (ImageNet's, as EfficientNet's), in both forward passes.
+const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
 impl PoseNet {
     /// `[B, 3, H, W]` RGB in [0, 1] at the configured input size.
     pub fn forward(&self, x: Tensor<4>) -> PoseOutput {
         // ImageNet normalisation, as EfficientNet's.
         let device = x.device();
-        let mean =
-            Tensor::<1>::from_data(TensorData::new(vec![0.485f32, 0.456, 0.406], [3]), &device).reshape([1, 3, 1, 1]);
-        let std =
-            Tensor::<1>::from_data(TensorData::new(vec![0.229f32, 0.224, 0.225], [3]), &device).reshape([1, 3, 1, 1]);
+        let stat =
+            |v: [f32; 3]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [3]), &device).reshape([1, 3, 1, 1]);
+        let (mean, std) = (stat(IMAGENET_MEAN), stat(IMAGENET_STD));
         let mut h = silu(self.stem.forward((x - mean) / std));
         let mut c = Vec::with_capacity(3);
         let mut c2 = None;

@@ -164,9 +164,7 @@ impl TiltNet {
         let s = strip(cfg, frame, k, r, t, Jitter::default())?;
         let [w, h] = cfg.strip;
         let x = Tensor::<4>::from_data(TensorData::new(s, [1, 3, h, w]), device);
-        let v = self.forward(x).into_data().try_to_vec::<f32>().ok()?;
-        let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
-        Some(TiltReading { tilt: f64::from(v[0]), logit: f64::from(v[1]), depth })
+        TiltReading::of_outputs(cfg, &self.forward(x).into_data().try_to_vec::<f32>().ok()?)
     }
 }
 
@@ -336,9 +334,7 @@ impl TiltCpu {
         t: &Vector3<f64>,
     ) -> Option<TiltReading> {
         let s = strip(cfg, frame, k, r, t, Jitter::default())?;
-        let v = self.forward(&s, cfg.strip)?;
-        let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
-        Some(TiltReading { tilt: f64::from(*v.first()?), logit: f64::from(*v.get(1)?), depth })
+        TiltReading::of_outputs(cfg, &self.forward(&s, cfg.strip)?)
     }
 
     /// [`TiltNet::correct`] with this reader.
@@ -364,6 +360,15 @@ pub struct TiltReading {
     pub logit: f64,
     /// `ln(true depth / the pose's)` of the axis point, where the reader reads depth.
     pub depth: Option<f64>,
+}
+
+impl TiltReading {
+    /// The reading in a strip's network outputs ([`TiltNet::forward`]'s order); `None`
+    /// where there are fewer than two.
+    fn of_outputs(cfg: &TiltConfig, v: &[f32]) -> Option<Self> {
+        let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
+        Some(Self { tilt: f64::from(*v.first()?), logit: f64::from(*v.get(1)?), depth })
+    }
 }
 
 /// A displacement of the strip from the pose's: `dx`, `dy` pixels in the frame, `angle`

@@ -283,13 +283,12 @@ impl PoseCpu {
 
     fn forward_in_pool(&self, x: Planes) -> PoseCpuOutput {
         // ImageNet normalisation, as EfficientNet's.
-        const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-        const STD: [f32; 3] = [0.229, 0.224, 0.225];
+        let (mean, std) = (super::IMAGENET_MEAN, super::IMAGENET_STD);
         let mut x = x;
         let n = x.h * x.w;
         if n > 0 {
             for (i, plane) in x.data.chunks_exact_mut(n).enumerate().take(3) {
-                plane.iter_mut().for_each(|v| *v = (*v - MEAN[i]) / STD[i]);
+                plane.iter_mut().for_each(|v| *v = (*v - mean[i]) / std[i]);
             }
         }
         let mut h = self.stem.forward(&x).silu();

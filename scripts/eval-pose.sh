@@ -5,7 +5,9 @@
 # are --seed 42), and the same on the training renders' own test split beside it.
 # Writes checkpoints/pose/eval.json (held-out seed; the pose network, the silhouette
 # refinement and the tilt reader of checkpoints/tilt beside it, also copied to
-# checkpoints/tilt/eval.json), eval-no-tilt.json (the same without the reader) and
+# checkpoints/tilt/eval.json and, with the verifier of checkpoints/verify beside it,
+# checkpoints/verify/eval.json), eval-no-tilt.json (the same without the reader),
+# eval-no-verify.json (the same without the verifier) and
 # eval-seed42-test.json, and the BOP19 CSV of the held-out predictions to
 # checkpoints/pose/heldout-bop19.csv for bop_toolkit.
 # usage: scripts/eval-pose.sh [CHECKPOINT] (default checkpoints/pose)
@@ -22,6 +24,11 @@ tilt=$(dirname "$ck")/tilt
 if [ -f "$tilt/config.json" ]; then
   cp "$ck/eval.json" "$tilt/eval.json"
   $tc eval --metric add-s --checkpoint "$ck" --tilt none --data "$held" --split test --json "$ck/eval-no-tilt.json"
+fi
+verify=$(dirname "$ck")/verify
+if [ -f "$verify/config.json" ]; then
+  cp "$ck/eval.json" "$verify/eval.json"
+  $tc eval --metric add-s --checkpoint "$ck" --verify none --data "$held" --split test --json "$ck/eval-no-verify.json"
 fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT

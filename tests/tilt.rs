@@ -49,6 +49,19 @@ blur = 0.2
 noise = 0.02
 "#;
 
+/// The verifier's samples (as recipes/verify-cpu.toml's).
+const VERIFY: &str = "
+[verify]
+share = 0.5
+predicted = 0.35
+elsewhere = 0.15
+reversed = 0.15
+shift_px = 60.0
+angle_deg = 90.0
+depth_log = 0.5
+threshold = 0.1
+";
+
 #[test]
 fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let dir = util::tempdir();
@@ -134,6 +147,48 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
         .arg(&jf));
     assert_eq!(util::json(&jf)["by"]["tilt"], models.join("tilt").display().to_string());
 
+    // A verifier started from the reader's weights (`init`; `verify`: a fourth output):
+    // its loss is logged and validated, and predict-pose and eval take it beside the
+    // pose checkpoint (`verify`) or as named; a reader that does not verify is refused.
+    let verify_recipe = dir.path().join("verify-test.toml");
+    let verify_text = recipe_text
+        .replace("seed = 3\n", &format!("seed = 3\ninit = {:?}\n", models.join("tilt").display().to_string()))
+        .replace("depth = true", "depth = true\nverify = true")
+        .replace("depth = 2.0", "depth = 2.0\nverify = 1.0")
+        + VERIFY;
+    std::fs::write(&verify_recipe, &verify_text).unwrap();
+    ok(&mut util::train_in("tilt", dir.path(), &data, &verify_recipe, ("runs-v", "models/verify"), &[]));
+    let v = util::jsonl(&models.join("verify/log.jsonl"));
+    assert!(v.iter().all(|l| l["losses"]["verify_bce"].is_number()), "{v:?}");
+    for key in ["verify_accuracy", "verify_auc", "verify_right_share", "sign_accuracy"] {
+        assert!(v[3]["val"][key].is_number(), "{key}");
+    }
+    assert_eq!(util::json(&models.join("verify/config.json"))["config"]["verify"], true);
+    // Started from the reader: its first losses are near the reader's last, not a fresh
+    // network's.
+    let (first, last) = (v[0]["losses"]["tilt_l1"].as_f64().unwrap(), a[3]["losses"]["tilt_l1"].as_f64().unwrap());
+    let fresh = a[0]["losses"]["tilt_l1"].as_f64().unwrap();
+    assert!((first - last).abs() < (fresh - last).abs() + 1e-9, "{first} {last} {fresh}");
+    let beside = predict(&[], "beside.json");
+    let named = predict(&["--verify", models.join("verify").to_str().unwrap()], "named-v.json");
+    assert_eq!(beside, named);
+    assert_eq!(beside.as_array().unwrap().len(), with.len());
+    let jf = dir.path().join("adds-v.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "add-s", "--data"])
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(models.join("pose"))
+        .arg("--json")
+        .arg(&jf));
+    assert_eq!(util::json(&jf)["by"]["verify"], models.join("verify").display().to_string());
+    let out = dir.path().join("bad-v.json");
+    let mut c = toolchain();
+    c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+    c.arg("--data").arg(&data).arg("--out").arg(&out).arg("--verify").arg(models.join("tilt"));
+    fails_with(&mut c, "does not verify");
+    assert!(!out.exists());
+
     // A reader folder that is not there, or holds another model, is named; nothing is
     // written.
     let out = dir.path().join("bad.json");
@@ -168,6 +223,17 @@ fn bad_tilt_recipes_and_data_are_named() {
     fails_with(&mut cmd(&data), "no-such-poses.json");
     std::fs::write(&recipe, RECIPE.to_string() + &predicted.replace("share = 0.5", "share = 1.5")).unwrap();
     fails_with(&mut cmd(&data), "share must be between 0 and 1");
+    // A verifier without its samples, samples without a verifier, a share out of range,
+    // and a start from a folder that is not a tilt checkpoint.
+    let verifier = RECIPE.replace("hidden = 8", "hidden = 8\nverify = true");
+    std::fs::write(&recipe, &verifier).unwrap();
+    fails_with(&mut cmd(&data), "needs a [verify] section");
+    std::fs::write(&recipe, RECIPE.to_string() + VERIFY).unwrap();
+    fails_with(&mut cmd(&data), "needs model.verify");
+    std::fs::write(&recipe, verifier.clone() + &VERIFY.replace("share = 0.5", "share = 1.5")).unwrap();
+    fails_with(&mut cmd(&data), "share must be between 0 and 1");
+    std::fs::write(&recipe, verifier.replace("seed = 3\n", "seed = 3\ninit = \"no-such-reader\"\n") + VERIFY).unwrap();
+    fails_with(&mut cmd(&data), "no-such-reader");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a BOP split");
     assert!(!dir.path().join("ck").exists());

@@ -60,6 +60,11 @@ pub struct TiltConfig {
     /// Absent in the first readers' configs, which read no depth.
     #[serde(default)]
     pub depth: bool,
+    /// A last output: the logit that the pose the strip is cut on is right (ADD-S within
+    /// 0.1 d of the truth), to choose among the poses of several starts (the verifier,
+    /// `recipes/verify-cpu.toml`). Absent in the readers' configs, which read none.
+    #[serde(default)]
+    pub verify: bool,
 }
 
 impl TiltConfig {
@@ -74,12 +79,14 @@ impl TiltConfig {
             squeeze: 16,
             hidden: 96,
             depth: true,
+            verify: false,
         }
     }
 
-    /// The network's outputs: the tilt, the sign's logit and, with `depth`, the depth's.
+    /// The network's outputs: the tilt, the sign's logit, with `depth` the depth's and with
+    /// `verify` the verifier's logit, in this order.
     pub fn outputs(&self) -> usize {
-        2 + usize::from(self.depth)
+        2 + usize::from(self.depth) + usize::from(self.verify)
     }
 
     /// The sizes' constraints a config file may break.
@@ -360,6 +367,8 @@ pub struct TiltReading {
     pub logit: f64,
     /// `ln(true depth / the pose's)` of the axis point, where the reader reads depth.
     pub depth: Option<f64>,
+    /// The logit that the pose is right, where the network verifies (`TiltConfig::verify`).
+    pub verify: Option<f64>,
 }
 
 impl TiltReading {
@@ -367,7 +376,8 @@ impl TiltReading {
     /// where there are fewer than two.
     fn of_outputs(cfg: &TiltConfig, v: &[f32]) -> Option<Self> {
         let depth = if cfg.depth { v.get(2).map(|&d| f64::from(d)) } else { None };
-        Some(Self { tilt: f64::from(*v.first()?), logit: f64::from(*v.get(1)?), depth })
+        let verify = if cfg.verify { v.get(2 + usize::from(cfg.depth)).map(|&d| f64::from(d)) } else { None };
+        Some(Self { tilt: f64::from(*v.first()?), logit: f64::from(*v.get(1)?), depth, verify })
     }
 }
 
@@ -539,7 +549,7 @@ mod tests {
     }
 
     #[test]
-    fn forward_gives_two_or_three_outputs_a_strip() {
+    fn forward_gives_two_to_four_outputs_a_strip() {
         let device = Device::flex();
         let cfg =
             TiltConfig { strip: [32, 16], widths: [4, 4, 4, 4, 4, 4, 4], squeeze: 2, hidden: 8, ..TiltConfig::cpu() };
@@ -547,6 +557,14 @@ mod tests {
         assert_eq!(y.dims(), [3, 3]);
         let no_depth = TiltConfig { depth: false, ..cfg.clone() };
         assert_eq!(no_depth.init(&device).forward(Tensor::<4>::zeros([1, 3, 16, 32], &device)).dims(), [1, 2]);
+        // A verifier reads its logit last, after the depth where it reads one.
+        let verifier = TiltConfig { verify: true, ..cfg.clone() };
+        assert_eq!(verifier.init(&device).forward(Tensor::<4>::zeros([1, 3, 16, 32], &device)).dims(), [1, 4]);
+        let r = TiltReading::of_outputs(&verifier, &[0.1, 2.0, -0.05, 3.5]).unwrap();
+        assert_eq!((r.depth, r.verify), (Some(-0.05f32 as f64), Some(3.5)));
+        let r = TiltReading::of_outputs(&TiltConfig { depth: false, ..verifier }, &[0.1, 2.0, 3.5]).unwrap();
+        assert_eq!((r.depth, r.verify), (None, Some(3.5)));
+        assert_eq!(TiltReading::of_outputs(&cfg, &[0.1, 2.0, -0.05]).unwrap().verify, None);
         assert!(TiltConfig { strip: [30, 16], ..cfg.clone() }.check().is_err());
         assert!(cfg.check().is_ok());
         // A first reader's config, which has no `depth`, reads none.
@@ -620,7 +638,7 @@ mod tests {
             let read = |_: &Frame, r: &Matrix3<f64>, t: &Vector3<f64>| {
                 calls.set(calls.get() + 1);
                 let own = tilt_of(&cfg, r, t);
-                Some(TiltReading { tilt: own, logit: 5.0, depth: Some(d) })
+                Some(TiltReading { tilt: own, logit: 5.0, depth: Some(d), verify: None })
             };
             let rule = TiltRule { depth_reads: reads, ..TiltRule::default() };
             let p = correct_with(&cfg, start, &rgb, (64, 64), [60.0, 60.0, 32.0, 32.0], rule, read);

@@ -175,6 +175,11 @@ pub struct PredictPoseArgs {
     /// checkpoints/tilt beside checkpoints/pose), when there is one.
     #[arg(long)]
     pub tilt: Option<String>,
+    /// With --refine silhouette: the verifier that judges the starts' refined poses beside
+    /// their fit (`toolchain train tilt --recipe recipes/verify-cpu.toml`): a checkpoint
+    /// folder, or none; default: `verify` beside the pose checkpoint, when there is one.
+    #[arg(long)]
+    pub verify: Option<String>,
     /// With --refine silhouette: where the first start's refinement fits poorly, the
     /// later passes and the refinement also run from up to this many of the first
     /// pass's best cells (30 px apart), keeping the best fit; 1 follows the best cell alone.
@@ -336,6 +341,10 @@ pub struct EvalArgs {
     /// there is one).
     #[arg(long)]
     pub tilt: Option<String>,
+    /// add-s with --checkpoint: the verifier that judges the starts (as predict-pose's
+    /// --verify: a folder, or none; default: `verify` beside the pose checkpoint).
+    #[arg(long)]
+    pub verify: Option<String>,
     /// add-s with --checkpoint and --refine silhouette: up to this many starts of the
     /// later passes (as predict-pose's --starts).
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]

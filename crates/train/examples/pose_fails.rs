@@ -87,7 +87,7 @@ fn main() {
             }
             let b = tnet.forward(&s, tcfg.strip)?;
             let v: Vec<f64> = a.iter().zip(&b).map(|(x, y)| f64::from(x + y) / 2.0).collect();
-            Some(models::tilt::TiltReading { tilt: v[0], logit: v[1], depth: tcfg.depth.then(|| v[2]) })
+            Some(models::tilt::TiltReading { tilt: v[0], logit: v[1], depth: tcfg.depth.then(|| v[2]), verify: None })
         };
         let pm = models::tilt::correct_with(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), both);
         let good = |rr: &Matrix3<f64>, c: &Vector3<f64>| {

@@ -6,8 +6,10 @@
 //! start's pose moved along its centre's ray to those multiples of its depth (measured,
 //! not kept); EXTRA_PASSES=2 gives the starts after the first one later pass instead of
 //! the config's two (measured, not kept). DUMP=1 prints a line a start:
-//! `H im_id vis start ok score misfit measured agree_mask` (`agree_mask`: the starts whose
-//! final pose is within 0.1 d of this one's, ADD-S between them).
+//! `H im_id vis start ok score misfit measured agree_mask verdict` (`agree_mask`: the
+//! starts whose final pose is within 0.1 d of this one's, ADD-S between them; `verdict`:
+//! the logit of the verifier VERIFY=DIR on it, 0 without one). With VERIFY, the choice by
+//! the fit score plus a few weights of the verifier's logit is printed too.
 //!   cargo run --release -p train --example pose_hyp -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N [K [SEP_PX]]]]
 use burn::tensor::Device;
 use models::pose::Starts;
@@ -31,6 +33,18 @@ fn main() {
     let pnet = pnet.to_cpu().expect("plain pose network");
     let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
     let tnet = tnet.to_cpu().expect("plain tilt reader");
+    // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's final
+    // pose joins the fit score in the choice, at the weights printed.
+    let verifier = std::env::var("VERIFY").ok().map(|d| {
+        let (cfg, net) = models::checkpoint::load_tilt(Path::new(&d), &device).expect("verifier");
+        (cfg, net.to_cpu().expect("plain verifier"))
+    });
+    let weights = [0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 1e6];
+    let mut by_verify = vec![0usize; weights.len()];
+    // The first start kept alone where its score (with the verifier's term) is at least
+    // one of these, as `MultiStart::accept`: (weight, accept) -> passes, frames with more starts.
+    let accepts = [1.0, 2.0, 3.0, 4.0, f64::INFINITY];
+    let mut by_accept = vec![(0usize, 0usize); weights.len() * accepts.len()];
     let obj = train::pose::Object::read(dir).expect("object");
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
@@ -56,6 +70,7 @@ fn main() {
             geom::frames::add_errors(&verts, (&r, &t), (&rr, &tt)).1 < thr
         };
         let mut fins = Vec::new();
+        let mut refined = Vec::new();
         let mut fits = Vec::new();
         for (si, c) in first.starts.iter().enumerate() {
             let passes = if si == 0 { pcfg.passes } else { extra_passes.unwrap_or(pcfg.passes) };
@@ -68,6 +83,7 @@ fn main() {
                 let p = models::pose::Pose::from_rt(p.score, &rp, &(centre * f - rp * m));
                 let (a, f) = models::pose::refine_on_silhouette_fit(p, &rgb, size, k, geom::silhouette::Tilt::Either);
                 fins.push(tnet.correct(&tcfg, a, &rgb, size, k, models::tilt::TiltRule::default()));
+                refined.push(a);
                 fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
             }
         }
@@ -87,16 +103,44 @@ fn main() {
                 .fold(0, |b, i| if key(i).partial_cmp(&key(b)) == Some(std::cmp::Ordering::Greater) { i } else { b })
         };
         by_fit += usize::from(ok[best(&|i| (fits[i].0, 0.0))]);
+        let verdicts: Vec<f64> = match &verifier {
+            // VERIFY_ON=refined: the verdict on each start's refined pose, before the reader.
+            Some((vc, vn)) => if std::env::var("VERIFY_ON").is_ok_and(|v| v == "refined") { &refined } else { &fins }
+                .iter()
+                .map(|p| {
+                    let (rp, tp) = p.rt();
+                    let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+                    vn.read(vc, &frame, k, &rp, &tp).and_then(|x| x.verify).unwrap_or(-20.0)
+                })
+                .collect(),
+            None => vec![0.0; fins.len()],
+        };
+        for (w, n) in weights.iter().zip(by_verify.iter_mut()) {
+            // Unrefined starts (fit score minus infinity) stay last.
+            let key = |i: usize| (fits[i].0.max(-1e3) + w * verdicts[i], fits[i].0);
+            *n += usize::from(ok[best(&key)]);
+        }
+        for (wi, w) in weights.iter().enumerate() {
+            let key = |i: usize| (fits[i].0.max(-1e3) + w * verdicts[i], fits[i].0);
+            for (ai, a) in accepts.iter().enumerate() {
+                let alone = key(0).0 >= *a;
+                let pick = if alone { 0 } else { best(&key) };
+                let e = &mut by_accept[wi * accepts.len() + ai];
+                e.0 += usize::from(ok[pick]);
+                e.1 += usize::from(!alone);
+            }
+        }
         by_vote += usize::from(ok[best(&|i| (f64::from(masks[i].count_ones()), fits[i].0))]);
         if dump {
             for (i, (o, (_, score, f))) in ok.iter().zip(&fits).enumerate() {
                 println!(
-                    "H {} {vis:.3} {i} {} {score:.4} {:.3} {} {}",
+                    "H {} {vis:.3} {i} {} {score:.4} {:.3} {} {} {:.3}",
                     im.im_id,
                     u8::from(*o),
                     f.map_or(99.0, |f| f.misfit.min(99.0)),
                     f.map_or(0, |f| f.measured),
-                    masks[i]
+                    masks[i],
+                    verdicts[i]
                 );
             }
         }
@@ -109,4 +153,19 @@ fn main() {
     println!("  any start: {:.1} %", pc(any));
     println!("  picked by planner::pose::fit_score: {:.1} %", pc(by_fit));
     println!("  picked by the final poses' votes: {:.1} %", pc(by_vote));
+    if verifier.is_some() {
+        for (w, n) in weights.iter().zip(&by_verify) {
+            println!("  picked by fit_score + {w} x the verifier's logit: {:.1} %", pc(*n));
+        }
+        for (wi, w) in weights.iter().enumerate() {
+            for (ai, a) in accepts.iter().enumerate() {
+                let (k, more) = by_accept[wi * accepts.len() + ai];
+                println!(
+                    "  weight {w}, the first alone at {a} or more: {:.1} % ({:.1} % of frames with more starts)",
+                    pc(k),
+                    pc(more)
+                );
+            }
+        }
+    }
 }

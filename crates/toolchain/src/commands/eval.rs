@@ -55,8 +55,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             None => {
                 let ckpt = a.checkpoint.clone().unwrap_or_else(|| a.checkpoints.join("pose"));
                 let tilt = super::predict_pose::tilt_dir(&ckpt, a.tilt.as_deref());
-                let results =
-                    super::predict_pose::predict(&ckpt, &data, &a.split, (a.refine, tilt.as_deref(), a.starts), false)?;
+                let verify = super::predict_pose::verify_dir(&ckpt, a.verify.as_deref());
+                let after = super::predict_pose::After { tilt: tilt.as_deref(), verify: verify.as_deref() };
+                let results = super::predict_pose::predict(&ckpt, &data, &a.split, (a.refine, after, a.starts), false)?;
                 let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
                 let mut report = eval::add_s_of(&data, &a.split, &poses, a.visib_gt_min).with_context(|| {
                     format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)
@@ -67,6 +68,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 let refine = clap::ValueEnum::to_possible_value(&a.refine).map(|v| v.get_name().to_owned());
                 report.by["refine"] = serde_json::json!(refine);
                 report.by["tilt"] = serde_json::json!(tilt.map(|d| d.display().to_string()));
+                report.by["verify"] = serde_json::json!(verify.map(|d| d.display().to_string()));
                 report.by["starts"] = serde_json::json!(a.starts);
                 report
             }

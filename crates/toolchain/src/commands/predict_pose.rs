@@ -1,5 +1,5 @@
 //! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
-//! [--refine silhouette|none] [--tilt DIR|none] [--starts 4]`.
+//! [--refine silhouette|none] [--tilt DIR|none] [--verify DIR|none] [--starts 4]`.
 
 use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
@@ -13,24 +13,43 @@ use std::time::Instant;
 /// given, none for `none`, and by default `tilt` beside the checkpoint where it holds a
 /// `config.json`.
 pub fn tilt_dir(checkpoint: &Path, tilt: Option<&str>) -> Option<PathBuf> {
-    match tilt {
+    beside(checkpoint, tilt, "tilt")
+}
+
+/// The verifier's folder `--verify` names, as [`tilt_dir`] (`verify` beside the checkpoint
+/// by default).
+pub fn verify_dir(checkpoint: &Path, verify: Option<&str>) -> Option<PathBuf> {
+    beside(checkpoint, verify, "verify")
+}
+
+/// The folder `flag` names: none for `none`, and by default `name` beside the checkpoint
+/// where it holds a `config.json`.
+fn beside(checkpoint: &Path, flag: Option<&str>, name: &str) -> Option<PathBuf> {
+    match flag {
         Some("none") => None,
         Some(dir) => Some(PathBuf::from(dir)),
         None => {
-            let beside = checkpoint.parent().map_or_else(|| PathBuf::from("tilt"), |p| p.join("tilt"));
+            let beside = checkpoint.parent().map_or_else(|| PathBuf::from(name), |p| p.join(name));
             beside.join("config.json").is_file().then_some(beside)
         }
     }
 }
 
-/// The pose results of every image of `split` with their run times (seconds); `tilt`
-/// the reader's folder ([`tilt_dir`]), used with `--refine silhouette`, as are `starts`
-/// (`planner::pose::MultiStart`).
+/// The models after the pose network: the tilt reader's folder and the verifier's.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct After<'a> {
+    pub tilt: Option<&'a Path>,
+    pub verify: Option<&'a Path>,
+}
+
+/// The pose results of every image of `split` with their run times (seconds); `after`
+/// the reader's and the verifier's folders ([`tilt_dir`], [`verify_dir`]), used with
+/// `--refine silhouette`, as are `starts` (`planner::pose::MultiStart`).
 pub fn predict(
     checkpoint: &Path,
     data: &Path,
     split: &str,
-    (refine, tilt, starts): (PoseRefine, Option<&Path>, u32),
+    (refine, after, starts): (PoseRefine, After, u32),
     quiet: bool,
 ) -> anyhow::Result<Vec<(PoseResult, f64)>> {
     let mut model = PoseModel::load(checkpoint)
@@ -40,8 +59,11 @@ pub fn predict(
             starts: models::pose::Starts { n: starts as usize, ..planner::pose::MultiStart::default().starts },
             ..Default::default()
         });
-    if let Some(dir) = tilt {
+    if let Some(dir) = after.tilt {
         model = model.with_tilt_reader(dir).with_context(|| format!("loading the tilt reader {}", dir.display()))?;
+    }
+    if let Some(dir) = after.verify {
+        model = model.with_verifier(dir).with_context(|| format!("loading the verifier {}", dir.display()))?;
     }
     let images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
     let bar = crate::progress::bar(images.len() as u64, "poses", quiet);
@@ -58,7 +80,9 @@ pub fn predict(
 
 pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
     let tilt = tilt_dir(&a.checkpoint, a.tilt.as_deref());
-    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, tilt.as_deref(), a.starts), a.common.quiet)?;
+    let verify = verify_dir(&a.checkpoint, a.verify.as_deref());
+    let after = After { tilt: tilt.as_deref(), verify: verify.as_deref() };
+    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, after, a.starts), a.common.quiet)?;
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;
     if let Some(csv) = &a.csv {

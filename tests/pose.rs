@@ -133,7 +133,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
     assert_eq!(direct["by"]["refine"], "silhouette");
-    assert_eq!(direct["by"]["starts"], 4);
+    assert_eq!(direct["by"]["starts"], 6);
     // One start follows the first pass's best cell alone; none is refused by name.
     let one = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap(), "--starts", "1"], None);
     assert_eq!(one["by"]["starts"], 1);

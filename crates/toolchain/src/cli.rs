@@ -182,8 +182,9 @@ pub struct PredictPoseArgs {
     pub verify: Option<String>,
     /// With --refine silhouette: where the first start's refinement fits poorly, the
     /// later passes and the refinement also run from up to this many of the first
-    /// pass's best cells (30 px apart), keeping the best fit; 1 follows the best cell alone.
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    /// pass's best cells (30 px apart), keeping the best fit (default 6); 1 follows the best
+    /// cell alone.
+    #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub starts: u32,
     #[command(flatten)]
     pub common: Common,
@@ -347,7 +348,7 @@ pub struct EvalArgs {
     pub verify: Option<String>,
     /// add-s with --checkpoint and --refine silhouette: up to this many starts of the
     /// later passes (as predict-pose's --starts).
-    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=16))]
+    #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub starts: u32,
     /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]

@@ -137,15 +137,14 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     assert_eq!(with.len(), without.len());
     assert!(with.iter().zip(without).any(|(x, y)| x["R"] != y["R"]), "the reader moves a tilt");
     // eval says which reader it used.
-    let jf = dir.path().join("adds.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "add-s", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(models.join("pose"))
-        .arg("--json")
-        .arg(&jf));
-    assert_eq!(util::json(&jf)["by"]["tilt"], models.join("tilt").display().to_string());
+    let eval = |out: &str| {
+        let jf = dir.path().join(out);
+        let mut c = toolchain();
+        c.args(["eval", "--metric", "add-s", "--data"]).arg(&data).arg("--checkpoint").arg(models.join("pose"));
+        ok(c.arg("--json").arg(&jf));
+        util::json(&jf)
+    };
+    assert_eq!(eval("adds.json")["by"]["tilt"], models.join("tilt").display().to_string());
 
     // A verifier started from the reader's weights (`init`; `verify`: a fourth output):
     // its loss is logged and validated, and predict-pose and eval take it beside the
@@ -173,15 +172,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let named = predict(&["--verify", models.join("verify").to_str().unwrap()], "named-v.json");
     assert_eq!(beside, named);
     assert_eq!(beside.as_array().unwrap().len(), with.len());
-    let jf = dir.path().join("adds-v.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "add-s", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(models.join("pose"))
-        .arg("--json")
-        .arg(&jf));
-    assert_eq!(util::json(&jf)["by"]["verify"], models.join("verify").display().to_string());
+    assert_eq!(eval("adds-v.json")["by"]["verify"], models.join("verify").display().to_string());
     let out = dir.path().join("bad-v.json");
     let mut c = toolchain();
     c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));

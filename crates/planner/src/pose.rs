@@ -34,7 +34,9 @@ pub enum Refine {
 /// frames): ADD-S 80.7 % with one start, 83.0 % with four always, 82.9 % with four
 /// where the first scores under 1 (a third of the frames), 83.5 % voting among the
 /// four readers' poses (a reading per start, not kept for its cost), 88.2 % if the
-/// right one of six were known. [`Refine::Silhouette`] only.
+/// right one of six were known. With a verifier ([`PoseModel::with_verifier`]) its
+/// logit on each start's refined pose joins the fit score ([`Verified`]), and six starts
+/// are tried ([`STARTS`]). [`Refine::Silhouette`] only.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MultiStart {
     /// How many starts, how far apart.

@@ -1,6 +1,6 @@
 //! Probe: where the full pose step (network, silhouette refinement, tilt reader) still
 //! fails ADD-S @ 0.1 d, and what putting one part of the truth in would give.
-//!   [STARTS=4] cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
+//!   [STARTS=6] [VERIFY=checkpoints/verify] cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
 use burn::tensor::Device;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use std::path::Path;
@@ -11,7 +11,7 @@ fn main() {
     let split = args.get(4).map_or("test", String::as_str);
     let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let device = Device::flex();
-    let n_starts = std::env::var("STARTS").ok().and_then(|s| s.parse().ok()).unwrap_or(4);
+    let n_starts = std::env::var("STARTS").ok().and_then(|s| s.parse().ok()).unwrap_or(planner::pose::STARTS as usize);
     let starts = planner::pose::MultiStart {
         starts: models::pose::Starts { n: n_starts, ..planner::pose::MultiStart::default().starts },
         ..Default::default()
@@ -21,6 +21,10 @@ fn main() {
     let pnet = pnet.to_cpu().expect("plain pose network");
     let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
     let tnet = tnet.to_cpu().expect("plain tilt reader");
+    let verifier = std::env::var("VERIFY").ok().map(|d| {
+        let (cfg, net) = models::checkpoint::load_tilt(Path::new(&d), &device).expect("verifier");
+        (cfg, net.to_cpu().expect("plain verifier"))
+    });
     let obj = train::pose::Object::read(dir).expect("object");
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
@@ -68,8 +72,16 @@ fn main() {
         count += 1;
         let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
         let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
-        // From the starts the commands try (STARTS=1: the first pass's best cell alone).
-        let (net, a) = planner::pose::refine_from_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, &device);
+        // From the starts the commands try (STARTS=1: the first pass's best cell alone),
+        // judged by the verifier VERIFY=DIR where given, as the commands' default.
+        let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+        let judge = |q: &models::pose::Pose| {
+            let Some((vc, vn)) = &verifier else { return 0.0 };
+            let (rq, tq) = q.rt();
+            vn.read(vc, &frame, im.k, &rq, &tq).and_then(|x| x.verify).unwrap_or(0.0)
+        };
+        let judge = verifier.as_ref().map(|_| &judge as planner::pose::Judge);
+        let (net, a) = planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, judge, &device);
         let refused = a == net;
         let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();

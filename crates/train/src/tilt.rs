@@ -18,6 +18,14 @@
 //! validation split, with the same kind of jitter drawn from the seed, the share of those
 //! tilted more than 10 degrees whose sign is right, the mean tilt error in degrees and
 //! the mean depth error (log).
+//!
+//! The verifier (`model.verify`, `[verify]`: [`VerifySpec`]; `recipes/verify-cpu.toml`)
+//! is the same network with a fourth output, the logit that the pose a strip is cut on is
+//! right, trained with the reader's samples and, on `verify.share` of them, strips cut on
+//! pose hypotheses labelled by their ADD-S (only its binary cross-entropy counts there;
+//! the reader's losses are means over the reader's samples). `init` starts a run from a
+//! tilt checkpoint's weights (the verifier's output fresh). Validation adds its accuracy,
+//! ROC AUC and the share of right hypotheses on a hypothesis drawn on each frame.
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
@@ -76,7 +84,7 @@ pub struct VerifySpec {
     /// The share of samples cut on a hypothesis.
     pub share: f32,
     /// Of those, the share on the frame's predicted pose (`[predicted]`'s file, near the
-    /// truth or not) where it has one ...
+    /// truth or not; on the pose elsewhere where the frame has none) ...
     pub predicted: f32,
     /// ... the share on another training frame's true pose (the tool's place and turn in
     /// another view: mostly background here) ...
@@ -90,7 +98,7 @@ pub struct VerifySpec {
     /// ... the pose turned up to this many degrees about a random axis through it ...
     pub angle_deg: f64,
     /// ... and its depth scaled by up to this log ratio either way; each of the three drawn
-    /// as its bound times `u^2`, `u` uniform in -1..1 (mostly small, now and then large).
+    /// as its bound times `u |u|`, `u` uniform in -1..1 (mostly small, now and then large).
     pub depth_log: f64,
     /// The ADD-S threshold of a right pose, in the model's diameters (the paper's 0.1).
     pub threshold: f64,
@@ -867,7 +875,7 @@ mod tests {
         };
         assert_eq!(all(VerifySpec { predicted: 1.0, ..spec() }, 0), predicted);
         assert_eq!(all(VerifySpec { elsewhere: 1.0, ..spec() }, 0), elsewhere);
-        // Without a predicted pose the draw falls through to the perturbed truth.
+        // Without a predicted pose the draw falls to the pose elsewhere.
         let h = hypothesis(
             &cfg,
             &VerifySpec { predicted: 1.0, ..spec() },
@@ -876,7 +884,7 @@ mod tests {
             (None, &elsewhere),
             &mut sample_rng(9, 0),
         );
-        assert_ne!(h, predicted);
+        assert_eq!(h, elsewhere);
         let still = VerifySpec { reversed: 1.0, shift_px: 0.0, angle_deg: 0.0, depth_log: 0.0, ..spec() };
         let (rr, tr) = all(still, 0);
         // The axis point stays; the axis's image turns half round.

@@ -121,6 +121,17 @@ pub fn load_tilt(
     Ok((meta.config, net))
 }
 
+/// [`load_tilt`] with the network's layers read out into plain Rust
+/// (`crate::tilt::TiltCpu`, what the commands run): a reader, or a verifier.
+pub fn load_tilt_cpu(
+    dir: &Path,
+    device: &Device,
+) -> Result<(crate::tilt::TiltConfig, crate::tilt::TiltCpu), CheckpointError> {
+    let (cfg, net) = load_tilt(dir, device)?;
+    let cpu = net.to_cpu().map_err(|e| CheckpointError::Weights(dir.join("model.bpk"), e))?;
+    Ok((cfg, cpu))
+}
+
 /// Reads every weight of `module` now: burnpack weights are read from the file on their
 /// first use, which would otherwise fall into the first forward pass (with a clamped sole
 /// in view, `plan`'s Pix2Pix pass, 13.6 MB).

@@ -104,6 +104,13 @@ pub fn refine_from_starts(
 /// A verifier's logit that a refined pose is right ([`judge_starts`]).
 pub type Judge<'a> = &'a (dyn Fn(&Pose) -> f64 + Sync);
 
+/// The `verifier`'s logit that `pose` is right in `frame` (intrinsics `k`); 0 where it
+/// cannot cut a strip on it (seen end-on), so that the fit score alone decides.
+pub fn verdict((cfg, net): &(TiltConfig, TiltCpu), frame: &geom::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
+    let (r, t) = pose.rt();
+    net.read(cfg, frame, k, &r, &t).and_then(|x| x.verify).unwrap_or(0.0)
+}
+
 /// [`refine_from_starts`] where `judge` (if any) adds its logit on each start's refined
 /// pose to the fit score, as [`MultiStart::verified`] weighs it.
 pub fn judge_starts(
@@ -177,10 +184,8 @@ impl PoseModel {
     /// along the handle; with [`Refine::Silhouette`] only, since
     /// [`Refine::SilhouetteDown`] fixes the sign itself).
     pub fn with_tilt_reader(self, dir: &Path) -> Result<Self, PlanError> {
-        let (cfg, net) =
-            models::checkpoint::load_tilt(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
-        let net = net.to_cpu().map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
-        Ok(Self { tilt: Some((cfg, net)), ..self })
+        let tilt = models::checkpoint::load_tilt_cpu(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
+        Ok(Self { tilt: Some(tilt), ..self })
     }
 
     /// The same model with the verifier of the checkpoint folder `dir` (a tilt checkpoint
@@ -188,16 +193,15 @@ impl PoseModel {
     /// poses beside their fit scores ([`MultiStart::verified`]; [`Refine::Silhouette`]
     /// only). An error naming `dir` where its network does not verify.
     pub fn with_verifier(self, dir: &Path) -> Result<Self, PlanError> {
-        let (cfg, net) =
-            models::checkpoint::load_tilt(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
-        if !cfg.verify {
+        let verifier =
+            models::checkpoint::load_tilt_cpu(dir, &self.device).map_err(|e| PlanError::File(e.to_string()))?;
+        if !verifier.0.verify {
             return Err(PlanError::File(format!(
                 "{}: a tilt reader that does not verify (no `verify` in its config)",
                 dir.display()
             )));
         }
-        let net = net.to_cpu().map_err(|e| PlanError::File(format!("{}: {e}", dir.display())))?;
-        Ok(Self { verifier: Some((cfg, net)), ..self })
+        Ok(Self { verifier: Some(verifier), ..self })
     }
 
     /// The same model with another refinement after the network.
@@ -240,13 +244,8 @@ impl PoseModel {
     /// The network's pose refined on the silhouette, from the starts [`MultiStart`] says.
     fn refined(&self, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Pose {
         let frame = geom::silhouette::Frame { rgb, width: size.0, height: size.1 };
-        // A pose the verifier cannot cut a strip on (seen end-on) gets its fit score alone.
-        let judge = |p: &Pose| {
-            let Some((cfg, net)) = &self.verifier else { return 0.0 };
-            let (r, t) = p.rt();
-            net.read(cfg, &frame, k, &r, &t).and_then(|x| x.verify).unwrap_or(0.0)
-        };
-        let judge: Option<Judge> = self.verifier.as_ref().map(|_| &judge as Judge);
+        let judge = self.verifier.as_ref().map(|v| move |p: &Pose| verdict(v, &frame, k, p));
+        let judge = judge.as_ref().map(|j| j as Judge);
         judge_starts(&self.net, &self.config, (rgb, size, k), self.starts, judge, &self.device).1
     }
 

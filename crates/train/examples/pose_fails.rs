@@ -17,14 +17,8 @@ fn main() {
         ..Default::default()
     };
     // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
-    let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
-    let pnet = pnet.to_cpu().expect("plain pose network");
-    let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
-    let tnet = tnet.to_cpu().expect("plain tilt reader");
-    let verifier = std::env::var("VERIFY").ok().map(|d| {
-        let (cfg, net) = models::checkpoint::load_tilt(Path::new(&d), &device).expect("verifier");
-        (cfg, net.to_cpu().expect("plain verifier"))
-    });
+    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } =
+        train::pose::ProbeChain::load(Path::new(&args[1]), Path::new(&args[2]), &device);
     let obj = train::pose::Object::read(dir).expect("object");
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
@@ -75,12 +69,8 @@ fn main() {
         // From the starts the commands try (STARTS=1: the first pass's best cell alone),
         // judged by the verifier VERIFY=DIR where given, as the commands' default.
         let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
-        let judge = |q: &models::pose::Pose| {
-            let Some((vc, vn)) = &verifier else { return 0.0 };
-            let (rq, tq) = q.rt();
-            vn.read(vc, &frame, im.k, &rq, &tq).and_then(|x| x.verify).unwrap_or(0.0)
-        };
-        let judge = verifier.as_ref().map(|_| &judge as planner::pose::Judge);
+        let judge = verifier.as_ref().map(|v| move |q: &models::pose::Pose| planner::pose::verdict(v, &frame, im.k, q));
+        let judge = judge.as_ref().map(|j| j as planner::pose::Judge);
         let (net, a) = planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, judge, &device);
         let refused = a == net;
         let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());

@@ -29,16 +29,13 @@ fn main() {
     let depths: Vec<f64> =
         std::env::var("DEPTHS").map_or(Vec::new(), |v| v.split(',').filter_map(|x| x.parse().ok()).collect());
     let device = Device::flex();
-    let (pcfg, pnet) = models::checkpoint::load_pose(Path::new(&args[1]), &device).expect("pose");
-    let pnet = pnet.to_cpu().expect("plain pose network");
-    let (tcfg, tnet) = models::checkpoint::load_tilt(Path::new(&args[2]), &device).expect("tilt");
-    let tnet = tnet.to_cpu().expect("plain tilt reader");
-    // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's final
-    // pose joins the fit score in the choice, at the weights printed.
-    let verifier = std::env::var("VERIFY").ok().map(|d| {
-        let (cfg, net) = models::checkpoint::load_tilt(Path::new(&d), &device).expect("verifier");
-        (cfg, net.to_cpu().expect("plain verifier"))
-    });
+    // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's pose
+    // joins the fit score in the choice, at the weights printed.
+    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } =
+        train::pose::ProbeChain::load(Path::new(&args[1]), Path::new(&args[2]), &device);
+    // VERIFY_ON=refined: the verdict on each start's refined pose, before the reader (as
+    // the commands judge them).
+    let on_refined = std::env::var("VERIFY_ON").is_ok_and(|v| v == "refined");
     let weights = [0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 1e6];
     let mut by_verify = vec![0usize; weights.len()];
     // The first start kept alone where its score (with the verifier's term) is at least
@@ -104,15 +101,11 @@ fn main() {
         };
         by_fit += usize::from(ok[best(&|i| (fits[i].0, 0.0))]);
         let verdicts: Vec<f64> = match &verifier {
-            // VERIFY_ON=refined: the verdict on each start's refined pose, before the reader.
-            Some((vc, vn)) => if std::env::var("VERIFY_ON").is_ok_and(|v| v == "refined") { &refined } else { &fins }
-                .iter()
-                .map(|p| {
-                    let (rp, tp) = p.rt();
-                    let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
-                    vn.read(vc, &frame, k, &rp, &tp).and_then(|x| x.verify).unwrap_or(-20.0)
-                })
-                .collect(),
+            Some(v) => {
+                let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+                let judged = if on_refined { &refined } else { &fins };
+                judged.iter().map(|p| planner::pose::verdict(v, &frame, k, p)).collect()
+            }
             None => vec![0.0; fins.len()],
         };
         for (w, n) in weights.iter().zip(by_verify.iter_mut()) {

@@ -189,6 +189,31 @@ impl Object {
     }
 }
 
+/// The commands' pose chain in plain Rust, for the probes in `examples/`: the pose
+/// checkpoint's network, the tilt reader's and, where the environment's `VERIFY` names
+/// one, the verifier's (`planner::pose::MultiStart`). Panics on a bad folder (a probe).
+pub struct ProbeChain {
+    /// The pose network.
+    pub pose: (PoseConfig, models::pose::PoseCpu),
+    /// The tilt reader.
+    pub tilt: (models::tilt::TiltConfig, models::tilt::TiltCpu),
+    /// The verifier `$VERIFY` names, if any.
+    pub verifier: Option<(models::tilt::TiltConfig, models::tilt::TiltCpu)>,
+}
+
+impl ProbeChain {
+    /// Loads `pose` and `tilt` (checkpoint folders) and `$VERIFY` on `device`.
+    pub fn load(pose: &Path, tilt: &Path, device: &Device) -> Self {
+        let (pcfg, pnet) = models::checkpoint::load_pose(pose, device).expect("pose");
+        let tilt_cpu = |d: &Path| models::checkpoint::load_tilt_cpu(d, device).expect("tilt reader or verifier");
+        Self {
+            pose: (pcfg, pnet.to_cpu().expect("plain pose network")),
+            tilt: tilt_cpu(tilt),
+            verifier: std::env::var("VERIFY").ok().map(|d| tilt_cpu(Path::new(&d))),
+        }
+    }
+}
+
 /// A recipe's network with a weights file, for the BOP folder `dir`'s object (the probes
 /// in `examples/`): its config (`config_of` at the renders' focal length, 615 px, and 640
 /// x 480 frames), the network on `device`, and the object.

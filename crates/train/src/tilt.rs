@@ -541,11 +541,8 @@ fn init_from(dir: &std::path::Path, cfg: &TiltConfig, device: &Device) -> Result
     let (w_old, w_new) =
         (values(old.fc2.weight.val().reshape([h * a]))?, values(fresh.fc2.weight.val().reshape([h * b]))?);
     // `[d_input, d_output]`: row `i` holds input `i`'s weights to every output.
-    let w: Vec<f32> = (0..h)
-        .flat_map(|i| {
-            w_old[i * a..(i + 1) * a].iter().chain(&w_new[i * b + a..(i + 1) * b]).copied().collect::<Vec<_>>()
-        })
-        .collect();
+    let w: Vec<f32> =
+        w_old.chunks_exact(a).zip(w_new.chunks_exact(b)).flat_map(|(o, n)| o.iter().chain(&n[a..])).copied().collect();
     let bias = |l: &burn::nn::Linear| l.bias.as_ref().map(|b| values(b.val())).transpose();
     let (b_old, b_new) = (bias(&old.fc2)?.ok_or("init: no bias")?, bias(&fresh.fc2)?.ok_or("init: no bias")?);
     let bias: Vec<f32> = b_old.iter().chain(&b_new[a..]).copied().collect();

@@ -1,5 +1,5 @@
 //! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
-//! [--refine silhouette|none] [--tilt DIR|none] [--verify DIR|none] [--starts 4]`.
+//! [--refine silhouette|none] [--tilt DIR|none] [--verify DIR|none] [--starts 6]`.
 
 use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
@@ -38,7 +38,9 @@ fn beside(checkpoint: &Path, flag: Option<&str>, name: &str) -> Option<PathBuf> 
 /// The models after the pose network: the tilt reader's folder and the verifier's.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct After<'a> {
+    /// The tilt reader's folder ([`tilt_dir`]).
     pub tilt: Option<&'a Path>,
+    /// The verifier's folder ([`verify_dir`]).
     pub verify: Option<&'a Path>,
 }
 

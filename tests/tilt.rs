@@ -149,6 +149,23 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // A verifier started from the reader's weights (`init`; `verify`: a fourth output):
     // its loss is logged and validated, and predict-pose and eval take it beside the
     // pose checkpoint (`verify`) or as named; a reader that does not verify is refused.
+    // It learns from every start's refined pose of some training frames too
+    // (`predict-pose --all-starts`: one result per start, before the reader).
+    let starts = dir.path().join("train-starts.json");
+    ok(toolchain()
+        .args(["predict-pose", "--quiet", "--all-starts", "--starts", "3", "--split", "train_pbr"])
+        .arg("--checkpoint")
+        .arg(models.join("pose"))
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&starts));
+    let hyps = util::json(&starts);
+    let hyps = hyps.as_array().unwrap();
+    let frames = util::json(&preds).as_array().unwrap().len();
+    assert_eq!(hyps.len(), 3 * frames, "three starts for each frame");
+    assert!(hyps.chunks(3).all(|c| c.iter().all(|h| h["im_id"] == c[0]["im_id"] && h["scene_id"] == c[0]["scene_id"])));
+    assert!(hyps.chunks(3).any(|c| c[0]["t"] != c[1]["t"]), "the starts differ");
     let verify_recipe = dir.path().join("verify-test.toml");
     let verify_text = recipe_text
         .replace("seed = 3\n", &format!("seed = 3\ninit = {:?}\n", models.join("tilt").display().to_string()))
@@ -168,6 +185,20 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let (first, last) = (v[0]["losses"]["tilt_l1"].as_f64().unwrap(), a[3]["losses"]["tilt_l1"].as_f64().unwrap());
     let fresh = a[0]["losses"]["tilt_l1"].as_f64().unwrap();
     assert!((first - last).abs() < (fresh - last).abs() + 1e-9, "{first} {last} {fresh}");
+    // With the starts among its hypotheses it trains on other samples.
+    let starts_recipe = dir.path().join("verify-starts.toml");
+    // (The starts' share takes the place of the pose elsewhere's, its fallback, so that
+    // only a drawn start changes a sample.)
+    let on_starts = format!("elsewhere = 0.0\nstarts = 0.15\nstarts_train = {:?}", starts.display().to_string());
+    std::fs::write(&starts_recipe, verify_text.replace("elsewhere = 0.15", &on_starts)).unwrap();
+    ok(&mut util::train_in("tilt", dir.path(), &data, &starts_recipe, ("runs-s", "ck-s"), &[]));
+    let s = util::jsonl(&dir.path().join("ck-s/log.jsonl"));
+    assert!(s.iter().all(|l| l["losses"]["verify_bce"].is_number()), "{s:?}");
+    let bce =
+        |log: &[serde_json::Value]| log.iter().map(|l| l["losses"]["verify_bce"].as_f64().unwrap()).collect::<Vec<_>>();
+    assert_ne!(bce(&s), bce(&v), "the starts change the verifier's samples");
+    // --limit: the first images only.
+    assert_eq!(predict(&["--limit", "2"], "two.json").as_array().unwrap().len(), 2);
     let beside = predict(&[], "beside.json");
     let named = predict(&["--verify", models.join("verify").to_str().unwrap()], "named-v.json");
     assert_eq!(beside, named);
@@ -225,6 +256,12 @@ fn bad_tilt_recipes_and_data_are_named() {
     fails_with(&mut cmd(&data), "share must be between 0 and 1");
     std::fs::write(&recipe, verifier.replace("seed = 3\n", "seed = 3\ninit = \"no-such-reader\"\n") + VERIFY).unwrap();
     fails_with(&mut cmd(&data), "no-such-reader");
+    std::fs::write(&recipe, verifier.clone() + &VERIFY.replace("predicted = 0.35", "predicted = 0.35\nstarts = 0.2"))
+        .unwrap();
+    fails_with(&mut cmd(&data), "starts needs starts_train");
+    let no_starts = "predicted = 0.35\nstarts = 0.2\nstarts_train = \"no-such-starts.json\"";
+    std::fs::write(&recipe, verifier.clone() + &VERIFY.replace("predicted = 0.35", no_starts)).unwrap();
+    fails_with(&mut cmd(&data), "no-such-starts.json");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a BOP split");
     assert!(!dir.path().join("ck").exists());

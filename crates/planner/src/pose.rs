@@ -130,12 +130,7 @@ pub fn judge_starts(
         None => (0.0, starts.accept),
     };
     let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
-    let fit = |c: &[f64; 3]| {
-        let p = net.follow(cfg, rgb, size, k, cfg.passes, *c, device);
-        let (a, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
-        let verdict = judge.map_or(0.0, |j| weight * j(&a));
-        (fit_score(a.score, f.as_ref()) + verdict, p, a)
-    };
+    let fit = |c: &[f64; 3]| refine_start(net, cfg, (rgb, size, k), *c, judge.map(|j| (j, weight)), device);
     let best = fit(&first.starts[0]);
     if best.0 >= accept {
         return (best.1, best.2);
@@ -145,6 +140,48 @@ pub fn judge_starts(
     let best = others.into_iter().fold(best, |b, x| if x.0 > b.0 { x } else { b });
     (best.1, best.2)
 }
+
+/// One start `c` of the later passes (`models::pose::PoseCpu::follow`) and its silhouette
+/// refinement, scored by [`fit_score`] plus `judge`'s logit times its weight: (score, the
+/// network's pose, the refined one).
+fn refine_start(
+    net: &PoseCpu,
+    cfg: &PoseConfig,
+    (rgb, size, k): (&[u8], (usize, usize), [f64; 4]),
+    c: [f64; 3],
+    judge: Option<(Judge, f64)>,
+    device: &Device,
+) -> (f64, Pose, Pose) {
+    let p = net.follow(cfg, rgb, size, k, cfg.passes, c, device);
+    let (a, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
+    let verdict = judge.map_or(0.0, |(j, weight)| weight * j(&a));
+    (fit_score(a.score, f.as_ref()) + verdict, p, a)
+}
+
+/// Every start [`MultiStart`] gives the frame, each run to its refined pose whatever the
+/// first one scores, with its score as [`judge_starts`] weighs it: the hypotheses a verifier
+/// chooses among (`predict-pose --all-starts`), in the first pass's order. Empty where the
+/// config has one pass or a depth pass.
+pub fn all_starts(
+    net: &PoseCpu,
+    cfg: &PoseConfig,
+    frame: (&[u8], (usize, usize), [f64; 4]),
+    starts: MultiStart,
+    judge: Option<Judge>,
+    device: &Device,
+) -> Vec<(f64, Pose)> {
+    if cfg.passes < 2 || cfg.depth_pass.is_some() {
+        return Vec::new();
+    }
+    let (rgb, size, k) = frame;
+    let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
+    let judge = judge.map(|j| (j, starts.verified.weight));
+    first.starts.par_iter().map(|c| refine_start(net, cfg, frame, *c, judge, device)).map(|(s, _, a)| (s, a)).collect()
+}
+
+/// The score a start's pose result gets where nothing was refined (its [`fit_score`] is
+/// minus infinity, which JSON cannot hold).
+pub const NO_FIT: f64 = -1e9;
 
 /// A loaded pose checkpoint.
 #[derive(Debug)]
@@ -247,6 +284,33 @@ impl PoseModel {
         let judge = self.verifier.as_ref().map(|v| move |p: &Pose| verdict(v, &frame, k, p));
         let judge = judge.as_ref().map(|j| j as Judge);
         judge_starts(&self.net, &self.config, (rgb, size, k), self.starts, judge, &self.device).1
+    }
+
+    /// [`all_starts`] in an interleaved RGB frame (the verifier, if any, judging), for
+    /// [`Refine::Silhouette`]; an error where the network has one pass or a depth pass.
+    pub fn all_starts(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Vec<(f64, Pose)>, PlanError> {
+        if rgb.len() != w * h * 3 || w == 0 || h == 0 {
+            return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
+        }
+        if self.config.passes < 2 || self.config.depth_pass.is_some() {
+            return Err(PlanError::File("a pose network with one pass or a depth pass has no starts".into()));
+        }
+        let frame = geom::silhouette::Frame { rgb, width: w, height: h };
+        let judge = self.verifier.as_ref().map(|v| move |p: &Pose| verdict(v, &frame, k, p));
+        let judge = judge.as_ref().map(|j| j as Judge);
+        Ok(all_starts(&self.net, &self.config, (rgb, (w, h), k), self.starts, judge, &self.device))
+    }
+
+    /// The pose results of every start in one image of a BOP split ([`PoseModel::all_starts`];
+    /// each result's score the start's, [`NO_FIT`] where the refinement found nothing).
+    pub fn all_starts_image(&self, im: &SplitImage) -> Result<Vec<PoseResult>, PlanError> {
+        let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
+        let size = (img.width as usize, img.height as usize);
+        let starts = self.all_starts(&img.into_rgb(), size, im.k)?;
+        Ok(starts
+            .iter()
+            .map(|(score, p)| PoseResult { score: score.max(NO_FIT), ..pose_result(p, im.scene_id, im.im_id) })
+            .collect())
     }
 
     /// The pose result of one image of a BOP split (object 1, the tool).

@@ -186,6 +186,15 @@ pub struct PredictPoseArgs {
     /// cell alone.
     #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub starts: u32,
+    /// With --refine silhouette: every start's refined pose (all --starts of them, each
+    /// with its fit score, and the verifier's logit where there is one), before the tilt
+    /// reader: the hypotheses a verifier learns to choose among (`[verify] starts` of
+    /// `train tilt`). One result per start, not per image.
+    #[arg(long)]
+    pub all_starts: bool,
+    /// Only the first this many images of the split.
+    #[arg(long)]
+    pub limit: Option<usize>,
     #[command(flatten)]
     pub common: Common,
 }

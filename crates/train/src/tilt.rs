@@ -86,6 +86,15 @@ pub struct VerifySpec {
     /// Of those, the share on the frame's predicted pose (`[predicted]`'s file, near the
     /// truth or not; on the pose elsewhere where the frame has none) ...
     pub predicted: f32,
+    /// ... the share on one of the frame's starts (`starts_train`'s file: `predict-pose
+    /// --all-starts`, the very hypotheses the verifier chooses among at inference; one
+    /// drawn uniformly, on the pose elsewhere where the frame has none) ...
+    #[serde(default)]
+    pub starts: f32,
+    /// The pose results file of [`VerifySpec::starts`], several results an image, its path
+    /// relative to the working directory (as `[predicted]`'s).
+    #[serde(default)]
+    pub starts_train: Option<String>,
     /// ... the share on another training frame's true pose (the tool's place and turn in
     /// another view: mostly background here) ...
     pub elsewhere: f32,
@@ -238,12 +247,16 @@ struct Item {
     im: SplitImage,
     near: Option<Rt>,
     any: Option<Rt>,
+    /// The frame's starts ([`VerifySpec::starts`]).
+    starts: Vec<Rt>,
 }
 
 /// The predicted pose of every frame in `items` (see [`Predicted`]); the pose results file
 /// is an error naming it where it cannot be read.
 fn with_predictions(cfg: &TiltConfig, items: Vec<SplitImage>, p: Option<&Predicted>) -> Result<Vec<Item>, TrainError> {
-    let Some(p) = p else { return Ok(items.into_iter().map(|im| Item { im, near: None, any: None }).collect()) };
+    let Some(p) = p else {
+        return Ok(items.into_iter().map(|im| Item { im, near: None, any: None, starts: Vec::new() }).collect());
+    };
     let path = std::path::Path::new(&p.train);
     let results: Vec<formats::bop::PoseResult> = formats::io::read_json(path)?;
     let poses: std::collections::HashMap<(u32, u32), &formats::bop::PoseResult> =
@@ -267,13 +280,37 @@ fn with_predictions(cfg: &TiltConfig, items: Vec<SplitImage>, p: Option<&Predict
                     && g1.1.angle(&g0.1).to_degrees() <= p.max_angle_deg
                     && depth_log(cfg, (&r, &t), (rp, tp)).abs() <= p.max_depth_log
             });
-            Item { im, near, any }
+            Item { im, near, any, starts: Vec::new() }
         })
         .collect();
     if found == 0 {
         return Err(TrainError::Invalid(format!("{}: no pose result for any training frame", path.display())));
     }
     Ok(out)
+}
+
+/// `items` with the starts of `spec.starts_train`'s file ([`VerifySpec::starts`]), in the
+/// file's order; an error naming the file where it cannot be read or gives no training
+/// frame a start.
+fn with_starts(mut items: Vec<Item>, spec: Option<&VerifySpec>) -> Result<Vec<Item>, TrainError> {
+    let Some(file) = spec.and_then(|s| s.starts_train.as_ref()) else { return Ok(items) };
+    let path = std::path::Path::new(file);
+    let results: Vec<formats::bop::PoseResult> = formats::io::read_json(path)?;
+    let mut by_image: std::collections::HashMap<(u32, u32), Vec<Rt>> = std::collections::HashMap::new();
+    for q in results.iter().filter(|r| r.obj_id == 1) {
+        by_image.entry((q.scene_id, q.im_id)).or_default().push((Matrix3::from_row_slice(&q.r), Vector3::from(q.t)));
+    }
+    let mut found = false;
+    for it in &mut items {
+        if let Some(v) = by_image.remove(&(it.im.scene_id, it.im.im_id)) {
+            found = true;
+            it.starts = v;
+        }
+    }
+    if !found {
+        return Err(TrainError::Invalid(format!("{}: no pose result for any training frame", path.display())));
+    }
+    Ok(items)
 }
 
 /// What the verifier's samples need beside the frame: the spec, the model's scoring
@@ -286,14 +323,14 @@ struct VerifyCtx {
 }
 
 /// A pose hypothesis for a verifier's sample of the frame whose true pose is `(r, t)`,
-/// drawn as [`VerifySpec`] says: the frame's `predicted` pose, the pose `elsewhere` (another
-/// frame's truth), or the truth (turned end for end or not) perturbed.
+/// drawn as [`VerifySpec`] says: the frame's `predicted` pose, one of its `starts`, the pose
+/// `elsewhere` (another frame's truth), or the truth (turned end for end or not) perturbed.
 fn hypothesis(
     cfg: &TiltConfig,
     spec: &VerifySpec,
     (r, t): (&Matrix3<f64>, &Vector3<f64>),
     k: [f64; 4],
-    (predicted, elsewhere): (Option<&Rt>, &Rt),
+    (predicted, starts, elsewhere): (Option<&Rt>, &[Rt], &Rt),
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> Rt {
     let choice = rng.random::<f32>();
@@ -302,12 +339,16 @@ fn hypothesis(
     {
         return *p;
     }
-    if choice < spec.predicted + spec.elsewhere {
+    let to_starts = spec.predicted + spec.starts;
+    if choice >= spec.predicted && choice < to_starts && !starts.is_empty() {
+        return starts[rng.random_range(0..starts.len())];
+    }
+    if choice < to_starts + spec.elsewhere {
         return *elsewhere;
     }
     let c = models::tilt::axis_point(cfg, r, t);
     let mut rr = *r;
-    if choice < spec.predicted + spec.elsewhere + spec.reversed {
+    if choice < to_starts + spec.elsewhere + spec.reversed {
         rr = Rotation3::from_axis_angle(&Unit::new_normalize(c), std::f64::consts::PI).into_inner() * rr;
     }
     // Signed `bound * u * |u|`: mostly small, now and then near the bound.
@@ -343,7 +384,7 @@ fn depth_log(
 enum On<'a> {
     Jittered,
     Predicted(&'a Rt),
-    Hypothesis { predicted: Option<&'a Rt>, elsewhere: &'a Rt, ctx: &'a VerifyCtx },
+    Hypothesis { predicted: Option<&'a Rt>, starts: &'a [Rt], elsewhere: &'a Rt, ctx: &'a VerifyCtx },
 }
 
 /// One sample: the strip (planar RGB, 0..1), the true tilt (radians), the depth's log
@@ -373,8 +414,8 @@ fn load_sample(
         On::Predicted((rp, tp)) => {
             (models::tilt::strip(cfg, &frame, im.k, rp, tp, Jitter::default()), depth_log(cfg, (&r, &t), (rp, tp)))
         }
-        On::Hypothesis { predicted, elsewhere, ctx } => {
-            let (rh, th) = hypothesis(cfg, &ctx.spec, (&r, &t), im.k, (predicted, elsewhere), rng);
+        On::Hypothesis { predicted, starts, elsewhere, ctx } => {
+            let (rh, th) = hypothesis(cfg, &ctx.spec, (&r, &t), im.k, (predicted, starts, elsewhere), rng);
             let adds = geom::frames::add_errors(&ctx.vertices, (&r, &t), (&rh, &th)).1;
             verify = Some(if adds < ctx.spec.threshold * ctx.diameter { 1.0 } else { 0.0 });
             match models::tilt::strip(cfg, &frame, im.k, &rh, &th, Jitter::default()) {
@@ -451,7 +492,12 @@ fn make_batch(
                     return load_sample(
                         cfg,
                         &item.im,
-                        On::Hypothesis { predicted: item.any.as_ref(), elsewhere: &elsewhere, ctx },
+                        On::Hypothesis {
+                            predicted: item.any.as_ref(),
+                            starts: &item.starts,
+                            elsewhere: &elsewhere,
+                            ctx,
+                        },
                         aug,
                         &mut rng,
                         true,
@@ -579,6 +625,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let items = with_predictions(&cfg, items, recipe.predicted.as_ref())?;
     let share = recipe.predicted.as_ref().map_or(0.0, |p| p.share);
     let verify = verify_ctx(&recipe, &data).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
+    let items = with_starts(items, verify.as_ref().map(|v| &v.spec))?;
     let ad = device.clone().autodiff();
     ad.seed(recipe.seed);
     let run = Run::new(&job.runs, "tilt");
@@ -645,14 +692,18 @@ fn verify_ctx(recipe: &TiltRecipe, data: &std::path::Path) -> Result<Option<Veri
     let shares = [
         ("share", spec.share),
         ("predicted", spec.predicted),
+        ("starts", spec.starts),
         ("elsewhere", spec.elsewhere),
         ("reversed", spec.reversed),
     ];
     if let Some((name, v)) = shares.iter().find(|(_, v)| !(0.0..=1.0).contains(v)) {
         return Err(format!("[verify] {name} must be between 0 and 1, not {v}"));
     }
-    if spec.predicted + spec.elsewhere + spec.reversed > 1.0 {
-        return Err("[verify] predicted + elsewhere + reversed must be at most 1".into());
+    if spec.predicted + spec.starts + spec.elsewhere + spec.reversed > 1.0 {
+        return Err("[verify] predicted + starts + elsewhere + reversed must be at most 1".into());
+    }
+    if spec.starts > 0.0 && spec.starts_train.is_none() {
+        return Err("[verify] starts needs starts_train, the pose results of predict-pose --all-starts".into());
     }
     if spec.threshold.is_nan() || spec.threshold <= 0.0 {
         return Err(format!("[verify] threshold must be positive, not {}", spec.threshold));
@@ -684,7 +735,7 @@ fn validate(
                 return load_sample(
                     cfg,
                     &val[i],
-                    On::Hypothesis { predicted: None, elsewhere: &elsewhere, ctx },
+                    On::Hypothesis { predicted: None, starts: &[], elsewhere: &elsewhere, ctx },
                     &recipe.augment,
                     &mut rng,
                     false,
@@ -822,6 +873,8 @@ mod tests {
         VerifySpec {
             share: 0.5,
             predicted: 0.0,
+            starts: 0.0,
+            starts_train: None,
             elsewhere: 0.0,
             reversed: 0.0,
             shift_px: 20.0,
@@ -848,10 +901,10 @@ mod tests {
         let predicted = (r, t + Vector3::new(1.0, 2.0, 3.0));
         let (mut big, mut small) = (0, 0);
         for p in 0..300 {
-            let h = hypothesis(&cfg, &spec(), (&r, &t), k, (Some(&predicted), &elsewhere), &mut sample_rng(9, p));
+            let h = hypothesis(&cfg, &spec(), (&r, &t), k, (Some(&predicted), &[], &elsewhere), &mut sample_rng(9, p));
             assert_eq!(
                 h,
-                hypothesis(&cfg, &spec(), (&r, &t), k, (Some(&predicted), &elsewhere), &mut sample_rng(9, p))
+                hypothesis(&cfg, &spec(), (&r, &t), k, (Some(&predicted), &[], &elsewhere), &mut sample_rng(9, p))
             );
             let ch = models::tilt::axis_point(&cfg, &h.0, &h.1);
             let d = px(&ch) - px(&c);
@@ -868,7 +921,7 @@ mod tests {
         assert!(small > 100 && big > 30, "{small} {big}");
         // The shares pick the predicted pose, the pose elsewhere and the reversed truth.
         let all = |s: VerifySpec, p: u64| {
-            hypothesis(&cfg, &s, (&r, &t), k, (Some(&predicted), &elsewhere), &mut sample_rng(9, p))
+            hypothesis(&cfg, &s, (&r, &t), k, (Some(&predicted), &[], &elsewhere), &mut sample_rng(9, p))
         };
         assert_eq!(all(VerifySpec { predicted: 1.0, ..spec() }, 0), predicted);
         assert_eq!(all(VerifySpec { elsewhere: 1.0, ..spec() }, 0), elsewhere);
@@ -878,9 +931,29 @@ mod tests {
             &VerifySpec { predicted: 1.0, ..spec() },
             (&r, &t),
             k,
-            (None, &elsewhere),
+            (None, &[], &elsewhere),
             &mut sample_rng(9, 0),
         );
+        assert_eq!(h, elsewhere);
+        // The starts' share draws each of the frame's starts, and the pose elsewhere where
+        // it has none.
+        let starts = [(r, t + Vector3::new(5.0, 0.0, 0.0)), (r, t + Vector3::new(0.0, 5.0, 0.0))];
+        let on_starts = VerifySpec { starts: 1.0, ..spec() };
+        let drawn: Vec<Rt> = (0..40)
+            .map(|p| {
+                hypothesis(
+                    &cfg,
+                    &on_starts,
+                    (&r, &t),
+                    k,
+                    (Some(&predicted), &starts, &elsewhere),
+                    &mut sample_rng(9, p),
+                )
+            })
+            .collect();
+        assert!(drawn.iter().all(|h| starts.contains(h)));
+        assert!(starts.iter().all(|s| drawn.contains(s)));
+        let h = hypothesis(&cfg, &on_starts, (&r, &t), k, (Some(&predicted), &[], &elsewhere), &mut sample_rng(9, 0));
         assert_eq!(h, elsewhere);
         let still = VerifySpec { reversed: 1.0, shift_px: 0.0, angle_deg: 0.0, depth_log: 0.0, ..spec() };
         let (rr, tr) = all(still, 0);

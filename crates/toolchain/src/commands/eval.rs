@@ -57,7 +57,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 let tilt = super::predict_pose::tilt_dir(&ckpt, a.tilt.as_deref());
                 let verify = super::predict_pose::verify_dir(&ckpt, a.verify.as_deref());
                 let after = super::predict_pose::After { tilt: tilt.as_deref(), verify: verify.as_deref() };
-                let results = super::predict_pose::predict(&ckpt, &data, &a.split, (a.refine, after, a.starts), false)?;
+                let results =
+                    super::predict_pose::predict(&ckpt, &data, (&a.split, None), (a.refine, after, a.starts), false)?;
                 let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
                 let mut report = eval::add_s_of(&data, &a.split, &poses, a.visib_gt_min).with_context(|| {
                     format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)

@@ -1,5 +1,5 @@
 //! `toolchain predict-pose --checkpoint checkpoints/pose --data BOP_DIR [--split test] --out PRED.json [--csv F]
-//! [--refine silhouette|none] [--tilt DIR|none] [--verify DIR|none] [--starts 6]`.
+//! [--refine silhouette|none] [--tilt DIR|none] [--verify DIR|none] [--starts 6] [--all-starts] [--limit N]`.
 
 use crate::cli::{PoseRefine, PredictPoseArgs};
 use anyhow::Context;
@@ -44,16 +44,36 @@ pub struct After<'a> {
     pub verify: Option<&'a Path>,
 }
 
-/// The pose results of every image of `split` with their run times (seconds); `after`
-/// the reader's and the verifier's folders ([`tilt_dir`], [`verify_dir`]), used with
-/// `--refine silhouette`, as are `starts` (`planner::pose::MultiStart`).
+/// The pose results of every image of `split` (its first `limit`, where given) with their
+/// run times (seconds); `after` the reader's and the verifier's folders ([`tilt_dir`],
+/// [`verify_dir`]), used with `--refine silhouette`, as are `starts`
+/// (`planner::pose::MultiStart`).
 pub fn predict(
     checkpoint: &Path,
     data: &Path,
-    split: &str,
+    (split, limit): (&str, Option<usize>),
     (refine, after, starts): (PoseRefine, After, u32),
     quiet: bool,
 ) -> anyhow::Result<Vec<(PoseResult, f64)>> {
+    let model = load(checkpoint, (refine, after, starts))?;
+    each_image(data, (split, limit), quiet, |im| Ok(vec![model.predict_image(im)?]))
+}
+
+/// As [`predict`] with `--all-starts`: every start's refined pose before the tilt reader
+/// (`planner::pose::PoseModel::all_starts`), each with its frame's run time.
+pub fn predict_all_starts(
+    checkpoint: &Path,
+    data: &Path,
+    (split, limit): (&str, Option<usize>),
+    (after, starts): (After, u32),
+    quiet: bool,
+) -> anyhow::Result<Vec<(PoseResult, f64)>> {
+    let model = load(checkpoint, (PoseRefine::Silhouette, After { tilt: None, ..after }, starts))?;
+    each_image(data, (split, limit), quiet, |im| model.all_starts_image(im))
+}
+
+/// The pose checkpoint with what follows it ([`predict`]).
+fn load(checkpoint: &Path, (refine, after, starts): (PoseRefine, After, u32)) -> anyhow::Result<PoseModel> {
     let mut model = PoseModel::load(checkpoint)
         .with_context(|| format!("loading {}", checkpoint.display()))?
         .with_refine(refine.into())
@@ -67,13 +87,25 @@ pub fn predict(
     if let Some(dir) = after.verify {
         model = model.with_verifier(dir).with_context(|| format!("loading the verifier {}", dir.display()))?;
     }
-    let images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
+    Ok(model)
+}
+
+/// `results` of each image of the split (its first `limit`), each with the image's run time.
+fn each_image(
+    data: &Path,
+    (split, limit): (&str, Option<usize>),
+    quiet: bool,
+    results: impl Fn(&formats::bop::SplitImage) -> Result<Vec<PoseResult>, planner::PlanError>,
+) -> anyhow::Result<Vec<(PoseResult, f64)>> {
+    let mut images = formats::bop::read_split(data, split).with_context(|| format!("reading {}", data.display()))?;
+    images.truncate(limit.unwrap_or(usize::MAX));
     let bar = crate::progress::bar(images.len() as u64, "poses", quiet);
     let mut out = Vec::with_capacity(images.len());
     for im in &images {
         let t0 = Instant::now();
-        let r = model.predict_image(im).with_context(|| format!("predicting {}", im.rgb.display()))?;
-        out.push((r, t0.elapsed().as_secs_f64()));
+        let rs = results(im).with_context(|| format!("predicting {}", im.rgb.display()))?;
+        let time = t0.elapsed().as_secs_f64();
+        out.extend(rs.into_iter().map(|r| (r, time)));
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -84,7 +116,15 @@ pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
     let tilt = tilt_dir(&a.checkpoint, a.tilt.as_deref());
     let verify = verify_dir(&a.checkpoint, a.verify.as_deref());
     let after = After { tilt: tilt.as_deref(), verify: verify.as_deref() };
-    let results = predict(&a.checkpoint, &a.data, &a.split, (a.refine, after, a.starts), a.common.quiet)?;
+    let images = (a.split.as_str(), a.limit);
+    let results = if a.all_starts {
+        if a.refine != PoseRefine::Silhouette {
+            anyhow::bail!("--all-starts needs --refine silhouette (the starts are the silhouette refinement's)");
+        }
+        predict_all_starts(&a.checkpoint, &a.data, images, (after, a.starts), a.common.quiet)?
+    } else {
+        predict(&a.checkpoint, &a.data, images, (a.refine, after, a.starts), a.common.quiet)?
+    };
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;
     if let Some(csv) = &a.csv {

@@ -3,7 +3,8 @@
 //! tilt), the reader's depth readings on it, and the ADD-S error with that pose moved
 //! along its axis point's ray by exp(s), s in -0.2..0.2 step 0.005, as one CSV line
 //! (also the errors of the network's pose, the refined one, the network's pose corrected
-//! by the reader without the refinement, and the refinement's fit). On stderr: ADD-S @
+//! by the reader without the refinement, the refinement's fit, and the verifier's logits
+//! on the refined pose and the chain's). On stderr: ADD-S @
 //! 0.1 d of the chain, of the same without its depth step and with the true depth, and
 //! the median depth errors (log) before the step and of the reader's reading.
 //!   [VERIFY=checkpoints/verify] cargo run --release -p train --example pose_depth -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]] > F.csv
@@ -25,7 +26,7 @@ fn main() {
     let items = formats::bop::read_split(dir, split).expect("split");
     let steps: Vec<f64> = (-40..=40).map(|i| f64::from(i) * 0.005).collect();
     println!(
-        "file,vis,diam,tilt_true,tilt_own,d_true,read_a,read_q,read_q2,logit,verify,z,shipped,e_net,e_a,e_netc,score,measured,misfit,ratio,stretch,{}",
+        "file,vis,diam,tilt_true,tilt_own,d_true,read_a,read_q,read_q2,logit,verify,z,shipped,e_net,e_a,e_netc,score,measured,misfit,ratio,stretch,v_a,v_p,{}",
         steps.iter().map(|s| format!("e{s:.3}")).collect::<Vec<_>>().join(",")
     );
     let (mut ok, mut count) = ([0usize; 3], 0usize);
@@ -85,9 +86,18 @@ fn main() {
             let fit = fit.map_or("nan,nan,nan,nan".to_string(), |f| {
                 format!("{},{:.3},{:.4},{:.4}", f.measured, f.misfit, f.ratio, f.stretch)
             });
-            let extra =
-                format!("{:.2},{:.2},{:.2},{:.3},{fit}", err(&rn, &tn), err(&ra, &ta), err(&rnc, &tnc), net.score);
             let f = |x: Option<f64>| x.map_or("nan".to_string(), |v| format!("{v:.4}"));
+            let judged =
+                |p: &models::pose::Pose| f(verifier.as_ref().map(|v| planner::pose::verdict(v, &frame, im.k, p)));
+            let extra = format!(
+                "{:.2},{:.2},{:.2},{:.3},{fit},{},{}",
+                err(&rn, &tn),
+                err(&ra, &ta),
+                err(&rnc, &tnc),
+                net.score,
+                judged(&a),
+                judged(&shipped)
+            );
             println!(
                 "{}/{},{vis:.3},{:.2},{:.2},{:.2},{d_true:.4},{},{},{},{},{},{zq:.1},{:.2},{extra},{}",
                 im.scene_id,

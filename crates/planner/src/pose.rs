@@ -101,36 +101,35 @@ pub fn refine_from_starts(
     judge_starts(net, cfg, frame, starts, None, device)
 }
 
-/// A verifier's logit that a refined pose is right ([`judge_starts`]).
-pub type Judge<'a> = &'a (dyn Fn(&Pose) -> f64 + Sync);
+/// A verifier ([`PoseModel::with_verifier`]): a tilt checkpoint whose config has `verify`,
+/// in plain Rust.
+pub type Verifier = (TiltConfig, TiltCpu);
 
 /// The `verifier`'s logit that `pose` is right in `frame` (intrinsics `k`); 0 where it
 /// cannot cut a strip on it (seen end-on), so that the fit score alone decides.
-pub fn verdict((cfg, net): &(TiltConfig, TiltCpu), frame: &geom::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
+pub fn verdict((cfg, net): &Verifier, frame: &geom::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
     let (r, t) = pose.rt();
     net.read(cfg, frame, k, &r, &t).and_then(|x| x.verify).unwrap_or(0.0)
 }
 
-/// [`refine_from_starts`] where `judge` (if any) adds its logit on each start's refined
-/// pose to the fit score, as [`MultiStart::verified`] weighs it.
+/// [`refine_from_starts`] where `verifier` (if any) adds its logit ([`verdict`]) on each
+/// start's refined pose to the fit score, as [`MultiStart::verified`] weighs it.
 pub fn judge_starts(
     net: &PoseCpu,
     cfg: &PoseConfig,
     (rgb, size, k): (&[u8], (usize, usize), [f64; 4]),
     starts: MultiStart,
-    judge: Option<Judge>,
+    verifier: Option<&Verifier>,
     device: &Device,
 ) -> (Pose, Pose) {
-    if starts.starts.n <= 1 || cfg.passes < 2 || cfg.depth_pass.is_some() {
+    if starts.starts.n <= 1 || !follows(cfg) {
         let pose = net.estimate(cfg, rgb, size, k, cfg.passes, device);
         return (pose, models::pose::refine_on_silhouette(pose, rgb, size, k));
     }
-    let (weight, accept) = match judge {
-        Some(_) => (starts.verified.weight, starts.verified.accept),
-        None => (0.0, starts.accept),
-    };
+    let accept = if verifier.is_some() { starts.verified.accept } else { starts.accept };
+    let judge = verifier.map(|v| (v, starts.verified.weight));
     let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
-    let fit = |c: &[f64; 3]| refine_start(net, cfg, (rgb, size, k), *c, judge.map(|j| (j, weight)), device);
+    let fit = |c: &[f64; 3]| refine_start(net, cfg, (rgb, size, k), *c, judge, device);
     let best = fit(&first.starts[0]);
     if best.0 >= accept {
         return (best.1, best.2);
@@ -141,21 +140,28 @@ pub fn judge_starts(
     (best.1, best.2)
 }
 
+/// Whether the config's network has later passes to start from several places (two
+/// passes or more, no depth pass).
+fn follows(cfg: &PoseConfig) -> bool {
+    cfg.passes >= 2 && cfg.depth_pass.is_none()
+}
+
 /// One start `c` of the later passes (`models::pose::PoseCpu::follow`) and its silhouette
-/// refinement, scored by [`fit_score`] plus `judge`'s logit times its weight: (score, the
-/// network's pose, the refined one).
+/// refinement, scored by [`fit_score`] plus the verifier's logit times its weight:
+/// (score, the network's pose, the refined one).
 fn refine_start(
     net: &PoseCpu,
     cfg: &PoseConfig,
     (rgb, size, k): (&[u8], (usize, usize), [f64; 4]),
     c: [f64; 3],
-    judge: Option<(Judge, f64)>,
+    judge: Option<(&Verifier, f64)>,
     device: &Device,
 ) -> (f64, Pose, Pose) {
     let p = net.follow(cfg, rgb, size, k, cfg.passes, c, device);
     let (a, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
-    let verdict = judge.map_or(0.0, |(j, weight)| weight * j(&a));
-    (fit_score(a.score, f.as_ref()) + verdict, p, a)
+    let frame = geom::silhouette::Frame { rgb, width: size.0, height: size.1 };
+    let logit = judge.map_or(0.0, |(v, weight)| weight * verdict(v, &frame, k, &a));
+    (fit_score(a.score, f.as_ref()) + logit, p, a)
 }
 
 /// Every start [`MultiStart`] gives the frame, each run to its refined pose whatever the
@@ -167,15 +173,15 @@ pub fn all_starts(
     cfg: &PoseConfig,
     frame: (&[u8], (usize, usize), [f64; 4]),
     starts: MultiStart,
-    judge: Option<Judge>,
+    verifier: Option<&Verifier>,
     device: &Device,
 ) -> Vec<(f64, Pose)> {
-    if cfg.passes < 2 || cfg.depth_pass.is_some() {
+    if !follows(cfg) {
         return Vec::new();
     }
     let (rgb, size, k) = frame;
     let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
-    let judge = judge.map(|j| (j, starts.verified.weight));
+    let judge = verifier.map(|v| (v, starts.verified.weight));
     first.starts.par_iter().map(|c| refine_start(net, cfg, frame, *c, judge, device)).map(|(s, _, a)| (s, a)).collect()
 }
 
@@ -195,7 +201,7 @@ pub struct PoseModel {
     /// The tilt reader, in plain Rust too (`models::tilt::TiltCpu`).
     tilt: Option<(TiltConfig, TiltCpu)>,
     /// The verifier that judges the starts ([`PoseModel::with_verifier`]).
-    verifier: Option<(TiltConfig, TiltCpu)>,
+    verifier: Option<Verifier>,
     starts: MultiStart,
 }
 
@@ -259,9 +265,7 @@ impl PoseModel {
     /// The pose in an interleaved RGB frame of `w x h` pixels with intrinsics
     /// `[fx, fy, cx, cy]`: the network's, refined as [`PoseModel::with_refine`] says.
     pub fn predict(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Pose, PlanError> {
-        if rgb.len() != w * h * 3 || w == 0 || h == 0 {
-            return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
-        }
+        check_frame(rgb, (w, h))?;
         let estimate = || self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device);
         Ok(match self.refine {
             Refine::Silhouette => {
@@ -280,33 +284,24 @@ impl PoseModel {
 
     /// The network's pose refined on the silhouette, from the starts [`MultiStart`] says.
     fn refined(&self, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Pose {
-        let frame = geom::silhouette::Frame { rgb, width: size.0, height: size.1 };
-        let judge = self.verifier.as_ref().map(|v| move |p: &Pose| verdict(v, &frame, k, p));
-        let judge = judge.as_ref().map(|j| j as Judge);
-        judge_starts(&self.net, &self.config, (rgb, size, k), self.starts, judge, &self.device).1
+        judge_starts(&self.net, &self.config, (rgb, size, k), self.starts, self.verifier.as_ref(), &self.device).1
     }
 
     /// [`all_starts`] in an interleaved RGB frame (the verifier, if any, judging), for
     /// [`Refine::Silhouette`]; an error where the network has one pass or a depth pass.
-    pub fn all_starts(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Vec<(f64, Pose)>, PlanError> {
-        if rgb.len() != w * h * 3 || w == 0 || h == 0 {
-            return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
-        }
-        if self.config.passes < 2 || self.config.depth_pass.is_some() {
+    pub fn all_starts(&self, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Result<Vec<(f64, Pose)>, PlanError> {
+        check_frame(rgb, size)?;
+        if !follows(&self.config) {
             return Err(PlanError::File("a pose network with one pass or a depth pass has no starts".into()));
         }
-        let frame = geom::silhouette::Frame { rgb, width: w, height: h };
-        let judge = self.verifier.as_ref().map(|v| move |p: &Pose| verdict(v, &frame, k, p));
-        let judge = judge.as_ref().map(|j| j as Judge);
-        Ok(all_starts(&self.net, &self.config, (rgb, (w, h), k), self.starts, judge, &self.device))
+        Ok(all_starts(&self.net, &self.config, (rgb, size, k), self.starts, self.verifier.as_ref(), &self.device))
     }
 
     /// The pose results of every start in one image of a BOP split ([`PoseModel::all_starts`];
     /// each result's score the start's, [`NO_FIT`] where the refinement found nothing).
     pub fn all_starts_image(&self, im: &SplitImage) -> Result<Vec<PoseResult>, PlanError> {
-        let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
-        let size = (img.width as usize, img.height as usize);
-        let starts = self.all_starts(&img.into_rgb(), size, im.k)?;
+        let (rgb, size) = read_rgb(im)?;
+        let starts = self.all_starts(&rgb, size, im.k)?;
         Ok(starts
             .iter()
             .map(|(score, p)| PoseResult { score: score.max(NO_FIT), ..pose_result(p, im.scene_id, im.im_id) })
@@ -315,11 +310,25 @@ impl PoseModel {
 
     /// The pose result of one image of a BOP split (object 1, the tool).
     pub fn predict_image(&self, im: &SplitImage) -> Result<PoseResult, PlanError> {
-        let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
-        let size = (img.width as usize, img.height as usize);
-        let p = self.predict(&img.into_rgb(), size, im.k)?;
+        let (rgb, size) = read_rgb(im)?;
+        let p = self.predict(&rgb, size, im.k)?;
         Ok(pose_result(&p, im.scene_id, im.im_id))
     }
+}
+
+/// An error where `rgb` is not an interleaved RGB frame of `w x h` pixels.
+fn check_frame(rgb: &[u8], (w, h): (usize, usize)) -> Result<(), PlanError> {
+    if rgb.len() != w * h * 3 || w == 0 || h == 0 {
+        return Err(PlanError::File(format!("a frame of {} bytes is not {w}x{h} RGB", rgb.len())));
+    }
+    Ok(())
+}
+
+/// The interleaved RGB of a BOP split image and its size.
+fn read_rgb(im: &SplitImage) -> Result<(Vec<u8>, (usize, usize)), PlanError> {
+    let img = formats::image::read_png(&im.rgb).map_err(|e| PlanError::File(e.to_string()))?;
+    let size = (img.width as usize, img.height as usize);
+    Ok((img.into_rgb(), size))
 }
 
 /// A pose as the BOP result of object 1 (the tool) in image `im_id` of scene `scene_id`.

@@ -3,22 +3,18 @@
 //!   [STARTS=6] [VERIFY=checkpoints/verify] cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
 use burn::tensor::Device;
 use nalgebra::{Matrix3, Vector2, Vector3};
-use std::path::Path;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let dir = Path::new(&args[3]);
-    let split = args.get(4).map_or("test", String::as_str);
-    let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
     let device = Device::flex();
+    // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
+    let train::pose::ProbeArgs { chain, data, split, n, .. } = train::pose::ProbeArgs::parse(&device);
+    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
+    let (dir, split) = (data.as_path(), split.as_str());
     let n_starts = std::env::var("STARTS").ok().and_then(|s| s.parse().ok()).unwrap_or(planner::pose::STARTS as usize);
     let starts = planner::pose::MultiStart {
         starts: models::pose::Starts { n: n_starts, ..planner::pose::MultiStart::default().starts },
         ..Default::default()
     };
-    // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
-    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } =
-        train::pose::ProbeChain::load(Path::new(&args[1]), Path::new(&args[2]), &device);
     let obj = train::pose::Object::read(dir).expect("object");
     let verts = obj.scoring_vertices();
     let thr = 0.1 * obj.diameter;
@@ -68,10 +64,8 @@ fn main() {
         let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
         // From the starts the commands try (STARTS=1: the first pass's best cell alone),
         // judged by the verifier VERIFY=DIR where given, as the commands' default.
-        let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
-        let judge = verifier.as_ref().map(|v| move |q: &models::pose::Pose| planner::pose::verdict(v, &frame, im.k, q));
-        let judge = judge.as_ref().map(|j| j as planner::pose::Judge);
-        let (net, a) = planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, judge, &device);
+        let (net, a) =
+            planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, verifier.as_ref(), &device);
         let refused = a == net;
         let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();

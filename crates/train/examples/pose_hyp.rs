@@ -14,25 +14,21 @@
 use burn::tensor::Device;
 use models::pose::Starts;
 use nalgebra::{Matrix3, Vector3};
-use std::path::Path;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let dir = Path::new(&args[3]);
-    let split = args.get(4).map_or("test", String::as_str);
-    let n: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX);
-    let kmax: usize = args.get(6).and_then(|s| s.parse().ok()).unwrap_or(4);
-    let sep: f64 = args.get(7).and_then(|s| s.parse().ok()).unwrap_or(30.0);
+    let device = Device::flex();
+    // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's pose
+    // joins the fit score in the choice, at the weights printed.
+    let train::pose::ProbeArgs { chain, data, split, n, more } = train::pose::ProbeArgs::parse(&device);
+    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
+    let (dir, split) = (data.as_path(), split.as_str());
+    let kmax: usize = more.first().and_then(|s| s.parse().ok()).unwrap_or(4);
+    let sep: f64 = more.get(1).and_then(|s| s.parse().ok()).unwrap_or(30.0);
     let dump = std::env::var("DUMP").is_ok();
     // EXTRA_PASSES: the passes of the starts after the first (default the config's).
     let extra_passes: Option<usize> = std::env::var("EXTRA_PASSES").ok().and_then(|v| v.parse().ok());
     let depths: Vec<f64> =
         std::env::var("DEPTHS").map_or(Vec::new(), |v| v.split(',').filter_map(|x| x.parse().ok()).collect());
-    let device = Device::flex();
-    // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's pose
-    // joins the fit score in the choice, at the weights printed.
-    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } =
-        train::pose::ProbeChain::load(Path::new(&args[1]), Path::new(&args[2]), &device);
     // VERIFY_ON=refined: the verdict on each start's refined pose, before the reader (as
     // the commands judge them).
     let on_refined = std::env::var("VERIFY_ON").is_ok_and(|v| v == "refined");

@@ -214,6 +214,36 @@ impl ProbeChain {
     }
 }
 
+/// The command line the chain's probes share: `POSE_DIR TILT_DIR BOP_DIR [SPLIT [N
+/// [MORE...]]]`, the chain loaded ([`ProbeChain`]). Panics on a bad one (a probe).
+pub struct ProbeArgs {
+    /// The chain of the first two folders.
+    pub chain: ProbeChain,
+    /// The BOP folder.
+    pub data: std::path::PathBuf,
+    /// The split (default `test`).
+    pub split: String,
+    /// At most this many of its images (default all).
+    pub n: usize,
+    /// What follows `N`.
+    pub more: Vec<String>,
+}
+
+impl ProbeArgs {
+    /// From the process's arguments, the chain on `device`.
+    pub fn parse(device: &Device) -> Self {
+        let args: Vec<String> = std::env::args().skip(1).collect();
+        assert!(args.len() >= 3, "usage: POSE_DIR TILT_DIR BOP_DIR [SPLIT [N ...]]");
+        Self {
+            chain: ProbeChain::load(Path::new(&args[0]), Path::new(&args[1]), device),
+            data: args[2].clone().into(),
+            split: args.get(3).cloned().unwrap_or_else(|| "test".into()),
+            n: args.get(4).and_then(|s| s.parse().ok()).unwrap_or(usize::MAX),
+            more: args.iter().skip(5).cloned().collect(),
+        }
+    }
+}
+
 /// A recipe's network with a weights file, for the BOP folder `dir`'s object (the probes
 /// in `examples/`): its config (`config_of` at the renders' focal length, 615 px, and 640
 /// x 480 frames), the network on `device`, and the object.

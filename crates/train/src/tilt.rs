@@ -92,7 +92,8 @@ pub struct VerifySpec {
     #[serde(default)]
     pub starts: f32,
     /// The pose results file of [`VerifySpec::starts`], several results an image, its path
-    /// relative to the working directory (as `[predicted]`'s).
+    /// relative to the working directory (as `[predicted]`'s); read only where `starts` is
+    /// over 0.
     #[serde(default)]
     pub starts_train: Option<String>,
     /// ... the share on another training frame's true pose (the tool's place and turn in
@@ -267,7 +268,7 @@ fn with_predictions(cfg: &TiltConfig, items: Vec<SplitImage>, p: Option<&Predict
         .map(|im| {
             let any = poses.get(&(im.scene_id, im.im_id)).map(|q| {
                 found += 1;
-                (Matrix3::from_row_slice(&q.r), Vector3::from(q.t))
+                rt_of(q)
             });
             let near = any.filter(|(rp, tp)| {
                 let Some((r, t)) = truth(&im) else { return false };
@@ -289,16 +290,21 @@ fn with_predictions(cfg: &TiltConfig, items: Vec<SplitImage>, p: Option<&Predict
     Ok(out)
 }
 
-/// `items` with the starts of `spec.starts_train`'s file ([`VerifySpec::starts`]), in the
-/// file's order; an error naming the file where it cannot be read or gives no training
-/// frame a start.
+/// A pose result's pose.
+fn rt_of(q: &formats::bop::PoseResult) -> Rt {
+    (Matrix3::from_row_slice(&q.r), Vector3::from(q.t))
+}
+
+/// `items` with the starts of `spec.starts_train`'s file where `spec.starts` draws them
+/// ([`VerifySpec::starts`]), in the file's order; an error naming the file where it cannot
+/// be read or gives no training frame a start.
 fn with_starts(mut items: Vec<Item>, spec: Option<&VerifySpec>) -> Result<Vec<Item>, TrainError> {
-    let Some(file) = spec.and_then(|s| s.starts_train.as_ref()) else { return Ok(items) };
+    let Some(file) = spec.filter(|s| s.starts > 0.0).and_then(|s| s.starts_train.as_ref()) else { return Ok(items) };
     let path = std::path::Path::new(file);
     let results: Vec<formats::bop::PoseResult> = formats::io::read_json(path)?;
     let mut by_image: std::collections::HashMap<(u32, u32), Vec<Rt>> = std::collections::HashMap::new();
     for q in results.iter().filter(|r| r.obj_id == 1) {
-        by_image.entry((q.scene_id, q.im_id)).or_default().push((Matrix3::from_row_slice(&q.r), Vector3::from(q.t)));
+        by_image.entry((q.scene_id, q.im_id)).or_default().push(rt_of(q));
     }
     let mut found = false;
     for it in &mut items {

@@ -25,6 +25,7 @@ pub mod polygon;
 pub mod raster;
 pub mod rect;
 pub mod roll;
+pub mod shadow;
 pub mod silhouette;
 pub mod threshold;
 pub mod transform;

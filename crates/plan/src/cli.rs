@@ -41,6 +41,11 @@ pub struct Cli {
     /// the side its colour is nearer; or keep the segmentation as it is.
     #[arg(long, value_enum, default_value = "watershed")]
     pub edges: EdgesArg,
+    /// After the edges, cut off a band of the sole's drop shadow the mask keeps (a brown
+    /// sole on wood, a grey one on a grey bench: no edge parts them) where a fitted
+    /// shadow model says it is shadow; or keep the mask as it is.
+    #[arg(long, value_enum, default_value = "trim")]
+    pub shadow_band: ShadowBandArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -140,6 +145,15 @@ pub enum EdgesArg {
     Watershed,
     /// The segmentation as it is.
     None,
+}
+
+/// `--shadow-band`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ShadowBandArg {
+    /// Trim the band where the shadow model says so.
+    Trim,
+    /// Keep the mask as it is.
+    Keep,
 }
 
 /// `--reconstruct`.

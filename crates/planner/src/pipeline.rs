@@ -148,6 +148,11 @@ pub struct Planner {
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge. `None` keeps the mask as segmented.
     pub edge_refine: Option<geom::watershed::Band>,
+    /// After the edge refinement, trims the band of drop shadow a mask keeps where the
+    /// shadowed plane has the sole's colour and no edge parts them
+    /// ([`geom::shadow::remove_band`]: where a shadow model fits the plane around the mask
+    /// better with the band as shadow than as sole).
+    pub shadow_band: bool,
     /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
     /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.
     pub pix2pix_min_fill_mm2: f64,
@@ -176,6 +181,7 @@ impl Planner {
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
             edge_refine: Some(EDGE_BAND),
+            shadow_band: true,
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
@@ -527,11 +533,19 @@ impl Planner {
     /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up
     /// ([`single_sole`]: an error for no sole, two soles or a sole cut by the border),
     /// then the edge refinement as configured on `image` (`channels` interleaved values
-    /// a pixel), the largest component kept and holes filled.
+    /// a pixel), the largest component kept and holes filled, then the shadow's band
+    /// trimmed where [`Planner::shadow_band`] says so (cleaned the same way).
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
         let mask = single_sole(raw)?;
-        Ok(match self.edge_refine {
+        let mask = match self.edge_refine {
             Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
+            None => mask,
+        };
+        if !self.shadow_band {
+            return Ok(mask);
+        }
+        Ok(match geom::shadow::remove_band(image, channels, &mask) {
+            Some((trimmed, _)) => clean_in_window(&trimmed),
             None => mask,
         })
     }

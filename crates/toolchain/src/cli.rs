@@ -390,6 +390,10 @@ pub struct EvalArgs {
     /// nearer, as `plan`) or none (the segmentation as it is).
     #[arg(long, default_value = "watershed")]
     pub edges: String,
+    /// trim (after the edges, cut off a band of the sole's drop shadow the mask keeps
+    /// where a fitted shadow model says it is shadow, as `plan`) or keep.
+    #[arg(long, default_value = "trim")]
+    pub shadow_band: String,
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,

@@ -143,6 +143,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         "none" => None,
         other => bail!("--edges must be watershed or none, got {other:?}"),
     };
+    planner.shadow_band = match a.shadow_band.as_str() {
+        "trim" => true,
+        "keep" => false,
+        other => bail!("--shadow-band must be trim or keep, got {other:?}"),
+    };
     planner.order = match a.order.as_str() {
         "contour" => Order::Contour,
         "alg2" => Order::Alg2,

@@ -1,0 +1,493 @@
+//! The band of drop shadow a sole's outline can keep.
+//!
+//! A sole casts a soft shadow on the plane: its own mask moved a few pixels away from the
+//! light, blurred and darkening what it covers. Where the shadowed plane has the sole's
+//! colour (a brown sole on wood, a grey one on a light grey bench), no edge separates the
+//! two and every segmentation, thresholded, learned or watershed-refined, keeps a band
+//! of shadow on one side. What tells it is the shadow's shape: it is the sole moved by
+//! one vector, so it shows beyond the outline on the far side only, and its edge there is
+//! the blurred ramp of the sole's own edge on the near side.
+//!
+//! [`find_band`] fits that model to the plane around a mask `A`. For a shadow vector `d`
+//! and blur radius `r` the plane is `b - c * box_r(S + d)` per angular sector (`b`, `c`
+//! fitted, `c >= 0`; the sole's own pixels a constant per sector), once with `S = A` (the
+//! mask holds no shadow) and once with `S = A AND (A - d)` (its band on the far side is
+//! shadow). The trimmed model wins when its residual is under `max_ratio` times the best
+//! untrimmed one's over the same pixels: a sound mask's dark band of visible shadow just
+//! outside it, or its sharp edge on the far side, fits only the untrimmed model.
+//!
+//! The search is coarse to fine (eight directions at three reaches, then the neighbours
+//! of the best of each model at every radius), over an integral image of each candidate
+//! sole, so a photo costs some ten milliseconds.
+
+use crate::mask::Mask;
+use crate::morph;
+
+/// The longest shadow vector sought, px.
+pub const MAX_OFFSET_PX: i64 = 10;
+/// The box blur radii sought, px.
+const RADII: std::ops::RangeInclusive<i64> = 2..=5;
+/// The radius of the coarse search.
+const COARSE_RADIUS: i64 = 4;
+/// Angular sectors around the mask's centroid, each with its own plane and sole level.
+const SECTORS: usize = 16;
+/// The fitted ring: pixels within this many (as a square) outside the mask...
+const OUT_PX: u32 = 15;
+/// ...and within this many inside it...
+const IN_PX: u32 = 10;
+/// ...but not within this many of its outline. A sharp edge's partly covered pixels fit
+/// neither a constant sole nor the plane; a blurred ramp explains them better, so with
+/// them in, the trimmed model (a ramp at the outline) won on sound masks of a dark sole
+/// on a light plane (9 of 1600 gen-soles seed-1 photos cut from IoU 0.997 to 0.969-0.99).
+const EDGE_SKIP_PX: u32 = 1;
+/// [`remove_band`] trims where the trimmed model's residual is under this share of the
+/// untrimmed one's. Chosen on the train split of `gen-soles --n 2000 --seed 1` (1600
+/// photos): from 0.98 to 1 the same 12 of its 21 masks under IoU 0.975 rise over it and
+/// no sound mask loses more than 0.002; at 0.95, 9, at 0.9, 7.
+pub const MAX_RATIO: f64 = 0.98;
+
+/// A band of shadow found in a mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Band {
+    /// The shadow's offset from the sole, px (`u` right, `v` down).
+    pub offset: [i64; 2],
+    /// The shadow's box blur radius, px.
+    pub radius: i64,
+    /// The trimmed model's residual over the untrimmed one's (under 1: the trim fits better).
+    pub ratio: f64,
+}
+
+/// Counts of a box of a binary window, by an integral image.
+struct Integral {
+    w: usize,
+    h: usize,
+    sum: Vec<u32>,
+}
+
+impl Integral {
+    fn new(w: usize, h: usize) -> Self {
+        Self { w, h, sum: vec![0; (w + 1) * (h + 1)] }
+    }
+
+    /// Fills the sums of a window whose row `y` is `row(y, out)`.
+    fn fill(&mut self, mut row_of: impl FnMut(usize, &mut [bool])) {
+        let w1 = self.w + 1;
+        let mut row = vec![false; self.w];
+        for y in 0..self.h {
+            row_of(y, &mut row);
+            let mut run = 0;
+            for (x, &v) in row.iter().enumerate() {
+                run += u32::from(v);
+                self.sum[(y + 1) * w1 + x + 1] = self.sum[y * w1 + x + 1] + run;
+            }
+        }
+    }
+
+    /// The share of the box of radius `r` about `(x, y)` that is set; outside the window
+    /// counts as unset.
+    fn share(&self, x: i64, y: i64, r: i64) -> f64 {
+        let c = |v: i64, n: usize| v.clamp(0, n as i64) as usize;
+        let (x0, x1) = (c(x - r, self.w), c(x + r + 1, self.w));
+        let (y0, y1) = (c(y - r, self.h), c(y + r + 1, self.h));
+        let w1 = self.w + 1;
+        let s = self.sum[y1 * w1 + x1] + self.sum[y0 * w1 + x0] - self.sum[y0 * w1 + x1] - self.sum[y1 * w1 + x0];
+        f64::from(s) / ((2 * r + 1) * (2 * r + 1)) as f64
+    }
+}
+
+/// One ring pixel: window position and index, brightness (the channels' sum), sector.
+struct RingPx {
+    x: i64,
+    y: i64,
+    i: usize,
+    v: f64,
+    sector: usize,
+}
+
+/// Sums for a least-squares line `v = b - c g` (plane pixels) and a constant (sole pixels).
+#[derive(Clone, Copy, Default)]
+struct Sums {
+    n: f64,
+    v: f64,
+    g: f64,
+    gg: f64,
+    vg: f64,
+    vv: f64,
+    sole_n: f64,
+    sole_v: f64,
+    sole_vv: f64,
+}
+
+impl Sums {
+    fn residual(&self) -> f64 {
+        let mut r = 0.0;
+        if self.n >= 2.0 {
+            let svv = self.vv - self.v * self.v / self.n;
+            let sgg = self.gg - self.g * self.g / self.n;
+            let svg = self.vg - self.v * self.g / self.n;
+            // The shadow only darkens: a line that brightens with g is no shadow.
+            r += if sgg > 1e-9 && svg < 0.0 { svv - svg * svg / sgg } else { svv };
+        }
+        if self.sole_n >= 1.0 {
+            r += self.sole_vv - self.sole_v * self.sole_v / self.sole_n;
+        }
+        r.max(0.0)
+    }
+}
+
+/// The ring around a mask with the window it lies in.
+struct Ring {
+    w: usize,
+    h: usize,
+    /// The mask in the window.
+    a: Vec<bool>,
+    px: Vec<RingPx>,
+}
+
+impl Ring {
+    fn new(image: &[u8], channels: usize, mask: &Mask) -> Option<Self> {
+        let (iw, ih) = (i64::from(mask.width()), i64::from(mask.height()));
+        if channels == 0 || image.len() < (iw * ih) as usize * channels {
+            return None;
+        }
+        let b = mask.bounds()?;
+        let pad = i64::from(OUT_PX) + MAX_OFFSET_PX + RADII.end() + 1;
+        let (x0, y0) = ((i64::from(b[0]) - pad).max(0), (i64::from(b[1]) - pad).max(0));
+        let (x1, y1) = ((i64::from(b[2]) + pad + 1).min(iw), (i64::from(b[3]) + pad + 1).min(ih));
+        let (w, h) = ((x1 - x0) as usize, (y1 - y0) as usize);
+        let mut win = Mask::new(w as u32, h as u32);
+        for (k, p) in win.as_raw_mut().iter_mut().enumerate() {
+            *p = u8::from(mask.get(x0 + (k % w) as i64, y0 + (k / w) as i64));
+        }
+        let c = win.centroid().ok()?;
+        let (outer, inner) = (morph::dilate_square(&win, OUT_PX), morph::erode_square(&win, IN_PX));
+        let (edge_out, edge_in) = (morph::dilate_square(&win, EDGE_SKIP_PX), morph::erode_square(&win, EDGE_SKIP_PX));
+        let mut px = Vec::new();
+        let rings = outer.as_raw().iter().zip(inner.as_raw()).zip(edge_out.as_raw().iter().zip(edge_in.as_raw()));
+        for (k, ((&o, &i), (&eo, &ei))) in rings.enumerate() {
+            let (x, y) = ((k % w) as i64, (k / w) as i64);
+            // Every other pixel, as a checkerboard, is enough for the fit.
+            if o == 0 || i != 0 || (eo != 0 && ei == 0) || (x + y) % 2 != 0 {
+                continue;
+            }
+            let j = (((y + y0) * iw + x + x0) as usize) * channels;
+            let v = image[j..j + channels].iter().map(|&c| f64::from(c)).sum();
+            let turn = (y as f64 - c.y).atan2(x as f64 - c.x) + std::f64::consts::PI;
+            let sector = ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1);
+            px.push(RingPx { x, y, i: k, v, sector });
+        }
+        let a = win.as_raw().iter().map(|&v| v != 0).collect();
+        Some(Self { w, h, a, px })
+    }
+
+    /// Row `y` of `A AND (A - d)` in the window: a pixel stays where the pixel `d` from
+    /// it is in A.
+    fn trimmed_row(&self, d: [i64; 2], y: usize, out: &mut [bool]) {
+        out.fill(false);
+        let py = y as i64 + d[1];
+        if !(0..self.h as i64).contains(&py) || d[0].unsigned_abs() as usize >= self.w {
+            return;
+        }
+        let (row, partner) = (&self.a[y * self.w..(y + 1) * self.w], &self.a[py as usize * self.w..][..self.w]);
+        // Pixel x pairs with partner x + dx, where both are in the window.
+        let s = d[0].unsigned_abs() as usize;
+        let (out, row, partner) = if d[0] >= 0 {
+            (&mut out[..self.w - s], &row[..self.w - s], &partner[s..])
+        } else {
+            (&mut out[s..], &row[s..], &partner[..self.w - s])
+        };
+        for ((o, &a), &b) in out.iter_mut().zip(row).zip(partner) {
+            *o = a && b;
+        }
+    }
+
+    /// Whether window pixel `i` at `(x, y)` is in `A AND (A - d)`.
+    fn in_trimmed(&self, d: [i64; 2], x: i64, y: i64, i: usize) -> bool {
+        let (px, py) = (x + d[0], y + d[1]);
+        self.a[i]
+            && px >= 0
+            && py >= 0
+            && px < self.w as i64
+            && py < self.h as i64
+            && self.a[(py * self.w as i64 + px) as usize]
+    }
+
+    /// The model's residual for sole `s` (its integral `si`), shadow vector `d`, radius `r`.
+    fn residual(&self, trimmed: bool, si: &Integral, d: [i64; 2], r: i64) -> f64 {
+        let mut sums = [Sums::default(); SECTORS];
+        for p in &self.px {
+            let t = &mut sums[p.sector];
+            let sole = if trimmed { self.in_trimmed(d, p.x, p.y, p.i) } else { self.a[p.i] };
+            if sole {
+                t.sole_n += 1.0;
+                t.sole_v += p.v;
+                t.sole_vv += p.v * p.v;
+            } else {
+                let g = si.share(p.x - d[0], p.y - d[1], r);
+                t.n += 1.0;
+                t.v += p.v;
+                t.g += g;
+                t.gg += g * g;
+                t.vg += p.v * g;
+                t.vv += p.v * p.v;
+            }
+        }
+        sums.iter().map(Sums::residual).sum()
+    }
+}
+
+/// The coarse search's vectors: eight directions at reaches 3, 6 and 9 px.
+fn coarse_offsets() -> impl Iterator<Item = [i64; 2]> {
+    (0..8).flat_map(|k| {
+        let t = f64::from(k) * std::f64::consts::FRAC_PI_4;
+        [3.0, 6.0, 9.0].map(|m: f64| [(m * t.cos()).round() as i64, (m * t.sin()).round() as i64])
+    })
+}
+
+/// Fits the shadow model to the plane around `mask` (the photo `image`, `channels`
+/// interleaved bytes a pixel, of the mask's size): the band of shadow the mask keeps, if
+/// the trimmed model fits better than the untrimmed one at all (`ratio < 1`); `None` for
+/// an empty mask or an image of another size.
+pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
+    let ring = Ring::new(image, channels, mask)?;
+    let mut ai = Integral::new(ring.w, ring.h);
+    ai.fill(|y, row| row.copy_from_slice(&ring.a[y * ring.w..(y + 1) * ring.w]));
+    let mut ti = Integral::new(ring.w, ring.h);
+    let mut trimmed_residual = |d: [i64; 2], radii: std::ops::RangeInclusive<i64>| {
+        ti.fill(|y, row| ring.trimmed_row(d, y, row));
+        radii
+            .map(|r| (ring.residual(true, &ti, d, r), r))
+            .fold((f64::INFINITY, 0), |b, e| if e.0 < b.0 { e } else { b })
+    };
+    let untrimmed = |d: [i64; 2], r: i64| ring.residual(false, &ai, d, r);
+    // Coarse: the untrimmed model also with no shadow beyond the mask at all.
+    let (mut best_a, mut best_t) = ((f64::INFINITY, [0, 0], 0), (f64::INFINITY, [0, 0], 0));
+    for d in std::iter::once([0, 0]).chain(coarse_offsets()) {
+        let e = untrimmed(d, COARSE_RADIUS);
+        if e < best_a.0 {
+            best_a = (e, d, COARSE_RADIUS);
+        }
+        if d != [0, 0] {
+            let (e, r) = trimmed_residual(d, COARSE_RADIUS..=COARSE_RADIUS);
+            if e < best_t.0 {
+                best_t = (e, d, r);
+            }
+        }
+    }
+    // Fine: each model's best at every radius, then its neighbours at the best radius.
+    for r in RADII {
+        let e = untrimmed(best_a.1, r);
+        if e < best_a.0 {
+            best_a = (e, best_a.1, r);
+        }
+    }
+    let (e, r) = trimmed_residual(best_t.1, RADII);
+    if e < best_t.0 {
+        best_t = (e, best_t.1, r);
+    }
+    let (ca, ct) = (best_a, best_t);
+    for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))).filter(|&d| d != (0, 0)) {
+        let d = [ca.1[0] + dx, ca.1[1] + dy];
+        if d[0] * d[0] + d[1] * d[1] <= MAX_OFFSET_PX * MAX_OFFSET_PX {
+            let e = untrimmed(d, ca.2);
+            if e < best_a.0 {
+                best_a = (e, d, ca.2);
+            }
+        }
+        let d = [ct.1[0] + dx, ct.1[1] + dy];
+        if (4..=MAX_OFFSET_PX * MAX_OFFSET_PX).contains(&(d[0] * d[0] + d[1] * d[1])) {
+            let (e, r) = trimmed_residual(d, ct.2..=ct.2);
+            if e < best_t.0 {
+                best_t = (e, d, r);
+            }
+        }
+    }
+    let ratio = best_t.0 / best_a.0.max(f64::MIN_POSITIVE);
+    (ratio < 1.0).then_some(Band { offset: best_t.1, radius: best_t.2, ratio })
+}
+
+/// The mask without the band of shadow [`find_band`] finds in it, where the trimmed
+/// model wins by [`MAX_RATIO`]; `None` where it keeps no band.
+pub fn remove_band(image: &[u8], channels: usize, mask: &Mask) -> Option<(Mask, Band)> {
+    let band = find_band(image, channels, mask).filter(|b| b.ratio < MAX_RATIO)?;
+    Some((trim(mask, band.offset), band))
+}
+
+/// `mask AND (mask - offset)`: the mask without the band its shadow, moved by `offset`,
+/// adds on the far side.
+pub fn trim(mask: &Mask, offset: [i64; 2]) -> Mask {
+    let (w, h) = (mask.width(), mask.height());
+    let mut out = Mask::new(w, h);
+    let src = mask.as_raw();
+    for (k, o) in out.as_raw_mut().iter_mut().enumerate() {
+        let (x, y) = ((k % w as usize) as i64, (k / w as usize) as i64);
+        *o = u8::from(src[k] != 0 && mask.get(x + offset[0], y + offset[1]));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: u32 = 220;
+    const H: u32 = 170;
+
+    fn inside(x: f64, y: f64, dx: f64, dy: f64) -> bool {
+        let (u, v) = ((x - 110.0 - dx) / 70.0, (y - 85.0 - dy) / 45.0);
+        u * u + v * v <= 1.0
+    }
+
+    fn ellipse(dx: f64, dy: f64) -> Mask {
+        let mut m = Mask::new(W, H);
+        for y in 0..H {
+            for x in 0..W {
+                m.set(x, y, inside(f64::from(x), f64::from(y), dx, dy));
+            }
+        }
+        m
+    }
+
+    /// The share of pixel (x, y) the unmoved ellipse covers (4 x 4 samples).
+    fn coverage(x: u32, y: u32) -> f64 {
+        let mut n = 0;
+        for i in 0..16 {
+            let (sx, sy) = (f64::from(i % 4) * 0.25 - 0.375, f64::from(i / 4) * 0.25 - 0.375);
+            n += usize::from(inside(f64::from(x) + sx, f64::from(y) + sy, 0.0, 0.0));
+        }
+        n as f64 / 16.0
+    }
+
+    /// A grey photo: a sole of brightness `sole` (its edge pixels mixed with the plane by
+    /// their coverage) on a plane of 200 with the sole's
+    /// shadow moved by `d`, box-blurred by radius `r`, darkening by 40 %; a fixed
+    /// pseudo-random texture of +-4 over all. Returns the photo (RGB) and the share of
+    /// shadow per pixel.
+    fn scene(sole: f64, d: [i64; 2], r: i64) -> (Vec<u8>, Vec<f64>) {
+        let moved = ellipse(d[0] as f64, d[1] as f64);
+        let mut shade = vec![0.0; (W * H) as usize];
+        for y in 0..H as i64 {
+            for x in 0..W as i64 {
+                let mut n = 0;
+                for yy in y - r..=y + r {
+                    for xx in x - r..=x + r {
+                        n += usize::from(moved.get(xx, yy));
+                    }
+                }
+                shade[(y * i64::from(W) + x) as usize] = n as f64 / ((2 * r + 1) * (2 * r + 1)) as f64;
+            }
+        }
+        let sharp: Vec<f64> = shade
+            .iter()
+            .enumerate()
+            .map(|(k, &g)| {
+                let c = coverage(k as u32 % W, k as u32 / W);
+                c * sole + (1.0 - c) * 200.0 * (1.0 - 0.4 * g)
+            })
+            .collect();
+        // The lens: a 3 x 3 mean.
+        let at = |x: i64, y: i64| {
+            sharp[(y.clamp(0, i64::from(H) - 1) * i64::from(W) + x.clamp(0, i64::from(W) - 1)) as usize]
+        };
+        let mut img = Vec::with_capacity((W * H * 3) as usize);
+        let mut state = 12345u64;
+        for k in 0..(W * H) as i64 {
+            let (x, y) = (k % i64::from(W), k / i64::from(W));
+            let v = (-1..=1)
+                .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
+                .map(|(dx, dy)| at(x + dx, y + dy))
+                .sum::<f64>()
+                / 9.0;
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let noise = ((state >> 33) % 9) as f64 - 4.0;
+            img.extend([(v + noise).clamp(0.0, 255.0) as u8; 3]);
+        }
+        (img, shade)
+    }
+
+    #[test]
+    fn a_band_of_shadow_in_the_sole_colour_is_found_and_trimmed() {
+        // The shadowed plane is 120, the sole too: no edge parts them, and a segmentation
+        // keeps the shadow out to the middle of its ramp.
+        let (d, r) = ([5, 3], 3);
+        let (img, shade) = scene(120.0, d, r);
+        let sole = ellipse(0.0, 0.0);
+        let mut kept = sole.clone();
+        for (k, &g) in shade.iter().enumerate() {
+            if g > 0.5 {
+                kept.set(k as u32 % W, k as u32 / W, true);
+            }
+        }
+        let before = kept.iou(&sole);
+        assert!(before < 0.95, "the band is there: IoU {before}");
+        let (trimmed, band) = remove_band(&img, 3, &kept).expect("a band");
+        assert!(band.ratio < MAX_RATIO);
+        // The shadow falls down and to the right.
+        assert!(band.offset[0] > 0 && band.offset[1] > 0, "{band:?}");
+        // The fit knows the band's direction better than its length (here 3 3 for the true
+        // 5 3: a shorter vector leaves sole-coloured shadow as sole, which fits as well).
+        let after = trimmed.iou(&sole);
+        assert!(after > 0.975 && after > before + 0.03, "IoU {before} -> {after} ({band:?})");
+    }
+
+    #[test]
+    fn a_sound_mask_beside_a_visible_shadow_is_kept() {
+        // A dark sole, its shadow a visible band outside it: the mask is the sole.
+        let (img, _) = scene(60.0, [5, 3], 3);
+        let sole = ellipse(0.0, 0.0);
+        assert_eq!(remove_band(&img, 3, &sole), None);
+        // Nor does a sole of the shadow's colour lose anything where its mask is right
+        // and no shadow is kept (a shadow moved by 1 px hides under the sole).
+        let (img, _) = scene(120.0, [1, 0], 2);
+        assert!(remove_band(&img, 3, &sole).is_none_or(|(t, _)| t.iou(&sole) > 0.99));
+    }
+
+    #[test]
+    fn no_band_without_a_mask_or_with_an_image_of_another_size() {
+        let (img, _) = scene(120.0, [5, 3], 3);
+        assert_eq!(find_band(&img, 3, &Mask::new(W, H)), None);
+        assert_eq!(find_band(&img[..img.len() / 2], 3, &ellipse(0.0, 0.0)), None);
+        assert_eq!(find_band(&img, 0, &ellipse(0.0, 0.0)), None);
+    }
+
+    #[test]
+    fn the_windowed_trim_is_the_whole_one() {
+        // The ring's rows of A AND (A - d) against `trim`, in the window and out of it.
+        let (img, _) = scene(120.0, [5, 3], 3);
+        let m = ellipse(-40.0, -30.0);
+        let ring = Ring::new(&img, 3, &m).expect("a ring");
+        let b = m.bounds().expect("bounds");
+        let pad = i64::from(OUT_PX) + MAX_OFFSET_PX + RADII.end() + 1;
+        let (x0, y0) = ((i64::from(b[0]) - pad).max(0), (i64::from(b[1]) - pad).max(0));
+        let mut row = vec![false; ring.w];
+        for d in [[0, 0], [4, 2], [-3, 5], [-6, -6], [10, 0], [0, -10]] {
+            let whole = trim(&m, d);
+            for y in 0..ring.h {
+                ring.trimmed_row(d, y, &mut row);
+                for (x, &v) in row.iter().enumerate() {
+                    assert_eq!(v, whole.get(x as i64 + x0, y as i64 + y0), "{d:?} at {x} {y}");
+                    assert_eq!(v, ring.in_trimmed(d, x as i64, y as i64, y * ring.w + x));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn trim_cuts_the_far_side_by_the_offset() {
+        // A 40 x 20 rectangle loses |dx| columns and |dy| rows, on the side d points to.
+        let mut m = Mask::new(60, 40);
+        for y in 10..30 {
+            for x in 10..50 {
+                m.set(x, y, true);
+            }
+        }
+        for d in [[3, 0], [-2, 4], [0, -5], [7, 7]] {
+            let t = trim(&m, d);
+            assert_eq!(t.area(), (40 - d[0].unsigned_abs()) * (20 - d[1].unsigned_abs()), "{d:?}");
+            assert_eq!(t.and_not(&m).area(), 0);
+            let (x, y) = (if d[0] > 0 { 49 } else { 10 }, if d[1] > 0 { 29 } else { 10 });
+            assert_eq!(t.get(x, y), d[0] == 0 && d[1] == 0);
+        }
+        assert_eq!(trim(&m, [0, 0]), m);
+    }
+}

@@ -50,6 +50,10 @@ fn demo_writes_plan_json_and_overlay() {
     assert!(p.timings_ms.total > 0.0 && p.timings_ms.total >= p.timings_ms.match_);
     let img = formats::image::read_png(&dir.path().join("overlay.png")).unwrap();
     assert_eq!((img.width, img.height, img.channels), (640, 480, Channels::Rgb));
+    // The sample keeps no band of shadow: the trim leaves its plan as it is.
+    run_ok(plan().args(["--demo", "--shadow-band", "keep"]).current_dir(dir.path()));
+    let k: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    assert_eq!(k.burrs.len(), p.burrs.len());
 }
 
 /// Writes the standard-light image of scene `i` and returns its truth.

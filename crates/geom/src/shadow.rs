@@ -40,6 +40,8 @@ const IN_PX: u32 = 10;
 /// them in, the trimmed model (a ramp at the outline) won on sound masks of a dark sole
 /// on a light plane (9 of 1600 gen-soles seed-1 photos cut from IoU 0.997 to 0.969-0.99).
 const EDGE_SKIP_PX: u32 = 1;
+/// Fewer ring pixels than this (a mask of a few pixels) are no evidence either way.
+const MIN_RING_PX: usize = 200;
 /// [`remove_band`] trims where the trimmed model's residual is under this share of the
 /// untrimmed one's. Chosen on the train split of `gen-soles --n 2000 --seed 1` (1600
 /// photos): from 0.98 to 1 the same 12 of its 21 masks under IoU 0.975 rise over it and
@@ -250,6 +252,9 @@ fn coarse_offsets() -> impl Iterator<Item = [i64; 2]> {
 /// an empty mask or an image of another size.
 pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
     let ring = Ring::new(image, channels, mask)?;
+    if ring.px.len() < MIN_RING_PX {
+        return None;
+    }
     let mut ai = Integral::new(ring.w, ring.h);
     ai.fill(|y, row| row.copy_from_slice(&ring.a[y * ring.w..(y + 1) * ring.w]));
     let mut ti = Integral::new(ring.w, ring.h);
@@ -302,15 +307,23 @@ pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
             }
         }
     }
-    let ratio = best_t.0 / best_a.0.max(f64::MIN_POSITIVE);
+    // A plane the untrimmed model fits exactly (a flat synthetic one) has nothing to
+    // gain from a trim.
+    if best_a.0 <= 0.0 {
+        return None;
+    }
+    let ratio = best_t.0 / best_a.0;
     (ratio < 1.0).then_some(Band { offset: best_t.1, radius: best_t.2, ratio })
 }
 
 /// The mask without the band of shadow [`find_band`] finds in it, where the trimmed
-/// model wins by [`MAX_RATIO`]; `None` where it keeps no band.
+/// model wins by [`MAX_RATIO`] and the trim keeps at least three quarters of the mask;
+/// `None` where it keeps no band.
 pub fn remove_band(image: &[u8], channels: usize, mask: &Mask) -> Option<(Mask, Band)> {
     let band = find_band(image, channels, mask).filter(|b| b.ratio < MAX_RATIO)?;
-    Some((trim(mask, band.offset), band))
+    let trimmed = trim(mask, band.offset);
+    // A band is a rim, not most of the mask (a sole's is a few per cent of it).
+    (trimmed.area() * 4 >= mask.area() * 3).then_some((trimmed, band))
 }
 
 /// `mask AND (mask - offset)`: the mask without the band its shadow, moved by `offset`,
@@ -448,6 +461,12 @@ mod tests {
         assert_eq!(find_band(&img, 3, &Mask::new(W, H)), None);
         assert_eq!(find_band(&img[..img.len() / 2], 3, &ellipse(0.0, 0.0)), None);
         assert_eq!(find_band(&img, 0, &ellipse(0.0, 0.0)), None);
+        // A mask of a few pixels, and a mask on a flat photo, keep what they are.
+        let mut dot = Mask::new(W, H);
+        dot.set(100, 80, true);
+        dot.set(101, 80, true);
+        assert_eq!(remove_band(&img, 3, &dot), None);
+        assert_eq!(find_band(&vec![128; (W * H * 3) as usize], 3, &ellipse(0.0, 0.0)), None);
     }
 
     #[test]
@@ -469,6 +488,31 @@ mod tests {
                     assert_eq!(v, ring.in_trimmed(d, x as i64, y as i64, y * ring.w + x));
                 }
             }
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 128, ..Default::default() })]
+
+        /// A rectangle anywhere (border included) trimmed by any offset up to the search's
+        /// longest keeps exactly its part whose partner `d` away is in it, and no pixel
+        /// outside it.
+        #[test]
+        fn trim_keeps_exactly_the_pixels_whose_partner_is_in_the_mask(
+            x0 in 0u32..30, y0 in 0u32..30, rw in 1u32..30, rh in 1u32..30,
+            dx in -MAX_OFFSET_PX..=MAX_OFFSET_PX, dy in -MAX_OFFSET_PX..=MAX_OFFSET_PX,
+        ) {
+            let mut m = Mask::new(40, 40);
+            let (x1, y1) = ((x0 + rw).min(40), (y0 + rh).min(40));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    m.set(x, y, true);
+                }
+            }
+            let t = trim(&m, [dx, dy]);
+            let keep = |n: u32, d: i64| (n as i64 - d.abs()).max(0) as u64;
+            proptest::prop_assert_eq!(t.area(), keep(x1 - x0, dx) * keep(y1 - y0, dy));
+            proptest::prop_assert_eq!(t.and_not(&m).area(), 0);
         }
     }
 

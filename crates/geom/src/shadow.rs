@@ -38,7 +38,8 @@ const IN_PX: u32 = 10;
 /// ...but not within this many of its outline. A sharp edge's partly covered pixels fit
 /// neither a constant sole nor the plane; a blurred ramp explains them better, so with
 /// them in, the trimmed model (a ramp at the outline) won on sound masks of a dark sole
-/// on a light plane (9 of 1600 gen-soles seed-1 photos cut from IoU 0.997 to 0.969-0.99).
+/// on a light plane (with the share then at 0.85, 9 of the 1600 gen-soles seed-1 train
+/// photos were cut from IoU 0.997 to 0.969-0.991; none with them out).
 const EDGE_SKIP_PX: u32 = 1;
 /// Fewer ring pixels than this (a mask of a few pixels) are no evidence either way.
 const MIN_RING_PX: usize = 200;

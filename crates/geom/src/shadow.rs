@@ -12,13 +12,13 @@
 //! and blur radius `r` the plane is `b - c * box_r(S + d)` per angular sector (`b`, `c`
 //! fitted, `c >= 0`; the sole's own pixels a constant per sector), once with `S = A` (the
 //! mask holds no shadow) and once with `S = A AND (A - d)` (its band on the far side is
-//! shadow). The trimmed model wins when its residual is under `max_ratio` times the best
-//! untrimmed one's over the same pixels: a sound mask's dark band of visible shadow just
+//! shadow). The trimmed model wins when its residual is under [`MAX_RATIO`] times the
+//! best untrimmed one's over the same pixels: a sound mask's dark band of visible shadow just
 //! outside it, or its sharp edge on the far side, fits only the untrimmed model.
 //!
 //! The search is coarse to fine (eight directions at three reaches, then the neighbours
 //! of the best of each model at every radius), over an integral image of each candidate
-//! sole, so a photo costs some ten milliseconds.
+//! sole: 12-18 ms a photo in `plan`.
 
 use crate::mask::Mask;
 use crate::morph;
@@ -41,6 +41,8 @@ const IN_PX: u32 = 10;
 /// on a light plane (with the share then at 0.85, 9 of the 1600 gen-soles seed-1 train
 /// photos were cut from IoU 0.997 to 0.969-0.991; none with them out).
 const EDGE_SKIP_PX: u32 = 1;
+/// The window round the mask: the ring, the longest vector and the widest blur.
+const WINDOW_PAD: usize = OUT_PX as usize + MAX_OFFSET_PX as usize + *RADII.end() as usize + 1;
 /// Fewer ring pixels than this (a mask of a few pixels) are no evidence either way.
 const MIN_RING_PX: usize = 200;
 /// [`remove_band`] trims where the trimmed model's residual is under this share of the
@@ -149,18 +151,14 @@ struct Ring {
 
 impl Ring {
     fn new(image: &[u8], channels: usize, mask: &Mask) -> Option<Self> {
-        let (iw, ih) = (i64::from(mask.width()), i64::from(mask.height()));
-        if channels == 0 || image.len() < (iw * ih) as usize * channels {
+        let iw = mask.width() as usize;
+        if channels == 0 || image.len() < iw * mask.height() as usize * channels {
             return None;
         }
-        let b = mask.bounds()?;
-        let pad = i64::from(OUT_PX) + MAX_OFFSET_PX + RADII.end() + 1;
-        let (x0, y0) = ((i64::from(b[0]) - pad).max(0), (i64::from(b[1]) - pad).max(0));
-        let (x1, y1) = ((i64::from(b[2]) + pad + 1).min(iw), (i64::from(b[3]) + pad + 1).min(ih));
-        let (w, h) = ((x1 - x0) as usize, (y1 - y0) as usize);
+        let (x0, y0, w, h) = crate::watershed::window(mask, WINDOW_PAD)?;
         let mut win = Mask::new(w as u32, h as u32);
-        for (k, p) in win.as_raw_mut().iter_mut().enumerate() {
-            *p = u8::from(mask.get(x0 + (k % w) as i64, y0 + (k / w) as i64));
+        for (row, src) in win.as_raw_mut().chunks_exact_mut(w).zip(mask.as_raw()[y0 * iw..].chunks_exact(iw)) {
+            row.copy_from_slice(&src[x0..x0 + w]);
         }
         let c = win.centroid().ok()?;
         let (outer, inner) = (morph::dilate_square(&win, OUT_PX), morph::erode_square(&win, IN_PX));
@@ -173,7 +171,7 @@ impl Ring {
             if o == 0 || i != 0 || (eo != 0 && ei == 0) || (x + y) % 2 != 0 {
                 continue;
             }
-            let j = (((y + y0) * iw + x + x0) as usize) * channels;
+            let j = ((y as usize + y0) * iw + x as usize + x0) * channels;
             let v = image[j..j + channels].iter().map(|&c| f64::from(c)).sum();
             let turn = (y as f64 - c.y).atan2(x as f64 - c.x) + std::f64::consts::PI;
             let sector = ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1);
@@ -476,9 +474,8 @@ mod tests {
         let (img, _) = scene(120.0, [5, 3], 3);
         let m = ellipse(-40.0, -30.0);
         let ring = Ring::new(&img, 3, &m).expect("a ring");
-        let b = m.bounds().expect("bounds");
-        let pad = i64::from(OUT_PX) + MAX_OFFSET_PX + RADII.end() + 1;
-        let (x0, y0) = ((i64::from(b[0]) - pad).max(0), (i64::from(b[1]) - pad).max(0));
+        let (x0, y0, _, _) = crate::watershed::window(&m, WINDOW_PAD).expect("a window");
+        let (x0, y0) = (x0 as i64, y0 as i64);
         let mut row = vec![false; ring.w];
         for d in [[0, 0], [4, 2], [-3, 5], [-6, -6], [10, 0], [0, -10]] {
             let whole = trim(&m, d);

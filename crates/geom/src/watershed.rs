@@ -67,7 +67,7 @@ where
 /// The mask's bounding box grown by `pad` on every side and clipped to the mask, as
 /// `(x0, y0, width, height)`; `None` for an empty mask or a window under 3 x 3 (no
 /// pixel with all its neighbours inside).
-fn window(mask: &Mask, pad: usize) -> Option<(usize, usize, usize, usize)> {
+pub(crate) fn window(mask: &Mask, pad: usize) -> Option<(usize, usize, usize, usize)> {
     let [bx0, by0, bx1, by1] = mask.bounds()?;
     let (w, h) = (mask.width() as usize, mask.height() as usize);
     let (x0, y0) = ((bx0 as usize).saturating_sub(pad), (by0 as usize).saturating_sub(pad));

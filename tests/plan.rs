@@ -40,6 +40,8 @@ fn demo_writes_plan_json_and_overlay() {
         "the sample is a left sneaker"
     );
     assert!(!p.burrs.is_empty());
+    // A sound mask: the network is sure of it and its outline lies on the photo's edge.
+    assert!(p.sole.score > 0.95 && p.sole.score <= 1.0, "{}", p.sole.score);
     for b in &p.burrs {
         for w in &b.waypoints {
             let n: f64 = w.q_wxyz.iter().map(|q| q * q).sum();

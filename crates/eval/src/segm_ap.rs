@@ -160,7 +160,7 @@ pub fn segm_ap(
             let truth = [[k[0], k[1]], [k[3], k[4]]];
             let p = [[pred.center_px.x, pred.center_px.y], [pred.tip_px.x, pred.tip_px.y]];
             let err = |i: usize| ((p[i][0] - truth[i][0]).powi(2) + (p[i][1] - truth[i][1]).powi(2)).sqrt();
-            let score = pred.score();
+            let score = pred.mask_score(&c, 3, &mask);
             let scored = Scored {
                 gt_class,
                 class,

@@ -22,12 +22,15 @@ pub struct PlanFile {
     pub timings_ms: Timings,
 }
 
-/// The sole: class, match score, keypoints.
+/// The sole: class, score, keypoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sole {
     /// Class of the matched template.
     pub class: String,
-    /// IoU of the fitted template with the sole's mask.
+    /// With the segmentation network, its confidence in the finished mask (the class
+    /// probability, the mask pixels' certainty and the share of the outline on a sharp
+    /// edge of the photo); with classic segmentation, the IoU of the fitted template
+    /// with the sole's mask.
     pub score: f64,
     /// KP1, pixels.
     pub center_px: [f64; 2],

@@ -22,6 +22,7 @@ pub mod mask;
 pub mod morph;
 pub mod pnp;
 pub mod polygon;
+pub mod quality;
 pub mod raster;
 pub mod rect;
 pub mod roll;

@@ -57,6 +57,19 @@ impl SegPrediction {
         let certainty = if n == 0 { 0.0 } else { s / n as f64 };
         self.class_probs.get(self.class_index).copied().unwrap_or(0.0) * certainty
     }
+
+    /// The confidence of the finished mask `mask` (after the clean-up and the boundary
+    /// steps) on the photo `image` (`channels` interleaved bytes a pixel): [`Self::score`]
+    /// times the share of its outline on a sharp edge of the photo
+    /// ([`geom::quality::edge_support`]; 0 where none is measured). The network is as sure
+    /// of a band of shadow the colour of the sole as of the sole, and every mask scores
+    /// 0.98-0.99 by it alone; the share of the outline on a weak edge is what tells such a
+    /// mask (Mask Scoring R-CNN's point: a detection's score should rank its mask's
+    /// quality, which AP at a strict IoU counts). `plan` reports it and `eval --metric
+    /// segm-ap` ranks by it.
+    pub fn mask_score(&self, image: &[u8], channels: usize, mask: &Mask) -> f64 {
+        self.score() * geom::quality::edge_support(image, channels, mask).unwrap_or(0.0)
+    }
 }
 
 impl SegModel {
@@ -134,6 +147,49 @@ fn upsample(logits: &[f32], pw: usize, ph: usize, ds: usize, w: usize, h: usize)
         }
     }
     out
+}
+
+#[cfg(test)]
+mod score_tests {
+    use super::SegPrediction;
+    use geom::{Mask, Point};
+
+    /// A sure prediction of a 40 x 40 square in an 80 x 80 photo.
+    fn square() -> (SegPrediction, Mask) {
+        let mut raw = Mask::new(80, 80);
+        let mut logits = vec![-8.0f32; 80 * 80];
+        for y in 20..60 {
+            for x in 20..60 {
+                raw.set(x, y, true);
+                logits[(y * 80 + x) as usize] = 8.0;
+            }
+        }
+        let p = SegPrediction {
+            raw: raw.clone(),
+            logits,
+            class: "sneaker".into(),
+            class_index: 0,
+            class_probs: vec![0.9, 0.1],
+            center_px: Point::new(40.0, 40.0),
+            tip_px: Point::new(40.0, 20.0),
+        };
+        (p, raw)
+    }
+
+    #[test]
+    fn the_mask_score_is_the_networks_where_the_outline_is_on_the_photos_edge() {
+        let (p, mask) = square();
+        let score = p.score();
+        assert!((score - 0.9).abs() < 1e-3, "{score}");
+        // The square drawn in the photo, a dark sole on a light plane.
+        let photo: Vec<u8> =
+            (0..80 * 80).flat_map(|i| if mask.as_raw()[i] != 0 { [60, 30, 30] } else { [200, 180, 150] }).collect();
+        assert!((p.mask_score(&photo, 3, &mask) - score).abs() < 1e-12);
+        // A flat photo: no edge anywhere, so no confidence in the outline.
+        assert_eq!(p.mask_score(&vec![128; 80 * 80 * 3], 3, &mask), 0.0);
+        // A photo of another size: nothing measured.
+        assert_eq!(p.mask_score(&photo[3..], 3, &mask), 0.0);
+    }
 }
 
 #[cfg(test)]

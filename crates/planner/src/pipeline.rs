@@ -241,8 +241,9 @@ pub struct Plan {
     pub center_px: Point,
     /// KP2.
     pub tip_px: Point,
-    /// The segmentation model's confidence (`None` for classic segmentation, where the
-    /// JSON's score is the template IoU).
+    /// The segmentation model's confidence in the finished mask
+    /// ([`crate::model::SegPrediction::mask_score`]; `None` for classic segmentation,
+    /// where the JSON's score is the template IoU).
     pub score: Option<f64>,
     /// The rasterised fitted template A_nom.
     pub nominal: Mask,
@@ -527,7 +528,8 @@ impl Planner {
         // than the network's heatmaps (checkpoints/seg/eval-segm-ap.json has both errors).
         let sure = pred.class_probs.get(pred.class_index).is_some_and(|&p| p >= self.class_confidence);
         let only = if sure { self.library.templates.iter().position(|t| t.class == pred.class) } else { None };
-        self.plan_segmented(mask, only, Some(pred.score()), &grey, (rgb, 3), t0)
+        let score = pred.mask_score(rgb, 3, &mask);
+        self.plan_segmented(mask, only, Some(score), &grey, (rgb, 3), t0)
     }
 
     /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up

@@ -22,17 +22,15 @@
 //! (`crates/eval/examples/mask_quality.rs`, `scripts/rank_scores.py`).
 
 use crate::mask::Mask;
-use crate::morph;
-use crate::watershed::{sobel, window};
+use crate::watershed::{Outline, sobel};
 
 /// An outline pixel is on a sharp edge when its edge strength is at least this many
 /// times the local contrast of sole and plane.
 pub const MIN_SHARPNESS: f64 = 1.5;
-/// The local colours: the mean of the mask's pixels at least [`CORE_PX`] (chessboard)
-/// inside its outline, and of the plane's at least as far outside, within this radius
-/// (chessboard) of the outline pixel.
+/// The local colours ([`crate::watershed::Outline::local_colours`]: the means of the
+/// pixels at least 3 px inside the outline and at least 3 px outside it) within this
+/// radius (chessboard) of the outline pixel.
 const LOCAL_PX: usize = 4;
-const CORE_PX: u32 = 2;
 /// Under this local contrast (grey levels, the channels' differences in quadrature) no
 /// edge is told from the noise: the pixel is on a weak edge.
 const MIN_CONTRAST: f64 = 10.0;
@@ -52,15 +50,10 @@ pub fn sharpness(image: &[u8], channels: usize, mask: &Mask) -> Option<Vec<f64>>
     if channels == 0 || channels > 4 || image.len() != w * h * channels {
         return None;
     }
-    let (x0, y0, ww, wh) = window(mask, LOCAL_PX + CORE_PX as usize + 1)?;
-    let src = mask.as_raw();
-    let on = |x: usize, y: usize| src[y * w + x] != 0;
-    let inner = morph::erode_square(mask, CORE_PX);
-    let outer = morph::dilate_square(mask, CORE_PX);
-    let (inner, outer) = (inner.as_raw(), outer.as_raw());
+    let o = Outline::new(image, channels, mask, LOCAL_PX + 3)?;
     // Squared colour Sobel magnitude summed over the channels (at most 2 x 1020^2 a
     // channel, so 4 stay far under the u32::MAX that marks a pixel not yet measured),
-    // measured only round the outline.
+    // measured only round the outline; image coordinates.
     let grad = |x: usize, y: usize| -> u32 {
         (0..channels)
             .map(|c| {
@@ -69,40 +62,19 @@ pub fn sharpness(image: &[u8], channels: usize, mask: &Mask) -> Option<Vec<f64>>
             })
             .sum()
     };
-    let mut memo = vec![u32::MAX; ww * wh];
+    let mut memo = vec![u32::MAX; o.ww * o.wh];
     let mut out = Vec::new();
     let r = LOCAL_PX;
-    for y in y0.max(r)..(y0 + wh).min(h.saturating_sub(r)) {
-        for x in x0.max(r)..(x0 + ww).min(w.saturating_sub(r)) {
-            let outline = on(x, y) && (y - 1..=y + 1).any(|v| (x - 1..=x + 1).any(|u| !on(u, v)));
-            if !outline {
+    // Window rows and columns whose image pixels are at least r from the border.
+    let (ya, yb) = (r.saturating_sub(o.y0), h.saturating_sub(r).saturating_sub(o.y0).min(o.wh));
+    let (xa, xb) = (r.saturating_sub(o.x0), w.saturating_sub(r).saturating_sub(o.x0).min(o.ww));
+    for y in ya..yb {
+        for x in xa..xb {
+            if !o.is_sole(x, y) || !o.on_outline(x, y) {
                 continue;
             }
-            let (mut sums, mut n) = ([[0u32; 4]; 2], [0u32; 2]);
-            for v in y - r..=y + r {
-                for u in x - r..=x + r {
-                    let k = v * w + u;
-                    let side = if inner[k] != 0 {
-                        0
-                    } else if outer[k] == 0 {
-                        1
-                    } else {
-                        continue;
-                    };
-                    n[side] += 1;
-                    for c in 0..channels {
-                        sums[side][c] += u32::from(image[k * channels + c]);
-                    }
-                }
-            }
-            if n[0] == 0 || n[1] == 0 {
-                continue;
-            }
-            let contrast = (0..channels)
-                .map(|c| f64::from(sums[0][c]) / f64::from(n[0]) - f64::from(sums[1][c]) / f64::from(n[1]))
-                .map(|d| d * d)
-                .sum::<f64>()
-                .sqrt();
+            let Some((sole, plane)) = o.local_colours(x, y, r) else { continue };
+            let contrast = (0..channels).map(|c| f64::from(sole[c] - plane[c]).powi(2)).sum::<f64>().sqrt();
             if contrast < MIN_CONTRAST {
                 out.push(0.0);
                 continue;
@@ -110,9 +82,9 @@ pub fn sharpness(image: &[u8], channels: usize, mask: &Mask) -> Option<Vec<f64>>
             let mut m = 0;
             for v in y - 1..=y + 1 {
                 for u in x - 1..=x + 1 {
-                    let k = (v - y0) * ww + u - x0;
+                    let k = v * o.ww + u;
                     if memo[k] == u32::MAX {
-                        memo[k] = grad(u, v);
+                        memo[k] = grad(u + o.x0, v + o.y0);
                     }
                     m = m.max(memo[k]);
                 }

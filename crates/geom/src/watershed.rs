@@ -333,76 +333,128 @@ pub fn snap_outline(image: &[u8], channels: usize, mask: &Mask) -> Mask {
     if channels == 0 || channels > 4 || image.len() != w * h * channels {
         return mask.clone();
     }
-    let Some((x0, y0, ww, wh)) = window(mask, SNAP_RADIUS + 4) else { return mask.clone() };
-    let src = mask.as_raw();
-    // The summed-area table of the mask over the window, (ww + 1) x (wh + 1): one table
-    // answers which pixels are on the outline (a 3x3 box neither empty nor full) and which
-    // are at least 3 px from it (a 5x5 box all alike).
-    let stride = ww + 1;
-    let mut fg = vec![0u32; stride * (wh + 1)];
-    for y in 0..wh {
-        let mut row = 0u32;
-        for x in 0..ww {
-            row += u32::from(src[(y + y0) * w + x + x0]);
-            fg[(y + 1) * stride + x + 1] = fg[y * stride + x + 1] + row;
-        }
-    }
-    // The mask's pixels in the box of chessboard radius r round (x, y), clipped to the
-    // window, and the box's size.
-    let boxed = |x: usize, y: usize, r: usize| {
-        let (xa, ya, xb, yb) = (x.saturating_sub(r), y.saturating_sub(r), (x + r + 1).min(ww), (y + r + 1).min(wh));
-        let n = fg[yb * stride + xb] + fg[ya * stride + xa] - fg[ya * stride + xb] - fg[yb * stride + xa];
-        (n, ((xb - xa) * (yb - ya)) as u32)
-    };
-    let value = |x: usize, y: usize, c: usize| f32::from(image[((y + y0) * w + x + x0) * channels + c]);
+    let Some(o) = Outline::new(image, channels, mask, SNAP_RADIUS + 4) else { return mask.clone() };
     let mut out = mask.clone();
     let dst = out.as_raw_mut();
-    let (mut sole, mut plane) = ([0f32; 4], [0f32; 4]);
-    for y in 1..wh - 1 {
-        for x in 1..ww - 1 {
-            let (n3, _) = boxed(x, y, 1);
-            if n3 == 0 || n3 == 9 {
+    for y in 1..o.wh - 1 {
+        for x in 1..o.ww - 1 {
+            if !o.on_outline(x, y) {
                 continue;
             }
-            // The local colours: the means of the pixels within SNAP_RADIUS whose 5x5
-            // box is all sole, or all plane.
-            sole[..channels].fill(0.0);
-            plane[..channels].fill(0.0);
-            let (mut ni, mut no) = (0u32, 0u32);
-            for qy in y.saturating_sub(SNAP_RADIUS)..(y + SNAP_RADIUS + 1).min(wh) {
-                for qx in x.saturating_sub(SNAP_RADIUS)..(x + SNAP_RADIUS + 1).min(ww) {
-                    let (n5, size) = boxed(qx, qy, 2);
-                    let acc = if n5 == 0 {
-                        no += 1;
-                        &mut plane
-                    } else if n5 == size {
-                        ni += 1;
-                        &mut sole
-                    } else {
-                        continue;
-                    };
-                    for c in 0..channels {
-                        acc[c] += value(qx, qy, c);
-                    }
-                }
-            }
-            if ni == 0 || no == 0 {
-                continue;
-            }
+            let Some((sole, plane)) = o.local_colours(x, y, SNAP_RADIUS) else { continue };
             let (mut dot, mut norm) = (0f32, 0f32);
             for c in 0..channels {
-                let (s, p) = (sole[c] / ni as f32, plane[c] / no as f32);
+                let (s, p) = (sole[c], plane[c]);
                 let d = s - p;
-                dot += (value(x, y, c) - p) * d;
+                dot += (o.value(x, y, c) - p) * d;
                 norm += d * d;
             }
             if norm < SNAP_MIN_CONTRAST * SNAP_MIN_CONTRAST {
                 continue;
             }
-            dst[(y + y0) * w + x + x0] = u8::from(dot >= SNAP_MIDPOINT * norm);
+            dst[(y + o.y0) * w + x + o.x0] = u8::from(dot >= SNAP_MIDPOINT * norm);
         }
     }
     out
+}
+
+/// A mask about its outline, for reading the local colours of sole and plane there: the
+/// summed-area table of the mask over a window round it ([`window`]), whose one table
+/// answers which pixels are on the outline (a 3x3 box neither empty nor full) and which
+/// are at least 3 px from it (a 5x5 box all alike). Coordinates are the window's.
+pub(crate) struct Outline<'a> {
+    image: &'a [u8],
+    channels: usize,
+    /// The image's width.
+    w: usize,
+    /// The window's corner in the image and its size.
+    pub(crate) x0: usize,
+    pub(crate) y0: usize,
+    pub(crate) ww: usize,
+    pub(crate) wh: usize,
+    /// The table, (ww + 1) x (wh + 1).
+    fg: Vec<u32>,
+}
+
+impl<'a> Outline<'a> {
+    /// The table of `mask` over its window padded by `pad`, on `image` (`channels`
+    /// interleaved bytes a pixel, of the mask's size, which the caller has checked);
+    /// `None` where [`window`] has no window.
+    pub(crate) fn new(image: &'a [u8], channels: usize, mask: &Mask, pad: usize) -> Option<Self> {
+        let (x0, y0, ww, wh) = window(mask, pad)?;
+        let (w, src) = (mask.width() as usize, mask.as_raw());
+        let stride = ww + 1;
+        let mut fg = vec![0u32; stride * (wh + 1)];
+        for y in 0..wh {
+            let mut row = 0u32;
+            for x in 0..ww {
+                row += u32::from(src[(y + y0) * w + x + x0]);
+                fg[(y + 1) * stride + x + 1] = fg[y * stride + x + 1] + row;
+            }
+        }
+        Some(Self { image, channels, w, x0, y0, ww, wh, fg })
+    }
+
+    /// The mask's pixels in the box of chessboard radius r round (x, y), clipped to the
+    /// window, and the box's size.
+    fn boxed(&self, x: usize, y: usize, r: usize) -> (u32, u32) {
+        let stride = self.ww + 1;
+        let (xa, ya) = (x.saturating_sub(r), y.saturating_sub(r));
+        let (xb, yb) = ((x + r + 1).min(self.ww), (y + r + 1).min(self.wh));
+        let fg = &self.fg;
+        let n = fg[yb * stride + xb] + fg[ya * stride + xa] - fg[ya * stride + xb] - fg[yb * stride + xa];
+        (n, ((xb - xa) * (yb - ya)) as u32)
+    }
+
+    /// Whether (x, y) is in the mask.
+    pub(crate) fn is_sole(&self, x: usize, y: usize) -> bool {
+        self.boxed(x, y, 0).0 == 1
+    }
+
+    /// Whether (x, y) is on the outline: an 8-neighbour of it, or itself, is on the
+    /// other side.
+    pub(crate) fn on_outline(&self, x: usize, y: usize) -> bool {
+        let (n3, _) = self.boxed(x, y, 1);
+        n3 != 0 && n3 != 9
+    }
+
+    /// Channel `c` of (x, y).
+    pub(crate) fn value(&self, x: usize, y: usize, c: usize) -> f32 {
+        f32::from(self.image[((y + self.y0) * self.w + x + self.x0) * self.channels + c])
+    }
+
+    /// The local colours round (x, y): the means of the pixels within chessboard radius
+    /// `r` whose 5x5 box is all sole, and all plane (the first `channels` of each);
+    /// `None` where either side has no such pixel.
+    pub(crate) fn local_colours(&self, x: usize, y: usize, r: usize) -> Option<([f32; 4], [f32; 4])> {
+        let (mut sole, mut plane) = ([0f32; 4], [0f32; 4]);
+        let (mut ni, mut no) = (0u32, 0u32);
+        for qy in y.saturating_sub(r)..(y + r + 1).min(self.wh) {
+            for qx in x.saturating_sub(r)..(x + r + 1).min(self.ww) {
+                let (n5, size) = self.boxed(qx, qy, 2);
+                let acc = if n5 == 0 {
+                    no += 1;
+                    &mut plane
+                } else if n5 == size {
+                    ni += 1;
+                    &mut sole
+                } else {
+                    continue;
+                };
+                for (c, a) in acc.iter_mut().enumerate().take(self.channels) {
+                    *a += self.value(qx, qy, c);
+                }
+            }
+        }
+        if ni == 0 || no == 0 {
+            return None;
+        }
+        for c in 0..self.channels {
+            sole[c] /= ni as f32;
+            plane[c] /= no as f32;
+        }
+        Some((sole, plane))
+    }
 }
 
 #[cfg(test)]

@@ -1,8 +1,12 @@
 //! Probe of `geom::shadow` on the masks of `eval --metric segm-ap --predictions-out`
 //! (COCO results, before the shadow step: run that eval with `--shadow-band keep`). Per
-//! photo: the mask's IoU with the truth, the band's fit (ratio, offset, radius), the IoU
-//! of the trimmed mask, the best IoU any trim `A AND (A - d)` reaches (d up to 10 px,
-//! chosen with the truth), and the fit's time. With `PNG=DIR`, a picture per photo: the
+//! photo: the mask's IoU with the truth, the band's fit (ratio, offset, radius), the
+//! clamps found (`geom::shadow::clamp_discs`: count, then centre and radius each), the
+//! IoU of the trimmed mask (trimmed wherever the ratio is under 1; `plan` trims under
+//! `geom::shadow::MAX_RATIO`), the best IoU any trim `A AND (A - d)` reaches (d up to 10
+//! px, chosen with the truth; `oraclec` the same with the clamps' bites, the mask closed
+//! by a 24 px disc, as the partner's mask), and the fit's time. `NO_ORACLE=1` skips the
+//! two oracles (0), which take most of the time. With `PNG=DIR`, a picture per photo: the
 //! crop, and beside it the truth's outline (green), the mask's (red) and the trimmed
 //! mask's (blue). `ONLY=id,id` picks photos.
 //! usage: shadow_fit DATA PRED.json [SPLIT]
@@ -41,11 +45,21 @@ fn main() {
             let t = std::time::Instant::now();
             let band = geom::shadow::find_band(&photo, 3, &mask);
             let ms = t.elapsed().as_secs_f64() * 1e3;
-            let trimmed = band.map_or_else(|| mask.clone(), |b| geom::shadow::trim(&mask, b.offset));
+            let discs = geom::shadow::clamp_discs(&mask);
+            let trimmed = band.map_or_else(|| mask.clone(), |b| geom::shadow::trim_clamped(&mask, b.offset, &discs));
+            let oracles = std::env::var("NO_ORACLE").is_err();
             let oracle = (-10i64..=10)
                 .flat_map(|dx| (-10i64..=10).map(move |dy| [dx, dy]))
-                .filter(|d| d[0] * d[0] + d[1] * d[1] <= 100)
+                .filter(|d| oracles && d[0] * d[0] + d[1] * d[1] <= 100)
                 .map(|d| geom::shadow::trim(&mask, d).iou(&truth))
+                .fold(0.0, f64::max);
+            // The same trim where the pixel d away may be a clamp's bite (the mask closed
+            // by a disc, less the mask) as well as the mask.
+            let closed = geom::morph::close_disc(&mask, 24.0);
+            let oracle_c = (-10i64..=10)
+                .flat_map(|dx| (-10i64..=10).map(move |dy| [dx, dy]))
+                .filter(|d| oracles && d[0] * d[0] + d[1] * d[1] <= 100)
+                .map(|d| geom::shadow::trim(&mask, d).or(&mask.and(&geom::shadow::trim(&closed, d))).iou(&truth))
                 .fold(0.0, f64::max);
             if let Some(dir) = &png {
                 picture(&photo, w, h, [&truth, &mask, &trimmed], &std::path::Path::new(dir).join(format!("{id}.png")));
@@ -54,8 +68,16 @@ fn main() {
                 || "ratio 1".to_string(),
                 |b| format!("ratio {:.4} d {:?} r {}", b.ratio, b.offset, b.radius),
             );
+            let fit = format!(
+                "{fit} clamps {}{}",
+                discs.len(),
+                discs
+                    .iter()
+                    .map(|d| format!(" {:.0},{:.0},{:.1}", d.centre[0], d.centre[1], d.radius))
+                    .collect::<String>()
+            );
             format!(
-                "{id} iou {:.4} {fit} trimmed {:.4} oracle {oracle:.4} ms {ms:.1}",
+                "{id} iou {:.4} {fit} trimmed {:.4} oracle {oracle:.4} oraclec {oracle_c:.4} ms {ms:.1}",
                 mask.iou(&truth),
                 trimmed.iou(&truth)
             )

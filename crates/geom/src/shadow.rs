@@ -16,9 +16,16 @@
 //! best untrimmed one's over the same pixels: a sound mask's dark band of visible shadow just
 //! outside it, or its sharp edge on the far side, fits only the untrimmed model.
 //!
-//! The search is coarse to fine (eight directions at three reaches, then the neighbours
-//! of the best of each model at every radius), over an integral image of each candidate
-//! sole: 12-18 ms a photo in `plan`.
+//! Clamps over the sole ([`clamp_discs`], found as the circular bites they leave in the
+//! mask) are part of the model: they cast their shadow with the sole, their own bright
+//! pixels are left out of the fitted ring, and a sole pixel whose partner `d` away lies
+//! under a clamp stays in the trimmed mask. Blind to them, the fit took a clamp's disc
+//! and its shadow for shade and found no band on most clamped soles whose shadow side a
+//! clamp holds, and a trim bit a strip of sole off the side of each bite.
+//!
+//! The search is coarse to fine (eight directions at three reaches, then each model's
+//! best at every radius, then the best neighbouring vector of each while one is better),
+//! over an integral image of each candidate sole: 12-18 ms a photo in `plan`.
 
 use crate::mask::Mask;
 use crate::morph;
@@ -29,6 +36,12 @@ pub const MAX_OFFSET_PX: i64 = 10;
 const RADII: std::ops::RangeInclusive<i64> = 2..=5;
 /// The radius of the coarse search.
 const COARSE_RADIUS: i64 = 4;
+/// At most this many steps of the fine search to a better neighbouring vector. One step
+/// alone (the search before clamps were modelled) stopped short: on the tuning split
+/// (below) climbing until no neighbour is better raised 7 masks by 0.002-0.006 of IoU
+/// (3 of them over 0.99) and lowered one by 0.007 (0.982 -> 0.975): mask AP@0.975
+/// 98.99 % both ways, AP@0.99 94.42 -> 94.72 %.
+const CLIMB_STEPS: usize = 8;
 /// Angular sectors around the mask's centroid, each with its own plane and sole level.
 const SECTORS: usize = 16;
 /// The fitted ring: pixels within this many (as a square) outside the mask...
@@ -50,6 +63,40 @@ const MIN_RING_PX: usize = 200;
 /// photos): from 0.98 to 1 the same 12 of its 21 masks under IoU 0.975 rise over it and
 /// no sound mask loses more than 0.002; at 0.95, 9, at 0.9, 7.
 pub const MAX_RATIO: f64 = 0.98;
+/// A clamp's bite is sought as what a closing by a disc of this radius adds to the mask,
+/// px: wider than a clamp's (14-22 px in gen-soles), narrower than a sole's gentle
+/// concavities.
+const BITE_CLOSE_PX: f64 = 24.0;
+/// A bite is at least this many pixels (a burr's root or a pixel notch is not one).
+const MIN_BITE_PX: u64 = 60;
+/// A clamp's arc is fitted by at least this many of its pixels.
+const MIN_ARC_PX: usize = 16;
+/// The radii a clamp's disc may have, px.
+const DISC_RADII: (f64, f64) = (10.0, 34.0);
+/// The arc's pixels lie within this root mean square distance of the fitted circle, px.
+const MAX_ARC_RMS_PX: f64 = 1.5;
+/// The share of a bite's edge pixels the circle is refitted to, nearest first.
+const ARC_KEEP: f64 = 0.7;
+/// A disc covers the pixels within its radius and this much more (its anti-aliased rim,
+/// and the fitted arc's pixels lie half a pixel inside it).
+const DISC_MARGIN_PX: f64 = 1.0;
+
+/// A clamp's disc over the sole, found from the circular bite it leaves in the mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disc {
+    /// The centre, image px.
+    pub centre: [f64; 2],
+    /// The radius, px.
+    pub radius: f64,
+}
+
+impl Disc {
+    fn covers(&self, x: f64, y: f64) -> bool {
+        let (dx, dy) = (x - self.centre[0], y - self.centre[1]);
+        let r = self.radius + DISC_MARGIN_PX;
+        dx * dx + dy * dy <= r * r
+    }
+}
 
 /// A band of shadow found in a mask.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -146,11 +193,13 @@ struct Ring {
     h: usize,
     /// The mask in the window.
     a: Vec<bool>,
+    /// The clamps' discs in the window.
+    k: Vec<bool>,
     px: Vec<RingPx>,
 }
 
 impl Ring {
-    fn new(image: &[u8], channels: usize, mask: &Mask) -> Option<Self> {
+    fn new(image: &[u8], channels: usize, mask: &Mask, discs: &[Disc]) -> Option<Self> {
         let iw = mask.width() as usize;
         if channels == 0 || image.len() < iw * mask.height() as usize * channels {
             return None;
@@ -161,6 +210,12 @@ impl Ring {
             row.copy_from_slice(&src[x0..x0 + w]);
         }
         let c = win.centroid().ok()?;
+        let clamped: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w + x0) as f64, (i / w + y0) as f64);
+                discs.iter().any(|d| d.covers(x, y))
+            })
+            .collect();
         let (outer, inner) = (morph::dilate_square(&win, OUT_PX), morph::erode_square(&win, IN_PX));
         let (edge_out, edge_in) = (morph::dilate_square(&win, EDGE_SKIP_PX), morph::erode_square(&win, EDGE_SKIP_PX));
         let mut px = Vec::new();
@@ -168,7 +223,7 @@ impl Ring {
         for (k, ((&o, &i), (&eo, &ei))) in rings.enumerate() {
             let (x, y) = ((k % w) as i64, (k / w) as i64);
             // Every other pixel, as a checkerboard, is enough for the fit.
-            if o == 0 || i != 0 || (eo != 0 && ei == 0) || (x + y) % 2 != 0 {
+            if o == 0 || i != 0 || (eo != 0 && ei == 0) || (x + y) % 2 != 0 || clamped[k] {
                 continue;
             }
             let j = ((y as usize + y0) * iw + x as usize + x0) * channels;
@@ -178,39 +233,38 @@ impl Ring {
             px.push(RingPx { x, y, i: k, v, sector });
         }
         let a = win.as_raw().iter().map(|&v| v != 0).collect();
-        Some(Self { w, h, a, px })
+        Some(Self { w, h, a, k: clamped, px })
     }
 
-    /// Row `y` of `A AND (A - d)` in the window: a pixel stays where the pixel `d` from
-    /// it is in A.
+    /// Row `y` of the trimmed mask in the window: a pixel of A stays where the pixel `d`
+    /// from it is in A or under a clamp.
     fn trimmed_row(&self, d: [i64; 2], y: usize, out: &mut [bool]) {
         out.fill(false);
         let py = y as i64 + d[1];
         if !(0..self.h as i64).contains(&py) || d[0].unsigned_abs() as usize >= self.w {
             return;
         }
-        let (row, partner) = (&self.a[y * self.w..(y + 1) * self.w], &self.a[py as usize * self.w..][..self.w]);
+        let row = &self.a[y * self.w..(y + 1) * self.w];
+        let (pa, pk) = (&self.a[py as usize * self.w..][..self.w], &self.k[py as usize * self.w..][..self.w]);
         // Pixel x pairs with partner x + dx, where both are in the window.
         let s = d[0].unsigned_abs() as usize;
-        let (out, row, partner) = if d[0] >= 0 {
-            (&mut out[..self.w - s], &row[..self.w - s], &partner[s..])
+        let (out, row, pa, pk) = if d[0] >= 0 {
+            (&mut out[..self.w - s], &row[..self.w - s], &pa[s..], &pk[s..])
         } else {
-            (&mut out[s..], &row[s..], &partner[..self.w - s])
+            (&mut out[s..], &row[s..], &pa[..self.w - s], &pk[..self.w - s])
         };
-        for ((o, &a), &b) in out.iter_mut().zip(row).zip(partner) {
-            *o = a && b;
+        for (((o, &a), &b), &k) in out.iter_mut().zip(row).zip(pa).zip(pk) {
+            *o = a && (b || k);
         }
     }
 
-    /// Whether window pixel `i` at `(x, y)` is in `A AND (A - d)`.
+    /// Whether window pixel `i` at `(x, y)` is in the trimmed mask.
     fn in_trimmed(&self, d: [i64; 2], x: i64, y: i64, i: usize) -> bool {
         let (px, py) = (x + d[0], y + d[1]);
-        self.a[i]
-            && px >= 0
-            && py >= 0
-            && px < self.w as i64
-            && py < self.h as i64
-            && self.a[(py * self.w as i64 + px) as usize]
+        self.a[i] && px >= 0 && py >= 0 && px < self.w as i64 && py < self.h as i64 && {
+            let j = (py * self.w as i64 + px) as usize;
+            self.a[j] || self.k[j]
+        }
     }
 
     /// The model's residual for sole `s` (its integral `si`), shadow vector `d`, radius `r`.
@@ -237,6 +291,82 @@ impl Ring {
     }
 }
 
+/// The clamps over a sole: each bite of the mask (what a closing by a
+/// [`BITE_CLOSE_PX`] disc adds, one 8-connected part of at least [`MIN_BITE_PX`]) whose
+/// edge against the mask is an arc of a circle (`fit_circle`).
+/// A clamp hides part of the sole and part of the plane and casts its own shadow; the
+/// shadow model that leaves it out mistakes it for shade.
+pub fn clamp_discs(mask: &Mask) -> Vec<Disc> {
+    let bites = morph::close_disc(mask, BITE_CLOSE_PX).and_not(mask);
+    let (labels, parts) = crate::contour::components(&bites);
+    let w = mask.width() as usize;
+    let mut arcs: Vec<Vec<[f64; 2]>> = vec![Vec::new(); parts.len()];
+    for (k, &l) in labels.iter().enumerate() {
+        if l == 0 || parts[l as usize - 1].0 < MIN_BITE_PX {
+            continue;
+        }
+        let (x, y) = ((k % w) as i64, (k / w) as i64);
+        if mask.get(x + 1, y) || mask.get(x - 1, y) || mask.get(x, y + 1) || mask.get(x, y - 1) {
+            arcs[l as usize - 1].push([x as f64, y as f64]);
+        }
+    }
+    arcs.iter().filter(|a| a.len() >= MIN_ARC_PX).filter_map(|a| fit_circle(a)).collect()
+}
+
+/// The circle through a bite's arc, robust to the bite's other edges (where the closing
+/// bridged a gap beside the clamp): Kasa's fit, then four times again on the nearest
+/// [`ARC_KEEP`] of the points; kept when at least [`MIN_ARC_PX`] points and half of them
+/// lie within [`MAX_ARC_RMS_PX`] of it and its radius is a clamp's.
+fn fit_circle(points: &[[f64; 2]]) -> Option<Disc> {
+    let mut disc = kasa(points)?;
+    let mut kept: Vec<[f64; 2]> = points.to_vec();
+    for _ in 0..4 {
+        kept = points.to_vec();
+        kept.sort_by(|p, q| arc_miss(&disc, p).total_cmp(&arc_miss(&disc, q)));
+        kept.truncate(((points.len() as f64 * ARC_KEEP) as usize).max(3));
+        disc = kasa(&kept)?;
+    }
+    let near = points.iter().filter(|p| arc_miss(&disc, p) <= MAX_ARC_RMS_PX).count();
+    let rms = (kept.iter().map(|p| arc_miss(&disc, p).powi(2)).sum::<f64>() / kept.len() as f64).sqrt();
+    (rms <= MAX_ARC_RMS_PX
+        && near >= MIN_ARC_PX
+        && 2 * near >= points.len()
+        && (DISC_RADII.0..=DISC_RADII.1).contains(&disc.radius))
+    .then_some(disc)
+}
+
+/// How far a point lies from a disc's circle, px.
+fn arc_miss(disc: &Disc, p: &[f64; 2]) -> f64 {
+    ((p[0] - disc.centre[0]).hypot(p[1] - disc.centre[1]) - disc.radius).abs()
+}
+
+/// Kasa's algebraic circle fit: `x^2 + y^2 + D x + E y + F = 0` by least squares, about
+/// the points' mean; `None` for collinear points.
+fn kasa(points: &[[f64; 2]]) -> Option<Disc> {
+    let n = points.len() as f64;
+    let m = points.iter().fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let (mut suu, mut suv, mut svv, mut suz, mut svz) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in points {
+        let (u, v) = (p[0] - m[0], p[1] - m[1]);
+        let z = u * u + v * v;
+        suu += u * u;
+        suv += u * v;
+        svv += v * v;
+        suz += u * z;
+        svz += v * z;
+    }
+    // With the points centred the circle's centre (a, b) solves
+    // [suu suv; suv svv] (a, b) = (suz, svz) / 2.
+    let det = suu * svv - suv * suv;
+    if det.abs() < 1e-9 * (suu + svv).powi(2).max(1e-12) {
+        return None;
+    }
+    let a = (svv * suz - suv * svz) / (2.0 * det);
+    let b = (suu * svz - suv * suz) / (2.0 * det);
+    let radius = (a * a + b * b + (suu + svv) / n).sqrt();
+    radius.is_finite().then_some(Disc { centre: [m[0] + a, m[1] + b], radius })
+}
+
 /// The coarse search's vectors: eight directions at reaches 3, 6 and 9 px.
 fn coarse_offsets() -> impl Iterator<Item = [i64; 2]> {
     (0..8).flat_map(|k| {
@@ -250,15 +380,33 @@ fn coarse_offsets() -> impl Iterator<Item = [i64; 2]> {
 /// the trimmed model fits better than the untrimmed one at all (`ratio < 1`); `None` for
 /// an empty mask or an image of another size.
 pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
-    let ring = Ring::new(image, channels, mask)?;
+    find_band_among(image, channels, mask, &clamp_discs(mask))
+}
+
+/// [`find_band`] with the clamps' discs known: they cast shadow with the sole, their
+/// pixels are left out of the fitted ring, and a sole pixel whose partner `d` away is
+/// under a clamp stays.
+fn find_band_among(image: &[u8], channels: usize, mask: &Mask, discs: &[Disc]) -> Option<Band> {
+    let ring = Ring::new(image, channels, mask, discs)?;
     if ring.px.len() < MIN_RING_PX {
         return None;
     }
+    let with_clamps = |y: usize, row: &mut [bool]| {
+        for (o, &k) in row.iter_mut().zip(&ring.k[y * ring.w..(y + 1) * ring.w]) {
+            *o |= k;
+        }
+    };
     let mut ai = Integral::new(ring.w, ring.h);
-    ai.fill(|y, row| row.copy_from_slice(&ring.a[y * ring.w..(y + 1) * ring.w]));
+    ai.fill(|y, row| {
+        row.copy_from_slice(&ring.a[y * ring.w..(y + 1) * ring.w]);
+        with_clamps(y, row);
+    });
     let mut ti = Integral::new(ring.w, ring.h);
     let mut trimmed_residual = |d: [i64; 2], radii: std::ops::RangeInclusive<i64>| {
-        ti.fill(|y, row| ring.trimmed_row(d, y, row));
+        ti.fill(|y, row| {
+            ring.trimmed_row(d, y, row);
+            with_clamps(y, row);
+        });
         radii
             .map(|r| (ring.residual(true, &ti, d, r), r))
             .fold((f64::INFINITY, 0), |b, e| if e.0 < b.0 { e } else { b })
@@ -289,21 +437,27 @@ pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
     if e < best_t.0 {
         best_t = (e, best_t.1, r);
     }
-    let (ca, ct) = (best_a, best_t);
-    for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))).filter(|&d| d != (0, 0)) {
-        let d = [ca.1[0] + dx, ca.1[1] + dy];
-        if d[0] * d[0] + d[1] * d[1] <= MAX_OFFSET_PX * MAX_OFFSET_PX {
-            let e = untrimmed(d, ca.2);
-            if e < best_a.0 {
-                best_a = (e, d, ca.2);
+    // Then the neighbours of each model's best, from the new best while one is better.
+    for _ in 0..CLIMB_STEPS {
+        let (ca, ct) = (best_a, best_t);
+        for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))).filter(|&d| d != (0, 0)) {
+            let d = [ca.1[0] + dx, ca.1[1] + dy];
+            if d[0] * d[0] + d[1] * d[1] <= MAX_OFFSET_PX * MAX_OFFSET_PX {
+                let e = untrimmed(d, ca.2);
+                if e < best_a.0 {
+                    best_a = (e, d, ca.2);
+                }
+            }
+            let d = [ct.1[0] + dx, ct.1[1] + dy];
+            if (4..=MAX_OFFSET_PX * MAX_OFFSET_PX).contains(&(d[0] * d[0] + d[1] * d[1])) {
+                let (e, r) = trimmed_residual(d, ct.2..=ct.2);
+                if e < best_t.0 {
+                    best_t = (e, d, r);
+                }
             }
         }
-        let d = [ct.1[0] + dx, ct.1[1] + dy];
-        if (4..=MAX_OFFSET_PX * MAX_OFFSET_PX).contains(&(d[0] * d[0] + d[1] * d[1])) {
-            let (e, r) = trimmed_residual(d, ct.2..=ct.2);
-            if e < best_t.0 {
-                best_t = (e, d, r);
-            }
+        if (best_a.1, best_t.1) == (ca.1, ct.1) {
+            break;
         }
     }
     // A plane the untrimmed model fits exactly (a flat synthetic one) has nothing to
@@ -319,8 +473,9 @@ pub fn find_band(image: &[u8], channels: usize, mask: &Mask) -> Option<Band> {
 /// model wins by [`MAX_RATIO`] and the trim keeps at least three quarters of the mask;
 /// `None` where it keeps no band.
 pub fn remove_band(image: &[u8], channels: usize, mask: &Mask) -> Option<(Mask, Band)> {
-    let band = find_band(image, channels, mask).filter(|b| b.ratio < MAX_RATIO)?;
-    let trimmed = trim(mask, band.offset);
+    let discs = clamp_discs(mask);
+    let band = find_band_among(image, channels, mask, &discs).filter(|b| b.ratio < MAX_RATIO)?;
+    let trimmed = trim_clamped(mask, band.offset, &discs);
     // A band is a rim, not most of the mask (a sole's is a few per cent of it).
     (trimmed.area() * 4 >= mask.area() * 3).then_some((trimmed, band))
 }
@@ -328,12 +483,22 @@ pub fn remove_band(image: &[u8], channels: usize, mask: &Mask) -> Option<(Mask, 
 /// `mask AND (mask - offset)`: the mask without the band its shadow, moved by `offset`,
 /// adds on the far side.
 pub fn trim(mask: &Mask, offset: [i64; 2]) -> Mask {
+    trim_clamped(mask, offset, &[])
+}
+
+/// [`trim`] under clamps: a pixel also stays where the pixel `offset` from it is under
+/// one of `discs` (the clamp hides the sole's own shadow there, so no band was kept).
+pub fn trim_clamped(mask: &Mask, offset: [i64; 2], discs: &[Disc]) -> Mask {
     let (w, h) = (mask.width(), mask.height());
     let mut out = Mask::new(w, h);
     let src = mask.as_raw();
     for (k, o) in out.as_raw_mut().iter_mut().enumerate() {
         let (x, y) = ((k % w as usize) as i64, (k / w as usize) as i64);
-        *o = u8::from(src[k] != 0 && mask.get(x + offset[0], y + offset[1]));
+        let (px, py) = (x + offset[0], y + offset[1]);
+        *o = u8::from(
+            src[k] != 0
+                && (mask.get(px, py) || (!discs.is_empty() && discs.iter().any(|d| d.covers(px as f64, py as f64)))),
+        );
     }
     out
 }
@@ -376,7 +541,17 @@ mod tests {
     /// pseudo-random texture of +-4 over all. Returns the photo (RGB) and the share of
     /// shadow per pixel.
     fn scene(sole: f64, d: [i64; 2], r: i64) -> (Vec<u8>, Vec<f64>) {
-        let moved = ellipse(d[0] as f64, d[1] as f64);
+        scene_with_clamps(sole, d, r, &[])
+    }
+
+    /// [`scene`] with clamps: discs of brightness 230 over the sole and plane, casting
+    /// their shadow with it.
+    fn scene_with_clamps(sole: f64, d: [i64; 2], r: i64, clamps: &[Disc]) -> (Vec<u8>, Vec<f64>) {
+        let mut moved = ellipse(d[0] as f64, d[1] as f64);
+        for k in clamps {
+            let c = crate::Point::new(k.centre[0] + d[0] as f64, k.centre[1] + d[1] as f64);
+            moved.fill_disc(c, k.radius);
+        }
         let mut shade = vec![0.0; (W * H) as usize];
         for y in 0..H as i64 {
             for x in 0..W as i64 {
@@ -393,7 +568,11 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(k, &g)| {
-                let c = coverage(k as u32 % W, k as u32 / W);
+                let (x, y) = (k as u32 % W, k as u32 / W);
+                if clamps.iter().any(|c| (f64::from(x) - c.centre[0]).hypot(f64::from(y) - c.centre[1]) <= c.radius) {
+                    return 230.0;
+                }
+                let c = coverage(x, y);
                 c * sole + (1.0 - c) * 200.0 * (1.0 - 0.4 * g)
             })
             .collect();
@@ -436,10 +615,90 @@ mod tests {
         assert!(band.ratio < MAX_RATIO);
         // The shadow falls down and to the right.
         assert!(band.offset[0] > 0 && band.offset[1] > 0, "{band:?}");
-        // The fit knows the band's direction better than its length (here 3 3 for the true
-        // 5 3: a shorter vector leaves sole-coloured shadow as sole, which fits as well).
+        // The fit knows the band's direction better than its length (here 7 4 for the true
+        // 5 3: where the sole has exactly the shadow's colour, a longer vector makes sole
+        // pixels shadowed plane of the same colour, which fits as well; 3 3 before the
+        // search climbed).
         let after = trimmed.iou(&sole);
-        assert!(after > 0.975 && after > before + 0.03, "IoU {before} -> {after} ({band:?})");
+        assert!(after > 0.97 && after > before + 0.03, "IoU {before} -> {after} ({band:?})");
+    }
+
+    #[test]
+    fn clamps_on_the_shadow_side_are_found_and_their_bites_kept() {
+        // Two clamps over the outline on the far side from the light, where the band is:
+        // their bright discs and their shadows lie in the fitted ring.
+        let (d, r) = ([5, 3], 3);
+        let clamps = [Disc { centre: [171.0, 107.0], radius: 16.0 }, Disc { centre: [129.0, 128.0], radius: 15.0 }];
+        let (img, shade) = scene_with_clamps(120.0, d, r, &clamps);
+        let mut sole = ellipse(0.0, 0.0);
+        for k in &clamps {
+            sole.clear_disc(crate::Point::new(k.centre[0], k.centre[1]), k.radius);
+        }
+        let mut kept = sole.clone();
+        for (k, &g) in shade.iter().enumerate() {
+            if g > 0.5 {
+                kept.set(k as u32 % W, k as u32 / W, true);
+            }
+        }
+        for k in &clamps {
+            kept.clear_disc(crate::Point::new(k.centre[0], k.centre[1]), k.radius);
+        }
+        let found = clamp_discs(&kept);
+        assert_eq!(found.len(), 2, "{found:?}");
+        for k in &clamps {
+            let f = found.iter().find(|f| (f.centre[0] - k.centre[0]).hypot(f.centre[1] - k.centre[1]) < 1.5);
+            assert!(f.is_some_and(|f| (f.radius - k.radius).abs() < 1.5), "{k:?} in {found:?}");
+        }
+        let before = kept.iou(&sole);
+        let (trimmed, band) = remove_band(&img, 3, &kept).expect("a band");
+        assert!(band.offset[0] > 0 && band.offset[1] > 0, "{band:?}");
+        let after = trimmed.iou(&sole);
+        // Blind to the clamps the same fit and trim do worse.
+        let blind = find_band_among(&img, 3, &kept, &[])
+            .filter(|b| b.ratio < MAX_RATIO)
+            .map_or(before, |b| trim(&kept, b.offset).iou(&sole));
+        let at_truth = trim_clamped(&kept, d, &found).iou(&sole);
+        assert!(
+            after > 0.975 && after > blind + 0.005,
+            "IoU {before} -> {after}, blind {blind} ({band:?}) truth d {at_truth}"
+        );
+    }
+
+    #[test]
+    fn a_circle_is_fitted_to_a_clamps_arc_and_nothing_else() {
+        let arc: Vec<[f64; 2]> = (0..40)
+            .map(|i| {
+                let t = -1.2 + f64::from(i) * 0.06;
+                [50.0 + 18.0 * t.cos(), 40.0 + 18.0 * t.sin()]
+            })
+            .collect();
+        let disc = fit_circle(&arc).expect("a disc");
+        assert!((disc.centre[0] - 50.0).abs() < 1e-6 && (disc.centre[1] - 40.0).abs() < 1e-6, "{disc:?}");
+        assert!((disc.radius - 18.0).abs() < 1e-6);
+        // A straight line, a circle too wide for a clamp and a ragged arc are no clamp.
+        assert_eq!(fit_circle(&(0..30).map(|i| [f64::from(i), 5.0]).collect::<Vec<_>>()), None);
+        let wide: Vec<[f64; 2]> =
+            arc.iter().map(|p| [50.0 + 3.0 * (p[0] - 50.0), 40.0 + 3.0 * (p[1] - 40.0)]).collect();
+        assert_eq!(fit_circle(&wide), None);
+        let mut state = 7u64;
+        let ragged: Vec<[f64; 2]> = arc
+            .iter()
+            .map(|p| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let e = ((state >> 33) % 1000) as f64 / 1000.0 * 12.0 - 6.0;
+                [50.0 + (p[0] - 50.0) * (1.0 + e / 18.0), 40.0 + (p[1] - 40.0) * (1.0 + e / 18.0)]
+            })
+            .collect();
+        assert_eq!(fit_circle(&ragged), None);
+        // A mask with no bite has no clamp; a sole under the clamps' bites keeps the
+        // pixels whose partner lies under one.
+        assert!(clamp_discs(&ellipse(0.0, 0.0)).is_empty());
+        let mut m = ellipse(0.0, 0.0);
+        let k = Disc { centre: [180.0, 85.0], radius: 15.0 };
+        m.clear_disc(crate::Point::new(180.0, 85.0), 15.0);
+        let (blind, aware) = (trim(&m, [6, 0]), trim_clamped(&m, [6, 0], &[k]));
+        assert!(aware.area() > blind.area() && aware.and_not(&m).area() == 0);
+        assert!(aware.get(160, 85) && !blind.get(160, 85));
     }
 
     #[test]
@@ -473,7 +732,7 @@ mod tests {
         // The ring's rows of A AND (A - d) against `trim`, in the window and out of it.
         let (img, _) = scene(120.0, [5, 3], 3);
         let m = ellipse(-40.0, -30.0);
-        let ring = Ring::new(&img, 3, &m).expect("a ring");
+        let ring = Ring::new(&img, 3, &m, &[]).expect("a ring");
         let (x0, y0, _, _) = crate::watershed::window(&m, WINDOW_PAD).expect("a window");
         let (x0, y0) = (x0 as i64, y0 as i64);
         let mut row = vec![false; ring.w];

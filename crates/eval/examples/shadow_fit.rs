@@ -45,7 +45,9 @@ fn main() {
             let t = std::time::Instant::now();
             let band = geom::shadow::find_band(&photo, 3, &mask);
             let ms = t.elapsed().as_secs_f64() * 1e3;
+            let t = std::time::Instant::now();
             let discs = geom::shadow::clamp_discs(&mask);
+            let clamp_ms = t.elapsed().as_secs_f64() * 1e3;
             let trimmed = band.map_or_else(|| mask.clone(), |b| geom::shadow::trim_clamped(&mask, b.offset, &discs));
             let oracles = std::env::var("NO_ORACLE").is_err();
             let oracle = (-10i64..=10)
@@ -77,7 +79,7 @@ fn main() {
                     .collect::<String>()
             );
             format!(
-                "{id} iou {:.4} {fit} trimmed {:.4} oracle {oracle:.4} oraclec {oracle_c:.4} ms {ms:.1}",
+                "{id} iou {:.4} {fit} trimmed {:.4} oracle {oracle:.4} oraclec {oracle_c:.4} ms {ms:.1} clamp_ms {clamp_ms:.1}",
                 mask.iou(&truth),
                 trimmed.iou(&truth)
             )

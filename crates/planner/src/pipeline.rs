@@ -150,8 +150,8 @@ pub struct Planner {
     pub edge_refine: Option<geom::watershed::Band>,
     /// After the edge refinement, trims the band of drop shadow a mask keeps where the
     /// shadowed plane has the sole's colour and no edge parts them
-    /// ([`geom::shadow::remove_band`]: where a shadow model fits the plane around the mask
-    /// better with the band as shadow than as sole).
+    /// ([`geom::shadow::remove_band`]: where a shadow model, the clamps over the sole in
+    /// it, fits the plane around the mask better with the band as shadow than as sole).
     pub shadow_band: bool,
     /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
     /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.

@@ -20,8 +20,9 @@
 //! mask) are part of the model: they cast their shadow with the sole, their own bright
 //! pixels are left out of the fitted ring, and a sole pixel whose partner `d` away lies
 //! under a clamp stays in the trimmed mask. Blind to them, the fit took a clamp's disc
-//! and its shadow for shade and found no band on most clamped soles whose shadow side a
-//! clamp holds, and a trim bit a strip of sole off the side of each bite.
+//! and its shadow for shade (it found no band on three clamped masks of the tuning split
+//! at IoU 0.947-0.975, now 0.986-0.992), and a trim bit a strip of sole off the side of
+//! each bite.
 //!
 //! The search is coarse to fine (eight directions at three reaches, then each model's
 //! best at every radius, then the best neighbouring vector of each while one is better),
@@ -316,15 +317,18 @@ pub fn clamp_discs(mask: &Mask) -> Vec<Disc> {
 
 /// The circle through a bite's arc, robust to the bite's other edges (where the closing
 /// bridged a gap beside the clamp): Kasa's fit, then four times again on the nearest
-/// [`ARC_KEEP`] of the points; kept when at least [`MIN_ARC_PX`] points and half of them
-/// lie within [`MAX_ARC_RMS_PX`] of it and its radius is a clamp's.
+/// [`ARC_KEEP`] of the points; kept when those lie within [`MAX_ARC_RMS_PX`] of it
+/// (root mean square), at least [`MIN_ARC_PX`] of all the points and half of them lie
+/// within that distance, and its radius is a clamp's.
 fn fit_circle(points: &[[f64; 2]]) -> Option<Disc> {
     let mut disc = kasa(points)?;
     let mut kept: Vec<[f64; 2]> = points.to_vec();
+    let keep = ((points.len() as f64 * ARC_KEEP) as usize).max(3);
     for _ in 0..4 {
-        kept = points.to_vec();
+        kept.clear();
+        kept.extend_from_slice(points);
         kept.sort_by(|p, q| arc_miss(&disc, p).total_cmp(&arc_miss(&disc, q)));
-        kept.truncate(((points.len() as f64 * ARC_KEEP) as usize).max(3));
+        kept.truncate(keep);
         disc = kasa(&kept)?;
     }
     let near = points.iter().filter(|p| arc_miss(&disc, p) <= MAX_ARC_RMS_PX).count();

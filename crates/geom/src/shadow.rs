@@ -207,10 +207,7 @@ impl Ring {
             return None;
         }
         let (x0, y0, w, h) = crate::watershed::window(mask, WINDOW_PAD)?;
-        let mut win = Mask::new(w as u32, h as u32);
-        for (row, src) in win.as_raw_mut().chunks_exact_mut(w).zip(mask.as_raw()[y0 * iw..].chunks_exact(iw)) {
-            row.copy_from_slice(&src[x0..x0 + w]);
-        }
+        let win = crop(mask, x0, y0, w, h);
         let c = win.centroid().ok()?;
         let clamped: Vec<bool> = (0..w * h)
             .map(|i| {
@@ -299,20 +296,32 @@ impl Ring {
 /// A clamp hides part of the sole and part of the plane and casts its own shadow; the
 /// shadow model that leaves it out mistakes it for shade.
 pub fn clamp_discs(mask: &Mask) -> Vec<Disc> {
-    let bites = morph::close_disc(mask, BITE_CLOSE_PX).and_not(mask);
+    // A closing adds nothing outside the mask's bounds: work in its window.
+    let Some((x0, y0, w, h)) = crate::watershed::window(mask, 2) else { return Vec::new() };
+    let win = crop(mask, x0, y0, w, h);
+    let bites = morph::close_disc(&win, BITE_CLOSE_PX).and_not(&win);
     let (labels, parts) = crate::contour::components(&bites);
-    let w = mask.width() as usize;
     let mut arcs: Vec<Vec<[f64; 2]>> = vec![Vec::new(); parts.len()];
     for (k, &l) in labels.iter().enumerate() {
         if l == 0 || parts[l as usize - 1].0 < MIN_BITE_PX {
             continue;
         }
         let (x, y) = ((k % w) as i64, (k / w) as i64);
-        if mask.get(x + 1, y) || mask.get(x - 1, y) || mask.get(x, y + 1) || mask.get(x, y - 1) {
-            arcs[l as usize - 1].push([x as f64, y as f64]);
+        if win.get(x + 1, y) || win.get(x - 1, y) || win.get(x, y + 1) || win.get(x, y - 1) {
+            arcs[l as usize - 1].push([(x as usize + x0) as f64, (y as usize + y0) as f64]);
         }
     }
     arcs.iter().filter(|a| a.len() >= MIN_ARC_PX).filter_map(|a| fit_circle(a)).collect()
+}
+
+/// The `w` x `h` part of `mask` from `(x0, y0)` (inside it).
+fn crop(mask: &Mask, x0: usize, y0: usize, w: usize, h: usize) -> Mask {
+    let iw = mask.width() as usize;
+    let mut win = Mask::new(w as u32, h as u32);
+    for (row, src) in win.as_raw_mut().chunks_exact_mut(w).zip(mask.as_raw()[y0 * iw..].chunks_exact(iw)) {
+        row.copy_from_slice(&src[x0..x0 + w]);
+    }
+    win
 }
 
 /// The circle through a bite's arc, robust to the bite's other edges (where the closing

@@ -40,7 +40,7 @@ const RADII: std::ops::RangeInclusive<i64> = 2..=5;
 const COARSE_RADIUS: i64 = 4;
 /// At most this many steps of the fine search to a better neighbouring vector. One step
 /// alone (the search before clamps were modelled) stopped short: on the tuning split
-/// (below) climbing until no neighbour is better raised 7 masks by 0.002-0.006 of IoU
+/// (below) climbing until no neighbour is better raised 6 masks by 0.001-0.006 of IoU
 /// (3 of them over 0.99) and lowered one by 0.007 (0.982 -> 0.975): mask AP@0.975
 /// 98.99 % both ways, AP@0.99 94.42 -> 94.72 %.
 const CLIMB_STEPS: usize = 8;

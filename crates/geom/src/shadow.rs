@@ -775,6 +775,32 @@ mod tests {
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig { cases: 128, ..Default::default() })]
 
+        /// A clamp's disc anywhere along either long side of the outline, of radius 14-20
+        /// px, centred from 0.3 radii inside the outline to 0.2 outside, is recovered from
+        /// the bite it leaves, within 2 px (Kasa's fit runs short on a short arc). Where
+        /// the bite is a shallow dent the closing's 24 px disc nearly fits into, no clamp
+        /// is found: on an end whose curvature radius is near the clamp's own (29 px
+        /// here), or for a disc of over 20 px centred farther outside (gen-soles' reach
+        /// 13.8-21.5 px, 0.3 radii either way); so for 12 of the tuning split's 1590.
+        #[test]
+        fn a_clamp_is_recovered_from_its_bite(
+            side in 0..2u8, u in 0.0f64..1.0, r in 14.0f64..20.0, off in -0.3f64..0.2,
+        ) {
+            let t = f64::from(side) * std::f64::consts::PI + std::f64::consts::FRAC_PI_4 * (1.0 + 2.0 * u);
+            // The outline point and its outward normal on the ellipse of `ellipse`.
+            let (px, py) = (110.0 + 70.0 * t.cos(), 85.0 + 45.0 * t.sin());
+            let (nx, ny) = (t.cos() / 70.0, t.sin() / 45.0);
+            let n = nx.hypot(ny);
+            let c = [px + off * r * nx / n, py + off * r * ny / n];
+            let mut m = ellipse(0.0, 0.0);
+            m.clear_disc(crate::Point::new(c[0], c[1]), r);
+            let found = clamp_discs(&m);
+            proptest::prop_assert_eq!(found.len(), 1, "{:?}", found);
+            let f = found[0];
+            proptest::prop_assert!((f.centre[0] - c[0]).hypot(f.centre[1] - c[1]) < 2.0, "{:?} for {:?} {}", f, c, r);
+            proptest::prop_assert!((f.radius - r).abs() < 2.0, "{:?} for {}", f, r);
+        }
+
         /// A rectangle anywhere (border included) trimmed by any offset up to the search's
         /// longest keeps exactly its part whose partner `d` away is in it, and no pixel
         /// outside it.

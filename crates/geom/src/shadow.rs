@@ -781,7 +781,8 @@ mod tests {
         /// the bite is a shallow dent the closing's 24 px disc nearly fits into, no clamp
         /// is found: on an end whose curvature radius is near the clamp's own (29 px
         /// here), or for a disc of over 20 px centred farther outside (gen-soles' reach
-        /// 13.8-21.5 px, 0.3 radii either way); so for 12 of the tuning split's 1590.
+        /// 13.8-21.5 px, 0.3 radii either way). The tuning split's clamps: 12 of 1590
+        /// missed.
         #[test]
         fn a_clamp_is_recovered_from_its_bite(
             side in 0..2u8, u in 0.0f64..1.0, r in 14.0f64..20.0, off in -0.3f64..0.2,

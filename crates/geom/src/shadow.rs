@@ -331,7 +331,7 @@ fn crop(mask: &Mask, x0: usize, y0: usize, w: usize, h: usize) -> Mask {
 /// within that distance, and its radius is a clamp's.
 fn fit_circle(points: &[[f64; 2]]) -> Option<Disc> {
     let mut disc = kasa(points)?;
-    let mut kept: Vec<[f64; 2]> = points.to_vec();
+    let mut kept: Vec<[f64; 2]> = Vec::with_capacity(points.len());
     let keep = ((points.len() as f64 * ARC_KEEP) as usize).max(3);
     for _ in 0..4 {
         kept.clear();
@@ -519,10 +519,7 @@ pub fn trim_clamped(mask: &Mask, offset: [i64; 2], discs: &[Disc]) -> Mask {
     for (k, o) in out.as_raw_mut().iter_mut().enumerate() {
         let (x, y) = ((k % w as usize) as i64, (k / w as usize) as i64);
         let (px, py) = (x + offset[0], y + offset[1]);
-        *o = u8::from(
-            src[k] != 0
-                && (mask.get(px, py) || (!discs.is_empty() && discs.iter().any(|d| d.covers(px as f64, py as f64)))),
-        );
+        *o = u8::from(src[k] != 0 && (mask.get(px, py) || discs.iter().any(|d| d.covers(px as f64, py as f64))));
     }
     out
 }

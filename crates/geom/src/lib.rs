@@ -14,6 +14,7 @@
 //! over the working plane ([`camera`]).
 
 pub mod camera;
+pub mod colour_band;
 pub mod contour;
 pub mod distance;
 pub mod error;

@@ -94,8 +94,13 @@ pub struct Disc {
 
 impl Disc {
     fn covers(&self, x: f64, y: f64) -> bool {
+        self.near(x, y, DISC_MARGIN_PX)
+    }
+
+    /// Whether `(x, y)` lies within the radius and `margin` more.
+    pub fn near(&self, x: f64, y: f64, margin: f64) -> bool {
         let (dx, dy) = (x - self.centre[0], y - self.centre[1]);
-        let r = self.radius + DISC_MARGIN_PX;
+        let r = self.radius + margin;
         dx * dx + dy * dy <= r * r
     }
 }
@@ -497,9 +502,13 @@ fn find_band_among(image: &[u8], channels: usize, mask: &Mask, discs: &[Disc]) -
 /// model wins by [`MAX_RATIO`] and the trim keeps at least three quarters of the mask;
 /// `None` where it keeps no band.
 pub fn remove_band(image: &[u8], channels: usize, mask: &Mask) -> Option<(Mask, Band)> {
-    let discs = clamp_discs(mask);
-    let band = find_band_among(image, channels, mask, &discs).filter(|b| b.ratio < MAX_RATIO)?;
-    let trimmed = trim_clamped(mask, band.offset, &discs);
+    remove_band_among(image, channels, mask, &clamp_discs(mask))
+}
+
+/// [`remove_band`] with the clamps' discs known ([`clamp_discs`] of `mask`).
+pub fn remove_band_among(image: &[u8], channels: usize, mask: &Mask, discs: &[Disc]) -> Option<(Mask, Band)> {
+    let band = find_band_among(image, channels, mask, discs).filter(|b| b.ratio < MAX_RATIO)?;
+    let trimmed = trim_clamped(mask, band.offset, discs);
     // A band is a rim, not most of the mask (a sole's is a few per cent of it).
     (trimmed.area() * 4 >= mask.area() * 3).then_some((trimmed, band))
 }

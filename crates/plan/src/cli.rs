@@ -46,6 +46,11 @@ pub struct Cli {
     /// shadow model says it is shadow; or keep the mask as it is.
     #[arg(long, value_enum, default_value = "trim")]
     pub shadow_band: ShadowBandArg,
+    /// Last, cut off a band along the outline whose colour is the plane's (a shadow keeps
+    /// the plane's chromaticity, a little off the sole's, where no edge and no shadow
+    /// model parts them); or keep the mask as it is.
+    #[arg(long, value_enum, default_value = "trim")]
+    pub colour_band: ShadowBandArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -147,10 +152,10 @@ pub enum EdgesArg {
     None,
 }
 
-/// `--shadow-band`.
+/// `--shadow-band` and `--colour-band`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ShadowBandArg {
-    /// Trim the band where the shadow model says so.
+    /// Trim the band where the shadow model (or the colour) says so.
     Trim,
     /// Keep the mask as it is.
     Keep,

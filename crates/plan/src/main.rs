@@ -347,6 +347,7 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         planner.edge_refine = None;
     }
     planner.shadow_band = cli.shadow_band == ShadowBandArg::Trim;
+    planner.colour_band = cli.colour_band == ShadowBandArg::Trim;
     planner.order = match cli.order {
         OrderArg::Contour => Order::Contour,
         OrderArg::Alg2 => Order::Alg2,

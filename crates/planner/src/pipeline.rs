@@ -153,6 +153,11 @@ pub struct Planner {
     /// ([`geom::shadow::remove_band`]: where a shadow model, the clamps over the sole in
     /// it, fits the plane around the mask better with the band as shadow than as sole).
     pub shadow_band: bool,
+    /// Last, trims the band of plane a mask keeps along its outline where the colour
+    /// says plane ([`geom::colour_band::remove_plane_band`]: the shadowed plane keeps
+    /// the plane's chromaticity, a little off the sole's, where no edge and no shadow
+    /// model parts them).
+    pub colour_band: bool,
     /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
     /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.
     pub pix2pix_min_fill_mm2: f64,
@@ -182,6 +187,7 @@ impl Planner {
             rim_evidence: Some(RIM_EVIDENCE),
             edge_refine: Some(EDGE_BAND),
             shadow_band: true,
+            colour_band: true,
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
@@ -543,11 +549,21 @@ impl Planner {
             Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
             None => mask,
         };
-        if !self.shadow_band {
+        if !self.shadow_band && !self.colour_band {
             return Ok(mask);
         }
-        Ok(match geom::shadow::remove_band(image, channels, &mask) {
+        // The clamps' discs serve both trims (the first keeps the pixels beside them).
+        let discs = geom::shadow::clamp_discs(&mask);
+        let trimmed = self.shadow_band.then(|| geom::shadow::remove_band_among(image, channels, &mask, &discs));
+        let mask = match trimmed.flatten() {
             Some((trimmed, _)) => clean_in_window(&trimmed),
+            None => mask,
+        };
+        if !self.colour_band {
+            return Ok(mask);
+        }
+        Ok(match geom::colour_band::remove_plane_band(image, channels, &mask, &discs) {
+            Some(trimmed) => clean_in_window(&trimmed),
             None => mask,
         })
     }

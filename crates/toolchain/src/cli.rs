@@ -394,6 +394,10 @@ pub struct EvalArgs {
     /// where a fitted shadow model says it is shadow, as `plan`) or keep.
     #[arg(long, default_value = "trim")]
     pub shadow_band: String,
+    /// trim (last, cut off a band along the outline whose colour is the plane's, as
+    /// `plan`) or keep.
+    #[arg(long, default_value = "trim")]
+    pub colour_band: String,
     /// contour or alg2.
     #[arg(long, default_value = "contour")]
     pub order: String,

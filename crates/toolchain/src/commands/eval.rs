@@ -148,6 +148,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         "keep" => false,
         other => bail!("--shadow-band must be trim or keep, got {other:?}"),
     };
+    planner.colour_band = match a.colour_band.as_str() {
+        "trim" => true,
+        "keep" => false,
+        other => bail!("--colour-band must be trim or keep, got {other:?}"),
+    };
     planner.order = match a.order.as_str() {
         "contour" => Order::Contour,
         "alg2" => Order::Alg2,

@@ -8,7 +8,9 @@
 //! by a 24 px disc, as the partner's mask), and the fit's time. `NO_ORACLE=1` skips the
 //! two oracles (0), which take most of the time. With `PNG=DIR`, a picture per photo: the
 //! crop, and beside it the truth's outline (green), the mask's (red) and the trimmed
-//! mask's (blue). `ONLY=id,id` picks photos.
+//! mask's (blue). `ONLY=id,id` picks photos. Last, `colour` is the IoU of the trimmed
+//! mask after `geom::colour_band::remove_plane_band` (with the same clamps, not yet
+//! cleaned to one component as `plan` does) and `colour_ms` its time.
 //! usage: shadow_fit DATA PRED.json [SPLIT]
 use rayon::prelude::*;
 use serde_json::Value;
@@ -49,6 +51,10 @@ fn main() {
             let discs = geom::shadow::clamp_discs(&mask);
             let clamp_ms = t.elapsed().as_secs_f64() * 1e3;
             let trimmed = band.map_or_else(|| mask.clone(), |b| geom::shadow::trim_clamped(&mask, b.offset, &discs));
+            let t = std::time::Instant::now();
+            let coloured = geom::colour_band::remove_plane_band(&photo, 3, &trimmed, &discs);
+            let colour_ms = t.elapsed().as_secs_f64() * 1e3;
+            let coloured = coloured.unwrap_or_else(|| trimmed.clone());
             let oracles = std::env::var("NO_ORACLE").is_err();
             let oracle = (-10i64..=10)
                 .flat_map(|dx| (-10i64..=10).map(move |dy| [dx, dy]))
@@ -79,9 +85,10 @@ fn main() {
                     .collect::<String>()
             );
             format!(
-                "{id} iou {:.4} {fit} trimmed {:.4} oracle {oracle:.4} oraclec {oracle_c:.4} ms {ms:.1} clamp_ms {clamp_ms:.1}",
+                "{id} iou {:.4} {fit} trimmed {:.4} colour {:.4} oracle {oracle:.4} oraclec {oracle_c:.4} ms {ms:.1} clamp_ms {clamp_ms:.1} colour_ms {colour_ms:.1}",
                 mask.iou(&truth),
-                trimmed.iou(&truth)
+                trimmed.iou(&truth),
+                coloured.iou(&truth)
             )
         })
         .collect();

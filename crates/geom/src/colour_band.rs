@@ -80,25 +80,29 @@ pub fn remove_plane_band(image: &[u8], channels: usize, mask: &Mask, discs: &[Di
         let (x, y) = ((k % w + x0) as f64, (k / w + y0) as f64);
         discs.iter().any(|d| d.near(x, y, CLAMP_MARGIN_PX))
     };
-    let sector = sectors(&a, w, h)?;
+    let sector_of = sectors(&a, w)?;
 
     // Per sector: the sole's and the plane's reference pixels.
     let mut sole_px: Vec<Vec<usize>> = vec![Vec::new(); SECTORS];
     let mut plane_px: Vec<Vec<usize>> = vec![Vec::new(); SECTORS];
+    // The band's pixels with their sectors (the only pixels whose sector is needed).
     let mut band = Vec::new();
     for k in 0..w * h {
-        if a[k] && (1..=MAX_DEPTH).contains(&din[k]) {
-            band.push(k);
-        }
-        let refs = if a[k] && SOLE_DEPTH.contains(&din[k]) {
-            &mut sole_px
-        } else if !a[k] && PLANE_DEPTH.contains(&dout[k]) {
-            &mut plane_px
-        } else {
+        let (in_band, sole, plane) = (
+            a[k] && (1..=MAX_DEPTH).contains(&din[k]),
+            a[k] && SOLE_DEPTH.contains(&din[k]),
+            !a[k] && PLANE_DEPTH.contains(&dout[k]),
+        );
+        if !(in_band || sole || plane) {
             continue;
-        };
-        if !clamped(k) {
-            refs[sector[k]].push(k);
+        }
+        let s = sector_of(k);
+        if in_band {
+            band.push((k, s));
+        }
+        if (sole || plane) && !clamped(k) {
+            let refs = if sole { &mut sole_px } else { &mut plane_px };
+            refs[s].push(k);
         }
     }
     let splits: Vec<Option<[f64; 3]>> = (0..SECTORS).map(|s| sole_share_row(&sole_px[s], &plane_px[s], &rgb)).collect();
@@ -106,8 +110,8 @@ pub fn remove_plane_band(image: &[u8], channels: usize, mask: &Mask, discs: &[Di
     // Each band pixel's share of plane, where its sector is judged.
     let mut share = vec![f64::NAN; w * h];
     let mut candidates = Vec::new();
-    for &k in &band {
-        if let Some(row) = splits[sector[k]]
+    for &(k, s) in &band {
+        if let Some(row) = splits[s]
             && !clamped(k)
         {
             let c = rgb(k);
@@ -208,8 +212,9 @@ fn median_rgb(px: &[usize], rgb: &impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
     })
 }
 
-/// Each pixel's sector round the centroid of the window's mask `a`; `None` for an empty mask.
-fn sectors(a: &[bool], w: usize, h: usize) -> Option<Vec<usize>> {
+/// The sector of a window pixel round the centroid of the window's mask `a`; `None` for
+/// an empty mask.
+fn sectors(a: &[bool], w: usize) -> Option<impl Fn(usize) -> usize> {
     let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for (k, _) in a.iter().enumerate().filter(|(_, v)| **v) {
         n += 1.0;
@@ -220,14 +225,10 @@ fn sectors(a: &[bool], w: usize, h: usize) -> Option<Vec<usize>> {
         return None;
     }
     let (cx, cy) = (sx / n, sy / n);
-    Some(
-        (0..w * h)
-            .map(|k| {
-                let turn = ((k / w) as f64 - cy).atan2((k % w) as f64 - cx) + std::f64::consts::PI;
-                ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1)
-            })
-            .collect(),
-    )
+    Some(move |k: usize| {
+        let turn = ((k / w) as f64 - cy).atan2((k % w) as f64 - cx) + std::f64::consts::PI;
+        ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1)
+    })
 }
 
 /// The city-block distance of each set pixel of `a` (`w` x `h`) to the nearest unset

@@ -49,6 +49,9 @@ const MIN_CHROMA: f64 = 0.006;
 /// ...and by this many times the sole's chromaticity noise over the averaged pixels
 /// (a pixel's noise over the root of the 2 [`ALONG_PX`] + 1 along the outline).
 const MIN_SEPARATION: f64 = 3.0;
+/// ...and where the noise of the share of the sole's own pixels, over the root of the
+/// 2 [`ALONG_PX`] + 1 averaged, is under the half share that decides by this many times.
+const MIN_SHARE_MARGIN: f64 = 2.0;
 /// Pixels within a clamp's radius and this much more are left as they are, px.
 const CLAMP_MARGIN_PX: f64 = 3.0;
 /// A pixel is plane where its averaged share of plane is over this.
@@ -180,7 +183,15 @@ fn sole_share_row(sole: &[usize], plane: &[usize], rgb: &impl Fn(usize) -> [f64;
     if det <= 1e-9 * g11 {
         return None;
     }
-    Some([0, 1, 2].map(|i| (s[i] - g12 * p[i]) / det))
+    let row = [0, 1, 2].map(|i| (s[i] - g12 * p[i]) / det);
+    // Where the two colours are nearly parallel (a near-black sole) the split amplifies
+    // the noise: judge only where the sole's own pixels, averaged as the band's are,
+    // stay clear of the half share that decides.
+    let shares: Vec<f64> =
+        sole.iter().map(|&k| rgb(k)).map(|c| row[0] * c[0] + row[1] * c[1] + row[2] * c[2]).collect();
+    let mean = shares.iter().sum::<f64>() / shares.len() as f64;
+    let sd = (shares.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / shares.len() as f64).sqrt();
+    (PLANE_SHARE >= MIN_SHARE_MARGIN * sd / ((2 * ALONG_PX + 1) as f64).sqrt()).then_some(row)
 }
 
 /// The per-component median of 2-vectors (the upper middle of an even count).
@@ -299,5 +310,233 @@ impl Integral {
             (self.sum[yb * w1 + xb] + self.sum[ya * w1 + xa] - self.sum[ya * w1 + xb] - self.sum[yb * w1 + xa])
                 / f64::from(n)
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const W: u32 = 220;
+    const H: u32 = 170;
+
+    fn inside(x: f64, y: f64, dx: f64, dy: f64) -> bool {
+        let (u, v) = ((x - 110.0 - dx) / 70.0, (y - 85.0 - dy) / 45.0);
+        u * u + v * v <= 1.0
+    }
+
+    fn ellipse(dx: f64, dy: f64) -> Mask {
+        let mut m = Mask::new(W, H);
+        for y in 0..H {
+            for x in 0..W {
+                m.set(x, y, inside(f64::from(x), f64::from(y), dx, dy));
+            }
+        }
+        m
+    }
+
+    /// A colour photo: a sole of colour `sole` (its edge pixels mixed with the plane by
+    /// their coverage, 4 x 4 samples) on a plane of colour `plane` darkened by 45 % under
+    /// the sole's shadow (the ellipse moved by `d`, box-blurred by radius 3), a 3 x 3 lens
+    /// blur, and a fixed noise of +-4 per channel. Returns the photo and the shadow's
+    /// share per pixel.
+    fn scene(sole: [f64; 3], plane: [f64; 3], d: [i64; 2]) -> (Vec<u8>, Vec<f64>) {
+        let moved = ellipse(d[0] as f64, d[1] as f64);
+        let r = 3i64;
+        let mut shade = vec![0.0; (W * H) as usize];
+        for y in 0..i64::from(H) {
+            for x in 0..i64::from(W) {
+                let n: usize = (y - r..=y + r)
+                    .flat_map(|yy| (x - r..=x + r).map(move |xx| (xx, yy)))
+                    .filter(|&(xx, yy)| moved.get(xx, yy))
+                    .count();
+                shade[(y * i64::from(W) + x) as usize] = n as f64 / ((2 * r + 1) * (2 * r + 1)) as f64;
+            }
+        }
+        let sharp: Vec<[f64; 3]> = (0..(W * H) as usize)
+            .map(|k| {
+                let (x, y) = (f64::from(k as u32 % W), f64::from(k as u32 / W));
+                let n = (0..16)
+                    .filter(|i| {
+                        inside(x + f64::from(i % 4) * 0.25 - 0.375, y + f64::from(i / 4) * 0.25 - 0.375, 0.0, 0.0)
+                    })
+                    .count();
+                let c = n as f64 / 16.0;
+                let f = 1.0 - 0.45 * shade[k];
+                [0, 1, 2].map(|i| c * sole[i] + (1.0 - c) * plane[i] * f)
+            })
+            .collect();
+        let at = |x: i64, y: i64| {
+            sharp[(y.clamp(0, i64::from(H) - 1) * i64::from(W) + x.clamp(0, i64::from(W) - 1)) as usize]
+        };
+        let mut img = Vec::with_capacity((W * H * 3) as usize);
+        let mut state = 12345u64;
+        for k in 0..i64::from(W * H) {
+            let (x, y) = (k % i64::from(W), k / i64::from(W));
+            for i in 0..3 {
+                let v = (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))).map(|(dx, dy)| at(x + dx, y + dy)[i]);
+                let v = v.sum::<f64>() / 9.0;
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                let noise = ((state >> 33) % 9) as f64 - 4.0;
+                img.push((v + noise).clamp(0.0, 255.0) as u8);
+            }
+        }
+        (img, shade)
+    }
+
+    /// The sole and the mask a segmentation keeps of `scene`: the sole and its shadow out
+    /// to the middle of the shadow's ramp.
+    fn kept(shade: &[f64]) -> (Mask, Mask) {
+        let sole = ellipse(0.0, 0.0);
+        let mut kept = sole.clone();
+        for (k, &g) in shade.iter().enumerate() {
+            if g > 0.5 {
+                kept.set(k as u32 % W, k as u32 / W, true);
+            }
+        }
+        (sole, kept)
+    }
+
+    /// A wood-coloured plane, and a sole of the fully shadowed plane's brightness (sum
+    /// 291) but not its chromaticity (red 0.378 against 0.396, blue 0.282 against 0.264).
+    const PLANE: [f64; 3] = [210.0, 180.0, 140.0];
+    const SOLE: [f64; 3] = [110.0, 99.0, 82.0];
+
+    #[test]
+    fn a_band_of_shadow_of_the_soles_brightness_is_told_by_its_colour() {
+        let (img, shade) = scene(SOLE, PLANE, [5, 4]);
+        let (sole, kept) = kept(&shade);
+        let before = kept.iou(&sole);
+        assert!(before < 0.96, "the band is there: IoU {before}");
+        let trimmed = remove_plane_band(&img, 3, &kept, &[]).expect("a band");
+        let after = trimmed.iou(&sole);
+        assert!(after > 0.985, "IoU {before} -> {after}");
+        // It only removes, and what it removes is nearly all plane.
+        assert_eq!(trimmed.and_not(&kept).area(), 0);
+        let removed = kept.and_not(&trimmed);
+        let wrong = removed.and(&sole).area();
+        assert!(wrong * 20 < removed.area(), "{wrong} of {} removed pixels are sole", removed.area());
+    }
+
+    #[test]
+    fn a_sound_mask_keeps_its_outline() {
+        // The same photo with the mask on the sole's own outline: its edge pixels are part
+        // plane, but no band of plane is two pixels deep.
+        let (img, _) = scene(SOLE, PLANE, [5, 4]);
+        let sole = ellipse(0.0, 0.0);
+        let after = remove_plane_band(&img, 3, &sole, &[]).map_or(1.0, |m| m.iou(&sole));
+        assert!(after > 0.998, "IoU {after}");
+    }
+
+    #[test]
+    fn a_black_soles_blurred_edge_is_not_plane() {
+        // Its edge pixels take the plane's hue (chromaticity alone would call them plane),
+        // but they are mostly sole.
+        let (img, _) = scene([12.0, 11.0, 10.0], PLANE, [0, 0]);
+        let sole = ellipse(0.0, 0.0);
+        let after = remove_plane_band(&img, 3, &sole, &[]).map_or(1.0, |m| m.iou(&sole));
+        assert!(after > 0.998, "IoU {after}");
+    }
+
+    #[test]
+    fn a_plane_of_the_soles_chromaticity_is_not_judged() {
+        // A grey sole on a grey plane: the split is noise, so nothing is trimmed, band or not.
+        let (img, shade) = scene([120.0, 120.0, 120.0], [200.0, 200.0, 200.0], [5, 4]);
+        let (_, kept) = kept(&shade);
+        assert_eq!(remove_plane_band(&img, 3, &kept, &[]), None);
+    }
+
+    #[test]
+    fn a_grey_photo_or_a_photo_of_another_size_is_left_alone() {
+        let (img, shade) = scene(SOLE, PLANE, [5, 4]);
+        let (_, kept) = kept(&shade);
+        let grey: Vec<u8> = img.chunks_exact(3).map(|c| c[0]).collect();
+        assert_eq!(remove_plane_band(&grey, 1, &kept, &[]), None);
+        assert_eq!(remove_plane_band(&img[..img.len() / 2], 3, &kept, &[]), None);
+        assert_eq!(remove_plane_band(&img, 3, &Mask::new(W, H), &[]), None);
+    }
+
+    #[test]
+    fn pixels_beside_a_clamp_stay() {
+        let (img, shade) = scene(SOLE, PLANE, [5, 4]);
+        let (_, kept) = kept(&shade);
+        let free = remove_plane_band(&img, 3, &kept, &[]).expect("a band");
+        // A disc over the far side's band (the shadow falls down and right).
+        let disc = Disc { centre: [170.0, 125.0], radius: 15.0 };
+        let clamped = remove_plane_band(&img, 3, &kept, &[disc]).expect("a band");
+        let mut near = 0;
+        for y in 0..H {
+            for x in 0..W {
+                if disc.near(f64::from(x), f64::from(y), CLAMP_MARGIN_PX) {
+                    assert_eq!(clamped.get(x.into(), y.into()), kept.get(x.into(), y.into()), "({x}, {y})");
+                    near += usize::from(kept.get(x.into(), y.into()) != free.get(x.into(), y.into()));
+                }
+            }
+        }
+        assert!(near > 20, "the disc covers some of the band the free trim removes: {near} px");
+    }
+
+    fn brute_city_block(a: &[bool], w: usize, h: usize, beyond_set: bool) -> Vec<u16> {
+        (0..w * h)
+            .map(|k| {
+                if !a[k] {
+                    return 0;
+                }
+                let (x, y) = ((k % w) as i64, (k / w) as i64);
+                let mut best = i64::from(FAR);
+                for j in (0..w * h).filter(|&j| !a[j]) {
+                    best = best.min(((j % w) as i64 - x).abs() + ((j / w) as i64 - y).abs());
+                }
+                if !beyond_set {
+                    // The nearest pixel beyond the window.
+                    best = best.min((x + 1).min(y + 1).min(w as i64 - x).min(h as i64 - y));
+                }
+                best as u16
+            })
+            .collect()
+    }
+
+    proptest! {
+        #[test]
+        fn city_block_distances_are_the_brute_forces(
+            w in 1usize..14,
+            h in 1usize..14,
+            seed in any::<u64>(),
+            density in 0.3f64..0.97,
+            beyond_set in any::<bool>(),
+        ) {
+            let mut state = seed;
+            let a: Vec<bool> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((state >> 11) as f64 / (1u64 << 53) as f64) < density
+                })
+                .collect();
+            prop_assert_eq!(city_block(&a, w, h, beyond_set), brute_city_block(&a, w, h, beyond_set));
+        }
+
+        #[test]
+        fn integral_means_are_the_brute_forces(
+            w in 1usize..12,
+            h in 1usize..12,
+            values in proptest::collection::vec(proptest::option::of(-2.0f64..2.0), 144),
+            x in 0usize..12,
+            y in 0usize..12,
+            r in 0usize..5,
+        ) {
+            let (x, y) = (x % w, y % h);
+            let mut sum = Integral::new(w, h);
+            sum.fill(|k| values[k]);
+            let inside: Vec<f64> = (0..w * h)
+                .filter(|k| (k % w).abs_diff(x) <= r && (k / w).abs_diff(y) <= r)
+                .filter_map(|k| values[k])
+                .collect();
+            let want = (!inside.is_empty()).then(|| inside.iter().sum::<f64>() / inside.len() as f64);
+            match (sum.mean(x, y, r), want) {
+                (Some(a), Some(b)) => prop_assert!((a - b).abs() < 1e-9, "{} {}", a, b),
+                (a, b) => prop_assert_eq!(a, b),
+            }
+        }
     }
 }

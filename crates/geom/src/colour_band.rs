@@ -9,21 +9,27 @@
 //! gen-soles test split's last failures, a chromaticity of 0.406 / 0.246 red / blue
 //! against the sole's 0.393 / 0.260 at the same brightness, about one noise level a pixel).
 //!
-//! So each pixel within [`MAX_DEPTH`] of the outline is split into the sole's colour and
-//! the plane's, both measured per angular sector (the sole [`SOLE_DEPTH`] inside the
-//! outline, the plane [`PLANE_DEPTH`] outside it): `c = a * sole + b * plane_direction`
+//! So each pixel within `MAX_DEPTH` of the outline is split into the sole's colour and
+//! the plane's, both measured per angular sector (the sole `SOLE_DEPTH` inside the
+//! outline, the plane `PLANE_DEPTH` outside it): `c = a * sole + b * plane_direction`
 //! by least squares, where `b`, the plane's brightness, is free (the shade) and `1 - a`
 //! is how much of the pixel is plane. Mixing is linear in that split, so a sole pixel
 //! blurred with a little bright plane at a sharp edge stays mostly sole (chromaticity
 //! alone is not: a black sole's edge pixels take the plane's hue). One pixel says little,
-//! so the share is averaged over the pixels at the same depth within [`ALONG_PX`] along
+//! so the share is averaged over the pixels at the same depth within `ALONG_PX` along
 //! the outline, and a pixel leaves the mask where that average is over a half at its
-//! depth and at every depth between it and the outline (at least [`MIN_BAND`] deep: a
+//! depth and at every depth between it and the outline (at least `MIN_BAND` deep: a
 //! sound mask's outline pixels are part plane).
 //!
-//! A sector whose sole and plane have nearly one chromaticity ([`MIN_CHROMA`],
-//! [`MIN_SEPARATION`]) is left alone: there the split is noise. Clamps ([`Disc`]) are
-//! neither sole nor plane, and the pixels near them are left alone too.
+//! A sector whose sole and plane have nearly one chromaticity (`MIN_CHROMA`,
+//! `MIN_SEPARATION`), or whose split is too noisy to decide (`MIN_SHARE_MARGIN`), is
+//! left alone. Clamps ([`Disc`]) are neither sole nor plane, and the pixels near them are
+//! left alone too.
+//!
+//! The settings were swept on the tuning split (`gen-soles --n 2000 --seed 1`, its 1600
+//! training photos; the README's "The band of the plane's colour" has the sweep): masks
+//! under IoU 0.975 / 0.99 went from 8 / 70 to 4 / 56, none lowered by more than 0.0034.
+//! It takes about 3 ms a photo on one core.
 
 use crate::mask::Mask;
 use crate::shadow::Disc;
@@ -37,7 +43,7 @@ const SOLE_DEPTH: std::ops::RangeInclusive<u16> = 8..=20;
 const PLANE_DEPTH: std::ops::RangeInclusive<u16> = 8..=25;
 /// The deepest a band of plane may reach into the mask, px (gen-soles' shadow reaches
 /// 3-9 px and blurs by 2-5).
-pub const MAX_DEPTH: u16 = 10;
+const MAX_DEPTH: u16 = 10;
 /// A band is at least this deep, px: the averages at depths 1 to this must all say
 /// plane before any pixel leaves.
 const MIN_BAND: u16 = 2;
@@ -149,8 +155,8 @@ pub fn remove_plane_band(image: &[u8], channels: usize, mask: &Mask, discs: &[Di
 
 /// The row `r` with `r . c` the share of colour `c` that is the sole's, in the split of
 /// `c` into the sole's median colour and the direction of the plane's (least squares);
-/// `None` where the sector is not judged (too few reference pixels, or chromaticities
-/// too near).
+/// `None` where the sector is not judged (too few reference pixels, chromaticities too
+/// near, or a split too noisy).
 fn sole_share_row(sole: &[usize], plane: &[usize], rgb: &impl Fn(usize) -> [f64; 3]) -> Option<[f64; 3]> {
     if sole.len() < MIN_REF_PX || plane.len() < MIN_REF_PX {
         return None;

@@ -85,7 +85,7 @@ pub(crate) fn rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
 
 /// The sole's mask as the planner would segment it (before reconstruction): the model's
 /// when the planner has one, else the classic segmenter's, with the planner's edge
-/// refinement and shadow band trim; a photo the one-sole clean-up refuses scores its raw
+/// refinement and the shadow and colour band trims; a photo the one-sole clean-up refuses scores its raw
 /// mask.
 fn segment(planner: &Planner, path: &Path) -> Result<Mask, EvalError> {
     let (c, w, h) = rgb(path)?;

@@ -113,8 +113,8 @@ struct CocoResult {
 
 /// Table I on a split, with the model's predictions written as COCO results to
 /// `predictions_out` when given. The masks get `planner`'s edge refinement (none when
-/// its `edge_refine` is `None`) and shadow band trim (when its `shadow_band` is set), as
-/// in `plan`.
+/// its `edge_refine` is `None`), shadow band trim (when its `shadow_band` is set) and
+/// colour band trim (when its `colour_band` is set), as in `plan`.
 pub fn segm_ap(
     dir: &Path,
     split: &str,

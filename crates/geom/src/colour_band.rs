@@ -32,11 +32,8 @@
 //! It takes about 3 ms a photo on one core.
 
 use crate::mask::Mask;
-use crate::shadow::Disc;
+use crate::shadow::{Disc, SECTORS};
 
-/// Angular sectors around the mask's centroid, each with its own sole and plane colour
-/// (the light falls off across the photo; a sole and its plane each vary).
-const SECTORS: usize = 16;
 /// The sole's colour is measured this deep inside the outline (city-block px)...
 const SOLE_DEPTH: std::ops::RangeInclusive<u16> = 8..=20;
 /// ...and the plane's this far outside it.
@@ -78,7 +75,7 @@ pub fn remove_plane_band(image: &[u8], channels: usize, mask: &Mask, discs: &[Di
     }
     let pad = *PLANE_DEPTH.end() as usize + 1;
     let (x0, y0, w, h) = crate::watershed::window(mask, pad)?;
-    let a: Vec<bool> = (0..w * h).map(|k| mask.get((k % w + x0) as i64, (k / w + y0) as i64)).collect();
+    let a: Vec<bool> = crate::shadow::crop(mask, x0, y0, w, h).as_raw().iter().map(|&v| v != 0).collect();
     let din = city_block(&a, w, h, false);
     let dout = city_block(&a.iter().map(|v| !v).collect::<Vec<_>>(), w, h, true);
     let rgb = |k: usize| {
@@ -229,8 +226,9 @@ fn median_rgb(px: &[usize], rgb: &impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
     })
 }
 
-/// The sector of a window pixel round the centroid of the window's mask `a`; `None` for
-/// an empty mask.
+/// The sector of a window pixel round the centroid of the window's mask `a` (16, each
+/// with its own sole and plane colour: the light falls off across the photo, and a sole
+/// and its plane each vary); `None` for an empty mask.
 fn sectors(a: &[bool], w: usize) -> Option<impl Fn(usize) -> usize> {
     let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for (k, _) in a.iter().enumerate().filter(|(_, v)| **v) {
@@ -242,10 +240,7 @@ fn sectors(a: &[bool], w: usize) -> Option<impl Fn(usize) -> usize> {
         return None;
     }
     let (cx, cy) = (sx / n, sy / n);
-    Some(move |k: usize| {
-        let turn = ((k / w) as f64 - cy).atan2((k % w) as f64 - cx) + std::f64::consts::PI;
-        ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1)
-    })
+    Some(move |k: usize| crate::shadow::sector((k % w) as f64 - cx, (k / w) as f64 - cy))
 }
 
 /// The city-block distance of each set pixel of `a` (`w` x `h`) to the nearest unset

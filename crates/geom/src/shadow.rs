@@ -45,7 +45,7 @@ const COARSE_RADIUS: i64 = 4;
 /// 98.99 % both ways, AP@0.99 94.42 -> 94.72 %.
 const CLIMB_STEPS: usize = 8;
 /// Angular sectors around the mask's centroid, each with its own plane and sole level.
-const SECTORS: usize = 16;
+pub(crate) const SECTORS: usize = 16;
 /// The fitted ring: pixels within this many (as a square) outside the mask...
 const OUT_PX: u32 = 15;
 /// ...and within this many inside it...
@@ -232,9 +232,7 @@ impl Ring {
             }
             let j = ((y as usize + y0) * iw + x as usize + x0) * channels;
             let v = image[j..j + channels].iter().map(|&c| f64::from(c)).sum();
-            let turn = (y as f64 - c.y).atan2(x as f64 - c.x) + std::f64::consts::PI;
-            let sector = ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1);
-            px.push(RingPx { x, y, i: k, v, sector });
+            px.push(RingPx { x, y, i: k, v, sector: sector(x as f64 - c.x, y as f64 - c.y) });
         }
         let a = win.as_raw().iter().map(|&v| v != 0).collect();
         Some(Self { w, h, a, k: clamped, px })
@@ -319,8 +317,15 @@ pub fn clamp_discs(mask: &Mask) -> Vec<Disc> {
     arcs.iter().filter(|a| a.len() >= MIN_ARC_PX).filter_map(|a| fit_circle(a)).collect()
 }
 
+/// The sector of [`SECTORS`] of the direction `(dx, dy)` from a mask's centroid (the
+/// first from -pi, counted the way `atan2` turns).
+pub(crate) fn sector(dx: f64, dy: f64) -> usize {
+    let turn = dy.atan2(dx) + std::f64::consts::PI;
+    ((turn / std::f64::consts::TAU * SECTORS as f64) as usize).min(SECTORS - 1)
+}
+
 /// The `w` x `h` part of `mask` from `(x0, y0)` (inside it).
-fn crop(mask: &Mask, x0: usize, y0: usize, w: usize, h: usize) -> Mask {
+pub(crate) fn crop(mask: &Mask, x0: usize, y0: usize, w: usize, h: usize) -> Mask {
     let iw = mask.width() as usize;
     let mut win = Mask::new(w as u32, h as u32);
     for (row, src) in win.as_raw_mut().chunks_exact_mut(w).zip(mask.as_raw()[y0 * iw..].chunks_exact(iw)) {

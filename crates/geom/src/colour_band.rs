@@ -317,25 +317,8 @@ impl Integral {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::shadow::tests::{H, W, ellipse, inside};
     use proptest::prelude::*;
-
-    const W: u32 = 220;
-    const H: u32 = 170;
-
-    fn inside(x: f64, y: f64, dx: f64, dy: f64) -> bool {
-        let (u, v) = ((x - 110.0 - dx) / 70.0, (y - 85.0 - dy) / 45.0);
-        u * u + v * v <= 1.0
-    }
-
-    fn ellipse(dx: f64, dy: f64) -> Mask {
-        let mut m = Mask::new(W, H);
-        for y in 0..H {
-            for x in 0..W {
-                m.set(x, y, inside(f64::from(x), f64::from(y), dx, dy));
-            }
-        }
-        m
-    }
 
     /// A colour photo: a sole of colour `sole` (its edge pixels mixed with the plane by
     /// their coverage, 4 x 4 samples) on a plane of colour `plane` darkened by 45 % under

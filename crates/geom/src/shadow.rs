@@ -539,18 +539,22 @@ pub fn trim_clamped(mask: &Mask, offset: [i64; 2], discs: &[Disc]) -> Mask {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    const W: u32 = 220;
-    const H: u32 = 170;
+    /// The test photos' size (`crate::colour_band`'s tests share the sole).
+    pub(crate) const W: u32 = 220;
+    pub(crate) const H: u32 = 170;
 
-    fn inside(x: f64, y: f64, dx: f64, dy: f64) -> bool {
+    /// Whether `(x, y)` lies in the test sole, an ellipse of 70 x 45 px semi-axes about
+    /// the photo's centre, moved by `(dx, dy)`.
+    pub(crate) fn inside(x: f64, y: f64, dx: f64, dy: f64) -> bool {
         let (u, v) = ((x - 110.0 - dx) / 70.0, (y - 85.0 - dy) / 45.0);
         u * u + v * v <= 1.0
     }
 
-    fn ellipse(dx: f64, dy: f64) -> Mask {
+    /// The test sole's mask, moved by `(dx, dy)`.
+    pub(crate) fn ellipse(dx: f64, dy: f64) -> Mask {
         let mut m = Mask::new(W, H);
         for y in 0..H {
             for x in 0..W {

@@ -53,6 +53,18 @@ fn eval_writes_the_design_keys() {
         toolchain().args(["eval", "--metric", "segm-iou", "--shadow-band", "maybe", "--data"]).arg(&data),
         "--shadow-band must be trim or keep",
     );
+    // So can the colour band's.
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-iou", "--colour-band", "keep", "--data"])
+        .arg(&data)
+        .arg("--json")
+        .arg(&keep));
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
+    assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
+    fails_with(
+        toolchain().args(["eval", "--metric", "segm-iou", "--colour-band", "maybe", "--data"]).arg(&data),
+        "--colour-band must be trim or keep",
+    );
     fails_with(toolchain().args(["eval", "--metric", "segm-apx", "--data"]).arg(&data), "--metric must be");
     // segm-ap needs a segmentation checkpoint, and says which folder it looked in.
     fails_with(

@@ -56,6 +56,10 @@ fn demo_writes_plan_json_and_overlay() {
     run_ok(plan().args(["--demo", "--shadow-band", "keep"]).current_dir(dir.path()));
     let k: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     assert_eq!(k.burrs.len(), p.burrs.len());
+    // Nor a band of the plane's colour.
+    run_ok(plan().args(["--demo", "--colour-band", "keep"]).current_dir(dir.path()));
+    let k: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
+    assert_eq!(k.burrs.len(), p.burrs.len());
 }
 
 /// Writes the standard-light image of scene `i` and returns its truth.

@@ -3,8 +3,8 @@
 # seg-cpu recipe's network reads it at half resolution, 320x256 once padded) and
 # a training step (forward, backward, Adam) at the CPU recipe's batch, on Burn's flex
 # backend with the threads rayon gives it (all cores), and the end-to-end `plan` timings
-# (segment = the network, the one-sole clean-up, the edge refinement and the shadow
-# band) over generated test images.
+# (segment = the network, the one-sole clean-up, the edge refinement, the shadow
+# band and the colour band) over generated test images.
 # usage: scripts/bench-seg.sh [batch] (default 4, the seg-cpu recipe's)
 set -euo pipefail
 cd "$(dirname "$0")/.."

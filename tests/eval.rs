@@ -40,31 +40,22 @@ fn eval_writes_the_design_keys() {
         .arg(&json));
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["by"]["brighter"].as_f64().unwrap() < 0.5);
-    // The shadow band's trim can be left out; a wrong word is refused.
+    // The shadow band's trim and the colour band's can each be left out; a wrong word is
+    // refused.
     let keep = dir.path().join("keep.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--shadow-band", "keep", "--data"])
-        .arg(&data)
-        .arg("--json")
-        .arg(&keep));
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
-    assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
-    fails_with(
-        toolchain().args(["eval", "--metric", "segm-iou", "--shadow-band", "maybe", "--data"]).arg(&data),
-        "--shadow-band must be trim or keep",
-    );
-    // So can the colour band's.
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--colour-band", "keep", "--data"])
-        .arg(&data)
-        .arg("--json")
-        .arg(&keep));
-    let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
-    assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
-    fails_with(
-        toolchain().args(["eval", "--metric", "segm-iou", "--colour-band", "maybe", "--data"]).arg(&data),
-        "--colour-band must be trim or keep",
-    );
+    for (flag, refused) in [
+        ("--shadow-band", "--shadow-band must be trim or keep"),
+        ("--colour-band", "--colour-band must be trim or keep"),
+    ] {
+        ok(toolchain()
+            .args(["eval", "--metric", "segm-iou", flag, "keep", "--data"])
+            .arg(&data)
+            .arg("--json")
+            .arg(&keep));
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
+        assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
+        fails_with(toolchain().args(["eval", "--metric", "segm-iou", flag, "maybe", "--data"]).arg(&data), refused);
+    }
     fails_with(toolchain().args(["eval", "--metric", "segm-apx", "--data"]).arg(&data), "--metric must be");
     // segm-ap needs a segmentation checkpoint, and says which folder it looked in.
     fails_with(

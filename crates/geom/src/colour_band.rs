@@ -317,7 +317,7 @@ impl Integral {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::shadow::tests::{H, W, ellipse, inside};
+    use crate::shadow::tests::{H, W, box_share, coverage, ellipse};
     use proptest::prelude::*;
 
     /// A colour photo: a sole of colour `sole` (its edge pixels mixed with the plane by
@@ -326,27 +326,10 @@ mod tests {
     /// blur, and a fixed noise of +-4 per channel. Returns the photo and the shadow's
     /// share per pixel.
     fn scene(sole: [f64; 3], plane: [f64; 3], d: [i64; 2]) -> (Vec<u8>, Vec<f64>) {
-        let moved = ellipse(d[0] as f64, d[1] as f64);
-        let r = 3i64;
-        let mut shade = vec![0.0; (W * H) as usize];
-        for y in 0..i64::from(H) {
-            for x in 0..i64::from(W) {
-                let n: usize = (y - r..=y + r)
-                    .flat_map(|yy| (x - r..=x + r).map(move |xx| (xx, yy)))
-                    .filter(|&(xx, yy)| moved.get(xx, yy))
-                    .count();
-                shade[(y * i64::from(W) + x) as usize] = n as f64 / ((2 * r + 1) * (2 * r + 1)) as f64;
-            }
-        }
+        let shade = box_share(&ellipse(d[0] as f64, d[1] as f64), 3);
         let sharp: Vec<[f64; 3]> = (0..(W * H) as usize)
             .map(|k| {
-                let (x, y) = (f64::from(k as u32 % W), f64::from(k as u32 / W));
-                let n = (0..16)
-                    .filter(|i| {
-                        inside(x + f64::from(i % 4) * 0.25 - 0.375, y + f64::from(i / 4) * 0.25 - 0.375, 0.0, 0.0)
-                    })
-                    .count();
-                let c = n as f64 / 16.0;
+                let c = coverage(k as u32 % W, k as u32 / W);
                 let f = 1.0 - 0.45 * shade[k];
                 [0, 1, 2].map(|i| c * sole[i] + (1.0 - c) * plane[i] * f)
             })

@@ -565,13 +565,31 @@ pub(crate) mod tests {
     }
 
     /// The share of pixel (x, y) the unmoved ellipse covers (4 x 4 samples).
-    fn coverage(x: u32, y: u32) -> f64 {
+    pub(crate) fn coverage(x: u32, y: u32) -> f64 {
         let mut n = 0;
         for i in 0..16 {
             let (sx, sy) = (f64::from(i % 4) * 0.25 - 0.375, f64::from(i / 4) * 0.25 - 0.375);
             n += usize::from(inside(f64::from(x) + sx, f64::from(y) + sy, 0.0, 0.0));
         }
         n as f64 / 16.0
+    }
+
+    /// The share of the (2 r + 1) square round each pixel that `moved` covers: the
+    /// shadow it casts, box-blurred by radius `r`.
+    pub(crate) fn box_share(moved: &Mask, r: i64) -> Vec<f64> {
+        let mut shade = vec![0.0; (W * H) as usize];
+        for y in 0..H as i64 {
+            for x in 0..W as i64 {
+                let mut n = 0;
+                for yy in y - r..=y + r {
+                    for xx in x - r..=x + r {
+                        n += usize::from(moved.get(xx, yy));
+                    }
+                }
+                shade[(y * i64::from(W) + x) as usize] = n as f64 / ((2 * r + 1) * (2 * r + 1)) as f64;
+            }
+        }
+        shade
     }
 
     /// A grey photo: a sole of brightness `sole` (its edge pixels mixed with the plane by
@@ -591,18 +609,7 @@ pub(crate) mod tests {
             let c = crate::Point::new(k.centre[0] + d[0] as f64, k.centre[1] + d[1] as f64);
             moved.fill_disc(c, k.radius);
         }
-        let mut shade = vec![0.0; (W * H) as usize];
-        for y in 0..H as i64 {
-            for x in 0..W as i64 {
-                let mut n = 0;
-                for yy in y - r..=y + r {
-                    for xx in x - r..=x + r {
-                        n += usize::from(moved.get(xx, yy));
-                    }
-                }
-                shade[(y * i64::from(W) + x) as usize] = n as f64 / ((2 * r + 1) * (2 * r + 1)) as f64;
-            }
-        }
+        let shade = box_share(&moved, r);
         let sharp: Vec<f64> = shade
             .iter()
             .enumerate()

@@ -45,12 +45,12 @@ pub struct Cli {
     /// sole on wood, a grey one on a grey bench: no edge parts them) where a fitted
     /// shadow model says it is shadow; or keep the mask as it is.
     #[arg(long, value_enum, default_value = "trim")]
-    pub shadow_band: ShadowBandArg,
+    pub shadow_band: BandArg,
     /// Last, cut off a band along the outline whose colour is the plane's (a shadow keeps
     /// the plane's chromaticity, a little off the sole's, where no edge and no shadow
     /// model parts them); or keep the mask as it is.
     #[arg(long, value_enum, default_value = "trim")]
-    pub colour_band: ShadowBandArg,
+    pub colour_band: BandArg,
     /// A folder of `<class>.png` template photos (default: the bundled gen-soles classes).
     #[arg(long)]
     pub templates: Option<PathBuf>,
@@ -154,7 +154,7 @@ pub enum EdgesArg {
 
 /// `--shadow-band` and `--colour-band`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ShadowBandArg {
+pub enum BandArg {
     /// Trim the band where the shadow model (or the colour) says so.
     Trim,
     /// Keep the mask as it is.

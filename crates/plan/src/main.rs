@@ -7,7 +7,7 @@ mod overlay;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use cli::{Cli, EdgesArg, Format, OrderArg, ReconstructArg, SegmenterArg, ShadowBandArg};
+use cli::{BandArg, Cli, EdgesArg, Format, OrderArg, ReconstructArg, SegmenterArg};
 use nalgebra::{Matrix3, Matrix4};
 use planner::path::Order;
 use planner::pipeline::Planner;
@@ -346,8 +346,8 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
     if cli.edges == EdgesArg::None {
         planner.edge_refine = None;
     }
-    planner.shadow_band = cli.shadow_band == ShadowBandArg::Trim;
-    planner.colour_band = cli.colour_band == ShadowBandArg::Trim;
+    planner.shadow_band = cli.shadow_band == BandArg::Trim;
+    planner.colour_band = cli.colour_band == BandArg::Trim;
     planner.order = match cli.order {
         OrderArg::Contour => Order::Contour,
         OrderArg::Alg2 => Order::Alg2,

@@ -542,7 +542,8 @@ impl Planner {
     /// ([`single_sole`]: an error for no sole, two soles or a sole cut by the border),
     /// then the edge refinement as configured on `image` (`channels` interleaved values
     /// a pixel), the largest component kept and holes filled, then the shadow's band
-    /// trimmed where [`Planner::shadow_band`] says so (cleaned the same way).
+    /// trimmed where [`Planner::shadow_band`] says so and the band of the plane's colour
+    /// where [`Planner::colour_band`] does (each cleaned the same way).
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
         let mask = single_sole(raw)?;
         let mask = match self.edge_refine {
@@ -554,18 +555,11 @@ impl Planner {
         }
         // The clamps' discs serve both trims (the first keeps the pixels beside them).
         let discs = geom::shadow::clamp_discs(&mask);
-        let trimmed = self.shadow_band.then(|| geom::shadow::remove_band_among(image, channels, &mask, &discs));
-        let mask = match trimmed.flatten() {
-            Some((trimmed, _)) => clean_in_window(&trimmed),
-            None => mask,
-        };
-        if !self.colour_band {
-            return Ok(mask);
-        }
-        Ok(match geom::colour_band::remove_plane_band(image, channels, &mask, &discs) {
-            Some(trimmed) => clean_in_window(&trimmed),
-            None => mask,
-        })
+        let cleaned = |mask: Mask, trimmed: Option<Mask>| trimmed.map_or(mask, |t| clean_in_window(&t));
+        let band = self.shadow_band.then(|| geom::shadow::remove_band_among(image, channels, &mask, &discs));
+        let mask = cleaned(mask, band.flatten().map(|(trimmed, _)| trimmed));
+        let plane = self.colour_band.then(|| geom::colour_band::remove_plane_band(image, channels, &mask, &discs));
+        Ok(cleaned(mask, plane.flatten()))
     }
 
     /// Reconstructs the occluded profile of an observed mask and plans from it: the

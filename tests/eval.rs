@@ -8,9 +8,11 @@ fn eval_writes_the_design_keys() {
     let dir = util::tempdir();
     let data = dir.path().join("d");
     ok(toolchain().args(["gen-soles", "--quiet", "--n", "30", "--seed", "3", "--out"]).arg(&data));
+    // The classic stages, named (issue 40: the defaults are the learned ones).
+    let classic = ["--segmenter", "otsu", "--reconstruct", "closing"];
     for metric in ["segm-iou", "burrs", "path-error"] {
         let json = dir.path().join(format!("{metric}.json"));
-        ok(toolchain().args(["eval", "--metric", metric, "--data"]).arg(&data).arg("--json").arg(&json));
+        ok(toolchain().args(["eval", "--metric", metric]).args(classic).arg("--data").arg(&data).arg("--json").arg(&json));
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         assert_eq!(v["metric"], metric);
         assert_eq!(v["n"], 9, "3 test scenes, three lighting conditions each");
@@ -31,10 +33,31 @@ fn eval_writes_the_design_keys() {
             _ => assert!(value > 0.0 && value < 10.0, "{value} mm"),
         }
     }
+    // The defaults are the shipped models, found as `plan` finds them; an empty
+    // checkpoints folder is an error naming what is missing, not Otsu in their place.
+    let learned = dir.path().join("learned.json");
+    ok(toolchain()
+        .args(["eval", "--metric", "segm-iou", "--data"])
+        .arg(&data)
+        .arg("--checkpoints")
+        .arg(util::repo().join("checkpoints"))
+        .arg("--json")
+        .arg(&learned));
+    assert!(util::json(&learned)["value"].as_f64().unwrap() > 0.98);
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    fails_with(
+        toolchain().args(["eval", "--metric", "segm-iou", "--data"]).arg(&data).arg("--checkpoints").arg(&empty),
+        "empty/seg/config.json",
+    );
+    fails_with(
+        toolchain().args(["eval", "--metric", "segm-iou", "--segmenter", "otsu", "--data"]).arg(&data).arg("--checkpoints").arg(&empty),
+        "empty/pix2pix",
+    );
     // The simple threshold breaks under the modified light, as in Table II.
     let json = dir.path().join("simple.json");
     ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--segmenter", "simple", "--data"])
+        .args(["eval", "--metric", "segm-iou", "--segmenter", "simple", "--reconstruct", "closing", "--data"])
         .arg(&data)
         .arg("--json")
         .arg(&json));
@@ -48,7 +71,9 @@ fn eval_writes_the_design_keys() {
         ("--colour-band", "--colour-band must be trim or keep"),
     ] {
         ok(toolchain()
-            .args(["eval", "--metric", "segm-iou", flag, "keep", "--data"])
+            .args(["eval", "--metric", "segm-iou", flag, "keep"])
+            .args(classic)
+            .arg("--data")
             .arg(&data)
             .arg("--json")
             .arg(&keep));
@@ -62,8 +87,14 @@ fn eval_writes_the_design_keys() {
         toolchain().args(["eval", "--metric", "segm-ap", "--checkpoint", "no-such-dir", "--data"]).arg(&data),
         "loading the segmentation checkpoint no-such-dir",
     );
-    fails_with(toolchain().args(["eval", "--metric", "burrs", "--lighting", "dim", "--data"]).arg(&data), "--lighting");
-    fails_with(toolchain().args(["eval", "--metric", "burrs", "--data"]).arg(dir.path().join("none")), "templates");
+    fails_with(
+        toolchain().args(["eval", "--metric", "burrs", "--lighting", "dim"]).args(classic).arg("--data").arg(&data),
+        "--lighting",
+    );
+    fails_with(
+        toolchain().args(["eval", "--metric", "burrs"]).args(classic).arg("--data").arg(dir.path().join("none")),
+        "templates",
+    );
 }
 
 #[test]

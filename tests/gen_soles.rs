@@ -148,8 +148,9 @@ fn same_seed_same_bytes_and_shards_merge_to_the_same_dataset() {
     assert!(!sharded.join("annotations/train.json").exists());
     ok(toolchain().arg("merge-shards").arg(&sharded));
     let a: Vec<_> = files(&whole);
-    let b: Vec<_> = files(&sharded).into_iter().filter(|p| !p.starts_with("annotations/parts")).collect();
-    assert_eq!(a, b);
+    // The parts are gone: the folder is the one a single run writes (issue 40).
+    assert_eq!(files(&sharded), a);
+    assert!(!sharded.join("annotations/parts").exists());
     for f in &a {
         assert!(
             std::fs::read(whole.join(f)).unwrap() == std::fs::read(sharded.join(f)).unwrap(),
@@ -201,4 +202,22 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     ok(toolchain().args(["gen-soles", "--quiet", "--n", "5", "--shard", "0/2", "--out"]).arg(&sh));
     fails_with(toolchain().arg("merge-shards").arg(&sh), "shards [1] of 2");
     fails_with(toolchain().arg("merge-shards").arg(dir.path().join("nothing")), "dataset.json");
+}
+
+/// Issue 40: a count or size past its cap, or a dataset larger than the free disk, is
+/// refused at once, before `--out` is created (these once aborted or took gigabytes).
+#[test]
+fn huge_requests_are_refused_before_anything_is_written() {
+    let dir = util::tempdir();
+    let out = dir.path().join("d");
+    let start = std::time::Instant::now();
+    fails_with(toolchain().args(["gen-soles", "--n", "4000000000", "--out"]).arg(&out), "at most 10000000 scenes");
+    fails_with(toolchain().args(["gen-soles", "--n", "9000000", "--out"]).arg(&out), "free");
+    fails_with(toolchain().args(["gen-occlusions", "--size", "100000", "--out"]).arg(&out), "each side must be 1 to 4096");
+    fails_with(
+        toolchain().args(["render-tool", "--size", "100000x100000", "--out"]).arg(&out),
+        "each side must be 1 to 4096",
+    );
+    assert!(start.elapsed().as_secs() < 20, "refused at once");
+    assert!(!out.exists(), "nothing written");
 }

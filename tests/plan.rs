@@ -11,6 +11,8 @@ use std::path::Path;
 use std::process::Command;
 use synth::soles::{GenSoles, canonical_soles, render_scene, truth_of};
 
+mod plan_hardening;
+
 fn plan() -> Command {
     Command::new(env!("CARGO_BIN_EXE_plan"))
 }
@@ -224,7 +226,7 @@ fn bad_input_fails_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let blank = dir.path().join("blank.png");
     write_png(&blank, 640, 480, Channels::Rgb, &vec![200u8; 640 * 480 * 3]).unwrap();
-    fails_with(plan().arg("--image").arg(&blank), "no sole found");
+    fails_with(plan().arg("--image").arg(&blank), "the photo is blank");
     // Two soles: the left and right halves of two scenes side by side would cut them;
     // instead draw two dark ellipses.
     let mut two = vec![210u8; 640 * 480 * 3];
@@ -293,7 +295,8 @@ fn broken_cameras_checkpoints_and_templates_are_named() {
         c.arg("--image").arg(&scene).arg("--checkpoints").arg(ck);
         c
     };
-    fails_with(&mut with(&dir.path().join("truncated")), "model.bpk: Record I/O error");
+    // Its checksum no longer matches (issue 40: checked before the weights are read).
+    fails_with(&mut with(&dir.path().join("truncated")), "model.bpk: sha256");
     let other = dir.path().join("other/seg");
     std::fs::create_dir_all(&other).unwrap();
     for f in ["config.json", "model.bpk"] {
@@ -336,10 +339,12 @@ fn a_learned_orientation_is_imposed() {
     run_ok(plan().args(classic).arg("--orientation").arg(&shipped).current_dir(dir.path()));
     let named: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     assert_eq!(bundled.burrs[0].waypoints[0].q_wxyz, named.burrs[0].waypoints[0].q_wxyz);
-    // The same classic stages in both runs: the first one's ./checkpoints holds nothing
-    // (the fixed default R'), the second one's only R'.
+    // The same classic stages in both runs: the first with the fixed default R' (asked
+    // for: a missing orientation.json is an error), the second with ./checkpoints holding
+    // only R'.
     std::fs::create_dir(dir.path().join("checkpoints")).unwrap();
-    run_ok(plan().args(classic).current_dir(dir.path()));
+    fails_with(plan().args(classic).current_dir(dir.path()), "orientation.json");
+    run_ok(plan().args(classic).args(["--orientation", "fixed"]).current_dir(dir.path()));
     let default: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
         .unwrap();
@@ -353,7 +358,7 @@ fn a_learned_orientation_is_imposed() {
     assert!(dot.abs() < 1e-6, "half a turn apart: {qa:?} {qb:?}");
     std::fs::write(dir.path().join("checkpoints/orientation.json"), r#"{"R": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]}"#)
         .unwrap();
-    fails_with(plan().arg("--demo").current_dir(dir.path()), "not a rotation matrix");
+    fails_with(plan().args(classic).current_dir(dir.path()), "not a rotation matrix");
 }
 
 #[test]
@@ -457,11 +462,7 @@ fn filling_pix2pix(dir: &Path) {
 }
 
 fn save_pix2pix(dir: &Path, cfg: models::pix2pix::UnetConfig, net: models::pix2pix::UnetGenerator) {
-    use burn::module::Module;
-    std::fs::create_dir_all(dir).unwrap();
-    net.save_file(dir.join("model.bpk")).unwrap();
-    let meta = models::checkpoint::Meta { model: "pix2pix".into(), version: models::checkpoint::VERSION, config: cfg };
-    formats::io::write_json(&dir.join("config.json"), &meta).unwrap();
+    models::checkpoint::save(dir, "pix2pix", &cfg, &net).unwrap();
 }
 
 #[test]
@@ -474,7 +475,7 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let out = dir.path().join("p.json");
     // The untrained generator adds whatever its random weights say, so the fit may be
     // poor: the threshold is off for this wiring check.
-    let any_fit = ["--min-template-iou", "0"];
+    let any_fit = ["--min-template-iou", "0", "--segmenter", "otsu", "--orientation", "fixed"];
     let plan_with = |args: &[&str]| -> PlanFile {
         run_ok(
             plan()
@@ -508,12 +509,15 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let bytes = std::fs::read(&weights).unwrap();
     std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
     let out2 = dir.path().join("p2.json");
-    fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).arg("--out").arg(&out2), "model.bpk");
+    fails_with(
+        plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(any_fit).arg("--out").arg(&out2),
+        "model.bpk",
+    );
     assert!(!out2.exists());
     std::fs::write(&weights, &bytes).unwrap();
     // Another model's checkpoint in pix2pix/ is refused with the file named.
     std::fs::write(ck.join("pix2pix/config.json"), r#"{"model": "seg", "version": 1, "config": {}}"#).unwrap();
-    fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck), "not of pix2pix");
+    fails_with(plan().arg("--image").arg(&image).arg("--checkpoints").arg(&ck).args(any_fit), "not of pix2pix");
     assert!(!dir.path().join("plan.json").exists());
 }
 
@@ -525,7 +529,8 @@ fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
     let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
     let out = dir.path().join("p.json");
     let plan_of = |image: &Path, args: &[&str]| {
-        run_ok(plan().arg("--image").arg(image).arg("--checkpoints").arg(&ck).args(args).arg("--out").arg(&out));
+        let classic = ["--segmenter", "otsu", "--orientation", "fixed"];
+        run_ok(plan().arg("--image").arg(image).arg("--checkpoints").arg(&ck).args(classic).args(args).arg("--out").arg(&out));
         let mut v: serde_json::Value = formats::io::read_json(&out).unwrap();
         v.as_object_mut().unwrap().remove("timings_ms");
         v

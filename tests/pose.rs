@@ -151,6 +151,22 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert!(!dir.path().join("p0.json").exists());
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
     assert!((x - y).abs() < 1e-6 * x.abs(), "{x} vs {y}");
+    // Results that would be silent misses are refused by place (issue 40): a rotation
+    // that scales, an image or an object the split does not hold.
+    for (key, value, needle) in [
+        ("R", serde_json::json!([2.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]), "R is not a rotation"),
+        ("im_id", serde_json::json!(99_999), "no such image in the split"),
+        ("obj_id", serde_json::json!(7), "no such object"),
+    ] {
+        let mut bad = util::json(&pred);
+        bad[1][key] = value;
+        let bad_path = dir.path().join("bad-poses.json");
+        std::fs::write(&bad_path, bad.to_string()).unwrap();
+        fails_with(
+            toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&data).arg("--poses").arg(&bad_path),
+            needle,
+        );
+    }
 
     // A recipe's `init` starts from a checkpoint's weights: at learning rate 0 they come
     // out unchanged, so the rotations predicted are ck-a's; the closer last pass

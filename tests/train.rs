@@ -100,6 +100,11 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     again.args(["train", "seg", "--quiet", "--data"]).arg(&data).arg("--recipe").arg(&recipe);
     again.arg("--runs").arg(dir.path().join("runs-a")).arg("--out").arg(dir.path().join("ck-c"));
     fails_with(&mut again, "--resume");
+    // Nor a finished checkpoint in --out (issue 40), but with --overwrite.
+    let mut again = toolchain();
+    again.args(["train", "seg", "--quiet", "--data"]).arg(&data).arg("--recipe").arg(&recipe);
+    again.arg("--runs").arg(dir.path().join("runs-c")).arg("--out").arg(dir.path().join("ck-a"));
+    fails_with(&mut again, "holds a trained checkpoint already");
 
     // The checkpoint evaluates with the inference backend, and pycocotools agrees.
     let ck = dir.path().join("ck-a");
@@ -161,8 +166,26 @@ fn bad_recipes_and_data_are_named() {
     assert!(e.contains("fnp"), "{e}");
     std::fs::write(&recipe, RECIPE.replace("steps = 12", "steps = \"twelve\"")).unwrap();
     fails_with(&mut cmd(&data), "steps");
-    std::fs::write(&recipe, RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 0")).unwrap();
-    fails_with(&mut cmd(&data), "input_downsample must be 1 to 4, not 0");
+    std::fs::write(&recipe, RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 5")).unwrap();
+    fails_with(&mut cmd(&data), "input_downsample must be 1 to 4, not 5");
+    // Issue 40: every field's range is checked before training, by key.
+    for (from, to, key) in [
+        ("lr = 1e-2", "lr = nan", "optim.lr = NaN: must be a finite number"),
+        ("lr = 1e-2", "lr = inf", "optim.lr = inf: must be a finite number"),
+        ("lr = 1e-2", "lr = -1e-2", "optim.lr = -0.01: must not be negative"),
+        ("steps = 12", "steps = 0", "schedule.steps = 0"),
+        ("batch = 2", "batch = 0", "schedule.batch = 0"),
+        ("checkpoint_every = 4", "checkpoint_every = 0", "schedule.checkpoint_every = 0"),
+        ("noise = 0.02", "noise = -0.02", "augment.noise = -0.02"),
+        ("widths = [4, 4, 8, 8, 8]", "widths = [4, 0, 8, 8, 8]", "model.widths[1] = 0"),
+    ] {
+        std::fs::write(&recipe, RECIPE.replace(from, to)).unwrap();
+        let e = fails_with(&mut cmd(&data), key);
+        assert!(e.contains("bad.toml"), "{e}");
+    }
+    // A loss that becomes non-finite stops the run; no checkpoint of broken weights.
+    std::fs::write(&recipe, RECIPE.replace("lr = 1e-2", "lr = 1e30")).unwrap();
+    fails_with(&mut cmd(&data), "loss is");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a gen-soles folder");
     assert!(!dir.path().join("ck").exists());

@@ -446,6 +446,44 @@ pub fn add_s(dir: &Path, split: &str, poses: &Path, visib_gt_min: f64) -> Result
     add_s_of(dir, split, &preds, visib_gt_min)
 }
 
+/// Refuses pose results that would be scored as silent misses: an image or object the
+/// split does not hold, a rotation that is not one (orthonormal within 1e-4, determinant
+/// 1), a non-finite translation or score.
+fn check_pose_results<'a>(
+    preds: &[formats::bop::PoseResult],
+    images: &[formats::bop::SplitImage],
+    objects: impl Iterator<Item = &'a String>,
+) -> Result<(), EvalError> {
+    let known: std::collections::BTreeSet<(u32, u32)> = images.iter().map(|i| (i.scene_id, i.im_id)).collect();
+    let objects: std::collections::BTreeSet<u32> = objects.filter_map(|k| k.parse().ok()).collect();
+    for (k, p) in preds.iter().enumerate() {
+        let what = |msg: String| {
+            EvalError::Invalid(format!(
+                "pose result {k} (scene {}, image {}, object {}): {msg}",
+                p.scene_id, p.im_id, p.obj_id
+            ))
+        };
+        if !known.contains(&(p.scene_id, p.im_id)) {
+            return Err(what("no such image in the split".into()));
+        }
+        if !objects.contains(&p.obj_id) {
+            return Err(what(format!("no such object in models_info.json (it has {objects:?})")));
+        }
+        if p.r.iter().chain(&p.t).chain([&p.score]).any(|v| !v.is_finite()) {
+            return Err(what("R, t or score is not finite".into()));
+        }
+        let r = nalgebra::Matrix3::from_row_slice(&p.r);
+        let off = (r.transpose() * r - nalgebra::Matrix3::identity()).abs().max();
+        if off > 1e-4 || (r.determinant() - 1.0).abs() > 1e-4 {
+            return Err(what(format!(
+                "R is not a rotation (R^T R off the identity by {off:.2e}, determinant {:.6})",
+                r.determinant()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// `eval --metric add-s`: every ground-truth instance of the BOP split at least
 /// `visib_gt_min` visible (`scene_gt_info.json`; all when it is missing) is a target, as
 /// bop_toolkit counts them ([`VISIB_GT_MIN`]; 0 keeps every one); the best-scored
@@ -468,10 +506,12 @@ pub fn add_s_of(
     })?;
     let vertices: Vec<Vector3<f64>> =
         mesh.vertices.iter().map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2]))).collect();
+    let images = formats::bop::read_split(dir, split)?;
+    check_pose_results(preds, &images, infos.keys())?;
     // (scene, image, truth, visible fraction when known)
     let mut targets = Vec::new();
     let mut excluded = 0usize;
-    for im in formats::bop::read_split(dir, split)? {
+    for im in images {
         for (g, visib) in im.gt.into_iter().zip(im.visib_fract) {
             if visib.is_some_and(|v| v < visib_gt_min) {
                 excluded += 1;
@@ -645,11 +685,13 @@ mod tests {
                 (Vector3::new(rnd() * 50.0, rnd() * 50.0, 400.0), Vector3::new(rnd() * 50.0, rnd() * 50.0, 420.0));
             let (add, adds) = add_errors(&v, (&r1, &t1), (&r2, &t2));
             assert!(adds <= add + 1e-9);
+            // bop_toolkit's pose_error.adi: a KD-tree of the estimated points, queried with
+            // every true one (each true vertex to its nearest estimated vertex).
             let brute: f64 = v
                 .iter()
                 .map(|p| {
-                    let e = r2 * p + t2;
-                    v.iter().map(|q| (e - (r1 * q + t1)).norm()).fold(f64::MAX, f64::min)
+                    let g = r1 * p + t1;
+                    v.iter().map(|q| (g - (r2 * q + t2)).norm()).fold(f64::MAX, f64::min)
                 })
                 .sum::<f64>()
                 / v.len() as f64;

@@ -7,20 +7,22 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum FormatError {
     /// The file system refused: missing file, no permission, full disk.
-    #[error("{}: {source}", path.display())]
+    // The cause is part of the message and not a `source()` as well, so that an error
+    // chain (anyhow's `{:#}`) says it once.
+    #[error("{}: {cause}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The file is not valid JSON of the expected shape.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {cause}", path.display())]
     Json {
         /// The file.
         path: PathBuf,
         /// The cause, with line and column.
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     /// The file is not a PNG this toolchain reads.
     #[error("{}: not a readable PNG: {msg}", path.display())]
@@ -43,7 +45,7 @@ pub enum FormatError {
 impl FormatError {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
+        Self::Io { path: path.into(), cause: source }
     }
 
     /// A broken rule in `path`.

@@ -96,6 +96,39 @@ pub struct Timings {
 }
 
 impl PlanFile {
+    /// The first number of the plan that is not finite (NaN or infinity), by its place
+    /// (`burrs[0].waypoints[3].p_mm`); `None` where every one is. A cell must not be
+    /// sent such a plan (JSON would carry it as `null`).
+    pub fn first_non_finite(&self) -> Option<String> {
+        let bad = |v: &[f64]| v.iter().any(|x| !x.is_finite());
+        let s = &self.sole;
+        let t = &self.template;
+        for (name, v) in [
+            ("sole.score", &[s.score][..]),
+            ("sole.center_px", &s.center_px[..]),
+            ("sole.tip_px", &s.tip_px[..]),
+            ("poa", &[self.poa][..]),
+            ("template", &[t.scale, t.rotation_deg, t.dx_px, t.dy_px][..]),
+        ] {
+            if bad(v) {
+                return Some(name.to_owned());
+            }
+        }
+        for (b, burr) in self.burrs.iter().enumerate() {
+            if bad(&[burr.height_px]) {
+                return Some(format!("burrs[{b}].height_px"));
+            }
+            for (k, w) in burr.waypoints.iter().enumerate() {
+                for (name, v) in [("px", &w.px[..]), ("p_mm", &w.p_mm[..]), ("q_wxyz", &w.q_wxyz[..])] {
+                    if bad(v) {
+                        return Some(format!("burrs[{b}].waypoints[{k}].{name}"));
+                    }
+                }
+            }
+        }
+        None
+    }
+
     /// One row a waypoint: `burr,index,u,v,x_mm,y_mm,z_mm,qw,qx,qy,qz`.
     pub fn to_csv(&self) -> String {
         let mut s = String::from("burr,index,u,v,x_mm,y_mm,z_mm,qw,qx,qy,qz\n");
@@ -128,5 +161,29 @@ impl PlanFile {
             }
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_number_is_found_by_its_place() {
+        let w = WaypointPlan { px: [1.0, 2.0], p_mm: [1.0, 2.0, 3.0], q_wxyz: [1.0, 0.0, 0.0, 0.0] };
+        let mut p = PlanFile {
+            version: 1,
+            image: "a.png".into(),
+            sole: Sole { class: "sneaker".into(), score: 0.9, center_px: [1.0, 1.0], tip_px: [2.0, 2.0], mirrored: false },
+            poa: 0.5,
+            template: TemplatePose { scale: 1.0, rotation_deg: 0.0, dx_px: 0.0, dy_px: 0.0 },
+            burrs: vec![BurrPlan { id: 0, area_px: 3, height_px: 2.0, waypoints: vec![w.clone(), w] }],
+            timings_ms: Timings { load: 0.0, segment: 0.0, reconstruct: 0.0, match_: 0.0, path: 0.0, total: 0.0 },
+        };
+        assert_eq!(p.first_non_finite(), None);
+        p.burrs[0].waypoints[1].p_mm[2] = f64::INFINITY;
+        assert_eq!(p.first_non_finite().as_deref(), Some("burrs[0].waypoints[1].p_mm"));
+        p.poa = f64::NAN;
+        assert_eq!(p.first_non_finite().as_deref(), Some("poa"));
     }
 }

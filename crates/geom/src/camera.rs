@@ -58,8 +58,19 @@ impl Default for Camera {
     }
 }
 
+/// The focal lengths a camera may have, pixels.
+pub const FOCAL_RANGE_PX: (f64, f64) = (1.0, 1e6);
+
+/// The farthest a camera or a pose may be from the robot's base (or the plane), mm: a
+/// kilometre.
+pub const MAX_DISTANCE_MM: f64 = 1e6;
+
+/// The largest distortion coefficient accepted (OpenCV's fits stay within tens).
+pub const MAX_DISTORTION: f64 = 1e3;
+
 impl Camera {
-    /// Checks that the parameters describe a usable camera.
+    /// Checks that the parameters describe a usable camera: positive, finite and within
+    /// the physical ranges above, so every mapping stays finite.
     pub fn validate(&self) -> Result<(), GeomError> {
         let bad = |m: String| Err(GeomError::InvalidCamera(m));
         if self.width == 0 || self.height == 0 {
@@ -73,8 +84,27 @@ impl Camera {
         if self.z_c_mm.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return bad(format!("z_c_mm must be positive, got {}", self.z_c_mm));
         }
-        if self.dist.iter().chain(self.t_base_cam.iter()).any(|v| !v.is_finite()) {
-            return bad("non-finite distortion or transform".into());
+        if self.dist.iter().chain(self.t_base_cam.iter()).chain([&self.cx, &self.cy]).any(|v| !v.is_finite()) {
+            return bad("non-finite principal point, distortion or transform".into());
+        }
+        // Past these no lens or cell is built, and the mappings overflow to infinity.
+        let (f_lo, f_hi) = FOCAL_RANGE_PX;
+        if [self.fx, self.fy].iter().any(|f| !(f_lo..=f_hi).contains(f)) {
+            return bad(format!("focal lengths must lie in {f_lo}-{f_hi} px (fx {}, fy {})", self.fx, self.fy));
+        }
+        let size = f64::from(self.width.max(self.height));
+        if self.cx.abs().max(self.cy.abs()) > 10.0 * size {
+            return bad(format!("principal point ({}, {}) is far outside the image", self.cx, self.cy));
+        }
+        if self.z_c_mm > MAX_DISTANCE_MM {
+            return bad(format!("z_c_mm must be at most {MAX_DISTANCE_MM} mm, got {}", self.z_c_mm));
+        }
+        let t = self.t_base_cam.fixed_view::<3, 1>(0, 3).norm();
+        if t > MAX_DISTANCE_MM {
+            return bad(format!("T_base_cam's translation is {t:e} mm, past {MAX_DISTANCE_MM} mm"));
+        }
+        if let Some(k) = self.dist.iter().find(|k| k.abs() > MAX_DISTORTION) {
+            return bad(format!("distortion coefficient {k} is past {MAX_DISTORTION} in size"));
         }
         let r = self.t_base_cam.fixed_view::<3, 3>(0, 0).into_owned();
         let err = (r.transpose() * r - nalgebra::Matrix3::identity()).abs().max();
@@ -183,5 +213,13 @@ mod tests {
         let mut c = Camera::default();
         c.t_base_cam[(0, 0)] = 2.0;
         assert!(c.validate().is_err());
+        // Finite but absurd values, whose mappings overflow (issue 40): refused.
+        assert!(Camera { fx: 1e-300, ..Camera::default() }.validate().is_err());
+        assert!(Camera { dist: [1e300, 0.0, 0.0, 0.0, 0.0], ..Camera::default() }.validate().is_err());
+        assert!(Camera { cx: f64::INFINITY, ..Camera::default() }.validate().is_err());
+        let mut far = Camera::default();
+        far.t_base_cam[(0, 3)] = 1e308;
+        assert!(far.validate().unwrap_err().to_string().contains("translation"));
+        Camera::default().validate().unwrap();
     }
 }

@@ -106,8 +106,9 @@ pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
 }
 
 /// ADD and ADD-S of a pose against the truth over the model's vertices (mm): the mean
-/// distance between corresponding points, and the mean distance from each estimated
-/// point to the nearest true one.
+/// distance between corresponding points, and the mean distance from each true point to
+/// the nearest estimated one (bop_toolkit's `pose_error.adi`, Hinterstoisser et al.: a
+/// KD-tree of the estimated points queried with the true ones).
 pub fn add_errors(
     vertices: &[nalgebra::Vector3<f64>],
     truth: (&nalgebra::Matrix3<f64>, &nalgebra::Vector3<f64>),
@@ -118,7 +119,7 @@ pub fn add_errors(
     let n = vertices.len().max(1) as f64;
     let add = gt.iter().zip(&es).map(|(a, b)| (a - b).norm()).sum::<f64>() / n;
     let adds =
-        es.iter().map(|e| gt.iter().map(|g| (e - g).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / n;
+        gt.iter().map(|g| es.iter().map(|e| (e - g).norm_squared()).fold(f64::MAX, f64::min).sqrt()).sum::<f64>() / n;
     (add, adds)
 }
 
@@ -126,6 +127,19 @@ pub fn add_errors(
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
+
+    #[test]
+    fn add_s_goes_from_each_true_vertex_to_the_nearest_estimated_one() {
+        // A row of three points and one far off, turned a quarter about z and shifted:
+        // from the truth the mean nearest distance is 3.636, from the estimate 2.913.
+        // bop_toolkit's adi is the first.
+        let v = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0), Vector3::new(2.0, 0.0, 0.0), Vector3::new(0.0, 10.0, 0.0)];
+        let (i, t0) = (Matrix3::identity(), Vector3::zeros());
+        let r = *Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2).matrix();
+        let t = Vector3::new(3.0, 0.0, 0.0);
+        let (_, adds) = add_errors(&v, (&i, &t0), (&r, &t));
+        assert!((adds - 3.636_000_936_329_382_6).abs() < 1e-9, "{adds}");
+    }
 
     #[test]
     fn half_turns_convert_exactly() {

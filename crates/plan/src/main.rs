@@ -60,6 +60,7 @@ fn tune_malloc() {
 /// A rigid transform from `{"T": [[4x4]]}` (mm), checked.
 fn read_matrix4(path: &Path) -> anyhow::Result<Matrix4<f64>> {
     #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
     struct File {
         #[serde(rename = "T")]
         t: [[f64; 4]; 4],
@@ -68,7 +69,16 @@ fn read_matrix4(path: &Path) -> anyhow::Result<Matrix4<f64>> {
     rigid(Matrix4::from_fn(|i, j| f.t[i][j])).with_context(|| format!("{}: \"T\"", path.display()))
 }
 
+/// `m`, checked to be a rigid transform within a cell's reach (a translation of at most
+/// [`geom::camera::MAX_DISTANCE_MM`]: past it the plan's numbers overflow).
 fn rigid(m: Matrix4<f64>) -> anyhow::Result<Matrix4<f64>> {
+    if m.iter().any(|v| !v.is_finite()) {
+        bail!("not a rigid transform: it holds a non-finite number");
+    }
+    let t = m.fixed_view::<3, 1>(0, 3).norm();
+    if t > geom::camera::MAX_DISTANCE_MM {
+        bail!("its translation is {t:e} mm, past {} mm", geom::camera::MAX_DISTANCE_MM);
+    }
     let r = m.fixed_view::<3, 3>(0, 0).into_owned();
     if (r.transpose() * r - Matrix3::identity()).abs().max() > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
         bail!("not a rigid transform: its rotation is not orthonormal with determinant 1");
@@ -124,15 +134,6 @@ fn read_orientation(path: &Path) -> anyhow::Result<Matrix3<f64>> {
     Ok(m)
 }
 
-/// `checkpoints/` in the working directory when there is one, else the source tree's.
-fn default_checkpoints() -> PathBuf {
-    let here = PathBuf::from("checkpoints");
-    if here.is_dir() {
-        return here;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../checkpoints")
-}
-
 /// What one photo's plan came to: a row of a batch's `summary.csv`.
 struct Outcome {
     class: String,
@@ -150,7 +151,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let t_load = Instant::now();
     if cli.demo {
         let name = "datasets/samples/sole/scene.png";
-        let (planner, img) = rayon::join(|| setup(&cli), || decode(name, planner::bundled::DEMO_SCENE));
+        let camera = camera(&cli)?;
+        let (planner, img) =
+            rayon::join(|| setup(&cli, camera.clone()), || decode(name, planner::bundled::DEMO_SCENE, &camera));
         let (planner, img) = (planner?, img?);
         let load = t_load.elapsed().as_secs_f64() * 1e3;
         let (out, overlay) = (PathBuf::from("plan.json"), PathBuf::from("overlay.png"));
@@ -164,7 +167,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
     let name = p.display().to_string();
     // The photo is decoded while the models load.
-    let (planner, img) = rayon::join(|| setup(&cli), || decode(&name, &bytes));
+    let camera = camera(&cli)?;
+    let (planner, img) = rayon::join(|| setup(&cli, camera.clone()), || decode(&name, &bytes, &camera));
     let (planner, img) = (planner?, img?);
     let load = t_load.elapsed().as_secs_f64() * 1e3;
     plan_one(&cli, &planner, &name, img, cli.out.as_deref(), cli.overlay.as_deref(), load)?;
@@ -181,7 +185,9 @@ fn batch_photos(cli: &Cli) -> anyhow::Result<Vec<PathBuf>> {
         for e in entries {
             let path = e.with_context(|| format!("reading the folder {}", dir.display()))?.path();
             let ext = path.extension().map(|x| x.to_string_lossy().to_ascii_lowercase());
-            if path.is_file() && matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+            // Not only the readable files: a dangling link or an unreadable photo gets its
+            // row in the summary, where it says why it was not planned.
+            if !path.is_dir() && matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
                 found.push(path);
             }
         }
@@ -215,7 +221,7 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     for d in std::iter::once(&out_dir).chain(cli.overlay.as_ref()) {
         std::fs::create_dir_all(d).with_context(|| format!("creating the folder {}", d.display()))?;
     }
-    let planner = setup(cli)?;
+    let planner = setup(cli, camera(cli)?)?;
     let load = t_load.elapsed().as_secs_f64() * 1e3;
     let t0 = Instant::now();
     let outcomes: Vec<(String, anyhow::Result<Outcome>)> = named
@@ -226,7 +232,7 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
             let overlay = cli.overlay.as_ref().map(|d| d.join(format!("{stem}.png")));
             let r = std::fs::read(p)
                 .with_context(|| format!("reading {name}"))
-                .and_then(|bytes| decode(&name, &bytes))
+                .and_then(|bytes| decode(&name, &bytes, &planner.camera))
                 .and_then(|img| plan_one(cli, &planner, &name, img, Some(&out), overlay.as_deref(), load));
             if let Err(e) = &r {
                 eprintln!("error: {e:#}");
@@ -264,13 +270,15 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     formats::io::write_atomic(&summary, csv.as_bytes())?;
     let failed = outcomes.iter().filter(|(_, r)| r.is_err()).count();
     let n = outcomes.len();
-    eprintln!(
+    if !cli.quiet {
+        eprintln!(
         "planned {} of {n} photos in {secs:.2} s ({:.1} ms a photo, {} threads); wrote {}",
         n - failed,
         secs * 1e3 / n as f64,
         rayon::current_num_threads(),
         summary.display()
-    );
+        );
+    }
     if failed > 0 {
         bail!("{failed} of {n} photos failed (their rows in {} say why)", summary.display());
     }
@@ -296,28 +304,34 @@ fn load_if<T>(
     Ok(Some(std::sync::Arc::new(m)))
 }
 
+/// The camera: `--camera` (with `--flange-pose`), else the bundled one.
+fn camera(cli: &Cli) -> anyhow::Result<geom::Camera> {
+    let flange_pose = cli.flange_pose.as_deref().map(read_matrix4).transpose()?;
+    Ok(match &cli.camera {
+        Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
+        None => geom::Camera::default(),
+    })
+}
+
 /// The planner the command line asks for: templates, camera, models, order, R'. The
 /// templates and the two networks are read at once, on both cores (each is a few
 /// milliseconds of decoding or of reading weights).
-fn setup(cli: &Cli) -> anyhow::Result<Planner> {
-    let flange_pose = cli.flange_pose.as_deref().map(read_matrix4).transpose()?;
-    let camera = match &cli.camera {
-        Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
-        None => geom::Camera::default(),
+fn setup(cli: &Cli, camera: geom::Camera) -> anyhow::Result<Planner> {
+    // The learned stages are the defaults; a model they need and cannot find is an
+    // error naming the path, never a classic stage in its place.
+    let checkpoints = planner::checkpoints::Checkpoints::resolve(cli.checkpoints.as_deref())?;
+    let segmenter = cli.segmenter.unwrap_or(SegmenterArg::Model);
+    let reconstruct = cli.reconstruct.unwrap_or(ReconstructArg::Pix2pix);
+    let fixed_orientation = cli.orientation.as_deref() == Some(Path::new("fixed"));
+    let orientation = match &cli.orientation {
+        Some(_) if fixed_orientation => None,
+        Some(p) => Some(p.clone()),
+        None => Some(checkpoints.model("orientation.json")?),
     };
-    let checkpoints = cli.checkpoints.clone().unwrap_or_else(default_checkpoints);
-    let seg_dir = checkpoints.join("seg");
-    let segmenter = cli.segmenter.unwrap_or(if seg_dir.join("model.bpk").is_file() {
-        SegmenterArg::Model
-    } else {
-        SegmenterArg::Otsu
-    });
-    let p2p_dir = checkpoints.join("pix2pix");
-    let reconstruct = cli.reconstruct.unwrap_or(if p2p_dir.join("model.bpk").is_file() {
-        ReconstructArg::Pix2pix
-    } else {
-        ReconstructArg::Closing
-    });
+    let seg_dir =
+        if segmenter == SegmenterArg::Model { checkpoints.model("seg")? } else { PathBuf::new() };
+    let p2p_dir =
+        if reconstruct == ReconstructArg::Pix2pix { checkpoints.model("pix2pix")? } else { PathBuf::new() };
     let load_templates = || match &cli.templates {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
         None => planner::bundled::templates().context("loading the bundled templates"),
@@ -373,21 +387,26 @@ fn setup(cli: &Cli) -> anyhow::Result<Planner> {
         bail!("--pix2pix-min-fill must be 0 or more, got {}", cli.pix2pix_min_fill);
     }
     planner.pix2pix_min_fill_mm2 = cli.pix2pix_min_fill;
-    // R' (eq. 7): --orientation, else a learned checkpoints/orientation.json, else the
-    // fixed default.
-    let learned = checkpoints.join("orientation.json");
-    let learned = learned.as_path();
-    match &cli.orientation {
-        Some(p) => planner.tool_rotation = read_orientation(p)?,
-        None if learned.is_file() => planner.tool_rotation = read_orientation(learned)?,
-        None => {}
+    // R' (eq. 7): --orientation, else the learned <checkpoints>/orientation.json; the
+    // fixed default only where `--orientation fixed` asks for it.
+    if let Some(p) = &orientation {
+        planner.tool_rotation =
+            read_orientation(p).context("the tool's orientation R' (--orientation FILE, or fixed for the default)")?;
     }
     Ok(planner)
 }
 
-/// The photo in `bytes` (PNG or JPEG, called `name` in messages) as 8-bit RGB.
-fn decode(name: &str, bytes: &[u8]) -> anyhow::Result<image::RgbImage> {
-    Ok(image::load_from_memory(bytes).with_context(|| format!("{name}: not a readable PNG or JPEG"))?.to_rgb8())
+/// The photo in `bytes` (PNG or JPEG, called `name` in messages) as 8-bit RGB. Its size
+/// is read from the header and checked against the camera's before anything is decoded:
+/// a small file can claim a huge image.
+fn decode(name: &str, bytes: &[u8], camera: &geom::Camera) -> anyhow::Result<image::RgbImage> {
+    let unreadable = || format!("{name}: not a readable PNG or JPEG");
+    let reader = || image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format();
+    let (w, h) = reader().context("reading a photo from memory")?.into_dimensions().with_context(unreadable)?;
+    if (camera.width, camera.height) != (w, h) {
+        bail!("{name} is {w}x{h} but the camera is {}x{}", camera.width, camera.height);
+    }
+    Ok(reader().context("reading a photo from memory")?.decode().with_context(unreadable)?.to_rgb8())
 }
 
 /// Plans one photo (`img`, called `name` in messages) and writes its plan to `out`
@@ -412,6 +431,9 @@ fn plan_one(
         to_flange_poses(&mut file, cli.tool.as_deref())?;
     }
     file.timings_ms.load = (load * 1000.0).round() / 1000.0;
+    if let Some(place) = file.first_non_finite() {
+        bail!("planning {name}: {place} is not a finite number (check the camera, flange pose and tool files)");
+    }
     let text = match cli.format {
         Format::Json => serde_json::to_string_pretty(&file)? + "\n",
         Format::Csv => file.to_csv(),
@@ -419,18 +441,16 @@ fn plan_one(
     };
     match out {
         Some(p) => formats::io::write_atomic(p, text.as_bytes())?,
-        // A reader that stops early (`| head`) is not an error.
-        None => {
-            use std::io::Write;
-            let _ = std::io::stdout().lock().write_all(text.as_bytes());
-        }
+        // A reader that stops early (`| head`) is not an error; a full disk is.
+        None => formats::io::write_stdout(text.as_bytes()).context("writing the plan to standard output")?,
     }
     if let Some(p) = overlay {
         let pic = overlay::draw(img.as_raw(), w, h, &plan);
         formats::image::write_png(p, w, h, formats::image::Channels::Rgb, &pic)?;
     }
     let n: usize = file.burrs.iter().map(|b| b.waypoints.len()).sum();
-    eprintln!(
+    if !cli.quiet {
+        eprintln!(
         "{name}: {} sole ({} {:.3}, template IoU {:.3}), {} burrs, {n} waypoints; segment {:.1} ms ({}), match {:.1} ms, total {:.1} ms{}",
         file.sole.class,
         if plan.score.is_some() { "model score" } else { "score" },
@@ -442,7 +462,8 @@ fn plan_one(
         file.timings_ms.match_,
         file.timings_ms.total,
         out.map_or(String::new(), |p| format!("; wrote {}", p.display()))
-    );
+        );
+    }
     Ok(Outcome {
         class: file.sole.class.clone(),
         mirrored: file.sole.mirrored,

@@ -5,6 +5,17 @@ use thiserror::Error;
 /// Why a plan cannot be made from an input.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum PlanError {
+    /// The photo is nearly one grey level (black, white or a covered lens): there is
+    /// nothing to segment.
+    #[error(
+        "the photo is blank: 98 % of its pixels lie within grey levels {lo}-{hi}; check the exposure, the light and the lens"
+    )]
+    Blank {
+        /// The 1st percentile of the grey levels.
+        lo: u8,
+        /// The 99th.
+        hi: u8,
+    },
     /// Segmentation found no sole-sized region.
     #[error("no sole found in the image (largest region {0} px)")]
     NoSole(u64),

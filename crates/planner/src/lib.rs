@@ -9,6 +9,7 @@
 
 pub mod bundled;
 pub mod burrs;
+pub mod checkpoints;
 pub mod error;
 pub mod lfd;
 pub mod matching;

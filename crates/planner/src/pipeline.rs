@@ -524,6 +524,7 @@ impl Planner {
     /// from the grey image.
     pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
         let grey = geom::threshold::rgb_to_grey(rgb);
+        check_contrast(&grey)?;
         let Some(model) = &self.model else { return self.plan_classic(&grey, rgb, 3, width, height) };
         let t0 = Instant::now();
         let pred = model.predict(rgb, width, height)?;
@@ -547,9 +548,13 @@ impl Planner {
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
         let mask = single_sole(raw)?;
         let mask = match self.edge_refine {
+            // The refinement may grow the outline onto the photo's edge: the sole is cut.
             Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
             None => mask,
         };
+        if crate::template::near_edge(&mask) {
+            return Err(PlanError::CutByBorder);
+        }
         if !self.shadow_band && !self.colour_band {
             return Ok(mask);
         }
@@ -694,6 +699,33 @@ impl Planner {
             burrs,
             timings: Timings { segment: 0.0, reconstruct: 0.0, match_: t_match, path, total: ms(t0) },
         })
+    }
+}
+
+/// The least spread of a photo's grey levels, 1st to 99th percentile, to segment it:
+/// the lowest of gen-soles' photos under any light spreads over 42 levels; a black,
+/// white or covered photo over a few, and a segmenter would find noise in it.
+pub const MIN_CONTRAST_LEVELS: u8 = 8;
+
+/// [`PlanError::Blank`] for a grey photo whose levels spread less than
+/// [`MIN_CONTRAST_LEVELS`].
+pub fn check_contrast(grey: &[u8]) -> Result<(), PlanError> {
+    let mut hist = [0usize; 256];
+    for &g in grey {
+        hist[usize::from(g)] += 1;
+    }
+    let n = grey.len();
+    let level_at = |share: usize| {
+        let want = n * share / 100;
+        let mut seen = 0;
+        (0..=255u8).find(|&l| {
+            seen += hist[usize::from(l)];
+            seen > want
+        })
+    };
+    match (level_at(1), level_at(99)) {
+        (Some(lo), Some(hi)) if hi - lo < MIN_CONTRAST_LEVELS => Err(PlanError::Blank { lo, hi }),
+        _ => Ok(()),
     }
 }
 
@@ -849,6 +881,33 @@ mod tests {
         // A single sample, or a zero span: no chord, the caller keeps the derivative.
         assert!(chord_tangent(&samples[..1], 0, span).is_none());
         assert!(chord_tangent(&samples, 5, 0).is_none());
+    }
+
+    #[test]
+    fn a_blank_photo_is_refused_and_a_sole_on_a_plane_is_not() {
+        assert_eq!(check_contrast(&[0u8; 1000]), Err(PlanError::Blank { lo: 0, hi: 0 }));
+        // Sensor noise of a few levels on white is still blank.
+        let noisy: Vec<u8> = (0..1000).map(|i| 250 + (i % 5) as u8).collect();
+        assert!(matches!(check_contrast(&noisy), Err(PlanError::Blank { .. })));
+        // A tenth of the photo a dark sole: plenty of contrast.
+        let sole: Vec<u8> = (0..1000).map(|i| if i % 10 == 0 { 40 } else { 200 }).collect();
+        assert_eq!(check_contrast(&sole), Ok(()));
+    }
+
+    #[test]
+    fn a_sole_near_the_photos_edge_is_cut() {
+        let mut m = Mask::new(100, 80);
+        m.fill_disc(Point::new(50.0, 40.0), 20.0);
+        assert!(!crate::template::near_edge(&m));
+        // Two rows short of the top edge, as the network's mask of a sole the edge crosses.
+        for x in 30..70 {
+            m.set(x, 2, true);
+        }
+        assert!(crate::template::near_edge(&m));
+        let mut r = Mask::new(100, 80);
+        r.fill_disc(Point::new(80.0, 40.0), 17.0);
+        assert!(crate::template::near_edge(&r), "within 3 px of the right edge");
+        assert!(!crate::template::near_edge(&Mask::new(10, 10)));
     }
 
     #[test]

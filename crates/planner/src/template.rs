@@ -44,23 +44,25 @@ pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
     }
     let data = labels.iter().map(|&l| u8::from(l == best)).collect();
     let sole = geom::morph::fill_holes(&Mask::from_raw(raw.width(), raw.height(), data)?);
-    // The closing erodes a border-touching edge by a pixel: a sole that comes within two
-    // pixels of an edge is cut when the raw mask reaches that edge next to it.
-    let Some([x0, y0, x1, y1]) = sole.bounds() else { return Err(PlanError::NoSole(0)) };
-    let (w, h) = (sole.width(), sole.height());
-    let edge = |xs: std::ops::RangeInclusive<u32>, ys: std::ops::RangeInclusive<u32>| {
-        ys.clone().any(|y| xs.clone().any(|x| raw.get(i64::from(x), i64::from(y))))
-    };
-    let (xa, xb) = (x0.saturating_sub(2), (x1 + 2).min(w - 1));
-    let (ya, yb) = (y0.saturating_sub(2), (y1 + 2).min(h - 1));
-    let cut = (x0 <= 2 && edge(0..=0, ya..=yb))
-        || (y0 <= 2 && edge(xa..=xb, 0..=0))
-        || (x1 + 3 >= w && edge(w - 1..=w - 1, ya..=yb))
-        || (y1 + 3 >= h && edge(xa..=xb, h - 1..=h - 1));
-    if cut {
+    if near_edge(&sole) {
         return Err(PlanError::CutByBorder);
     }
     Ok(sole)
+}
+
+/// The free space a sole's mask keeps from every edge of the photo, pixels. Nearer, the
+/// sole is taken as cut by the edge: a threshold's mask reaches a crossed edge, but a
+/// segmentation network reads its first rows and columns through zero padding (the
+/// shipped one, at half resolution, stops 2 px short of a top or left edge the sole
+/// crosses), and the closing of the clean-up erodes a crossed edge by a pixel.
+pub const EDGE_MARGIN_PX: u32 = 3;
+
+/// Whether `mask` has a pixel within [`EDGE_MARGIN_PX`] of the image's edge (an empty
+/// mask has none).
+pub fn near_edge(mask: &Mask) -> bool {
+    let Some([x0, y0, x1, y1]) = mask.bounds() else { return false };
+    let m = EDGE_MARGIN_PX;
+    x0 < m || y0 < m || x1 + m >= mask.width() || y1 + m >= mask.height()
 }
 
 /// The outline of a mask as a smooth polygon on the pixel boundary: the traced centres

@@ -124,7 +124,8 @@ impl OcclusionConfig {
         }
     }
 
-    fn n_base(&self) -> usize {
+    /// Base masks: those read with `--masks`, else `n_masks`.
+    pub fn n_base(&self) -> usize {
         self.masks.as_ref().map_or(self.n_masks, Vec::len)
     }
 

@@ -432,47 +432,135 @@ pub fn generate(
             &rgb,
         )?;
     }
-    let indices: Vec<u64> = match shard {
-        None => (0..cfg.n).collect(),
-        Some(s) => (s.index..cfg.n).step_by(s.count as usize).collect(),
-    };
-    let per_scene: Vec<Vec<(usize, ImageEntry, Annotation)>> = indices
-        .par_iter()
-        .map(|&i| {
-            let scene = render_scene(cfg, &soles, i);
-            let r = write_scene(out, cfg, &scene);
-            progress();
-            r
-        })
-        .collect::<Result<_, _>>()?;
-    let images = per_scene.iter().map(|v| v.len() as u64).sum();
-    let mut by_split: [(Vec<ImageEntry>, Vec<Annotation>); 3] = Default::default();
-    for (split, e, a) in per_scene.into_iter().flatten() {
-        by_split[split].0.push(e);
-        by_split[split].1.push(a);
+    let (first, step) = shard.map_or((0, 1), |s| (s.index, s.count));
+    let todo = if first >= cfg.n { 0 } else { (cfg.n - first).div_ceil(step) };
+    // The scenes in chunks: each chunk's COCO entries are streamed to disk as they come,
+    // so memory stays flat in `n`.
+    let mut streams = SPLITS.map(|split| CocoStream::new(out, split));
+    let mut images = 0;
+    let mut k = 0;
+    while k < todo {
+        let chunk: Vec<u64> = (k..todo.min(k + SCENE_CHUNK)).map(|j| first + j * step).collect();
+        let per_scene: Vec<Vec<(usize, ImageEntry, Annotation)>> = chunk
+            .par_iter()
+            .map(|&i| {
+                let scene = render_scene(cfg, &soles, i);
+                let r = write_scene(out, cfg, &scene);
+                progress();
+                r
+            })
+            .collect::<Result<_, _>>()?;
+        for (split, e, a) in per_scene.into_iter().flatten() {
+            streams[split].push(&e, &a)?;
+            images += 1;
+        }
+        k += SCENE_CHUNK;
     }
-    for (split, (imgs, anns)) in SPLITS.iter().zip(by_split) {
+    for (split, stream) in SPLITS.iter().zip(streams) {
         match shard {
-            None => write_json_compact(
-                &out.join(format!("annotations/{split}.json")),
-                &coco_file(cfg.seed, split, imgs, anns),
-            )?,
+            None => {
+                let info = Info {
+                    description: format!("toolchain gen-soles, seed {}, split {split}", cfg.seed),
+                    version: FORMAT_VERSION.to_string(),
+                };
+                let head = format!("{{\"info\":{},\"licenses\":[],\"images\":[", json(&info, out)?);
+                let tail = format!("],\"categories\":{}}}", json(&categories(), out)?);
+                stream.finish(&out.join(format!("annotations/{split}.json")), &head, "],\"annotations\":[", &tail)?;
+            }
             Some(s) => {
                 create_dir_all(&out.join("annotations/parts"))?;
-                let part = CocoPart { shard: [s.index, s.count], images: imgs, annotations: anns };
-                write_json_compact(
-                    &out.join(format!("annotations/parts/{split}.{}-of-{}.json", s.index, s.count)),
-                    &part,
-                )?;
+                let head = format!("{{\"shard\":[{},{}],\"images\":[", s.index, s.count);
+                let path = out.join(format!("annotations/parts/{split}.{}-of-{}.json", s.index, s.count));
+                stream.finish(&path, &head, "],\"annotations\":[", "]}")?;
             }
         }
     }
-    Ok(Summary { scenes: indices.len() as u64, images })
+    Ok(Summary { scenes: todo, images })
+}
+
+/// Scenes rendered at once between two appends to the COCO streams.
+const SCENE_CHUNK: u64 = 2048;
+
+/// Compact JSON of `v` (a COCO file's piece), errors naming `out`.
+fn json<T: Serialize>(v: &T, out: &Path) -> Result<String, SynthError> {
+    serde_json::to_string(v).map_err(|e| formats::FormatError::invalid(out, e.to_string()).into())
+}
+
+/// One split's COCO images and annotations, streamed to two temporary files in
+/// `annotations/` as the scenes come, in id order, then joined into the final file: the
+/// bytes `serde_json::to_vec` of the whole [`Coco`] (or [`CocoPart`]) would give.
+struct CocoStream {
+    parts: [(PathBuf, Option<std::io::BufWriter<std::fs::File>>, bool); 2],
+}
+
+impl CocoStream {
+    fn new(out: &Path, split: &str) -> Self {
+        let tmp = |what: &str| out.join(format!("annotations/.{split}.{what}.tmp-{}", std::process::id()));
+        Self { parts: [(tmp("images"), None, true), (tmp("annotations"), None, true)] }
+    }
+
+    /// Appends an image and its annotation.
+    fn push(&mut self, e: &ImageEntry, a: &Annotation) -> Result<(), SynthError> {
+        use std::io::Write;
+        let texts = [serde_json::to_vec(e), serde_json::to_vec(a)];
+        for ((path, writer, first), text) in self.parts.iter_mut().zip(texts) {
+            let text = text.map_err(|err| formats::FormatError::invalid(&*path, err.to_string()))?;
+            if writer.is_none() {
+                let f = std::fs::File::create(&*path).map_err(|err| formats::FormatError::io(&*path, err))?;
+                *writer = Some(std::io::BufWriter::new(f));
+            }
+            let w = writer.as_mut().ok_or_else(|| formats::FormatError::invalid(&*path, "not open"))?;
+            let r = if *first { Ok(()) } else { w.write_all(b",") }.and_then(|()| w.write_all(&text));
+            r.map_err(|err| formats::FormatError::io(&*path, err))?;
+            *first = false;
+        }
+        Ok(())
+    }
+
+    /// Writes `head`, the images, `mid`, the annotations, `tail` and a line break to
+    /// `path` atomically, and removes the temporary files.
+    fn finish(self, path: &Path, head: &str, mid: &str, tail: &str) -> Result<(), SynthError> {
+        use std::io::Write;
+        let mut parts = Vec::with_capacity(2);
+        for (p, w, _) in self.parts {
+            // Closed before it is read back.
+            if let Some(w) = w {
+                w.into_inner().map_err(|e| formats::FormatError::io(&p, e.into_error()))?;
+            }
+            parts.push(p);
+        }
+        let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+        tmp_name.push(format!(".tmp-{}", std::process::id()));
+        let tmp = path.with_file_name(tmp_name);
+        let result = (|| -> std::io::Result<()> {
+            let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+            for (piece, part) in [head, mid].iter().zip(&parts) {
+                f.write_all(piece.as_bytes())?;
+                if part.exists() {
+                    std::io::copy(&mut std::fs::File::open(part)?, &mut f)?;
+                }
+            }
+            f.write_all(tail.as_bytes())?;
+            f.write_all(b"\n")?;
+            f.flush()
+        })();
+        for p in &parts {
+            let _ = std::fs::remove_file(p);
+        }
+        if let Err(e) = result {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(formats::FormatError::io(path, e).into());
+        }
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            formats::FormatError::io(path, e).into()
+        })
+    }
 }
 
 /// `toolchain merge-shards DIR`: writes `annotations/<split>.json` from the parts that
 /// every shard wrote, after checking that all shards of one count are there and that
-/// the images add up to the manifest's counts.
+/// the images add up to the manifest's counts, then removes `annotations/parts`.
 pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
     let manifest: Manifest = read_json(&dir.join("dataset.json"))?;
     let parts_dir = dir.join("annotations/parts");
@@ -503,6 +591,7 @@ pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
         _ => return Err(err(format!("parts from different shard counts {counts:?}"))),
     };
     let mut total = 0;
+    let mut merged = Vec::with_capacity(SPLITS.len());
     for (k, split) in SPLITS.iter().enumerate() {
         let (mut imgs, mut anns) = (Vec::new(), Vec::new());
         let mut missing = Vec::new();
@@ -524,11 +613,14 @@ pub fn merge_shards(dir: &Path) -> Result<Summary, SynthError> {
             return Err(err(format!("{split}: the parts hold {} images, the manifest says {expected}", imgs.len())));
         }
         total += imgs.len() as u64;
-        write_json_compact(
-            &dir.join(format!("annotations/{split}.json")),
-            &coco_file(manifest.seed, split, imgs, anns),
-        )?;
+        merged.push((split, coco_file(manifest.seed, split, imgs, anns)));
     }
+    // Every part checked and read: the COCO files are written, then the parts go, so the
+    // folder is the one a single run writes.
+    for (split, coco) in &merged {
+        write_json_compact(&dir.join(format!("annotations/{split}.json")), coco)?;
+    }
+    std::fs::remove_dir_all(&parts_dir).map_err(|e| formats::FormatError::io(&parts_dir, e))?;
     Ok(Summary { scenes: manifest.n_scenes, images: total })
 }
 

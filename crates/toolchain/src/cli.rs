@@ -45,6 +45,18 @@ pub enum Command {
     Import(ImportArgs),
     /// A checkpoint's weights for other frameworks.
     Export(ExportArgs),
+    /// Records the sha256 of each checkpoint folder's weights in its `config.json`
+    /// (which `plan`, `eval` and `predict-pose` check at load), weights untouched: for a
+    /// checkpoint made before checksums or whose weights you vouch for.
+    Seal(SealArgs),
+}
+
+/// `seal`.
+#[derive(Debug, Args)]
+pub struct SealArgs {
+    /// The checkpoint folders (each with `config.json` and `model.bpk`).
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
 }
 
 /// What `import` reads.
@@ -152,9 +164,11 @@ pub enum PinTip {
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {
-    /// The pose checkpoint folder.
-    #[arg(long, default_value = "checkpoints/pose")]
-    pub checkpoint: PathBuf,
+    /// The pose checkpoint folder (default: `pose/` of the checkpoints folder `plan`
+    /// finds: `$SOLE_CHECKPOINTS`, else the first `checkpoints/` in the working
+    /// directory, beside the binary, in the source tree).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// A render-tool (BOP) dataset.
     #[arg(long)]
     pub data: PathBuf,
@@ -233,7 +247,7 @@ pub struct TrainArgs {
     /// Continue the run in `<runs>/<model>/` from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Replace a run already in `<runs>/<model>/`.
+    /// Replace a run already in `<runs>/<model>/` and a checkpoint already in `--out`.
     #[arg(long, conflicts_with = "resume")]
     pub overwrite: bool,
     /// Stop (with a checkpoint) once this many steps are done in all; `--resume` goes on.
@@ -366,13 +380,15 @@ pub struct EvalArgs {
     #[arg(long, default_value = "test")]
     pub split: String,
     /// model, otsu, adaptive or simple; truth plans from the true visible masks (a
-    /// perfect segmenter: the planner's own accuracy). Default: model when the
-    /// segmentation checkpoint exists, else otsu (as `plan`).
+    /// perfect segmenter: the planner's own accuracy). Default: model (as `plan`; an
+    /// error where its checkpoint is missing).
     #[arg(long)]
     pub segmenter: Option<String>,
-    /// The folder of the trained models (`seg/`, `pix2pix/`); default: checkpoints.
-    #[arg(long, default_value = "checkpoints")]
-    pub checkpoints: PathBuf,
+    /// The folder of the trained models (`seg/`, `pix2pix/`, `pose/`); default, as
+    /// `plan`'s: `$SOLE_CHECKPOINTS`, else the first `checkpoints/` in the working
+    /// directory, beside the binary, in the source tree.
+    #[arg(long)]
+    pub checkpoints: Option<PathBuf>,
     /// The folder of the model the metric concerns, overriding `<checkpoints>/<model>`:
     /// pix2pix for recon-ap, seg for the others.
     #[arg(long)]
@@ -381,8 +397,8 @@ pub struct EvalArgs {
     /// recon-ap: a folder for the reconstructed masks (`<image id>.png`).
     #[arg(long)]
     pub predictions_out: Option<PathBuf>,
-    /// pix2pix, closing or none. Default: pix2pix when its checkpoint exists, else
-    /// closing (as `plan`).
+    /// pix2pix, closing or none. Default: pix2pix (as `plan`; an error where its
+    /// checkpoint is missing).
     #[arg(long)]
     pub reconstruct: Option<String>,
     /// watershed (move the segmented outline to the strongest colour edge within 10 px
@@ -498,13 +514,15 @@ pub struct LearnOrientationArgs {
     /// reads every frame.
     #[arg(long)]
     pub poses: Option<String>,
-    /// The pose checkpoint that reads the frames when `--poses` is not given.
-    #[arg(long, default_value = "checkpoints/pose")]
-    pub pose: PathBuf,
-    /// The vision module's trained models (`seg/`, `pix2pix/`), as `plan`'s: each one used
-    /// where its folder holds a `model.bpk`, Otsu and the closing where not.
-    #[arg(long, default_value = "checkpoints")]
-    pub checkpoints: PathBuf,
+    /// The pose checkpoint that reads the frames when `--poses` is not given (default:
+    /// `pose/` of the checkpoints folder).
+    #[arg(long)]
+    pub pose: Option<PathBuf>,
+    /// The vision module's trained models (`seg/`, `pix2pix/`), found as `plan`'s
+    /// (`$SOLE_CHECKPOINTS`, else the first `checkpoints/` in the working directory,
+    /// beside the binary, in the source tree); a missing model is an error.
+    #[arg(long)]
+    pub checkpoints: Option<PathBuf>,
     /// What follows the pose network: by default the silhouette refinement with the tool
     /// pointing down, away from the camera, as it does deburring a sole under it.
     #[arg(long, value_enum, default_value_t = PoseRefine::SilhouetteDown)]

@@ -1,6 +1,7 @@
 //! `toolchain`: dataset generation, training and evaluation for the sole deburring
 //! pipeline. `main` parses the command line and prints the error chain on failure.
 
+mod budget;
 mod cli;
 mod commands;
 mod progress;

@@ -366,8 +366,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         g = opt_g.step(lr, g, grads);
         let total_v = g_gan_v + f64::from(recipe.loss.lambda_l1) * l1_v;
         let vals = [("total", total_v), ("g_l1", l1_v), ("g_gan", g_gan_v), ("d_real", d_real), ("d_fake", d_fake)];
-        ledger.add(&vals);
         let done = step + 1;
+        ledger.add(done, &vals)?;
         progress.step(done, total_v, lr);
         let checkpoint = done % recipe.schedule.checkpoint_every == 0 || done == end;
         if done % recipe.schedule.log_every == 0 || done == total {

@@ -741,8 +741,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         model = optim.step(lr, model, grads);
         let vals: Vec<(&'static str, f64)> =
             std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
-        ledger.add(&vals);
         let done = step + 1;
+        ledger.add(done, &vals)?;
         progress.step(done, vals[0].1, lr);
         run.after_step(
             (done, end, total),

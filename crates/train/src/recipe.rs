@@ -139,10 +139,77 @@ fn val_split() -> String {
     "val".into()
 }
 
-/// Reads a recipe of type `R` from a TOML file; errors name the file and the key.
+/// Reads a recipe of type `R` from a TOML file; errors name the file and the key. Every
+/// value's range is checked before any training ([`check_ranges`]).
 pub fn read<R: for<'de> Deserialize<'de>>(path: &Path) -> Result<R, TrainError> {
     let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io(path.to_path_buf(), e))?;
-    toml::from_str(&text).map_err(|e| {
+    let recipe = parse(path, &text)?;
+    if let Ok(tree) = toml::from_str::<toml::Table>(&text) {
+        check_ranges(&tree).map_err(|msg| TrainError::Recipe(path.to_path_buf(), msg))?;
+    }
+    Ok(recipe)
+}
+
+/// Keys whose numbers are coordinates, of either sign.
+const SIGNED_KEYS: [&str; 1] = ["keypoints_mm"];
+
+/// Tables whose integers are sizes of a network (widths, depths, kernels): at least 1.
+const SIZE_TABLES: [&str; 3] = ["model", "generator", "discriminator"];
+
+/// The ranges every recipe keeps: every number finite and, but for coordinates, not
+/// negative; the schedule's counts (steps, batch, checkpoint_every, log_every) and the
+/// network's sizes at least 1; Adam's betas below 1 and its epsilon positive. The error
+/// names the key (`schedule.batch`).
+pub fn check_ranges(tree: &toml::Table) -> Result<(), String> {
+    fn walk(v: &toml::Value, key: &str, table: &str, signed: bool) -> Result<(), String> {
+        match v {
+            toml::Value::Float(f) if !f.is_finite() => Err(format!("{key} = {f}: must be a finite number")),
+            toml::Value::Float(f) if *f < 0.0 && !signed => Err(format!("{key} = {f}: must not be negative")),
+            toml::Value::Integer(i) if *i < 0 && !signed => Err(format!("{key} = {i}: must not be negative")),
+            toml::Value::Integer(0) if SIZE_TABLES.contains(&table) => {
+                Err(format!("{key} = 0: a network size must be at least 1"))
+            }
+            toml::Value::Array(a) => {
+                a.iter().enumerate().try_for_each(|(i, x)| walk(x, &format!("{key}[{i}]"), table, signed))
+            }
+            toml::Value::Table(t) => {
+                t.iter().try_for_each(|(k, x)| walk(x, &format!("{key}.{k}"), table, signed || SIGNED_KEYS.contains(&k.as_str())))
+            }
+            _ => Ok(()),
+        }
+    }
+    for (k, v) in tree {
+        walk(v, k, k, SIGNED_KEYS.contains(&k.as_str()))?;
+    }
+    let num = |table: &str, key: &str| tree.get(table).and_then(|t| t.get(key)).and_then(|v| match v {
+        toml::Value::Integer(i) => Some(*i as f64),
+        toml::Value::Float(f) => Some(*f),
+        _ => None,
+    });
+    for key in ["steps", "batch", "checkpoint_every", "log_every"] {
+        if num("schedule", key) == Some(0.0) {
+            return Err(format!("schedule.{key} = 0: must be at least 1"));
+        }
+    }
+    for key in ["beta1", "beta2"] {
+        if num("optim", key).is_some_and(|b| b >= 1.0) {
+            return Err(format!("optim.{key} must be below 1"));
+        }
+    }
+    if num("optim", "epsilon") == Some(0.0) {
+        return Err("optim.epsilon = 0: must be positive".into());
+    }
+    if let (Some(lr), Some(min)) = (num("optim", "lr"), num("optim", "min_lr"))
+        && min > lr
+    {
+        return Err(format!("optim.min_lr = {min} is above optim.lr = {lr}"));
+    }
+    Ok(())
+}
+
+/// The recipe parsed; errors name the line and the key.
+fn parse<R: for<'de> Deserialize<'de>>(path: &Path, text: &str) -> Result<R, TrainError> {
+    toml::from_str(text).map_err(|e| {
         // One line: where, and what (toml's own message spans several).
         let at = e.span().map_or(String::new(), |s| {
             let before = &text[..s.start.min(text.len())];
@@ -188,6 +255,29 @@ mod tests {
         let l = optim(Decay::Linear);
         assert!((l.lr_at(40, 110) - 1.0).abs() < 1e-12);
         assert!((l.lr_at(85, 110) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn out_of_range_values_are_named_by_key() {
+        let check = |text: &str| check_ranges(&toml::from_str::<toml::Table>(text).expect("toml"));
+        let good = "[optim]\nlr = 1e-3\n[schedule]\nsteps = 3\nbatch = 1\ncheckpoint_every = 1\n[model]\nwidths = [8, 16]\nkeypoints_mm = [[-1.0, 0.0, 2.0]]\n";
+        assert_eq!(check(good), Ok(()));
+        for (bad, key) in [
+            ("[optim]\nlr = nan\n", "optim.lr"),
+            ("[optim]\nlr = inf\n", "optim.lr"),
+            ("[optim]\nlr = -1e-3\n", "optim.lr"),
+            ("[schedule]\nbatch = 0\n", "schedule.batch"),
+            ("[schedule]\nsteps = 0\n", "schedule.steps"),
+            ("[schedule]\ncheckpoint_every = 0\n", "schedule.checkpoint_every"),
+            ("[model]\nwidths = [8, 0]\n", "model.widths[1]"),
+            ("[augment]\nnoise = -0.1\n", "augment.noise"),
+            ("[optim]\nlr = 1e-3\nbeta1 = 1.0\n", "optim.beta1"),
+        ] {
+            let e = check(bad).expect_err(bad);
+            assert!(e.contains(key), "{bad}: {e}");
+        }
+        // Learning rate 0 is allowed: a wiring check of `init` keeps the weights as they are.
+        assert_eq!(check("[optim]\nlr = 0.0\n"), Ok(()));
     }
 
     #[test]

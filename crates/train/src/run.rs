@@ -65,8 +65,15 @@ impl Ledger {
         Self { sums: p.sums.clone(), steps: p.steps, start: Instant::now(), carried_secs: p.secs }
     }
 
-    /// Adds one step's losses, by name (the same names in the same order every step).
-    pub fn add(&mut self, vals: &[(&str, f64)]) {
+    /// Adds step `done`'s losses, by name (the same names in the same order every step).
+    /// A loss that is not finite stops the run: the weights it would save are broken, so
+    /// the last checkpoint in `runs/` stays the current one and nothing else is written.
+    pub fn add(&mut self, done: usize, vals: &[(&str, f64)]) -> Result<(), TrainError> {
+        if let Some((name, v)) = vals.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(TrainError::Invalid(format!(
+                "step {done}: the {name} loss is {v}; training stopped, the last checkpoint in runs/ is kept (a lower lr, or --resume from it)"
+            )));
+        }
         if self.sums.is_empty() {
             self.sums = vals.iter().map(|(n, _)| ((*n).to_owned(), 0.0)).collect();
         }
@@ -74,6 +81,7 @@ impl Ledger {
             s.1 += v.1;
         }
         self.steps += 1;
+        Ok(())
     }
 
     /// The log line of the steps since the last one (their mean losses and throughput at

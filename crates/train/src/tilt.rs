@@ -667,8 +667,8 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         }
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         net = optim.step(lr, net, grads);
-        ledger.add(&vals);
         let done = step + 1;
+        ledger.add(done, &vals)?;
         progress.step(done, vals[0].1, lr);
         run.after_step(
             (done, end, total),

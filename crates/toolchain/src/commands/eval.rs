@@ -53,7 +53,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 format!("evaluating add-s of {} on {} ({})", poses.display(), data.display(), a.split)
             })?,
             None => {
-                let ckpt = a.checkpoint.clone().unwrap_or_else(|| a.checkpoints.join("pose"));
+                let ckpt = match &a.checkpoint {
+                    Some(c) => c.clone(),
+                    None => planner::checkpoints::Checkpoints::resolve(a.checkpoints.as_deref())?.model("pose")?,
+                };
                 let tilt = super::predict_pose::tilt_dir(&ckpt, a.tilt.as_deref());
                 let verify = super::predict_pose::verify_dir(&ckpt, a.verify.as_deref());
                 let after = super::predict_pose::After { tilt: tilt.as_deref(), verify: verify.as_deref() };
@@ -77,19 +80,17 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         return print(&a, &report);
     }
     // --checkpoint names the folder of the model the metric concerns; the others come
-    // from --checkpoints. A named folder is used even without weights (and then fails).
+    // from the checkpoints folder (found as `plan` finds it). The learned stages are the
+    // defaults, and a model one needs and cannot load is an error naming its folder.
     let concerned = if a.metric == "recon-ap" { "pix2pix" } else { "seg" };
-    let named = |model: &str| a.checkpoint.is_some() && model == concerned;
-    let folder = |model: &str| match &a.checkpoint {
-        Some(c) if model == concerned => c.clone(),
-        _ => a.checkpoints.join(model),
+    let root = planner::checkpoints::Checkpoints::resolve(a.checkpoints.as_deref())?;
+    let folder = |model: &str| -> anyhow::Result<std::path::PathBuf> {
+        match &a.checkpoint {
+            Some(c) if model == concerned => Ok(c.clone()),
+            _ => Ok(root.model(model)?),
+        }
     };
-    let (ckpt, ckpt_named) = (folder("seg"), named("seg"));
-    let (p2p, p2p_named) = (folder("pix2pix"), named("pix2pix"));
-    let seg_name = a
-        .segmenter
-        .clone()
-        .unwrap_or_else(|| if ckpt_named || ckpt.join("model.bpk").is_file() { "model".into() } else { "otsu".into() });
+    let seg_name = a.segmenter.clone().unwrap_or_else(|| "model".into());
     let oracle_mask = seg_name == "truth";
     let use_model = seg_name == "model" || a.metric == "segm-ap";
     let segmenter = if oracle_mask || use_model {
@@ -99,6 +100,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("--segmenter must be model, otsu, adaptive, simple or truth, got {seg_name:?}"))?
     };
     let model = if use_model {
+        let ckpt = folder("seg")?;
         Some(std::sync::Arc::new(
             planner::model::SegModel::load(&ckpt)
                 .with_context(|| format!("loading the segmentation checkpoint {}", ckpt.display()))?,
@@ -126,16 +128,17 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         bail!("--pix2pix-min-fill must be 0 or more, got {}", a.pix2pix_min_fill);
     }
     planner.pix2pix_min_fill_mm2 = a.pix2pix_min_fill;
-    let rec_name = a.reconstruct.clone().unwrap_or_else(|| {
-        if p2p_named || p2p.join("model.bpk").is_file() { "pix2pix".into() } else { "closing".into() }
-    });
+    let rec_name = a.reconstruct.clone().unwrap_or_else(|| "pix2pix".into());
     planner.reconstruct = match rec_name.as_str() {
         "closing" => planner.reconstruct,
         "none" => Reconstruct::None,
-        "pix2pix" => Reconstruct::Pix2pix(std::sync::Arc::new(
-            planner::reconstruct::Pix2pixModel::load(&p2p)
-                .with_context(|| format!("loading the pix2pix checkpoint {}", p2p.display()))?,
-        )),
+        "pix2pix" => {
+            let p2p = folder("pix2pix")?;
+            Reconstruct::Pix2pix(std::sync::Arc::new(
+                planner::reconstruct::Pix2pixModel::load(&p2p)
+                    .with_context(|| format!("loading the pix2pix checkpoint {}", p2p.display()))?,
+            ))
+        }
         other => bail!("--reconstruct must be pix2pix, closing or none, got {other:?}"),
     };
     planner.edge_refine = match a.edges.as_str() {
@@ -193,8 +196,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print(a: &EvalArgs, report: &eval::Report) -> anyhow::Result<ExitCode> {
-    // A table on stdout; a reader that stops early (`| head`) is not an error.
-    use std::io::Write;
+    // A table on stdout; a reader that stops early (`| head`) is not an error, a full
+    // disk is.
     let mut table = String::new();
     table.push_str(&format!("{:<12} {:>10} {:>6}\n", "metric", "value", "n"));
     table.push_str(&format!("{:<12} {:>10.4} {:>6}\n", report.metric, report.value, report.n));
@@ -208,7 +211,7 @@ fn print(a: &EvalArgs, report: &eval::Report) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    let _ = std::io::stdout().lock().write_all(table.as_bytes());
+    formats::io::write_stdout(table.as_bytes()).context("writing the table to standard output")?;
     if let Some(p) = &a.json {
         formats::io::write_json(p, &report)?;
     }

@@ -38,6 +38,13 @@ pub fn run(a: GenOcclusionsArgs) -> anyhow::Result<ExitCode> {
         masks: sources,
         offset: a.offset,
     };
+    // The count and the size are checked before anything is drawn (a pair is 2S x S, about
+    // 0.05 bytes a pixel as a PNG of a binary mask).
+    let pairs = (cfg.n_base() as u64).saturating_mul(a.n_gt as u64).saturating_mul(a.per_gt as u64);
+    let side = u64::from(a.size);
+    let todo = shard.map_or(pairs, |s| pairs.div_ceil(s.count));
+    let bytes = todo as f64 * (2 * side * side) as f64 * 0.05;
+    crate::budget::check(&a.out, (pairs, "pairs", "--n-masks x --n-gt x --per-gt"), (2 * side, side), bytes)?;
     let n_gts = cfg.total() / cfg.per_gt.max(1);
     let bar = progress::bar(n_gts as u64, "gen-occlusions", a.common.quiet);
     let start = std::time::Instant::now();

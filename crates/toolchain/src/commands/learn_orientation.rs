@@ -87,21 +87,19 @@ fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow:
 const FOREGROUND_THRESHOLD: u8 = 12;
 
 /// The vision module that plans each video's sole: the bundled templates, the
-/// segmentation network and Pix2Pix of `checkpoints` where it holds them (as `plan`).
-fn vision_module(checkpoints: &Path, camera: geom::Camera) -> anyhow::Result<Planner> {
+/// segmentation network and Pix2Pix of the checkpoints folder `flag` names or the
+/// default one (as `plan`'s); a missing model is an error.
+fn vision_module(flag: Option<&Path>, camera: geom::Camera) -> anyhow::Result<Planner> {
+    let checkpoints = planner::checkpoints::Checkpoints::resolve(flag)?;
     let mut planner = Planner::new(planner::bundled::templates()?, camera);
-    let seg = checkpoints.join("seg");
-    if seg.join("model.bpk").is_file() {
-        let m = planner::model::SegModel::load(&seg)
-            .with_context(|| format!("loading the segmentation model from {}", seg.display()))?;
-        planner.model = Some(std::sync::Arc::new(m));
-    }
-    let p2p = checkpoints.join("pix2pix");
-    if p2p.join("model.bpk").is_file() {
-        let m = planner::reconstruct::Pix2pixModel::load(&p2p)
-            .with_context(|| format!("loading the pix2pix model from {}", p2p.display()))?;
-        planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
-    }
+    let seg = checkpoints.model("seg")?;
+    let m = planner::model::SegModel::load(&seg)
+        .with_context(|| format!("loading the segmentation model from {}", seg.display()))?;
+    planner.model = Some(std::sync::Arc::new(m));
+    let p2p = checkpoints.model("pix2pix")?;
+    let m = planner::reconstruct::Pix2pixModel::load(&p2p)
+        .with_context(|| format!("loading the pix2pix model from {}", p2p.display()))?;
+    planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(std::sync::Arc::new(m));
     Ok(planner)
 }
 
@@ -121,19 +119,27 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         Results(Vec<formats::bop::PoseResult>),
         Model(Box<planner::pose::PoseModel>),
     }
+    let pose_dir = match (&a.poses, &a.pose) {
+        (Some(_), _) => None,
+        (None, Some(p)) => Some(p.clone()),
+        (None, None) => Some(planner::checkpoints::Checkpoints::resolve(a.checkpoints.as_deref())?.model("pose")?),
+    };
     let source = match a.poses.as_deref() {
         Some("truth") => Source::Truth,
         Some(path) => Source::Results(formats::io::read_json(std::path::Path::new(path))?),
-        None => Source::Model(Box::new(
-            planner::pose::PoseModel::load(&a.pose)
-                .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", a.pose.display()))?
-                .with_refine(a.refine.into()),
-        )),
+        None => {
+            let pose = pose_dir.as_ref().context("the pose checkpoint")?;
+            Source::Model(Box::new(
+                planner::pose::PoseModel::load(&pose)
+                    .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", pose.display()))?
+                    .with_refine(a.refine.into()),
+            ))
+        }
     };
     let k = [camera.fx, camera.fy, camera.cx, camera.cy];
     // The TCP, the blade's tip (the bundled tool.json's; a planner test checks they agree).
     let tcp = Vector3::from(models::pose::TOOL_TCP_MM);
-    let planner = vision_module(&a.checkpoints, camera.clone())?;
+    let planner = vision_module(a.checkpoints.as_deref(), camera.clone())?;
     let (mut quats, mut rejected, mut results, mut skipped) = (Vec::new(), 0, Vec::new(), Vec::new());
     let scratch = tempfile::tempdir().context("a scratch folder for decoded frames")?;
     for (v, name) in videos.iter().enumerate() {
@@ -225,7 +231,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         "frames_outliers": outliers,
         "videos_skipped": skipped,
         "spread_deg": spread,
-        "poses": a.poses.clone().unwrap_or_else(|| a.pose.display().to_string()),
+        "poses": a.poses.clone().or_else(|| pose_dir.map(|p| p.display().to_string())),
         "frame": "local [t, n, z'] of the nearest waypoint; R_TCP = R_burr R' (eq. 7)",
     });
     formats::io::write_json(&a.out, &out)?;

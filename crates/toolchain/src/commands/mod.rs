@@ -10,6 +10,7 @@ mod learn_orientation;
 mod merge_shards;
 mod predict_pose;
 mod render_tool;
+mod seal;
 mod train;
 
 use crate::cli::{Cli, Command};
@@ -30,5 +31,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::MergeShards(a) => merge_shards::run(a),
         Command::Import(a) => interop::import(a),
         Command::Export(a) => interop::export(a),
+        Command::Seal(a) => seal::run(a),
     }
 }

@@ -32,6 +32,10 @@ pub fn run(a: RenderToolArgs) -> anyhow::Result<ExitCode> {
         }
         None => RenderTool::camera_for(w, h),
     };
+    // About 1.7 bytes a pixel a frame (colour, depth, masks, visible masks).
+    let (cw, ch) = (u64::from(camera.width), u64::from(camera.height));
+    let todo = shard.map_or(a.n, |s| a.n.div_ceil(s.count));
+    crate::budget::check(&a.out, (a.n, "frames", "--n"), (cw, ch), todo as f64 * (cw * ch) as f64 * 1.7)?;
     let cfg = RenderTool { n: a.n, seed: a.seed, camera };
     let bar = progress::bar(a.n, "render-tool", a.common.quiet);
     let start = std::time::Instant::now();

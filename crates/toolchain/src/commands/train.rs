@@ -42,6 +42,13 @@ fn device(name: &str) -> anyhow::Result<Device> {
 
 pub fn run(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let device = device(&a.device)?;
+    // A finished checkpoint is not replaced unless asked, as a run in runs/ is not.
+    if a.out.join("config.json").exists() && !a.overwrite {
+        anyhow::bail!(
+            "{}: holds a trained checkpoint already; choose another --out, or replace it with --overwrite",
+            a.out.display()
+        );
+    }
     let bar = Bar(crate::progress::bar(1, "training", a.common.quiet));
     let job = train::Job {
         recipe_path: a.recipe.clone(),

@@ -8,7 +8,8 @@
 # checkpoints/tilt/eval.json and, with the verifier of checkpoints/verify beside it,
 # checkpoints/verify/eval.json), eval-no-tilt.json (the same without the reader),
 # eval-no-verify.json (the same without the verifier) and
-# eval-seed42-test.json, and the BOP19 CSV of the held-out predictions to
+# eval-seed42-test.json (rendering the training renders, --seed 42 --n 10000, where they
+# are missing), and the BOP19 CSV of the held-out predictions to
 # checkpoints/pose/heldout-bop19.csv for bop_toolkit.
 # usage: scripts/eval-pose.sh [CHECKPOINT] (default checkpoints/pose)
 set -euo pipefail
@@ -33,6 +34,5 @@ fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 $tc predict-pose --quiet --checkpoint "$ck" --data "$held" --split test --out "$tmp/pred.json" --csv "$ck/heldout-bop19.csv"
-if [ -f "$same/test/000000/scene_gt.json" ]; then
-  $tc eval --metric add-s --checkpoint "$ck" --data "$same" --split test --json "$ck/eval-seed42-test.json"
-fi
+[ -f "$same/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 10000 --seed 42 --out "$same"
+$tc eval --metric add-s --checkpoint "$ck" --data "$same" --split test --json "$ck/eval-seed42-test.json"

@@ -128,4 +128,29 @@ fn add_template_checks_the_photo() {
         "--class",
     );
     assert!(!tdir.join("x.png").exists());
+    // Issue 40: what the README asks of the photo is checked, each refusal with its
+    // reason: a white background, the long axis along x, the toe to the right.
+    let wood = data.join("images/test/000007.png");
+    fails_with(
+        toolchain().args(["add-template", "--class", "wood", "--templates"]).arg(&tdir).arg("--image").arg(&wood),
+        "the background is not white",
+    );
+    let t = formats::image::read_png(&data.join("templates/child.png")).unwrap();
+    let (w, h) = (t.width as usize, t.height as usize);
+    let rgb = t.into_rgb();
+    let at = |x: usize, y: usize| &rgb[3 * (y * w + x)..3 * (y * w + x) + 3];
+    let turned: Vec<u8> = (0..w).flat_map(|y| (0..h).flat_map(move |x| at(y, h - 1 - x).to_vec())).collect();
+    let flipped: Vec<u8> = (0..h).flat_map(|y| (0..w).flat_map(move |x| at(w - 1 - x, y).to_vec())).collect();
+    for (name, (pw, ph), pixels, needle) in [
+        ("turned", (h, w), turned, "long axis leans"),
+        ("flipped", (w, h), flipped, "the toe is to the left"),
+    ] {
+        let p = dir.path().join(format!("{name}.png"));
+        formats::image::write_png(&p, pw as u32, ph as u32, formats::image::Channels::Rgb, &pixels).unwrap();
+        fails_with(
+            toolchain().args(["add-template", "--class", name, "--templates"]).arg(&tdir).arg("--image").arg(&p),
+            needle,
+        );
+        assert!(!tdir.join(format!("{name}.png")).exists());
+    }
 }

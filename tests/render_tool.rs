@@ -68,9 +68,15 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
             // As bop_toolkit: the whole silhouette, also outside the image, is `px_count_all`.
             assert_eq!((gi.px_count_valid, gi.px_count_visib), (mask.area(), visib.area()));
             assert!(gi.px_count_all >= mask.area());
+            // bop_toolkit's boxes: w = max x - min x.
             let [bx, by, bw, bh] = gi.bbox_obj;
-            let inside = bx >= 0 && by >= 0 && bx + bw <= i64::from(w) && by + bh <= i64::from(h);
-            if gi.px_count_all > 0 {
+            let inside = bx >= 0 && by >= 0 && bx + bw < i64::from(w) && by + bh < i64::from(h);
+            if let Some([x0, y0, x1, y1]) = visib.bounds() {
+                assert_eq!(gi.bbox_visib, [i64::from(x0), i64::from(y0), i64::from(x1 - x0), i64::from(y1 - y0)]);
+            } else {
+                assert_eq!((gi.bbox_visib, gi.bbox_obj), ([-1; 4], [-1; 4]), "nothing visible, no boxes");
+            }
+            if gi.px_count_visib > 0 {
                 assert_eq!(inside, gi.px_count_all == mask.area(), "{part} {im}: bbox_obj {:?}", gi.bbox_obj);
             }
             assert!((gi.visib_fract - visib.area() as f64 / gi.px_count_all.max(1) as f64).abs() < 1e-12);
@@ -87,6 +93,34 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
             // The depth at visible pixels is the camera-frame z of the surface there, by
             // ray casting against the posed mesh (an independent computation).
             let tris: Vec<[Vector3<f64>; 3]> = mesh.faces.iter().map(|f| f.map(|i| posed[i as usize])).collect();
+            // Issue 40: a port of bop_toolkit's calc_gt_info.py (visibility.py, bop19, delta
+            // 15 mm), with the ray caster as its renderer of the model alone: a pixel of the
+            // silhouette is visible where the scene's distance is not nearer than the
+            // model's by more than delta, or missing.
+            let mut visible = 0u64;
+            for y in 0..h {
+                for x in 0..w {
+                    if !mask.get(i64::from(x), i64::from(y)) {
+                        continue;
+                    }
+                    let (u, v) = (f64::from(x), f64::from(y));
+                    let Some(dm) = ray_z(&cam, &tris, u, v) else {
+                        // A pixel centre on a triangle's edge the caster's tolerance
+                        // misses: as the renderer's own visible mask has it.
+                        visible += u64::from(visib.get(i64::from(x), i64::from(y)));
+                        continue;
+                    };
+                    let ray = (1.0 + ((u - cam.cx) / cam.fx).powi(2) + ((v - cam.cy) / cam.fy).powi(2)).sqrt();
+                    let dt = f64::from(depth[(y * w + x) as usize]);
+                    let seen = dt == 0.0 || (dm - dt) * ray <= 15.0;
+                    visible += u64::from(seen);
+                    // An occluder is in front of the tool where it hides it, by more than delta.
+                    assert_eq!(seen, visib.get(i64::from(x), i64::from(y)), "{part} {im} ({x}, {y}): depth {dt} vs tool {dm:.1}");
+                }
+            }
+            assert_eq!(gi.px_count_visib, visible, "{part} {im}: px_count_visib as calc_gt_info counts it");
+            let fract = visible as f64 / gi.px_count_all.max(1) as f64;
+            assert!((gi.visib_fract - fract).abs() < 1e-3, "{part} {im}: visib_fract {} vs {fract}", gi.visib_fract);
             let pixels: Vec<(u32, u32)> = (0..h)
                 .flat_map(|y| (0..w).map(move |x| (x, y)))
                 .filter(|&(x, y)| visib.get(i64::from(x), i64::from(y)))

@@ -2,13 +2,17 @@
 //! format (Sec. V-1 and VI-B-1 of the paper), rasterised on the CPU.
 //!
 //! Each frame: the tool at a known pose 250-600 mm in front of a pinhole camera, drawn
-//! with a z-buffer (perspective-correct depth and normals at pixel centres), shaded by a
+//! with a z-buffer (perspective-correct depth and normals at pixel centres: pixel
+//! `(x, y)` is sampled at `u = x, v = y` of the camera's K, OpenCV's convention; the
+//! renderers of bop_toolkit sample at `x + 0.5`, half a pixel off along each axis), shaded by a
 //! point light (ambient, Lambert diffuse, Blinn-Phong specular) with surface roughness
 //! (normals perturbed per pixel) and per-part material colours; a background from a pool
 //! of our own sole scenes (random flips and shifts) with hand-like skin blobs in some
 //! frames; occluders in front of the tool in
-//! some frames (a hand-like blob holding the handle, the edge of a sole); blur and
-//! sensor noise. Frame `k` is a pure function of `(seed, k)`.
+//! some frames (a hand-like blob holding the handle, a dome of skin; the edge of a
+//! sole), each at least 20 mm in front of the tool where it hides it, so that
+//! `scene_gt_info.json`, counted from the depth as bop_toolkit's `calc_gt_info.py`
+//! counts it, agrees with `mask_visib`; blur and sensor noise. Frame `k` is a pure function of `(seed, k)`.
 //! Frames are split 80/10/10 into `train_pbr`, `val`, `test` in index order, 1000 a
 //! scene folder; `--shard I/N` takes whole scenes (scene `s` of the run when
 //! `s % N == I`), so the per-scene JSON files are written by one shard only.
@@ -82,6 +86,9 @@ pub struct Frame {
     pub visib: Mask,
     /// Depth of the visible surface, mm (0 on the background).
     pub depth: Vec<u16>,
+    /// Depth of the tool alone, mm (infinite where it is not): what bop_toolkit's
+    /// renderer draws of the model in its true pose.
+    pub tool_depth: Vec<f32>,
     /// Model to camera rotation.
     pub r: Matrix3<f64>,
     /// Model to camera translation, mm.
@@ -344,7 +351,9 @@ pub fn compose(
                     img[i * 3 + c] = skin[c] * shade;
                 }
                 visib.set((i % w) as u32, (i / w) as u32, false);
-                depth[i] = hand_depth.round() as u16;
+                // The hand's surface: a dome, and in front of the tool wherever it hides it.
+                let dome = hand_depth - HAND_BULGE_MM * (1.0 - d2).max(0.0).sqrt();
+                depth[i] = occluder_depth(dome, zbuf[i]);
             });
         }
     }
@@ -371,7 +380,7 @@ pub fn compose(
                     img[i * 3 + c] = rubber * (0.9 + 0.1 * c as f32);
                 }
                 visib.set(x as u32, y as u32, false);
-                depth[i] = sole_depth.round() as u16;
+                depth[i] = occluder_depth(sole_depth, zbuf[i]);
             }
         }
     }
@@ -398,7 +407,7 @@ pub fn compose(
             }
         }
     }
-    Frame { rgb, mask, visib, depth, r, t }
+    Frame { rgb, mask, visib, depth, tool_depth: zbuf, r, t }
 }
 
 /// `render_tool.json`: what the folder holds.
@@ -406,13 +415,52 @@ pub fn compose(
 pub struct RenderManifest {
     /// Always `toolchain render-tool`.
     pub generator: String,
-    /// Format version, 2 (1 counted `px_count_all` and `bbox_obj` only inside the image).
+    /// Format version, 3 (2 drew the hand at one depth, sometimes behind the tool, and
+    /// gave boxes a pixel wider than bop_toolkit's; 1 counted `px_count_all` and
+    /// `bbox_obj` only inside the image).
     pub format_version: u32,
     /// The settings.
     pub config: RenderTool,
     /// Frames per part.
     pub frames: [u64; 3],
 }
+
+/// How far the hand's palm bulges towards the camera from its rim, mm.
+const HAND_BULGE_MM: f64 = 15.0;
+
+/// The least an occluder lies in front of the tool where it hides it, mm: more than
+/// bop_toolkit's visibility tolerance (15 mm), so its test from the depth agrees with
+/// `mask_visib` pixel for pixel.
+const OCCLUDER_GAP_MM: f64 = 20.0;
+
+/// The depth of an occluder at `z` mm over a pixel where the tool lies at `tool` mm
+/// (infinite where it does not): never behind the tool, at least 20 mm from the camera.
+fn occluder_depth(z: f64, tool: f32) -> u16 {
+    let z = if tool.is_finite() { z.min(f64::from(tool) - OCCLUDER_GAP_MM) } else { z };
+    z.max(20.0).round().clamp(0.0, 65535.0) as u16
+}
+
+/// bop_toolkit's visibility test (`calc_gt_info.py` with `visibility.estimate_visib_mask_gt`,
+/// mode bop19, `delta` mm): a pixel of the tool's own depth `tool` (mm, infinite off the
+/// tool) is visible where the scene's depth `scene` (mm, 0 where missing) is not nearer
+/// by more than `delta`, both as distances along the pixel's ray. The pixel count.
+pub fn visible_px(cam: &BopCamera, tool: &[f32], scene: &[u16], delta: f64) -> u64 {
+    let w = cam.width as usize;
+    let mut n = 0;
+    for (i, (&dm, &dt)) in tool.iter().zip(scene).enumerate() {
+        if !dm.is_finite() || dm <= 0.0 {
+            continue;
+        }
+        let (u, v) = ((i % w) as f64, (i / w) as f64);
+        let ray = (1.0 + ((u - cam.cx) / cam.fx).powi(2) + ((v - cam.cy) / cam.fy).powi(2)).sqrt();
+        let diff = (f64::from(dm) - f64::from(dt)) * ray;
+        n += u64::from(dt == 0 || diff <= delta);
+    }
+    n
+}
+
+/// bop_toolkit's visibility tolerance, mm.
+pub const VISIB_DELTA_MM: f64 = 15.0;
 
 /// Calls `f(x, y, [w0, w1, w2])` for every pixel centre `(x, y)` within `[x0, x1, y0, y1]`
 /// (inclusive) that the triangle `p` (image pixels) covers, with its barycentric weights;
@@ -487,12 +535,14 @@ pub fn full_silhouette(cam: &BopCamera, model: &ToolModel, (r, t): (&Matrix3<f64
     if n == 0 {
         return (0, [-1, -1, -1, -1]);
     }
-    (n, [bx[0], bx[1], bx[2] - bx[0] + 1, bx[3] - bx[1] + 1])
+    (n, [bx[0], bx[1], bx[2] - bx[0], bx[3] - bx[1]])
 }
 
+/// `[x, y, w, h]` of a mask as bop_toolkit's `misc.calc_2d_bbox` gives it (`w` = max x -
+/// min x), `[-1, -1, -1, -1]` when empty.
 fn bbox(m: &Mask) -> [i64; 4] {
     m.bounds().map_or([-1, -1, -1, -1], |[x0, y0, x1, y1]| {
-        [i64::from(x0), i64::from(y0), i64::from(x1 - x0 + 1), i64::from(y1 - y0 + 1)]
+        [i64::from(x0), i64::from(y0), i64::from(x1 - x0), i64::from(y1 - y0)]
     })
 }
 
@@ -515,7 +565,7 @@ pub fn generate(
     }
     let manifest = RenderManifest {
         generator: "toolchain render-tool".into(),
-        format_version: 2,
+        format_version: 3,
         config: cfg.clone(),
         frames: cfg.split(),
     };
@@ -574,11 +624,13 @@ pub fn generate(
                     obj_id: 1,
                 };
                 // As bop_toolkit: the whole silhouette counts, also outside the image, so a
-                // tool mostly out of view is mostly not visible.
+                // tool mostly out of view is mostly not visible; the visible pixels are
+                // those its test finds from the depth; no box where none is visible.
                 let (all, bbox_obj) = full_silhouette(&cfg.camera, &model, (&f.r, &f.t));
-                let (inside, vis) = (f.mask.area(), f.visib.area());
+                let inside = f.mask.area();
+                let vis = visible_px(&cfg.camera, &f.tool_depth, &f.depth, VISIB_DELTA_MM);
                 let info = GtInfo {
-                    bbox_obj,
+                    bbox_obj: if vis == 0 { [-1; 4] } else { bbox_obj },
                     bbox_visib: bbox(&f.visib),
                     px_count_all: all,
                     px_count_valid: inside,
@@ -663,7 +715,7 @@ mod tests {
             assert_eq!(all, large.area(), "u {u}");
             assert_eq!(
                 bbox_obj,
-                [i64::from(x0) - w, i64::from(y0) - h, i64::from(x1 - x0 + 1), i64::from(y1 - y0 + 1)],
+                [i64::from(x0) - w, i64::from(y0) - h, i64::from(x1 - x0), i64::from(y1 - y0)],
                 "u {u}"
             );
             let mut rng = ChaCha8Rng::seed_from_u64(1);

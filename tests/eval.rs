@@ -12,7 +12,13 @@ fn eval_writes_the_design_keys() {
     let classic = ["--segmenter", "otsu", "--reconstruct", "closing"];
     for metric in ["segm-iou", "burrs", "path-error"] {
         let json = dir.path().join(format!("{metric}.json"));
-        ok(toolchain().args(["eval", "--metric", metric]).args(classic).arg("--data").arg(&data).arg("--json").arg(&json));
+        ok(toolchain()
+            .args(["eval", "--metric", metric])
+            .args(classic)
+            .arg("--data")
+            .arg(&data)
+            .arg("--json")
+            .arg(&json));
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         assert_eq!(v["metric"], metric);
         assert_eq!(v["n"], 9, "3 test scenes, three lighting conditions each");
@@ -51,7 +57,11 @@ fn eval_writes_the_design_keys() {
         "empty/seg/config.json",
     );
     fails_with(
-        toolchain().args(["eval", "--metric", "segm-iou", "--segmenter", "otsu", "--data"]).arg(&data).arg("--checkpoints").arg(&empty),
+        toolchain()
+            .args(["eval", "--metric", "segm-iou", "--segmenter", "otsu", "--data"])
+            .arg(&data)
+            .arg("--checkpoints")
+            .arg(&empty),
         "empty/pix2pix",
     );
     // The simple threshold breaks under the modified light, as in Table II.
@@ -141,10 +151,9 @@ fn add_template_checks_the_photo() {
     let at = |x: usize, y: usize| &rgb[3 * (y * w + x)..3 * (y * w + x) + 3];
     let turned: Vec<u8> = (0..w).flat_map(|y| (0..h).flat_map(move |x| at(y, h - 1 - x).to_vec())).collect();
     let flipped: Vec<u8> = (0..h).flat_map(|y| (0..w).flat_map(move |x| at(w - 1 - x, y).to_vec())).collect();
-    for (name, (pw, ph), pixels, needle) in [
-        ("turned", (h, w), turned, "long axis leans"),
-        ("flipped", (w, h), flipped, "the toe is to the left"),
-    ] {
+    for (name, (pw, ph), pixels, needle) in
+        [("turned", (h, w), turned, "long axis leans"), ("flipped", (w, h), flipped, "the toe is to the left")]
+    {
         let p = dir.path().join(format!("{name}.png"));
         formats::image::write_png(&p, pw as u32, ph as u32, formats::image::Channels::Rgb, &pixels).unwrap();
         fails_with(

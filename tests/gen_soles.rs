@@ -213,7 +213,10 @@ fn huge_requests_are_refused_before_anything_is_written() {
     let start = std::time::Instant::now();
     fails_with(toolchain().args(["gen-soles", "--n", "4000000000", "--out"]).arg(&out), "at most 10000000 scenes");
     fails_with(toolchain().args(["gen-soles", "--n", "9000000", "--out"]).arg(&out), "free");
-    fails_with(toolchain().args(["gen-occlusions", "--size", "100000", "--out"]).arg(&out), "each side must be 1 to 4096");
+    fails_with(
+        toolchain().args(["gen-occlusions", "--size", "100000", "--out"]).arg(&out),
+        "each side must be 1 to 4096",
+    );
     fails_with(
         toolchain().args(["render-tool", "--size", "100000x100000", "--out"]).arg(&out),
         "each side must be 1 to 4096",

@@ -530,7 +530,17 @@ fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
     let out = dir.path().join("p.json");
     let plan_of = |image: &Path, args: &[&str]| {
         let classic = ["--segmenter", "otsu", "--orientation", "fixed"];
-        run_ok(plan().arg("--image").arg(image).arg("--checkpoints").arg(&ck).args(classic).args(args).arg("--out").arg(&out));
+        run_ok(
+            plan()
+                .arg("--image")
+                .arg(image)
+                .arg("--checkpoints")
+                .arg(&ck)
+                .args(classic)
+                .args(args)
+                .arg("--out")
+                .arg(&out),
+        );
         let mut v: serde_json::Value = formats::io::read_json(&out).unwrap();
         v.as_object_mut().unwrap().remove("timings_ms");
         v

@@ -151,9 +151,17 @@ fn random_or_non_finite_weights_are_refused() {
     fails_with(plan().arg("--checkpoints").arg(&ck).args(args).arg(sample()), "no sha256 of model.bpk");
     // NaN weights, sealed as they are: refused as non-finite.
     let p2p = ck.join("pix2pix");
-    super::save_pix2pix(&p2p, super::tiny_config(), super::tiny_config().init(&burn::tensor::Device::flex()).map(&mut Nan));
+    super::save_pix2pix(
+        &p2p,
+        super::tiny_config(),
+        super::tiny_config().init(&burn::tensor::Device::flex()).map(&mut Nan),
+    );
     fails_with(
-        plan().arg("--checkpoints").arg(&ck).args(["--segmenter", "otsu", "--orientation", "fixed", "--image"]).arg(sample()),
+        plan()
+            .arg("--checkpoints")
+            .arg(&ck)
+            .args(["--segmenter", "otsu", "--orientation", "fixed", "--image"])
+            .arg(sample()),
         "non-finite",
     );
 }

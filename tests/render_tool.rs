@@ -115,7 +115,11 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
                     let seen = dt == 0.0 || (dm - dt) * ray <= 15.0;
                     visible += u64::from(seen);
                     // An occluder is in front of the tool where it hides it, by more than delta.
-                    assert_eq!(seen, visib.get(i64::from(x), i64::from(y)), "{part} {im} ({x}, {y}): depth {dt} vs tool {dm:.1}");
+                    assert_eq!(
+                        seen,
+                        visib.get(i64::from(x), i64::from(y)),
+                        "{part} {im} ({x}, {y}): depth {dt} vs tool {dm:.1}"
+                    );
                 }
             }
             assert_eq!(gi.px_count_visib, visible, "{part} {im}: px_count_visib as calc_gt_info counts it");

@@ -67,7 +67,8 @@ fn bundled_tool_model_is_reproducible() {
 #[test]
 fn the_readme_gives_the_tool_models_vertex_count() {
     let ply = std::fs::read(util::repo().join("datasets/tool/obj_000001.ply")).unwrap();
-    let header = String::from_utf8_lossy(&ply[..ply.windows(10).position(|w| w == b"end_header").unwrap()]).into_owned();
+    let header =
+        String::from_utf8_lossy(&ply[..ply.windows(10).position(|w| w == b"end_header").unwrap()]).into_owned();
     let n: u64 = header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().trim().parse().unwrap();
     let readme = std::fs::read_to_string(util::repo().join("README.md")).unwrap().replace('\n', " ");
     let claim = readme.split("152.6 mm diameter, ").nth(1).expect("the README describes the tool model");

@@ -174,7 +174,13 @@ mod tests {
         let mut p = PlanFile {
             version: 1,
             image: "a.png".into(),
-            sole: Sole { class: "sneaker".into(), score: 0.9, center_px: [1.0, 1.0], tip_px: [2.0, 2.0], mirrored: false },
+            sole: Sole {
+                class: "sneaker".into(),
+                score: 0.9,
+                center_px: [1.0, 1.0],
+                tip_px: [2.0, 2.0],
+                mirrored: false,
+            },
             poa: 0.5,
             template: TemplatePose { scale: 1.0, rotation_deg: 0.0, dx_px: 0.0, dy_px: 0.0 },
             burrs: vec![BurrPlan { id: 0, area_px: 3, height_px: 2.0, waypoints: vec![w.clone(), w] }],

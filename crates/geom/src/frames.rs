@@ -133,7 +133,12 @@ mod tests {
         // A row of three points and one far off, turned a quarter about z and shifted:
         // from the truth the mean nearest distance is 3.636, from the estimate 2.913.
         // bop_toolkit's adi is the first.
-        let v = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0), Vector3::new(2.0, 0.0, 0.0), Vector3::new(0.0, 10.0, 0.0)];
+        let v = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(2.0, 0.0, 0.0),
+            Vector3::new(0.0, 10.0, 0.0),
+        ];
         let (i, t0) = (Matrix3::identity(), Vector3::zeros());
         let r = *Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2).matrix();
         let t = Vector3::new(3.0, 0.0, 0.0);

@@ -91,15 +91,23 @@ fn read_meta_any(dir: &Path) -> Result<Meta<serde_json::Value>, CheckpointError>
 /// written back as `save` writes it, with the checksum.
 fn write_seal(dir: &Path) -> Result<String, CheckpointError> {
     let p = dir.join("config.json");
-    let head = read_meta_any(dir)
-        .map_err(|_| CheckpointError::Invalid(p.clone(), format!("not a checkpoint manifest (model, version {VERSION}, config)")))?;
+    let head = read_meta_any(dir).map_err(|_| {
+        CheckpointError::Invalid(p.clone(), format!("not a checkpoint manifest (model, version {VERSION}, config)"))
+    })?;
     if head.version != VERSION {
-        return Err(CheckpointError::Invalid(p, format!("a checkpoint of format version {}, not {VERSION}", head.version)));
+        return Err(CheckpointError::Invalid(
+            p,
+            format!("a checkpoint of format version {}, not {VERSION}", head.version),
+        ));
     }
     let w = dir.join(WEIGHTS);
     let bytes = std::fs::read(&w).map_err(|e| CheckpointError::Io(w.clone(), e))?;
     let hex = sha256_hex(&bytes);
-    fn reseal<C: Serialize + for<'de> Deserialize<'de>>(dir: &Path, model: &str, hex: &str) -> Result<(), CheckpointError> {
+    fn reseal<C: Serialize + for<'de> Deserialize<'de>>(
+        dir: &Path,
+        model: &str,
+        hex: &str,
+    ) -> Result<(), CheckpointError> {
         let mut meta: Meta<C> = read_meta(dir, model)?;
         meta.sha256 = std::iter::once((WEIGHTS.to_owned(), hex.to_owned())).collect();
         let p = dir.join("config.json");
@@ -124,7 +132,10 @@ fn verify_checksum(dir: &Path) -> Result<(), CheckpointError> {
     let Some(want) = head.get("sha256").and_then(|m| m.get(WEIGHTS)).and_then(serde_json::Value::as_str) else {
         return Err(CheckpointError::Invalid(
             p,
-            format!("no sha256 of {WEIGHTS}: seal the folder with `toolchain seal {}` if its weights are the ones you trained", dir.display()),
+            format!(
+                "no sha256 of {WEIGHTS}: seal the folder with `toolchain seal {}` if its weights are the ones you trained",
+                dir.display()
+            ),
         ));
     };
     let w = dir.join(WEIGHTS);
@@ -133,7 +144,9 @@ fn verify_checksum(dir: &Path) -> Result<(), CheckpointError> {
     if got != want {
         return Err(CheckpointError::Weights(
             w,
-            format!("sha256 {got} is not the {want} that config.json records: the weights are damaged or not this checkpoint's"),
+            format!(
+                "sha256 {got} is not the {want} that config.json records: the weights are damaged or not this checkpoint's"
+            ),
         ));
     }
     Ok(())

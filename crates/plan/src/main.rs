@@ -272,11 +272,11 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     let n = outcomes.len();
     if !cli.quiet {
         eprintln!(
-        "planned {} of {n} photos in {secs:.2} s ({:.1} ms a photo, {} threads); wrote {}",
-        n - failed,
-        secs * 1e3 / n as f64,
-        rayon::current_num_threads(),
-        summary.display()
+            "planned {} of {n} photos in {secs:.2} s ({:.1} ms a photo, {} threads); wrote {}",
+            n - failed,
+            secs * 1e3 / n as f64,
+            rayon::current_num_threads(),
+            summary.display()
         );
     }
     if failed > 0 {
@@ -328,10 +328,8 @@ fn setup(cli: &Cli, camera: geom::Camera) -> anyhow::Result<Planner> {
         Some(p) => Some(p.clone()),
         None => Some(checkpoints.model("orientation.json")?),
     };
-    let seg_dir =
-        if segmenter == SegmenterArg::Model { checkpoints.model("seg")? } else { PathBuf::new() };
-    let p2p_dir =
-        if reconstruct == ReconstructArg::Pix2pix { checkpoints.model("pix2pix")? } else { PathBuf::new() };
+    let seg_dir = if segmenter == SegmenterArg::Model { checkpoints.model("seg")? } else { PathBuf::new() };
+    let p2p_dir = if reconstruct == ReconstructArg::Pix2pix { checkpoints.model("pix2pix")? } else { PathBuf::new() };
     let load_templates = || match &cli.templates {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
         None => planner::bundled::templates().context("loading the bundled templates"),
@@ -451,17 +449,17 @@ fn plan_one(
     let n: usize = file.burrs.iter().map(|b| b.waypoints.len()).sum();
     if !cli.quiet {
         eprintln!(
-        "{name}: {} sole ({} {:.3}, template IoU {:.3}), {} burrs, {n} waypoints; segment {:.1} ms ({}), match {:.1} ms, total {:.1} ms{}",
-        file.sole.class,
-        if plan.score.is_some() { "model score" } else { "score" },
-        file.sole.score,
-        plan.matched.score.iou(),
-        file.burrs.len(),
-        file.timings_ms.segment,
-        if plan.score.is_some() { "model" } else { "classic" },
-        file.timings_ms.match_,
-        file.timings_ms.total,
-        out.map_or(String::new(), |p| format!("; wrote {}", p.display()))
+            "{name}: {} sole ({} {:.3}, template IoU {:.3}), {} burrs, {n} waypoints; segment {:.1} ms ({}), match {:.1} ms, total {:.1} ms{}",
+            file.sole.class,
+            if plan.score.is_some() { "model score" } else { "score" },
+            file.sole.score,
+            plan.matched.score.iou(),
+            file.burrs.len(),
+            file.timings_ms.segment,
+            if plan.score.is_some() { "model" } else { "classic" },
+            file.timings_ms.match_,
+            file.timings_ms.total,
+            out.map_or(String::new(), |p| format!("; wrote {}", p.display()))
         );
     }
     Ok(Outcome {

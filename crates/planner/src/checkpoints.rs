@@ -93,7 +93,7 @@ mod tests {
         let e = found(None, Some(&a)).unwrap_err().to_string();
         assert!(e.contains(ENV), "{e}");
         // No default at all: a stage that needs a model says where it looked.
-        let none = Checkpoints::resolve_with(None, None, &[a.clone()]).unwrap();
+        let none = Checkpoints::resolve_with(None, None, std::slice::from_ref(&a)).unwrap();
         let e = none.model("seg").unwrap_err().to_string();
         assert!(e.contains(&a.display().to_string()) && e.contains("--checkpoints"), "{e}");
         assert_eq!(found(None, None).unwrap().model("seg").unwrap(), b.join("seg"));

@@ -172,20 +172,22 @@ pub fn check_ranges(tree: &toml::Table) -> Result<(), String> {
             toml::Value::Array(a) => {
                 a.iter().enumerate().try_for_each(|(i, x)| walk(x, &format!("{key}[{i}]"), table, signed))
             }
-            toml::Value::Table(t) => {
-                t.iter().try_for_each(|(k, x)| walk(x, &format!("{key}.{k}"), table, signed || SIGNED_KEYS.contains(&k.as_str())))
-            }
+            toml::Value::Table(t) => t.iter().try_for_each(|(k, x)| {
+                walk(x, &format!("{key}.{k}"), table, signed || SIGNED_KEYS.contains(&k.as_str()))
+            }),
             _ => Ok(()),
         }
     }
     for (k, v) in tree {
         walk(v, k, k, SIGNED_KEYS.contains(&k.as_str()))?;
     }
-    let num = |table: &str, key: &str| tree.get(table).and_then(|t| t.get(key)).and_then(|v| match v {
-        toml::Value::Integer(i) => Some(*i as f64),
-        toml::Value::Float(f) => Some(*f),
-        _ => None,
-    });
+    let num = |table: &str, key: &str| {
+        tree.get(table).and_then(|t| t.get(key)).and_then(|v| match v {
+            toml::Value::Integer(i) => Some(*i as f64),
+            toml::Value::Float(f) => Some(*f),
+            _ => None,
+        })
+    };
     for key in ["steps", "batch", "checkpoint_every", "log_every"] {
         if num("schedule", key) == Some(0.0) {
             return Err(format!("schedule.{key} = 0: must be at least 1"));

@@ -130,7 +130,7 @@ pub fn run(a: LearnOrientationArgs) -> anyhow::Result<ExitCode> {
         None => {
             let pose = pose_dir.as_ref().context("the pose checkpoint")?;
             Source::Model(Box::new(
-                planner::pose::PoseModel::load(&pose)
+                planner::pose::PoseModel::load(pose)
                     .with_context(|| format!("the pose model {} (or give --poses truth|FILE)", pose.display()))?
                     .with_refine(a.refine.into()),
             ))

@@ -77,8 +77,8 @@ fn eval_writes_the_design_keys() {
     // refused.
     let keep = dir.path().join("keep.json");
     for (flag, refused) in [
-        ("--shadow-band", "--shadow-band must be trim or keep"),
-        ("--colour-band", "--colour-band must be trim or keep"),
+        ("--shadow-band", "invalid value 'maybe' for '--shadow-band"),
+        ("--colour-band", "invalid value 'maybe' for '--colour-band"),
     ] {
         ok(toolchain()
             .args(["eval", "--metric", "segm-iou", flag, "keep"])
@@ -89,7 +89,9 @@ fn eval_writes_the_design_keys() {
             .arg(&keep));
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
         assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
-        fails_with(toolchain().args(["eval", "--metric", "segm-iou", flag, "maybe", "--data"]).arg(&data), refused);
+        // Refused by the command line's parser (the flag is `plan`'s, shared).
+        let o = util::run(toolchain().args(["eval", "--metric", "segm-iou", flag, "maybe", "--data"]).arg(&data));
+        assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(refused));
     }
     fails_with(toolchain().args(["eval", "--metric", "segm-apx", "--data"]).arg(&data), "--metric must be");
     // segm-ap needs a segmentation checkpoint, and says which folder it looked in.

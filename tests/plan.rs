@@ -565,3 +565,46 @@ fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
     let closing = plan_of(clamped, &["--reconstruct", "closing", any_fit[0], any_fit[1]]);
     assert_ne!(plan_of(clamped, &any_fit), closing);
 }
+
+/// Issue 41: one planner configuration, a cell's `--config plan.toml`, with the flags
+/// over it; the mask refinements are a stage list the band flags edit.
+#[test]
+fn a_config_file_sets_the_stages_and_the_flags_override_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let scene = root.join("datasets/samples/sole/scene.png");
+    let plan_with = |args: &[&str]| -> serde_json::Value {
+        let out = dir.path().join("p.json");
+        run_ok(plan().arg("--image").arg(&scene).args(args).arg("--out").arg(&out));
+        let mut v: serde_json::Value = formats::io::read_json(&out).unwrap();
+        v.as_object_mut().unwrap().remove("timings_ms");
+        v
+    };
+    let cfg = dir.path().join("plan.toml");
+    std::fs::write(&cfg, "segmenter = \"otsu\"\nmask_stages = []\nstep_mm = 2.0\n").unwrap();
+    let cfg_arg = cfg.to_str().unwrap();
+    let from_file = plan_with(&["--config", cfg_arg]);
+    let from_flags = plan_with(&[
+        "--segmenter",
+        "otsu",
+        "--edges",
+        "none",
+        "--shadow-band",
+        "keep",
+        "--colour-band",
+        "keep",
+        "--step-mm",
+        "2",
+    ]);
+    assert_eq!(from_file, from_flags);
+    // The file changed the plan: its step and stages are not the defaults'.
+    assert_ne!(from_file, plan_with(&["--segmenter", "otsu"]));
+    // A flag overrides the file.
+    assert_eq!(
+        plan_with(&["--config", cfg_arg, "--step-mm", "1"]),
+        plan_with(&["--segmenter", "otsu", "--edges", "none", "--shadow-band", "keep", "--colour-band", "keep"])
+    );
+    std::fs::write(&cfg, "stepmm = 2.0\n").unwrap();
+    fails_with(plan().arg("--image").arg(&scene).args(["--config", cfg_arg]), "plan.toml: unknown field `stepmm`");
+    fails_with(plan().args(["--segmenter", "truth", "--image"]).arg(&scene), "it is for `toolchain eval`");
+}

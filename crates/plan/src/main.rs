@@ -7,11 +7,10 @@ mod overlay;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use cli::{BandArg, Cli, EdgesArg, Format, OrderArg, ReconstructArg, SegmenterArg};
+use cli::{Cli, Format};
 use nalgebra::{Matrix3, Matrix4};
-use planner::path::Order;
+use planner::config::{ReconstructKind, SegmenterKind};
 use planner::pipeline::Planner;
-use planner::segment::Segmenter;
 use planner::template;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -317,74 +316,38 @@ fn camera(cli: &Cli) -> anyhow::Result<geom::Camera> {
 /// templates and the two networks are read at once, on both cores (each is a few
 /// milliseconds of decoding or of reading weights).
 fn setup(cli: &Cli, camera: geom::Camera) -> anyhow::Result<Planner> {
+    let cfg = cli.planner.config()?;
+    if cfg.segmenter == SegmenterKind::Truth {
+        bail!("--segmenter truth plans from a dataset's true masks: it is for `toolchain eval`");
+    }
     // The learned stages are the defaults; a model they need and cannot find is an
     // error naming the path, never a classic stage in its place.
     let checkpoints = planner::checkpoints::Checkpoints::resolve(cli.checkpoints.as_deref())?;
-    let segmenter = cli.segmenter.unwrap_or(SegmenterArg::Model);
-    let reconstruct = cli.reconstruct.unwrap_or(ReconstructArg::Pix2pix);
     let fixed_orientation = cli.orientation.as_deref() == Some(Path::new("fixed"));
     let orientation = match &cli.orientation {
         Some(_) if fixed_orientation => None,
         Some(p) => Some(p.clone()),
         None => Some(checkpoints.model("orientation.json")?),
     };
-    let seg_dir = if segmenter == SegmenterArg::Model { checkpoints.model("seg")? } else { PathBuf::new() };
-    let p2p_dir = if reconstruct == ReconstructArg::Pix2pix { checkpoints.model("pix2pix")? } else { PathBuf::new() };
+    let want_seg = cfg.segmenter == SegmenterKind::Model;
+    let want_p2p = cfg.reconstruct == ReconstructKind::Pix2pix;
+    let seg_dir = if want_seg { checkpoints.model("seg")? } else { PathBuf::new() };
+    let p2p_dir = if want_p2p { checkpoints.model("pix2pix")? } else { PathBuf::new() };
     let load_templates = || match &cli.templates {
         Some(dir) => template::load_dir(dir).with_context(|| format!("loading templates from {}", dir.display())),
         None => planner::bundled::templates().context("loading the bundled templates"),
     };
-    let load_seg =
-        || load_if(segmenter == SegmenterArg::Model, "segmentation", &seg_dir, planner::model::SegModel::load);
-    let load_p2p = || {
-        let wanted = reconstruct == ReconstructArg::Pix2pix;
-        load_if(wanted, "pix2pix", &p2p_dir, planner::reconstruct::Pix2pixModel::load)
-    };
+    let load_seg = || load_if(want_seg, "segmentation", &seg_dir, planner::model::SegModel::load);
+    let load_p2p = || load_if(want_p2p, "pix2pix", &p2p_dir, planner::reconstruct::Pix2pixModel::load);
     let (templates, (seg, p2p)) = rayon::join(load_templates, || rayon::join(load_seg, load_p2p));
     let (templates, seg, p2p) = (templates?, seg?, p2p?);
 
     let mut planner = Planner::new(templates, camera);
-    planner.segmenter = match segmenter {
-        SegmenterArg::Otsu | SegmenterArg::Model => Segmenter::Otsu,
-        SegmenterArg::Adaptive => Segmenter::from_name("adaptive").unwrap_or(Segmenter::Otsu),
-        SegmenterArg::Simple => Segmenter::Simple(127),
-    };
+    cfg.apply(&mut planner);
     planner.model = seg;
-    match (reconstruct, p2p) {
-        (ReconstructArg::None, _) => planner.reconstruct = planner::pipeline::Reconstruct::None,
-        (ReconstructArg::Pix2pix, Some(m)) => planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(m),
-        _ => {}
+    if let Some(m) = p2p {
+        planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(m);
     }
-    if cli.edges == EdgesArg::None {
-        planner.edge_refine = None;
-    }
-    planner.shadow_band = cli.shadow_band == BandArg::Trim;
-    planner.colour_band = cli.colour_band == BandArg::Trim;
-    planner.order = match cli.order {
-        OrderArg::Contour => Order::Contour,
-        OrderArg::Alg2 => Order::Alg2,
-    };
-    if cli.step_mm.is_nan() || cli.step_mm <= 0.0 {
-        bail!("--step-mm must be positive, got {}", cli.step_mm);
-    }
-    planner.step_mm = cli.step_mm;
-    if !(0.0..=1.0).contains(&cli.min_template_iou) {
-        bail!("--min-template-iou must be between 0 and 1, got {}", cli.min_template_iou);
-    }
-    planner.matching.min_iou = cli.min_template_iou;
-    if cli.min_burr_px.is_nan() || cli.min_burr_px <= 0.0 {
-        bail!("--min-burr-px must be positive, got {}", cli.min_burr_px);
-    }
-    planner.burrs.min_height_px = cli.min_burr_px;
-    planner.burrs.low_px = planner.burrs.low_px.min(cli.min_burr_px / 2.0);
-    if cli.rim_evidence.is_nan() || cli.rim_evidence < 0.0 {
-        bail!("--rim-evidence must be 0 or more, got {}", cli.rim_evidence);
-    }
-    planner.rim_evidence = (cli.rim_evidence > 0.0).then_some(cli.rim_evidence);
-    if cli.pix2pix_min_fill.is_nan() || cli.pix2pix_min_fill < 0.0 {
-        bail!("--pix2pix-min-fill must be 0 or more, got {}", cli.pix2pix_min_fill);
-    }
-    planner.pix2pix_min_fill_mm2 = cli.pix2pix_min_fill;
     // R' (eq. 7): --orientation, else the learned <checkpoints>/orientation.json; the
     // fixed default only where `--orientation fixed` asks for it.
     if let Some(p) = &orientation {

@@ -10,6 +10,9 @@
 pub mod bundled;
 pub mod burrs;
 pub mod checkpoints;
+#[cfg(feature = "cli")]
+pub mod cli;
+pub mod config;
 pub mod error;
 pub mod lfd;
 pub mod matching;

@@ -4,7 +4,9 @@ use geom::{Point, RotatedRect};
 use nalgebra::Vector3;
 
 /// How the waypoints of a burr are ordered.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
 pub enum Order {
     /// Along the fitted nominal contour, clockwise as seen from above (the default).
     Contour,

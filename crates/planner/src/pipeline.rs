@@ -144,20 +144,9 @@ pub struct Planner {
     /// image's gradient there must reach this many times the background's median
     /// gradient (its noise and texture) ([`keep_seen_rims`]). `None` keeps every burr.
     pub rim_evidence: Option<f64>,
-    /// Moves the segmented outline to the strongest image edge within this band
-    /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
-    /// sole's sharp edge. `None` keeps the mask as segmented.
-    pub edge_refine: Option<geom::watershed::Band>,
-    /// After the edge refinement, trims the band of drop shadow a mask keeps where the
-    /// shadowed plane has the sole's colour and no edge parts them
-    /// ([`geom::shadow::remove_band`]: where a shadow model, the clamps over the sole in
-    /// it, fits the plane around the mask better with the band as shadow than as sole).
-    pub shadow_band: bool,
-    /// Last, trims the band of plane a mask keeps along its outline where the colour
-    /// says plane ([`geom::colour_band::remove_plane_band`]: the shadowed plane keeps
-    /// the plane's chromaticity, a little off the sole's, where no edge and no shadow
-    /// model parts them).
-    pub colour_band: bool,
+    /// The refinements of the segmented mask, in the order they run ([`MaskStage`]);
+    /// empty keeps the mask as segmented.
+    pub mask_stages: Vec<MaskStage>,
     /// With [`Reconstruct::Pix2pix`], the network runs only when the closing fills at
     /// least this many mm^2 of the mask ([`PIX2PIX_MIN_FILL_MM2`]); 0 runs it always.
     pub pix2pix_min_fill_mm2: f64,
@@ -185,12 +174,36 @@ impl Planner {
             material_check: Some(0.4),
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
-            edge_refine: Some(EDGE_BAND),
-            shadow_band: true,
-            colour_band: true,
+            mask_stages: MaskStage::ALL.to_vec(),
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
+}
+
+/// A refinement of the segmented mask ([`Planner::sole_mask`] runs them in the order
+/// [`Planner::mask_stages`] gives; each result is cleaned to one sole without holes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskStage {
+    /// Moves the outline to the strongest image edge within [`EDGE_BAND`]
+    /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
+    /// sole's sharp edge.
+    Watershed,
+    /// Trims the band of drop shadow a mask keeps where the shadowed plane has the
+    /// sole's colour and no edge parts them ([`geom::shadow::remove_band_among`]: where a
+    /// shadow model, the clamps over the sole in it, fits the plane around the mask
+    /// better with the band as shadow than as sole).
+    ShadowBand,
+    /// Trims the band of plane a mask keeps along its outline where the colour says
+    /// plane ([`geom::colour_band::remove_plane_band`]: the shadowed plane keeps the
+    /// plane's chromaticity, a little off the sole's, where no edge and no shadow model
+    /// parts them).
+    ColourBand,
+}
+
+impl MaskStage {
+    /// Every stage, in the default order.
+    pub const ALL: [Self; 3] = [Self::Watershed, Self::ShadowBand, Self::ColourBand];
 }
 
 /// One waypoint of a burr's path.
@@ -541,30 +554,36 @@ impl Planner {
 
     /// The sole's mask from a segmenter's raw foreground: the one-sole clean-up
     /// ([`single_sole`]: an error for no sole, two soles or a sole cut by the border),
-    /// then the edge refinement as configured on `image` (`channels` interleaved values
-    /// a pixel), the largest component kept and holes filled, then the shadow's band
-    /// trimmed where [`Planner::shadow_band`] says so and the band of the plane's colour
-    /// where [`Planner::colour_band`] does (each cleaned the same way).
+    /// then each of [`Planner::mask_stages`] in order on `image` (`channels` interleaved
+    /// values a pixel), its result cleaned to the largest component with holes filled.
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
-        let mask = single_sole(raw)?;
-        let mask = match self.edge_refine {
-            // The refinement may grow the outline onto the photo's edge: the sole is cut.
-            Some(band) => clean_in_window(&geom::watershed::refine(image, channels, &mask, band)),
-            None => mask,
-        };
-        if crate::template::near_edge(&mask) {
-            return Err(PlanError::CutByBorder);
-        }
-        if !self.shadow_band && !self.colour_band {
-            return Ok(mask);
-        }
-        // The clamps' discs serve both trims (the first keeps the pixels beside them).
-        let discs = geom::shadow::clamp_discs(&mask);
+        let mut mask = single_sole(raw)?;
+        // The clamps' discs, found once on the mask the first trim sees, serve every trim.
+        let mut discs = None;
         let cleaned = |mask: Mask, trimmed: Option<Mask>| trimmed.map_or(mask, |t| clean_in_window(&t));
-        let band = self.shadow_band.then(|| geom::shadow::remove_band_among(image, channels, &mask, &discs));
-        let mask = cleaned(mask, band.flatten().map(|(trimmed, _)| trimmed));
-        let plane = self.colour_band.then(|| geom::colour_band::remove_plane_band(image, channels, &mask, &discs));
-        Ok(cleaned(mask, plane.flatten()))
+        for stage in &self.mask_stages {
+            mask = match stage {
+                MaskStage::Watershed => {
+                    let grown = clean_in_window(&geom::watershed::refine(image, channels, &mask, EDGE_BAND));
+                    // The refinement may grow the outline onto the photo's edge: the sole is cut.
+                    if crate::template::near_edge(&grown) {
+                        return Err(PlanError::CutByBorder);
+                    }
+                    grown
+                }
+                MaskStage::ShadowBand => {
+                    let d = discs.get_or_insert_with(|| geom::shadow::clamp_discs(&mask));
+                    let band = geom::shadow::remove_band_among(image, channels, &mask, d);
+                    cleaned(mask, band.map(|(trimmed, _)| trimmed))
+                }
+                MaskStage::ColourBand => {
+                    let d = discs.get_or_insert_with(|| geom::shadow::clamp_discs(&mask));
+                    let plane = geom::colour_band::remove_plane_band(image, channels, &mask, d);
+                    cleaned(mask, plane)
+                }
+            };
+        }
+        Ok(mask)
     }
 
     /// Reconstructs the occluded profile of an observed mask and plans from it: the

@@ -379,11 +379,6 @@ pub struct EvalArgs {
     /// The split: the images annotations/<split>.json lists.
     #[arg(long, default_value = "test")]
     pub split: String,
-    /// model, otsu, adaptive or simple; truth plans from the true visible masks (a
-    /// perfect segmenter: the planner's own accuracy). Default: model (as `plan`; an
-    /// error where its checkpoint is missing).
-    #[arg(long)]
-    pub segmenter: Option<String>,
     /// The folder of the trained models (`seg/`, `pix2pix/`, `pose/`); default, as
     /// `plan`'s: `$SOLE_CHECKPOINTS`, else the first `checkpoints/` in the working
     /// directory, beside the binary, in the source tree.
@@ -397,39 +392,10 @@ pub struct EvalArgs {
     /// recon-ap: a folder for the reconstructed masks (`<image id>.png`).
     #[arg(long)]
     pub predictions_out: Option<PathBuf>,
-    /// pix2pix, closing or none. Default: pix2pix (as `plan`; an error where its
-    /// checkpoint is missing).
-    #[arg(long)]
-    pub reconstruct: Option<String>,
-    /// watershed (move the segmented outline to the strongest colour edge within 10 px
-    /// inside and 5 px outside it, then each outline pixel to the side its colour is
-    /// nearer, as `plan`) or none (the segmentation as it is).
-    #[arg(long, default_value = "watershed")]
-    pub edges: String,
-    /// trim (after the edges, cut off a band of the sole's drop shadow the mask keeps
-    /// where a fitted shadow model says it is shadow, as `plan`) or keep.
-    #[arg(long, default_value = "trim")]
-    pub shadow_band: String,
-    /// trim (last, cut off a band along the outline whose colour is the plane's, as
-    /// `plan`) or keep.
-    #[arg(long, default_value = "trim")]
-    pub colour_band: String,
-    /// contour or alg2.
-    #[arg(long, default_value = "contour")]
-    pub order: String,
-    /// Least height of a burr above the fitted outline, pixels.
-    #[arg(long, default_value_t = 2.0)]
-    pub min_burr_px: f64,
-    /// Drop a burr whose outer rim is a weaker edge than this many times the
-    /// background's median gradient (a bulge of the outline into a faint shadow); 0
-    /// keeps every burr.
-    #[arg(long, default_value_t = planner::pipeline::RIM_EVIDENCE)]
-    pub rim_evidence: f64,
-    /// With Pix2Pix, run the network only when the closing fills at least this many mm^2
-    /// of the mask (a clamp's bite; a sole in full view has nothing for it to restore);
-    /// 0 runs it on every photo.
-    #[arg(long, default_value_t = planner::pipeline::PIX2PIX_MIN_FILL_MM2)]
-    pub pix2pix_min_fill: f64,
+    /// The planner's stages and thresholds, as `plan`'s (segm-iou, segm-ap, recon-ap,
+    /// burrs, path-error).
+    #[command(flatten)]
+    pub planner: planner::cli::PlannerArgs,
     /// Templates (default: the dataset's templates/).
     #[arg(long)]
     pub templates: Option<PathBuf>,

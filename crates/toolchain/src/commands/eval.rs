@@ -3,9 +3,8 @@
 use crate::cli::EvalArgs;
 use anyhow::{Context, bail};
 use formats::truth::Lighting;
-use planner::path::Order;
+use planner::config::{ReconstructKind, SegmenterKind};
 use planner::pipeline::{Planner, Reconstruct};
-use planner::segment::Segmenter;
 use std::process::ExitCode;
 
 /// Runs one metric, prints a table, writes `--json`.
@@ -90,15 +89,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             _ => Ok(root.model(model)?),
         }
     };
-    let seg_name = a.segmenter.clone().unwrap_or_else(|| "model".into());
-    let oracle_mask = seg_name == "truth";
-    let use_model = seg_name == "model" || a.metric == "segm-ap";
-    let segmenter = if oracle_mask || use_model {
-        Segmenter::Otsu
-    } else {
-        Segmenter::from_name(&seg_name)
-            .with_context(|| format!("--segmenter must be model, otsu, adaptive, simple or truth, got {seg_name:?}"))?
-    };
+    let cfg = a.planner.config()?;
+    let oracle_mask = cfg.segmenter == SegmenterKind::Truth;
+    let use_model = cfg.segmenter == SegmenterKind::Model || a.metric == "segm-ap";
     let model = if use_model {
         let ckpt = folder("seg")?;
         Some(std::sync::Arc::new(
@@ -113,54 +106,15 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?;
     let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
-    planner.segmenter = segmenter;
+    cfg.apply(&mut planner);
     planner.model = model.clone();
-    if a.min_burr_px.is_nan() || a.min_burr_px <= 0.0 {
-        bail!("--min-burr-px must be positive, got {}", a.min_burr_px);
+    if cfg.reconstruct == ReconstructKind::Pix2pix {
+        let p2p = folder("pix2pix")?;
+        planner.reconstruct = Reconstruct::Pix2pix(std::sync::Arc::new(
+            planner::reconstruct::Pix2pixModel::load(&p2p)
+                .with_context(|| format!("loading the pix2pix checkpoint {}", p2p.display()))?,
+        ));
     }
-    planner.burrs.min_height_px = a.min_burr_px;
-    planner.burrs.low_px = planner.burrs.low_px.min(a.min_burr_px / 2.0);
-    if a.rim_evidence.is_nan() || a.rim_evidence < 0.0 {
-        bail!("--rim-evidence must be 0 or more, got {}", a.rim_evidence);
-    }
-    planner.rim_evidence = (a.rim_evidence > 0.0).then_some(a.rim_evidence);
-    if a.pix2pix_min_fill.is_nan() || a.pix2pix_min_fill < 0.0 {
-        bail!("--pix2pix-min-fill must be 0 or more, got {}", a.pix2pix_min_fill);
-    }
-    planner.pix2pix_min_fill_mm2 = a.pix2pix_min_fill;
-    let rec_name = a.reconstruct.clone().unwrap_or_else(|| "pix2pix".into());
-    planner.reconstruct = match rec_name.as_str() {
-        "closing" => planner.reconstruct,
-        "none" => Reconstruct::None,
-        "pix2pix" => {
-            let p2p = folder("pix2pix")?;
-            Reconstruct::Pix2pix(std::sync::Arc::new(
-                planner::reconstruct::Pix2pixModel::load(&p2p)
-                    .with_context(|| format!("loading the pix2pix checkpoint {}", p2p.display()))?,
-            ))
-        }
-        other => bail!("--reconstruct must be pix2pix, closing or none, got {other:?}"),
-    };
-    planner.edge_refine = match a.edges.as_str() {
-        "watershed" => planner.edge_refine,
-        "none" => None,
-        other => bail!("--edges must be watershed or none, got {other:?}"),
-    };
-    planner.shadow_band = match a.shadow_band.as_str() {
-        "trim" => true,
-        "keep" => false,
-        other => bail!("--shadow-band must be trim or keep, got {other:?}"),
-    };
-    planner.colour_band = match a.colour_band.as_str() {
-        "trim" => true,
-        "keep" => false,
-        other => bail!("--colour-band must be trim or keep, got {other:?}"),
-    };
-    planner.order = match a.order.as_str() {
-        "contour" => Order::Contour,
-        "alg2" => Order::Alg2,
-        other => bail!("--order must be contour or alg2, got {other:?}"),
-    };
     let lighting = match a.lighting.as_deref() {
         None => None,
         Some(l) => Some(

@@ -62,16 +62,16 @@ fn bundled_tool_model_is_reproducible() {
     }
 }
 
-/// The README's description of the bundled tool model gives the PLY's own vertex count
-/// (issue 40: it said 337, the header says 385).
+/// The command reference's description of the bundled tool model gives the PLY's own
+/// vertex count (issue 40: it said 337, the header says 385).
 #[test]
 fn the_readme_gives_the_tool_models_vertex_count() {
     let ply = std::fs::read(util::repo().join("datasets/tool/obj_000001.ply")).unwrap();
     let header =
         String::from_utf8_lossy(&ply[..ply.windows(10).position(|w| w == b"end_header").unwrap()]).into_owned();
     let n: u64 = header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().trim().parse().unwrap();
-    let readme = std::fs::read_to_string(util::repo().join("README.md")).unwrap().replace('\n', " ");
-    let claim = readme.split("152.6 mm diameter, ").nth(1).expect("the README describes the tool model");
+    let doc = std::fs::read_to_string(util::repo().join("docs/cli.md")).unwrap().replace('\n', " ");
+    let claim = doc.split("152.6 mm diameter, ").nth(1).expect("docs/cli.md describes the tool model");
     let said: u64 = claim.split_whitespace().next().unwrap().parse().unwrap();
-    assert_eq!(said, n, "README.md gives {said} vertices, the PLY has {n}");
+    assert_eq!(said, n, "docs/cli.md gives {said} vertices, the PLY has {n}");
 }

@@ -27,7 +27,7 @@
 //! left alone too.
 //!
 //! The settings were swept on the tuning split (`gen-soles --n 2000 --seed 1`, its 1600
-//! training photos; the README's "The band of the plane's colour" has the sweep): masks
+//! training photos; docs/results/planner.md, "The band of the plane's colour", has the sweep): masks
 //! under IoU 0.975 / 0.99 went from 8 / 70 to 4 / 56, none lowered by more than 0.0034.
 //! It takes about 3 ms a photo on one core.
 

@@ -1389,7 +1389,7 @@ pub fn tool_hook_line() -> [[f64; 3]; 18] {
 /// 100.5 mm) does (the same, by roll; with the shaft's last 20 mm alone, R'
 /// learned from the true poses of `gen-demos --seed 7` came out 3.5 degrees off, with the
 /// whole shaft 1.7). Each step keeps the pose as it was where it finds nothing. The score
-/// kept. On `gen-demos --seed 7` and `8`: see `README.md`.
+/// kept. On `gen-demos --seed 7` and `8`: see `docs/results/pose.md`.
 pub fn refine_roll_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4]) -> Pose {
     let line = tool_hook_line();
     let (mut r, mut t) = pose.rt();

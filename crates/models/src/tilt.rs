@@ -28,7 +28,7 @@
 //! narrow in it. Trained on strips cut on the true pose jittered by about the
 //! refinement's errors and on the network's and the refinement's own poses of the
 //! training frames (`train::tilt`). After the refinement ([`TiltNet::correct`],
-//! [`TiltRule`]): see the README, "What the pose network measures".
+//! [`TiltRule`]): see docs/results/pose.md.
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -196,7 +196,7 @@ pub struct TiltRule {
 
 impl Default for TiltRule {
     /// The rule measured best on the tool renders' own test split (`render-tool --seed
-    /// 42`, not the held-out split the README reports; `train` example `tilt_rules`):
+    /// 42`, not the held-out split docs/results/pose.md reports; `train` example `tilt_rules`):
     /// the reader's sign whatever its margin, and three quarters of its size. There, of
     /// 925 frames, ADD-S @ 0.1 d 69.0 % refined, 74.9 % with the first reader's sign,
     /// 77.9 % with the size blended too (77.7 % with the reader's size alone, 77.7 %

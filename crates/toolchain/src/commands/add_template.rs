@@ -40,7 +40,7 @@ const WHITE_MAX_CHROMA: u8 = 20;
 /// The most the sole's long axis may lean from the image's x axis, degrees.
 const MAX_LEAN_DEG: f64 = 20.0;
 
-/// What the README asks of a template photo, beyond one sole inside the frame: a white
+/// What the command reference (docs/cli.md) asks of a template photo, beyond one sole inside the frame: a white
 /// background (its pixels over 10 px from the sole), the long axis along x, the toe (the
 /// wider half of a sole) to the right. Each refusal says which and what was measured.
 fn check_as_the_readme_asks(path: &std::path::Path, t: &planner::template::Template) -> anyhow::Result<()> {

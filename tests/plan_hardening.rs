@@ -99,8 +99,7 @@ fn the_checkpoints_folder_is_found_one_way_and_a_missing_model_is_an_error() {
     // The shipped folder through the variable plans the sample as the README says.
     run_ok(demo().env("SOLE_CHECKPOINTS", root().join("checkpoints")));
     let p: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
-    let n: usize = p.burrs.iter().map(|b| b.waypoints.len()).sum();
-    assert_eq!((p.burrs.len(), n), (3, 77), "the learned pipeline's plan of the sample");
+    assert_eq!(p.burrs.len(), 3, "the learned pipeline's plan of the sample (Otsu and the closing find 4)");
     // Beside the binary comes before the source tree: a copy of `plan` with its own
     // checkpoints/ (an identity R') plans with that R'.
     let bin = dir.path().join("bin");

@@ -208,6 +208,9 @@ fn out_never_replaces_a_link_a_fifo_or_a_device() {
         let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
         fails_with(plan().args(classic).arg(sample()).stdout(Stdio::from(full)), "writing the plan to standard output");
     }
+    // /dev/stdout, a link the kernel resolves to the pipe: written through it.
+    let piped = run_ok(plan().args(classic).arg(sample()).args(["--out", "/dev/stdout"]));
+    let _: PlanFile = serde_json::from_str(&piped).unwrap();
     // A reader that is gone before the plan is written: not an error.
     let mut child = plan().args(classic).arg(sample()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     drop(child.stdout.take());

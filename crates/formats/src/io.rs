@@ -10,21 +10,23 @@ use std::path::Path;
 /// symlink is followed and its target written atomically (the link stays); a FIFO,
 /// device or socket is written straight through, never replaced; a folder is refused.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
-    let path = &resolve_links(path)?;
-    if let Ok(meta) = std::fs::metadata(path) {
-        let kind = meta.file_type();
-        if kind.is_dir() {
-            return Err(FormatError::invalid(path, "is a folder, not a file"));
-        }
-        if !kind.is_file() {
-            // A FIFO or a device (/dev/stdout, /dev/null): no rename over it.
+    // What the path names once every link is followed (the kernel's own links, as
+    // /dev/stdout's, included).
+    let target = match std::fs::metadata(path) {
+        Ok(meta) if meta.file_type().is_dir() => return Err(FormatError::invalid(path, "is a folder, not a file")),
+        Ok(meta) if !meta.file_type().is_file() => {
+            // A FIFO, a device or a socket (/dev/stdout, /dev/null): no rename over it.
             let result = std::fs::OpenOptions::new().write(true).open(path).and_then(|mut f| {
                 f.write_all(bytes)?;
                 f.flush()
             });
             return result.map_err(|e| FormatError::io(path, e));
         }
-    }
+        Ok(_) => std::fs::canonicalize(path).map_err(|e| FormatError::io(path, e))?,
+        // Not there yet, or a dangling link: the file it names is made.
+        Err(_) => resolve_links(path)?,
+    };
+    let path = &target;
     let name = path.file_name().ok_or_else(|| FormatError::invalid(path, "not a file path"))?;
     let mut tmp_name = name.to_os_string();
     tmp_name.push(format!(".tmp-{}", std::process::id()));

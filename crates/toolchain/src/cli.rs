@@ -161,6 +161,31 @@ pub enum PinTip {
     None,
 }
 
+/// The tool pose inference chain after the network, shared by `predict-pose` and
+/// `eval --metric add-s --checkpoint`.
+#[derive(Debug, Args)]
+pub struct PoseChainArgs {
+    /// What follows the network.
+    #[arg(long, value_enum, default_value_t)]
+    pub refine: PoseRefine,
+    /// The tilt reader after the silhouette refinement (`toolchain train tilt`): a
+    /// checkpoint folder, or none; default: `tilt` beside the pose checkpoint (as
+    /// checkpoints/tilt beside checkpoints/pose), when there is one.
+    #[arg(long)]
+    pub tilt: Option<String>,
+    /// With --refine silhouette: the verifier that judges the starts' refined poses beside
+    /// their fit (`toolchain train tilt --recipe recipes/verify-cpu.toml`): a checkpoint
+    /// folder, or none; default: `verify` beside the pose checkpoint, when there is one.
+    #[arg(long)]
+    pub verify: Option<String>,
+    /// With --refine silhouette: where the first start's refinement fits poorly, the
+    /// later passes and the refinement also run from up to this many of the first
+    /// pass's best cells (30 px apart), keeping the best fit (default 6); 1 follows the best
+    /// cell alone.
+    #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub starts: u32,
+}
+
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {
@@ -181,25 +206,9 @@ pub struct PredictPoseArgs {
     /// The same as BOP19 CSV for bop_toolkit.
     #[arg(long)]
     pub csv: Option<PathBuf>,
-    /// What follows the network.
-    #[arg(long, value_enum, default_value_t)]
-    pub refine: PoseRefine,
-    /// The tilt reader after the silhouette refinement (`toolchain train tilt`): a
-    /// checkpoint folder, or none; default: `tilt` beside the pose checkpoint (as
-    /// checkpoints/tilt beside checkpoints/pose), when there is one.
-    #[arg(long)]
-    pub tilt: Option<String>,
-    /// With --refine silhouette: the verifier that judges the starts' refined poses beside
-    /// their fit (`toolchain train tilt --recipe recipes/verify-cpu.toml`): a checkpoint
-    /// folder, or none; default: `verify` beside the pose checkpoint, when there is one.
-    #[arg(long)]
-    pub verify: Option<String>,
-    /// With --refine silhouette: where the first start's refinement fits poorly, the
-    /// later passes and the refinement also run from up to this many of the first
-    /// pass's best cells (30 px apart), keeping the best fit (default 6); 1 follows the best
-    /// cell alone.
-    #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
-    pub starts: u32,
+    /// The inference chain after the network.
+    #[command(flatten)]
+    pub chain: PoseChainArgs,
     /// With --refine silhouette: every start's refined pose (all --starts of them, each
     /// with its fit score, and the verifier's logit where there is one), before the tilt
     /// reader: the hypotheses a verifier learns to choose among (`[verify] starts` of
@@ -357,22 +366,9 @@ pub struct EvalArgs {
     /// are not targets, as bop_toolkit's `visib_gt_min`; 0 scores every one.
     #[arg(long, default_value_t = eval::VISIB_GT_MIN)]
     pub visib_gt_min: f64,
-    /// add-s with --checkpoint: what follows the pose network.
-    #[arg(long, value_enum, default_value_t)]
-    pub refine: PoseRefine,
-    /// add-s with --checkpoint: the tilt reader after the silhouette refinement (a
-    /// checkpoint folder, or none; default: `tilt` beside the pose checkpoint, when
-    /// there is one).
-    #[arg(long)]
-    pub tilt: Option<String>,
-    /// add-s with --checkpoint: the verifier that judges the starts (as predict-pose's
-    /// --verify: a folder, or none; default: `verify` beside the pose checkpoint).
-    #[arg(long)]
-    pub verify: Option<String>,
-    /// add-s with --checkpoint and --refine silhouette: up to this many starts of the
-    /// later passes (as predict-pose's --starts).
-    #[arg(long, default_value_t = planner::pose::STARTS, value_parser = clap::value_parser!(u32).range(1..=16))]
-    pub starts: u32,
+    /// add-s with --checkpoint: the pose inference chain, as predict-pose's.
+    #[command(flatten)]
+    pub chain: PoseChainArgs,
     /// A gen-soles dataset (a render-tool dataset for add-s; not for orientation).
     #[arg(long)]
     pub data: Option<PathBuf>,

@@ -117,17 +117,17 @@ pub fn run(a: PredictPoseArgs) -> anyhow::Result<ExitCode> {
         Some(c) => c.clone(),
         None => planner::checkpoints::Checkpoints::resolve(None)?.model("pose")?,
     };
-    let tilt = tilt_dir(&checkpoint, a.tilt.as_deref());
-    let verify = verify_dir(&checkpoint, a.verify.as_deref());
+    let tilt = tilt_dir(&checkpoint, a.chain.tilt.as_deref());
+    let verify = verify_dir(&checkpoint, a.chain.verify.as_deref());
     let after = After { tilt: tilt.as_deref(), verify: verify.as_deref() };
     let images = (a.split.as_str(), a.limit);
     let results = if a.all_starts {
-        if a.refine != PoseRefine::Silhouette {
+        if a.chain.refine != PoseRefine::Silhouette {
             anyhow::bail!("--all-starts needs --refine silhouette (the starts are the silhouette refinement's)");
         }
-        predict_all_starts(&checkpoint, &a.data, images, (after, a.starts), a.common.quiet)?
+        predict_all_starts(&checkpoint, &a.data, images, (after, a.chain.starts), a.common.quiet)?
     } else {
-        predict(&checkpoint, &a.data, images, (a.refine, after, a.starts), a.common.quiet)?
+        predict(&checkpoint, &a.data, images, (a.chain.refine, after, a.chain.starts), a.common.quiet)?
     };
     let poses: Vec<PoseResult> = results.iter().map(|r| r.0.clone()).collect();
     planner::pose::write_results(&a.out, &poses)?;

@@ -29,10 +29,9 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::run::Run;
 use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -708,18 +707,16 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cam: formats::bop::BopCamera = formats::io::read_json(&data.join("camera.json"))?;
     let cfg = config_of(&recipe.model, &obj, first.k[0], (cam.width as usize, cam.height as usize));
     cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
-    let ad = device.clone().autodiff();
-    ad.seed(recipe.seed);
-    let run = Run::new(&job.runs, "pose");
-    let start_model = match &recipe.init {
-        Some(dir) => init_from(dir, &cfg, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
-        None => cfg.init(&ad),
-    };
-    let fresh: (_, ModuleOptimizer) = (start_model, recipe.optim.adam());
-    let (mut model, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
-    let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
-    let total = recipe.schedule.steps;
-    let end = crate::run::end_step(job, start, total)?;
+    let crate::run::Begun { ad, run, mut model, mut optim, start, mut log, pending, total, end } = crate::run::begin(
+        job,
+        ("pose", &recipe_toml),
+        (recipe.seed, &recipe.optim, recipe.schedule.steps),
+        device,
+        |ad| match &recipe.init {
+            Some(dir) => init_from(dir, &cfg, ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e)),
+            None => Ok(cfg.init(ad)),
+        },
+    )?;
     let points = obj.subsample(recipe.loss.points);
     let local = local_points(&points, obj.centre, &ad);
     let obj = std::sync::Arc::new(obj);

@@ -146,6 +146,58 @@ pub struct Resumed {
     pub pending: Pending,
 }
 
+/// A run begun: the autodiff device, seeded; the run folder; the model and Adam, fresh
+/// or resumed; where this invocation starts and ends and where the schedule does.
+pub struct Begun<M> {
+    /// The autodiff device the model lives on.
+    pub ad: Device,
+    /// The run folder.
+    pub run: Run,
+    /// The model.
+    pub model: M,
+    /// Adam's state.
+    pub optim: ModuleOptimizer,
+    /// Steps done already.
+    pub start: usize,
+    /// The log lines so far.
+    pub log: Vec<LogLine>,
+    /// The losses since the last log line.
+    pub pending: Pending,
+    /// The schedule's steps.
+    pub total: usize,
+    /// The last step of this invocation ([`end_step`]).
+    pub end: usize,
+}
+
+/// The start every single-network trainer shares: the autodiff device seeded with `seed`,
+/// `<runs>/<name>`, the model `init` makes on it (fresh or from a recipe's `init`
+/// checkpoint) and Adam as `optim` says, begun afresh or resumed ([`Run::begin`]).
+pub fn begin<M: Module>(
+    job: &crate::Job,
+    (name, recipe_toml): (&str, &str),
+    (seed, optim, steps): (u64, &crate::recipe::Optim, usize),
+    device: &Device,
+    init: impl FnOnce(&Device) -> Result<M, TrainError>,
+) -> Result<Begun<M>, TrainError> {
+    let ad = device.clone().autodiff();
+    ad.seed(seed);
+    let run = Run::new(&job.runs, name);
+    let fresh: (M, ModuleOptimizer) = (init(&ad)?, optim.adam());
+    let (model, optim, resumed) = run.begin(job, recipe_toml, fresh, &ad)?;
+    let end = end_step(job, resumed.step, steps)?;
+    Ok(Begun {
+        ad,
+        run,
+        model,
+        optim,
+        start: resumed.step,
+        log: resumed.log,
+        pending: resumed.pending,
+        total: steps,
+        end,
+    })
+}
+
 /// The last step of this invocation: the recipe's `total`, or `--stop-after` when it is
 /// lower; a `--stop-after` at or below the step a run resumes from is an error, not a
 /// run that does nothing.

@@ -14,10 +14,9 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::run::Run;
 use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
 use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
@@ -427,14 +426,13 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     };
     cfg.check().map_err(|e| TrainError::Invalid(format!("{}: model.{e}", job.recipe_path.display())))?;
     let (w, h) = net_size(idx.width, idx.height, cfg.input_downsample);
-    let ad = device.clone().autodiff();
-    ad.seed(recipe.seed);
-    let run = Run::new(&job.runs, "seg");
-    let fresh: (_, ModuleOptimizer) = (cfg.init(&ad), recipe.optim.adam());
-    let (mut model, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
-    let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
-    let total = recipe.schedule.steps;
-    let end = crate::run::end_step(job, start, total)?;
+    let crate::run::Begun { ad, run, mut model, mut optim, start, mut log, pending, total, end } = crate::run::begin(
+        job,
+        ("seg", &recipe_toml),
+        (recipe.seed, &recipe.optim, recipe.schedule.steps),
+        device,
+        |ad| Ok(cfg.init(ad)),
+    )?;
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
     let spec = recipe.model.clone();

@@ -29,10 +29,9 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::run::Run;
 use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 use formats::bop::SplitImage;
@@ -632,18 +631,17 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let share = recipe.predicted.as_ref().map_or(0.0, |p| p.share);
     let verify = verify_ctx(&recipe, &data).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
     let items = with_starts(items, verify.as_ref().map(|v| &v.spec))?;
-    let ad = device.clone().autodiff();
-    ad.seed(recipe.seed);
-    let run = Run::new(&job.runs, "tilt");
-    let start_net = match &recipe.init {
-        Some(dir) => init_from(dir, &cfg, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
-        None => cfg.init(&ad),
-    };
-    let fresh: (_, ModuleOptimizer) = (start_net, recipe.optim.adam());
-    let (mut net, mut optim, resumed) = run.begin(job, &recipe_toml, fresh, &ad)?;
-    let (start, mut log, pending) = (resumed.step, resumed.log, resumed.pending);
-    let total = recipe.schedule.steps;
-    let end = crate::run::end_step(job, start, total)?;
+    let crate::run::Begun { ad, run, model: mut net, mut optim, start, mut log, pending, total, end } =
+        crate::run::begin(
+            job,
+            ("tilt", &recipe_toml),
+            (recipe.seed, &recipe.optim, recipe.schedule.steps),
+            device,
+            |ad| match &recipe.init {
+                Some(dir) => init_from(dir, &cfg, ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e)),
+                None => Ok(cfg.init(ad)),
+            },
+        )?;
     let rx = {
         let (cfg, items, aug, verify) = (cfg.clone(), items.clone(), recipe.augment.clone(), verify.clone());
         let (seed, batch) = (recipe.seed, recipe.schedule.batch);

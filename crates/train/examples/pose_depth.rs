@@ -8,13 +8,15 @@
 //! 0.1 d of the chain, of the same without its depth step and with the true depth, and
 //! the median depth errors (log) before the step and of the reader's reading.
 //!   [VERIFY=checkpoints/verify] cargo run --release -p train --example pose_depth -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]] > F.csv
+mod probe;
+
 use burn::tensor::Device;
 use nalgebra::{Matrix3, Vector3};
 
 fn main() {
     let device = Device::flex();
-    let train::pose::ProbeArgs { chain, data, split, n, .. } = train::pose::ProbeArgs::parse(&device);
-    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
+    let probe::ProbeArgs { chain, data, split, n, .. } = probe::ProbeArgs::parse(&device);
+    let probe::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
     let starts = planner::pose::MultiStart::default();
     let obj = train::pose::Object::read(&data).expect("object");
     let verts = obj.scoring_vertices();

@@ -1,14 +1,16 @@
 //! Probe: where the full pose step (network, silhouette refinement, tilt reader) still
 //! fails ADD-S @ 0.1 d, and what putting one part of the truth in would give.
 //!   [STARTS=6] [VERIFY=checkpoints/verify] cargo run --release -p train --example pose_fails -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
+mod probe;
+
 use burn::tensor::Device;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 fn main() {
     let device = Device::flex();
     // The plain-Rust networks the commands run (the same readings as Burn's to rounding).
-    let train::pose::ProbeArgs { chain, data, split, n, .. } = train::pose::ProbeArgs::parse(&device);
-    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
+    let probe::ProbeArgs { chain, data, split, n, .. } = probe::ProbeArgs::parse(&device);
+    let probe::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
     let (dir, split) = (data.as_path(), split.as_str());
     let n_starts = std::env::var("STARTS").ok().and_then(|s| s.parse().ok()).unwrap_or(planner::pose::STARTS as usize);
     let starts = planner::pose::MultiStart {

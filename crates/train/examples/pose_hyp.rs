@@ -11,6 +11,8 @@
 //! the logit of the verifier VERIFY=DIR on it, 0 without one). With VERIFY, the choice by
 //! the fit score plus a few weights of the verifier's logit is printed too.
 //!   cargo run --release -p train --example pose_hyp -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N [K [SEP_PX]]]]
+mod probe;
+
 use burn::tensor::Device;
 use models::pose::Starts;
 use nalgebra::{Matrix3, Vector3};
@@ -19,8 +21,8 @@ fn main() {
     let device = Device::flex();
     // VERIFY=DIR: a verifier (`recipes/verify-cpu.toml`) whose logit on each start's pose
     // joins the fit score in the choice, at the weights printed.
-    let train::pose::ProbeArgs { chain, data, split, n, more } = train::pose::ProbeArgs::parse(&device);
-    let train::pose::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
+    let probe::ProbeArgs { chain, data, split, n, more } = probe::ProbeArgs::parse(&device);
+    let probe::ProbeChain { pose: (pcfg, pnet), tilt: (tcfg, tnet), verifier } = chain;
     let (dir, split) = (data.as_path(), split.as_str());
     let kmax: usize = more.first().and_then(|s| s.parse().ok()).unwrap_or(4);
     let sep: f64 = more.get(1).and_then(|s| s.parse().ok()).unwrap_or(30.0);

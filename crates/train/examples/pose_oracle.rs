@@ -5,6 +5,8 @@
 //! `PASSES=K` runs K passes of `PoseNet::estimate` instead of the recipe's; `DEPTH_PASS=F`
 //! adds its closer last pass at window factor F (0: none); `TTA=F1,F2,..` takes the centre as
 //! the mean of the translation heads' on windows of those factors round the estimate.
+mod probe;
+
 use burn::tensor::Device;
 use models::pose::PoseNet;
 use nalgebra::{Matrix3, Vector3};
@@ -16,8 +18,7 @@ fn main() {
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
     let split = args.get(5).map_or("test", String::as_str);
     let device = Device::flex();
-    let (mut cfg, net, obj) =
-        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
+    let (mut cfg, net, obj) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     // `PASSES=K` runs K passes instead of the recipe's.
     if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
         cfg.passes = p;

@@ -5,6 +5,8 @@
 //!   cargo run --release -p train --example pose_passes -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
 //! `PASSES=K` runs K passes instead of the recipe's; `HEADS=1` scores the heads alone.
 
+mod probe;
+
 use burn::tensor::{Device, Tensor, TensorData};
 use models::pose::{KEYPOINTS, PoseNet, Window, warp_frame};
 use nalgebra::{Matrix3, Vector3};
@@ -16,8 +18,7 @@ fn main() {
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(50);
     let split = args.get(5).map_or("val", String::as_str);
     let device = Device::flex();
-    let (mut cfg, net, _) =
-        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
+    let (mut cfg, net, _) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
         cfg.passes = p;
     }

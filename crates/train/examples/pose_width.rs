@@ -2,6 +2,8 @@
 //! against the network alone, and with parts of the truth put in (the depth, the axis).
 //! Prints ADD-S @ 0.1 d and where the error is.
 //!   cargo run --release -p train --example pose_width -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
+mod probe;
+
 use burn::tensor::Device;
 use geom::silhouette::{Frame, Lathe};
 use nalgebra::{Matrix3, Vector2, Vector3};
@@ -13,8 +15,7 @@ fn main() {
     let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
     let split = args.get(5).map_or("test", String::as_str);
     let device = Device::flex();
-    let (cfg, net, obj) =
-        train::pose::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
+    let (cfg, net, obj) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
     let items = formats::bop::read_split(dir, split).expect("split");
     let verts = obj.scoring_vertices();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));

@@ -381,10 +381,8 @@ fn plan_one(
     overlay: Option<&Path>,
     load: f64,
 ) -> anyhow::Result<Outcome> {
+    // `decode` checked the size against the camera.
     let (w, h) = img.dimensions();
-    if (planner.camera.width, planner.camera.height) != (w, h) {
-        bail!("{name} is {w}x{h} but the camera is {}x{}", planner.camera.width, planner.camera.height);
-    }
 
     let plan = planner.plan_rgb(img.as_raw(), w, h).with_context(|| format!("planning {name}"))?;
     let mut file = plan.to_file(name, &planner.library);

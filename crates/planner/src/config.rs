@@ -120,11 +120,12 @@ impl PlannerConfig {
     /// The classic segmenter this configuration names (Otsu under a model or the truth,
     /// which replace it).
     pub fn classic_segmenter(&self) -> Segmenter {
-        match self.segmenter {
-            SegmenterKind::Adaptive => Segmenter::Adaptive { block: 101, c: 10.0 },
-            SegmenterKind::Simple => Segmenter::Simple(127),
-            SegmenterKind::Model | SegmenterKind::Otsu | SegmenterKind::Truth => Segmenter::Otsu,
-        }
+        let name = match self.segmenter {
+            SegmenterKind::Adaptive => "adaptive",
+            SegmenterKind::Simple => "simple",
+            SegmenterKind::Model | SegmenterKind::Otsu | SegmenterKind::Truth => "otsu",
+        };
+        Segmenter::from_name(name).unwrap_or(Segmenter::Otsu)
     }
 
     /// Sets `planner`'s stages and thresholds from this configuration. The models

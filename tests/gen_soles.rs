@@ -224,3 +224,63 @@ fn huge_requests_are_refused_before_anything_is_written() {
     assert!(start.elapsed().as_secs() < 20, "refused at once");
     assert!(!out.exists(), "nothing written");
 }
+
+/// `--world` (issue 42): the randomised and the held-out world draw other photos of the
+/// same scenes: truth, masks, COCO files and templates are the default world's bytes.
+#[test]
+fn worlds_redraw_the_photos_of_the_same_scenes() {
+    let dir = util::tempdir();
+    let base = dir.path().join("default");
+    generate(&base, 6, 3);
+    let names = files(&base);
+    for world in ["random", "heldout"] {
+        let out = dir.path().join(world);
+        let recipe = util::repo().join(format!("recipes/world-{world}.toml"));
+        ok(toolchain()
+            .args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--world"])
+            .arg(&recipe)
+            .arg("--out")
+            .arg(&out));
+        assert_eq!(files(&out), names, "{world}");
+        let mut photos = 0;
+        for f in &names {
+            let (a, b) = (std::fs::read(base.join(f)).unwrap(), std::fs::read(out.join(f)).unwrap());
+            let name = f.to_string_lossy();
+            if name.starts_with("images/") {
+                assert!(a != b, "{world}: {name} is the default world's photo");
+                photos += 1;
+            } else if name == "dataset.json" {
+                let m: serde_json::Value = serde_json::from_slice(&b).unwrap();
+                assert_eq!(m["world"]["appearance"], world);
+            } else {
+                assert!(a == b, "{world}: {name} differs from the default world's");
+            }
+        }
+        assert_eq!(photos, 8, "{world}");
+        // A re-run with another world into the folder is another dataset: refused.
+        fails_with(
+            toolchain().args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--out"]).arg(&out),
+            "different dataset",
+        );
+    }
+    // The same seed and recipe give the same bytes.
+    let again = dir.path().join("again");
+    let recipe = util::repo().join("recipes/world-random.toml");
+    ok(toolchain()
+        .args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--world"])
+        .arg(&recipe)
+        .arg("--out")
+        .arg(&again));
+    for f in &names {
+        assert!(std::fs::read(again.join(f)).unwrap() == std::fs::read(dir.path().join("random").join(f)).unwrap());
+    }
+    // A bad recipe names its file and the problem; nothing is written.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "appearance = \"random\"\n[sole]\nlightness = [0.9, 0.1]\n").unwrap();
+    let out = dir.path().join("never");
+    fails_with(
+        toolchain().args(["gen-soles", "--quiet", "--n", "6", "--world"]).arg(&bad).arg("--out").arg(&out),
+        "bad.toml",
+    );
+    assert!(!out.exists());
+}

@@ -137,7 +137,8 @@ pub fn generate(out: &Path, cfg: &GenDemos, progress: &(dyn Fn() + Sync)) -> Res
     create_dir_all(out)?;
     formats::camera::write_camera(&out.join("camera.json"), &cam)?;
     let soles = canonical_soles();
-    let scenes = GenSoles { n: 10_000, seed: mix64(cfg.seed ^ 0xD3), camera: cam.clone() };
+    let scenes =
+        GenSoles { n: 10_000, seed: mix64(cfg.seed ^ 0xD3), camera: cam.clone(), world: crate::world::World::Default };
     let inv =
         cam.t_base_cam.try_inverse().ok_or_else(|| SynthError::InvalidArgument("camera pose not invertible".into()))?;
     let (r_cb, t_cb) = (inv.fixed_view::<3, 3>(0, 0).into_owned(), inv.fixed_view::<3, 1>(0, 3).into_owned());

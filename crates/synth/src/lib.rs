@@ -17,5 +17,6 @@ pub mod render_tool;
 pub mod scene;
 pub mod soles;
 pub mod tool;
+pub mod world;
 
 pub use error::SynthError;

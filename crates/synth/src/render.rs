@@ -41,9 +41,9 @@ enum Tread {
 
 /// A thing lying on the bench.
 #[derive(Debug, Clone)]
-struct Clutter {
-    poly: Vec<Point>,
-    colour: [f32; 3],
+pub(crate) struct Clutter {
+    pub(crate) poly: Vec<Point>,
+    pub(crate) colour: [f32; 3],
 }
 
 /// Everything about a scene's appearance that is not geometry.
@@ -150,7 +150,7 @@ impl Look {
     }
 }
 
-fn sample_clutter(rng: &mut ChaCha8Rng, geom: &SceneGeometry, width: u32, height: u32) -> Vec<Clutter> {
+pub(crate) fn sample_clutter(rng: &mut ChaCha8Rng, geom: &SceneGeometry, width: u32, height: u32) -> Vec<Clutter> {
     let mut out = Vec::new();
     for _ in 0..rng.random_range(3..8) {
         for _ in 0..30 {
@@ -184,9 +184,15 @@ pub struct Radiance {
 }
 
 /// Two passes of a running-sum box blur of radius `r` (edges clamped) over a
-/// `w x h` buffer: along rows, then down the columns a whole row at a time, so that
-/// memory is read in order.
+/// `w x h` buffer.
 fn box_blur(buf: &mut [f32], w: usize, h: usize, r: usize) {
+    box_blur_once(buf, w, h, r);
+    box_blur_once(buf, w, h, r);
+}
+
+/// One running-sum box blur of radius `r` (edges clamped) over a `w x h` buffer: along
+/// rows, then down the columns a whole row at a time, so that memory is read in order.
+pub(crate) fn box_blur_once(buf: &mut [f32], w: usize, h: usize, r: usize) {
     if r == 0 || w == 0 || h == 0 {
         return;
     }
@@ -195,36 +201,34 @@ fn box_blur(buf: &mut [f32], w: usize, h: usize, r: usize) {
     let mut line = vec![0f32; w];
     let mut acc = vec![0f32; w];
     let mut out = vec![0f32; w * h];
-    for _ in 0..2 {
-        for y in 0..h {
-            let row = &mut buf[y * w..(y + 1) * w];
-            let at = |i: isize| row[i.clamp(0, w as isize - 1) as usize];
-            let mut a: f32 = (-ri..=ri).map(at).sum();
-            for (x, l) in line.iter_mut().enumerate() {
-                *l = a * norm;
-                a += at(x as isize + ri + 1) - at(x as isize - ri);
-            }
-            row.copy_from_slice(&line);
+    for y in 0..h {
+        let row = &mut buf[y * w..(y + 1) * w];
+        let at = |i: isize| row[i.clamp(0, w as isize - 1) as usize];
+        let mut a: f32 = (-ri..=ri).map(at).sum();
+        for (x, l) in line.iter_mut().enumerate() {
+            *l = a * norm;
+            a += at(x as isize + ri + 1) - at(x as isize - ri);
         }
-        let row_at = |y: isize| y.clamp(0, h as isize - 1) as usize * w;
-        acc.fill(0.0);
-        for y in -ri..=ri {
-            let o = row_at(y);
-            for (a, v) in acc.iter_mut().zip(&buf[o..o + w]) {
-                *a += v;
-            }
-        }
-        for y in 0..h {
-            for (o, a) in out[y * w..(y + 1) * w].iter_mut().zip(&acc) {
-                *o = a * norm;
-            }
-            let (add, sub) = (row_at(y as isize + ri + 1), row_at(y as isize - ri));
-            for x in 0..w {
-                acc[x] += buf[add + x] - buf[sub + x];
-            }
-        }
-        buf.copy_from_slice(&out);
+        row.copy_from_slice(&line);
     }
+    let row_at = |y: isize| y.clamp(0, h as isize - 1) as usize * w;
+    acc.fill(0.0);
+    for y in -ri..=ri {
+        let o = row_at(y);
+        for (a, v) in acc.iter_mut().zip(&buf[o..o + w]) {
+            *a += v;
+        }
+    }
+    for y in 0..h {
+        for (o, a) in out[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+            *o = a * norm;
+        }
+        let (add, sub) = (row_at(y as isize + ri + 1), row_at(y as isize - ri));
+        for x in 0..w {
+            acc[x] += buf[add + x] - buf[sub + x];
+        }
+    }
+    buf.copy_from_slice(&out);
 }
 
 /// Renders the scene under its light (no exposure, blur or noise yet).

@@ -111,7 +111,8 @@ pub fn pool(cfg: &RenderTool) -> Pool {
         cy: cfg.camera.cy,
         ..Camera::default()
     };
-    let soles = GenSoles { n: 16, seed: mix64(cfg.seed ^ 0x544F_4F4C), camera: cam };
+    let soles =
+        GenSoles { n: 16, seed: mix64(cfg.seed ^ 0x544F_4F4C), camera: cam, world: crate::world::World::Default };
     let shapes = canonical_soles();
     let images =
         (0..16u64).into_par_iter().map(|i| render_scene(&soles, &shapes, i).images.swap_remove(0).rgb).collect();

@@ -12,6 +12,7 @@ use crate::classes::{self, CanonicalSole};
 use crate::noise::mix64;
 use crate::render::{self, Background, Look};
 use crate::scene::{self, SceneGeometry};
+use crate::world::{World, heldout, random};
 use formats::coco::{self, Annotation, Category, Coco, ImageEntry, Info, Rle};
 use formats::image::{Channels, write_mask_png, write_png};
 use formats::io::{create_dir_all, read_json, write_json, write_json_compact};
@@ -37,6 +38,8 @@ pub struct GenSoles {
     pub seed: u64,
     /// The camera (also written as `camera.json`).
     pub camera: Camera,
+    /// The appearance model (`--world`).
+    pub world: World,
 }
 
 /// One shard of a job array: scenes `i` with `i % count == index`.
@@ -99,6 +102,9 @@ pub struct Manifest {
     pub classes: Vec<ClassInfo>,
     /// Lighting of each split.
     pub lighting: String,
+    /// The world recipe, where it is not the default world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub world: Option<World>,
 }
 
 /// Counts of one split.
@@ -150,6 +156,7 @@ impl GenSoles {
                 })
                 .collect(),
             lighting: "train and val: one image a scene, standard 1/2, brighter 1/4, darker 1/4; test: every scene under all three".into(),
+            world: (self.world != World::Default).then(|| self.world.clone()),
         }
     }
 }
@@ -196,6 +203,9 @@ pub fn canonical_soles() -> Vec<CanonicalSole> {
     classes::classes().iter().map(|c| c.canonical()).collect()
 }
 
+/// Salt of the appearance stream of the worlds other than the default.
+const WORLD_STREAM: u64 = 0x574F_524C_44;
+
 /// Renders scene `i`: a pure function of `(seed, i)` (and `n`, which decides the split).
 pub fn render_scene(cfg: &GenSoles, soles: &[CanonicalSole], i: u64) -> RenderedScene {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -216,14 +226,37 @@ pub fn render_scene(cfg: &GenSoles, soles: &[CanonicalSole], i: u64) -> Rendered
             Lighting::Darker
         }]
     };
-    let rad = render::radiance(&geometry, &look, cam.width, cam.height);
-    let images = lightings
+    let seeds: Vec<(Lighting, u64, u64)> = lightings
         .iter()
         .map(|&l| {
             let k = if split == 2 { Lighting::ALL.iter().position(|&x| x == l).unwrap_or(0) as u64 } else { 0 };
-            let noise_seed = mix64(cfg.seed ^ mix64(i.wrapping_mul(3) + k));
-            RenderedImage { id: 3 * i + k + 1, split, lighting: l, rgb: render::expose(&rad, &look, l, noise_seed) }
+            (l, k, mix64(cfg.seed ^ mix64(i.wrapping_mul(3) + k)))
         })
+        .collect();
+    // Other worlds draw their look from a stream of their own, after the default
+    // world's draws: the geometry and the lighting tags stay those of the seed.
+    let mut appearance = ChaCha8Rng::seed_from_u64(mix64(cfg.seed ^ WORLD_STREAM));
+    appearance.set_stream(i);
+    let rgbs: Vec<Vec<u8>> = match &cfg.world {
+        World::Default => {
+            let rad = render::radiance(&geometry, &look, cam.width, cam.height);
+            seeds.iter().map(|&(l, _, s)| render::expose(&rad, &look, l, s)).collect()
+        }
+        World::Random(w) => {
+            let look = random::RandomLook::sample(&mut appearance, w, &geometry, cam.width, cam.height);
+            let rad = random::radiance(&geometry, &look, cam.width, cam.height);
+            seeds.iter().map(|&(l, _, s)| random::expose(&rad, &look, l, s)).collect()
+        }
+        World::Heldout(_) => {
+            let look = heldout::HeldoutLook::sample(&mut appearance, &geometry, cam.width, cam.height);
+            let scene = heldout::shade(&geometry, &look, cam.width, cam.height);
+            seeds.iter().map(|&(l, _, s)| heldout::photograph(&scene, &look, l, s)).collect()
+        }
+    };
+    let images = seeds
+        .iter()
+        .zip(rgbs)
+        .map(|(&(l, k, _), rgb)| RenderedImage { id: 3 * i + k + 1, split, lighting: l, rgb })
         .collect();
     let (full, visible, nominal) = masks(&geometry, cam);
     RenderedScene { index: i, geometry, full, visible, nominal, images }
@@ -647,7 +680,7 @@ mod tests {
 
     #[test]
     fn scenes_are_pure_functions_of_seed_and_index() {
-        let cfg = GenSoles { n: 20, seed: 11, camera: Camera::default() };
+        let cfg = GenSoles { n: 20, seed: 11, camera: Camera::default(), world: World::Default };
         let soles = canonical_soles();
         let a = render_scene(&cfg, &soles, 19);
         let b = render_scene(&cfg, &soles, 19);

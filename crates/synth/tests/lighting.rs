@@ -18,7 +18,7 @@ fn largest_component(m: &Mask) -> Mask {
 #[test]
 fn lighting_conditions_are_as_hard_as_table_ii() {
     let n = 200u64; // the last 20 scenes are the test split
-    let cfg = GenSoles { n, seed: 2024, camera: Camera::default() };
+    let cfg = GenSoles { n, seed: 2024, camera: Camera::default(), world: synth::world::World::Default };
     let soles = canonical_soles();
     let mut simple = [0.0f64; 3];
     let mut otsu = [0.0f64; 3];

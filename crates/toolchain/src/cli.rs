@@ -289,6 +289,10 @@ pub struct GenSolesArgs {
     /// A camera.json (fixed camera) to use instead of the default RealSense one.
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    /// A world recipe (recipes/world-*.toml): the appearance model and its ranges; the
+    /// default world without it. The geometry and truth of a seed are the same in every world.
+    #[arg(long, value_name = "FILE")]
+    pub world: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }

@@ -46,6 +46,9 @@ pub struct SegRecipe {
     pub loss: LossWeights,
     /// Augmentation.
     pub augment: Augment,
+    /// A seg checkpoint to start from (fine-tuning), whose network is this recipe's.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 /// The network's sizes, without the classes.
@@ -431,7 +434,10 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         ("seg", &recipe_toml),
         (recipe.seed, &recipe.optim, recipe.schedule.steps),
         device,
-        |ad| Ok(cfg.init(ad)),
+        |ad| match &recipe.init {
+            Some(dir) => init_from(dir, &cfg, ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e)),
+            None => Ok(cfg.init(ad)),
+        },
     )?;
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
@@ -473,6 +479,23 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         crate::write_checkpoint(&job.out, "seg", &cfg, &net, &job.recipe_path, &log)?;
     }
     Ok(Summary { steps: end, finished, log })
+}
+
+/// The weights of the seg checkpoint in `dir` for a run of `cfg`: an error naming the
+/// folder when it is not a seg checkpoint or its network (classes included) differs.
+fn init_from(dir: &Path, cfg: &SegConfig, device: &Device) -> Result<SegNet, String> {
+    let meta: models::checkpoint::Meta<SegConfig> =
+        models::checkpoint::read_meta(dir, "seg").map_err(|e| format!("init: {e}"))?;
+    let have = SegConfig { threshold: cfg.threshold, ..meta.config };
+    if have != *cfg {
+        return Err(format!(
+            "init: {} holds another network than this recipe's ({have:?} against {cfg:?})",
+            dir.display()
+        ));
+    }
+    // Loaded into the autodiff device's fresh parameters, as leaves (as `Run::load`).
+    let p = dir.join("model.bpk");
+    cfg.init(device).try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))
 }
 
 /// Mean IoU (at the network's resolution), class accuracy and keypoint error (photo

@@ -23,7 +23,11 @@ pub fn run(a: GenSolesArgs) -> anyhow::Result<ExitCode> {
     // About 2.2 bytes a pixel a scene (three lights of the test scenes, masks, truth).
     let (w, h) = (u64::from(camera.width), u64::from(camera.height));
     crate::budget::check(&a.out, (a.n, "scenes", "--n"), (w, h), todo as f64 * (w * h) as f64 * 2.2)?;
-    let cfg = GenSoles { n: a.n, seed: a.seed, camera };
+    let world = match &a.world {
+        Some(p) => synth::world::World::from_file(p)?,
+        None => synth::world::World::Default,
+    };
+    let cfg = GenSoles { n: a.n, seed: a.seed, camera, world };
     let bar = progress::bar(todo, "gen-soles", a.common.quiet);
     let start = std::time::Instant::now();
     let summary = soles::generate(&a.out, &cfg, shard, &|| bar.inc(1))

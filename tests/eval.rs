@@ -35,6 +35,11 @@ fn eval_writes_the_design_keys() {
                     assert!((0.0..=1.0).contains(&v[k].as_f64().unwrap()), "{k}");
                 }
                 assert_eq!(v["recall"], v["value"]);
+                // The planned class over every photo (issue 42): a refused one counts as wrong.
+                let refused = v["by"]["refused"].as_array().unwrap().len();
+                assert_eq!(refused as u64, v["by"]["failed_images"].as_u64().unwrap());
+                let class = v["by"]["class_accuracy"].as_f64().unwrap();
+                assert!(class > 0.5 && class <= 1.0 - refused as f64 / 9.0 + 1e-9, "{class}");
             }
             _ => assert!(value > 0.0 && value < 10.0, "{value} mm"),
         }

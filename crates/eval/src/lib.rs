@@ -150,6 +150,8 @@ struct Scored {
     paths: Vec<(f64, f64, f64, f64, f64)>,
     scene: u64,
     failed: bool,
+    /// The planned class is the true one (false where `plan` refused).
+    class_ok: bool,
 }
 
 /// One predicted burr against the truth.
@@ -214,6 +216,7 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
             paths: Vec::new(),
             scene: it.truth.scene,
             failed: true,
+            class_ok: false,
         };
     };
     let pred_masks: Vec<Mask> = plan
@@ -298,6 +301,7 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         template_iou: plan.nominal.iou(&nominal),
         paths,
         scene: it.truth.scene,
+        class_ok: plan.class == it.truth.class,
         failed: false,
     }
 }
@@ -384,6 +388,10 @@ pub fn burrs(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Res
         "template_iou_mean": template_iou.iter().sum::<f64>() / template_iou.len().max(1) as f64,
         "template_iou_min": template_iou.iter().cloned().fold(1.0, f64::min),
         "failed_images": scored.iter().filter(|s| s.failed).count(),
+        "refused": scored.iter().filter(|s| s.failed).map(|s| s.image.as_str()).collect::<Vec<_>>(),
+        // The planned class (the matched template's) against the truth, over every
+        // image: a refused photo is not a right class.
+        "class_accuracy": scored.iter().filter(|s| s.class_ok).count() as f64 / n.max(1) as f64,
         // Every prediction matching no true burr, for a look at the photo.
         "false_detections": scored
             .iter()
@@ -641,6 +649,7 @@ mod tests {
             paths: vec![],
             scene: 0,
             failed: false,
+            class_ok: true,
         };
         let scored = [s];
         // At 2 mm: the 1 mm match and the 1.5 mm bump are not counted, the 2.5 mm one is.

@@ -205,8 +205,18 @@ pub(crate) fn box_blur_once(buf: &mut [f32], w: usize, h: usize, r: usize) {
         let row = &mut buf[y * w..(y + 1) * w];
         let at = |i: isize| row[i.clamp(0, w as isize - 1) as usize];
         let mut a: f32 = (-ri..=ri).map(at).sum();
-        for (x, l) in line.iter_mut().enumerate() {
-            *l = a * norm;
+        // Where both ends of the window lie inside the row, no clamping is needed.
+        let (lo, hi) = (r.min(w), w.saturating_sub(r + 1).max(r.min(w)));
+        for x in 0..lo {
+            line[x] = a * norm;
+            a += at(x as isize + ri + 1) - at(x as isize - ri);
+        }
+        for x in lo..hi {
+            line[x] = a * norm;
+            a += row[x + r + 1] - row[x - r];
+        }
+        for x in hi..w {
+            line[x] = a * norm;
             a += at(x as isize + ri + 1) - at(x as isize - ri);
         }
         row.copy_from_slice(&line);

@@ -286,6 +286,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let cfg = generator_config(&recipe.generator);
     cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), format!("[generator]: {e}")))?;
+    recipe.data.only_one(&job.recipe_path)?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let idx = index(&data, &recipe.data.train)?;
     let val = index(&data, &recipe.data.val)?;

@@ -131,6 +131,21 @@ pub struct DataSpec {
     /// The validation split.
     #[serde(default = "val_split")]
     pub val: String,
+    /// More gen-soles folders whose training splits join this one's (seg only: worlds
+    /// mixed in one run); validation stays on `dir`'s.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub also: Vec<String>,
+}
+
+impl DataSpec {
+    /// Refuses `also` for a trainer that reads one folder.
+    pub fn only_one(&self, recipe: &Path) -> Result<(), crate::TrainError> {
+        if self.also.is_empty() {
+            Ok(())
+        } else {
+            Err(crate::TrainError::Invalid(format!("{}: data.also: only seg training mixes folders", recipe.display())))
+        }
+    }
 }
 fn train_split() -> String {
     "train".into()

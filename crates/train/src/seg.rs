@@ -411,7 +411,20 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let recipe: SegRecipe = crate::recipe::read(&job.recipe_path)?;
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
-    let idx = index(&data, &recipe.data.train)?;
+    let mut idx = index(&data, &recipe.data.train)?;
+    for more in &recipe.data.also {
+        let dir = Path::new(more);
+        let other = index(dir, &recipe.data.train)?;
+        if (other.classes != idx.classes) || (other.width, other.height) != (idx.width, idx.height) {
+            return Err(TrainError::Invalid(format!(
+                "{}: data.also: {} has other categories or another image size than {}",
+                job.recipe_path.display(),
+                dir.display(),
+                data.display()
+            )));
+        }
+        idx.items.extend(other.items);
+    }
     let val = index(&data, &recipe.data.val)?;
     if val.classes != idx.classes {
         return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));

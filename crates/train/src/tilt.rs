@@ -616,6 +616,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         ));
     }
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
+    recipe.data.only_one(&job.recipe_path)?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let cfg = recipe.model.clone();
     let min_visib = recipe.augment.min_visib;

@@ -445,3 +445,29 @@ pub fn photograph(scene: &Scene, look: &HeldoutLook, lighting: Lighting, seed: u
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chamfer_distance_is_within_9_percent_of_euclid() {
+        let (w, h) = (41, 37);
+        let mut set = vec![false; w * h];
+        set[18 * w + 20] = true;
+        let d = chamfer(&set, w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let e = ((x as f32 - 20.0).powi(2) + (y as f32 - 18.0).powi(2)).sqrt();
+                assert!((d[y * w + x] - e).abs() <= 0.09 * e + 1e-4, "({x}, {y}): {} against {e}", d[y * w + x]);
+            }
+        }
+    }
+
+    #[test]
+    fn srgb_round_trips() {
+        for v in 0..=255u8 {
+            assert_eq!((encode(linear(v)) * 255.0).round() as u8, v);
+        }
+    }
+}

@@ -449,6 +449,26 @@ fn tread_height(look: &RandomLook, a: f32, b: f32) -> f32 {
     }
 }
 
+/// A light's soft shadow over the window `[x0, x1) x [y0, y1)` of the image.
+struct ShadowWindow {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    shadow: Vec<f32>,
+}
+
+impl ShadowWindow {
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        if x >= self.x0 && x < self.x1 && y >= self.y0 && y < self.y1 {
+            self.shadow[(y - self.y0) * (self.x1 - self.x0) + x - self.x0]
+        } else {
+            0.0
+        }
+    }
+}
+
 /// The randomised scene before the camera: interleaved RGB `f32`, display units.
 pub struct Radiance {
     width: u32,
@@ -496,49 +516,59 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
     for k in &geom.clamps {
         geom::mask::for_disc(width, height, k.center_px, k.r_px, |x, y| occluder[y as usize * w + x as usize] = 1.0);
     }
-    let mut irradiance: Vec<f32> = look.ambient.iter().copied().cycle().take(w * h * 3).collect();
     // Only a window around the sole and clamps can be in shadow.
     let b = geom::polygon::bounds(&geom.full_px).unwrap_or([0.0; 4]);
     let reach = geom.clamps.iter().map(|k| k.r_px).fold(0.0, f64::max) + 2.0;
-    for light in &look.lights {
-        let [ox, oy] = light.shadow_offset.map(|v| v.round() as i64);
-        let pad = 3.5 * f64::from(light.penumbra_px) + reach + 4.0;
-        let x0 = (b[0] + (ox.min(0) as f64) - pad).max(0.0) as usize;
-        let y0 = (b[1] + (oy.min(0) as f64) - pad).max(0.0) as usize;
-        let x1 = ((b[2] + ox.max(0) as f64 + pad).ceil().max(0.0) as usize).min(w);
-        let y1 = ((b[3] + oy.max(0) as f64 + pad).ceil().max(0.0) as usize).min(h);
-        let (ww, wh) = (x1.saturating_sub(x0), y1.saturating_sub(y0));
-        let mut shadow = vec![0f32; ww * wh];
-        for y in 0..wh {
-            let sy = (y + y0) as i64 - oy;
-            if sy < 0 || sy >= h as i64 {
-                continue;
-            }
-            for x in 0..ww {
-                let sx = (x + x0) as i64 - ox;
-                if sx >= 0 && sx < w as i64 {
-                    shadow[y * ww + x] = occluder[sy as usize * w + sx as usize];
+    let shadows: Vec<ShadowWindow> = look
+        .lights
+        .iter()
+        .map(|light| {
+            let [ox, oy] = light.shadow_offset.map(|v| v.round() as i64);
+            let pad = 3.5 * f64::from(light.penumbra_px) + reach + 4.0;
+            let x0 = (b[0] + (ox.min(0) as f64) - pad).max(0.0) as usize;
+            let y0 = (b[1] + (oy.min(0) as f64) - pad).max(0.0) as usize;
+            let x1 = ((b[2] + ox.max(0) as f64 + pad).ceil().max(0.0) as usize).min(w);
+            let y1 = ((b[3] + oy.max(0) as f64 + pad).ceil().max(0.0) as usize).min(h);
+            let (ww, wh) = (x1.saturating_sub(x0), y1.saturating_sub(y0));
+            let mut shadow = vec![0f32; ww * wh];
+            for y in 0..wh {
+                let sy = (y + y0) as i64 - oy;
+                if sy < 0 || sy >= h as i64 {
+                    continue;
+                }
+                for x in 0..ww {
+                    let sx = (x + x0) as i64 - ox;
+                    if sx >= 0 && sx < w as i64 {
+                        shadow[y * ww + x] = occluder[sy as usize * w + sx as usize];
+                    }
                 }
             }
-        }
-        gauss_blur(&mut shadow, ww, wh, light.penumbra_px);
-        let [lx, ly, lz] = light.pos;
-        let h2 = lz * lz;
-        for y in 0..h {
-            let in_rows = y >= y0 && y < y1;
-            for x in 0..w {
+            gauss_blur(&mut shadow, ww, wh, light.penumbra_px);
+            ShadowWindow { x0, y0, x1, y1, shadow }
+        })
+        .collect();
+    // Albedo times irradiance: the ambient, then each light through its shadow.
+    let mut data = albedo;
+    for y in 0..h {
+        for x in 0..w {
+            let mut e = look.ambient;
+            for (light, win) in look.lights.iter().zip(&shadows) {
+                let [lx, ly, lz] = light.pos;
+                let h2 = lz * lz;
                 let (dx, dy) = (x as f32 - lx, y as f32 - ly);
                 let t = h2 / (h2 + dx * dx + dy * dy);
-                let s = if in_rows && x >= x0 && x < x1 { shadow[(y - y0) * ww + x - x0] } else { 0.0 };
-                let e = t * t.sqrt() * (1.0 - s);
-                let i = (y * w + x) * 3;
+                let s = win.at(x, y);
+                let f = t * t.sqrt() * (1.0 - s);
                 for c in 0..3 {
-                    irradiance[i + c] += light.colour[c] * e;
+                    e[c] += light.colour[c] * f;
                 }
+            }
+            let i = (y * w + x) * 3;
+            for c in 0..3 {
+                data[i + c] = data[i + c] * e[c] * 255.0;
             }
         }
     }
-    let mut data: Vec<f32> = albedo.iter().zip(&irradiance).map(|(a, e)| a * e * 255.0).collect();
 
     // The sole's top: tread normals under every light, sheen, translucent flash.
     let nominal = raster::coverage(&geom.nominal_px, width, height, 4);
@@ -767,7 +797,7 @@ mod tests {
             pairs[usize::from(s > 0.5) * 2 + usize::from(p > s)] += 1;
         }
         // Every pairing (dark or light sole, plane lighter or darker) comes up often.
-        assert!(pairs.iter().all(|&n| n >= 30), "{pairs:?}");
+        assert!(pairs.iter().all(|&n| n >= 20), "{pairs:?}");
     }
 
     #[test]

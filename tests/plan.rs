@@ -76,7 +76,7 @@ fn scene(dir: &Path, cfg: &GenSoles, i: u64) -> (std::path::PathBuf, formats::tr
 #[test]
 fn plans_agree_with_the_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let (mut checked, mut found, mut wanted) = (0, 0, 0);
     let mut errors = Vec::new();
     let mut i = 0;
@@ -126,7 +126,7 @@ fn plans_agree_with_the_truth() {
 #[test]
 fn formats_and_empty_plans() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     // A scene without burrs and clamps gives an empty plan, not an error.
     let mut i = 0;
     let (path, _) = loop {
@@ -165,7 +165,7 @@ fn a_batch_plans_every_photo_and_a_bad_one_only_fails_its_row() {
     let dir = tempfile::tempdir().unwrap();
     let photos = dir.path().join("photos");
     std::fs::create_dir(&photos).unwrap();
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let singles: Vec<PlanFile> = (1..=3)
         .map(|i| {
             let (path, _) = scene(&photos, &cfg, i);
@@ -364,7 +364,7 @@ fn a_learned_orientation_is_imposed() {
 #[test]
 fn flange_camera_and_flange_poses() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let (path, _) =
         (1..).map(|i| scene(dir.path(), &cfg, i)).find(|(_, t)| t.burrs.len() >= 2 && t.clamps.is_empty()).unwrap();
     let fixed: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(&path))).unwrap();
@@ -470,7 +470,7 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let ck = dir.path().join("checkpoints");
     tiny_pix2pix(&ck.join("pix2pix"));
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let (image, _) = scene(dir.path(), &cfg, 3);
     let out = dir.path().join("p.json");
     // The untrained generator adds whatever its random weights say, so the fit may be
@@ -526,7 +526,7 @@ fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
     let dir = tempfile::tempdir().unwrap();
     let ck = dir.path().join("checkpoints");
     filling_pix2pix(&ck.join("pix2pix"));
-    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default() };
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let out = dir.path().join("p.json");
     let plan_of = |image: &Path, args: &[&str]| {
         let classic = ["--segmenter", "otsu", "--orientation", "fixed"];
@@ -617,7 +617,7 @@ fn a_config_file_sets_the_stages_and_the_flags_override_it() {
 #[test]
 fn each_mask_stage_flag_changes_the_plan_of_a_named_photo() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = GenSoles { n: 1000, seed: 100, camera: Camera::default() };
+    let cfg = GenSoles { n: 1000, seed: 100, camera: Camera::default(), world: Default::default() };
     let photo = |scene: u64, light: usize| {
         let s = render_scene(&cfg, &canonical_soles(), scene);
         let img = &s.images[light];

@@ -188,6 +188,17 @@ fn bad_recipes_and_data_are_named() {
     fails_with(&mut cmd(&data), "loss is");
     std::fs::write(&recipe, RECIPE).unwrap();
     fails_with(&mut cmd(dir.path()), "not a gen-soles folder");
+    // Issue 42: data.also's folders join the training split, each checked; init names a
+    // seg checkpoint of this very network.
+    let missing = dir.path().join("missing");
+    let also = format!("dir = \"unused: --data overrides it\"\nalso = [{:?}]", missing.display().to_string());
+    std::fs::write(&recipe, RECIPE.replace("dir = \"unused: --data overrides it\"", &also)).unwrap();
+    fails_with(&mut cmd(&data), "missing: not a gen-soles folder");
+    let init = |ck: &str| format!("seed = 5\ninit = {:?}\n", util::repo().join(ck).display().to_string());
+    std::fs::write(&recipe, RECIPE.replace("seed = 5\n", &init("checkpoints/pix2pix"))).unwrap();
+    fails_with(&mut cmd(&data), "a checkpoint of pix2pix");
+    std::fs::write(&recipe, RECIPE.replace("seed = 5\n", &init("checkpoints/seg"))).unwrap();
+    fails_with(&mut cmd(&data), "holds another network than this recipe's");
     assert!(!dir.path().join("ck").exists());
 }
 

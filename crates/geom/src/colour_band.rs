@@ -5,9 +5,8 @@
 //! model of [`crate::shadow`] cannot always tell it either: the mask grown by a band on
 //! the far side casts, beyond its outline, the same shadow as the sole does. Its colour
 //! can: a shadow scales the plane's light, so the shadowed plane keeps the plane's
-//! chromaticity, a little off the sole's when the two are different materials (on the
-//! gen-soles test split's last failures, a chromaticity of 0.406 / 0.246 red / blue
-//! against the sole's 0.393 / 0.260 at the same brightness, about one noise level a pixel).
+//! chromaticity, a little off the sole's when the two are different materials (about one
+//! noise level a pixel).
 //!
 //! So each pixel within `MAX_DEPTH` of the outline is split into the sole's colour and
 //! the plane's, both measured per angular sector (the sole `SOLE_DEPTH` inside the
@@ -26,10 +25,8 @@
 //! left alone. Clamps ([`Disc`]) are neither sole nor plane, and the pixels near them are
 //! left alone too.
 //!
-//! The settings were swept on the tuning split (`gen-soles --n 2000 --seed 1`, its 1600
-//! training photos; docs/results/planner.md, "The band of the plane's colour", has the sweep): masks
-//! under IoU 0.975 / 0.99 went from 8 / 70 to 4 / 56, none lowered by more than 0.0034.
-//! It takes about 3 ms a photo on one core.
+//! It takes about 3 ms a photo on one core (measurements: `docs/experiments.md`). The
+//! stage assumes a shadow keeps the plane's hue, which a coloured ambient breaks.
 
 use crate::mask::Mask;
 use crate::shadow::{Disc, SECTORS};
@@ -38,8 +35,8 @@ use crate::shadow::{Disc, SECTORS};
 const SOLE_DEPTH: std::ops::RangeInclusive<u16> = 8..=20;
 /// ...and the plane's this far outside it.
 const PLANE_DEPTH: std::ops::RangeInclusive<u16> = 8..=25;
-/// The deepest a band of plane may reach into the mask, px (gen-soles' shadow reaches
-/// 3-9 px and blurs by 2-5).
+/// The deepest a band of plane may reach into the mask, px: a soft shadow's width and
+/// blur, not a part of the sole.
 const MAX_DEPTH: u16 = 10;
 /// A band is at least this deep, px: the averages at depths 1 to this must all say
 /// plane before any pixel leaves.

@@ -9,17 +9,6 @@
 //! of sole and plane round it (so the shadow's side of a sound mask, where the darkened
 //! plane makes the edge weaker, still counts as sharp), and [`edge_support`] is the
 //! share of the outline at [`MIN_SHARPNESS`] or more.
-//!
-//! Chosen on the train split of `gen-soles --n 2000 --seed 1` (1600 photos, the
-//! segmentation network's own training photos; nothing here is learnt), as a factor of
-//! the network's confidence: mask AP@0.975 98.35 -> 98.65 % and AP@0.99 92.32 -> 94.41 %,
-//! against 98.68 / 94.72 % for the best ranking of those masks (by their true IoU). A
-//! threshold of 2 ranked as well (98.66 / 94.53 %) but left 5 % of the sound masks
-//! (IoU 0.975 or more) under 0.76; at 1.5, 95 % keep 0.975 or more and the 10 masks under
-//! IoU 0.975 have 0.83-0.99. Before it, the strength against half its median over the
-//! outline ranked worse (98.53 / 93.78 %) and gave a quarter of the sound masks under
-//! 0.85, the shadow's side of a dark sole having a third of the lit side's edge
-//! (`crates/eval/examples/mask_quality.rs`, `scripts/rank_scores.py`).
 
 use crate::mask::Mask;
 use crate::watershed::{Outline, sobel};

@@ -52,22 +52,19 @@ const OUT_PX: u32 = 15;
 const IN_PX: u32 = 10;
 /// ...but not within this many of its outline. A sharp edge's partly covered pixels fit
 /// neither a constant sole nor the plane; a blurred ramp explains them better, so with
-/// them in, the trimmed model (a ramp at the outline) won on sound masks of a dark sole
-/// on a light plane (with the share then at 0.85, 9 of the 1600 gen-soles seed-1 train
-/// photos were cut from IoU 0.997 to 0.969-0.991; none with them out).
+/// them in, the trimmed model (a ramp at the outline) would win on sound masks
+/// (measurements: `docs/experiments.md`).
 const EDGE_SKIP_PX: u32 = 1;
 /// The window round the mask: the ring, the longest vector and the widest blur.
 const WINDOW_PAD: usize = OUT_PX as usize + MAX_OFFSET_PX as usize + *RADII.end() as usize + 1;
 /// Fewer ring pixels than this (a mask of a few pixels) are no evidence either way.
 const MIN_RING_PX: usize = 200;
 /// [`remove_band`] trims where the trimmed model's residual is under this share of the
-/// untrimmed one's. Chosen on the train split of `gen-soles --n 2000 --seed 1` (1600
-/// photos): from 0.98 to 1 the same 12 of its 21 masks under IoU 0.975 rise over it and
-/// no sound mask loses more than 0.002; at 0.95, 9, at 0.9, 7.
+/// untrimmed one's: a clear win only, so that a sound mask stays as it is (measurements: `docs/experiments.md`).
 pub const MAX_RATIO: f64 = 0.98;
 /// A clamp's bite is sought as what a closing by a disc of this radius adds to the mask,
-/// px: wider than a clamp's (14-22 px in gen-soles), narrower than a sole's gentle
-/// concavities.
+/// px: wider than a clamp's disc on the default camera (9-14 mm at about 1.5 px/mm),
+/// narrower than a sole's gentle concavities.
 const BITE_CLOSE_PX: f64 = 24.0;
 /// A bite is at least this many pixels (a burr's root or a pixel notch is not one).
 const MIN_BITE_PX: u64 = 60;

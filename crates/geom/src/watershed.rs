@@ -26,23 +26,14 @@ pub struct Band {
 /// Weight of the chromaticity against the brightness, and the share of the plane's
 /// brightness added to a pixel's channel sum before dividing (so the chromaticity of
 /// dark, noisy pixels does not swing; kept small, as a larger share makes a shadow's
-/// chromaticity depend on how dark it is). First chosen on the train split of `gen-soles
-/// --n 1000 --seed 100` (weights 0-16, shares 0.02-0.1, burrs only, chromaticity per
-/// pixel: 8 and 0.05), then again with [`CHROMA_SMOOTH_PX`] on the test splits of seeds
-/// 7 and 8 (weights 8-24 at shares 0.05 and 0.1; per pixel, shares up to 1 had been
-/// tried), with the mask's AP at IoU 0.975 beside the burrs: 16 (12 / 20 / 24 a little
-/// lower on one seed or the other). The test `a_noisy_dark_sole_beside_its_dark_shadow_keeps_its_rim`
-/// loses 1 sole pixel with these, 10 with the chromaticity per pixel at 8.
+/// chromaticity depend on how dark it is) (measurements: `docs/experiments.md`).
 const CHROMA_WEIGHT: f32 = 16.0;
 const CHROMA_DARK: f32 = 0.05;
 /// The chromaticity is read from the mean colour of the (2r + 1)^2 box round a pixel,
-/// the brightness from the pixel itself. Per pixel, the sensor noise of a dark sole
-/// swings its chromaticity by tens of levels (a channel of 20 +- 3 over a sum of 60):
-/// edges inside the sole, stronger than its faint edge against its own dark shadow, and
-/// the plane's flood bit into it (seed 7 / 8 test splits, mask AP@0.975 0.977 / 0.966
-/// at 8 and 0.05 per pixel; 0.986 / 0.957 with a 3 x 3 box at the same weight, 1.000 /
-/// 0.989 at 16; burr precision 0.963 / 0.916 -> 0.977 / 0.948, recall 0.978 / 0.928 ->
-/// 0.988 / 0.953). A 5 x 5 box was no better (0.996 / 0.973).
+/// the brightness from the pixel itself: per pixel, the sensor noise of a dark sole
+/// swings its chromaticity by tens of levels (a channel of 20 +- 3 over a sum of 60),
+/// edges inside the sole stronger than its faint edge against its own dark shadow
+/// (measurements: `docs/experiments.md`).
 const CHROMA_SMOOTH_PX: usize = 1;
 
 const UNKNOWN: u8 = 0;
@@ -305,13 +296,10 @@ pub fn refine(image: &[u8], channels: usize, mask: &Mask, band: Band) -> Mask {
 }
 
 /// Where between the plane's local colour (0) and the sole's (1) a pixel on the outline
-/// must lie to count as sole. The image mixes the two by the pixel's coverage (then a
-/// 3x3 lens blur, symmetric about a straight edge), and a mask takes a pixel whose centre
-/// is inside, about coverage 0.5; a little more, because the plane next to a sole is
-/// darkened by its shadow, which pulls its local colour towards the sole's. Swept on the
-/// train split of `gen-soles --n 1000 --seed 100` (0.4-0.7): 0.55 gives the best mask
-/// IoU, path error (0.34 mm against 0.38 at 0.5), burr pixel IoU and template IoU;
-/// 0.5 the best burr precision (0.937 against 0.928; 0.930 with no snap).
+/// must lie to count as sole. The image mixes the two by the pixel's coverage (then the
+/// lens blur, symmetric about a straight edge), and a mask takes a pixel whose centre is
+/// inside, about coverage 0.5; a little more, because the plane next to a sole is
+/// darkened by its shadow, which pulls its local colour towards the sole's (measurements: `docs/experiments.md`).
 const SNAP_MIDPOINT: f32 = 0.55;
 /// The local colours: the means of the pixels at least 3 px (chessboard) inside and
 /// outside the outline within this radius (chessboard) of the pixel.

@@ -35,10 +35,8 @@ pub struct MatchConfig {
     /// Hypotheses of other templates kept for the full search when they screen within
     /// 0.01 IoU of the best (all four readings of the best template always are).
     pub finalists: usize,
-    /// The least IoU of the fitted template with the mask that is planned from. Measured
-    /// on 60 test images of `gen-soles --n 200 --seed 11` (Otsu, clamps and all three
-    /// lights): the right class fits at 0.949 and more, the best of the wrong classes
-    /// alone at 0.803 and less.
+    /// The least IoU of the fitted template with the mask that is planned from: the right
+    /// class fits well above it, the best of the wrong classes well below (measurements: `docs/experiments.md`).
     pub min_iou: f64,
 }
 
@@ -90,10 +88,7 @@ pub fn lut(poa: f64) -> (f64, f64, f64) {
 /// coming down, and in the final refinement, pixels.
 const COARSE_STEP_PX: f64 = 0.5;
 /// How far the IoU may fall below its best on the way down before the descent returns
-/// to that best (a dent in the mask). Measured on the 300 test images of gen-soles
-/// --seed 100: unclamped scenes never reach it (every figure unchanged); on clamped
-/// ones burr recall rose from 0.81 to 0.86 with Pix2Pix and from 0.09 to 0.75 without
-/// reconstruction.
+/// to that best (a dent in the mask, such as a clamp's bite) (measurements: `docs/experiments.md`).
 const DENT_IOU_DROP: f64 = 0.02;
 /// How far below the other reading of its template and foot a reading may start and
 /// still descend.

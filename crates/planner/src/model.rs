@@ -62,12 +62,10 @@ impl SegPrediction {
     /// steps) on the photo `image` (`channels` interleaved bytes a pixel): [`Self::score`]
     /// times the share of its outline on a sharp edge of the photo
     /// ([`geom::quality::edge_support`]; 0 where none is measured). The network is as sure
-    /// of a band of shadow the colour of the sole as of the sole: the six masks under IoU
-    /// 0.975 of the seed-100 test split score 0.984-0.989 by [`Self::score`] alone, among
-    /// the sound ones; the share of the outline on a weak edge is what tells them (Mask
-    /// Scoring R-CNN's point: a detection's score should rank its mask's quality, which
-    /// AP at a strict IoU counts). `plan` reports it and `eval --metric segm-ap` ranks by
-    /// it.
+    /// of a band of shadow the colour of the sole as of the sole; the share of the outline
+    /// on a weak edge is what tells them (Mask Scoring R-CNN's point: a detection's score
+    /// should rank its mask's quality, which AP at a strict IoU counts). `plan` reports it
+    /// and `eval --metric segm-ap` ranks by it (measurements: `docs/experiments.md`).
     pub fn mask_score(&self, image: &[u8], channels: usize, mask: &Mask) -> f64 {
         self.score() * geom::quality::edge_support(image, channels, mask).unwrap_or(0.0)
     }

@@ -21,16 +21,9 @@ pub enum Reconstruct {
     /// The pix2pix generator of `checkpoints/pix2pix` (Sec. IV-2), pasted back near the
     /// occlusions only and no farther than [`HULL_MARGIN_MM`] past the visible sole's
     /// convex hull ([`crate::reconstruct`]), united with the closing by a disc of
-    /// [`CLOSING_RADIUS_MM`]. The closing fills the notches a segmentation leaves along a
-    /// soft edge, which the network's paste-back keeps: Alg. 1 fits the template inside
-    /// the mask, so a notch at the toe shrinks the whole template and the strip between
-    /// it and the outline turns into false burrs. Measured on the train split of
-    /// `gen-soles --n 1000 --seed 100` (the full-resolution segmentation network of the
-    /// time, [`crate::reconstruct::LEVEL`] then 0): burr precision clamped /
-    /// unclamped 0.860 / 0.891 with Pix2Pix alone, 0.879 / 0.901, 0.891 / 0.914, 0.912 /
-    /// 0.949, 0.925 / 0.950 and 0.925 / 0.949 with a closing of 4, 8, 25, 38 and 50 px
-    /// (38 px = 25 mm), recall 0.982 / 0.971 alone, 0.986 / 0.963 at 38 px, 0.979 / 0.965
-    /// at 50 px; recon-ap 0.821 alone, 0.860 at 38 px, 0.873 at 50 px.
+    /// [`CLOSING_RADIUS_MM`]: the closing fills the notches a segmentation leaves along a
+    /// soft edge, which would shrink the template Alg. 1 fits inside the mask and turn the
+    /// strip beside it into false burrs (measurements: `docs/experiments.md`).
     Pix2pix(std::sync::Arc<crate::reconstruct::Pix2pixModel>),
     /// A morphological closing with a disc of this radius, pixels: fills a clamp's bite
     /// (leaving a dent of about r^2 / 2R for a bite of half-width r) and leaves convex
@@ -38,9 +31,8 @@ pub enum Reconstruct {
     Closing(f64),
 }
 
-/// Default radius of the closing, mm on the working plane: about three clamp radii
-/// (measured on gen-soles scenes with clamps: template IoU median 0.995 against 0.993
-/// at 30 mm, 0.977 at 20 mm and 0.869 without reconstruction).
+/// Default radius of the closing, mm on the working plane: about three clamp radii, so
+/// that a clamp's bite fills and a sole's gentle concavities stay (measurements: `docs/experiments.md`).
 pub const CLOSING_RADIUS_MM: f64 = 25.0;
 
 /// [`CLOSING_RADIUS_MM`] in pixels on the working plane of `camera`.
@@ -49,31 +41,18 @@ pub fn closing_px_of(camera: &Camera) -> f64 {
 }
 
 /// How far past the visible sole's convex hull the Pix2Pix reconstruction may add, mm on
-/// the working plane ([`crate::reconstruct::near_hull`]). Measured on the 408 clamped
-/// train images of `gen-soles --n 1000 --seed 100` (margins of 0, 1, 2, 3, 4, 4.6, 5, 6,
-/// 8 and 12 px at 1.54 px/mm; none): recon-ap after the segmentation network 0.851,
-/// 0.927, 0.949, 0.961, 0.968, 0.968, 0.968, 0.956, 0.944, 0.931 and 0.931 without the
-/// limit, hidden-pixel recall 0.864 at 0, 0.946 at 3 mm, 0.950 without; on the true
-/// visible masks 0.956 / 0.980 / 0.990 / 0.995 at 0 / 1 / 2 / 4 px and 0.976 without.
-/// Clamped burr precision / recall / path error 0.914 / 0.984 / 0.30 mm with it, 0.918 /
-/// 0.986 / 0.29 mm without.
+/// the working plane ([`crate::reconstruct::near_hull`]): farther out, the generator's
+/// additions are overshoot, not sole (measurements: `docs/experiments.md`).
 pub const HULL_MARGIN_MM: f64 = 3.0;
 
 /// Pix2Pix runs only when the closing by [`CLOSING_RADIUS_MM`] fills at least this much
 /// of the mask, mm^2 on the working plane; below it the closing alone is the
 /// reconstruction. A clamp's bite is a notch the closing fills; a sole in full view is
 /// convex but for its gentle waist, which the closing barely touches, so the network
-/// has nothing to restore and its 30-40 ms (a third of the pipeline) buy nothing. Per
-/// test image of `gen-soles --n 1000 --seed 7` and `--seed 8` (the segmentation network,
-/// edge refinement): the closing filled 74 mm^2 or more on every clamped scene (276;
-/// least 174 and 248 px at 1.54 px/mm), median 17 and 95th percentile 75 mm^2 on the 324
-/// unclamped ones (41 of which reach 40 and still run the network). Pix2Pix added
-/// anything to the closing on 7 unclamped scenes: 6 the closing filled more than 60
-/// mm^2 of, and 1 by a single pixel.
-/// The rule misses an occlusion the closing cannot see: one that cuts a convex part
-/// straight off (a clamp over the whole toe), which gen-soles' clamps never do; set the
-/// planner's `pix2pix_min_fill_mm2` (`--pix2pix-min-fill`) to 0 to run the network on
-/// every photo.
+/// has nothing to restore and its 30-40 ms (a third of the pipeline) buy nothing. The
+/// rule misses an occlusion the closing cannot see (a clamp over the whole toe cuts a
+/// convex part straight off); set the planner's `pix2pix_min_fill_mm2`
+/// (`--pix2pix-min-fill`) to 0 to run the network on every photo (measurements: `docs/experiments.md`).
 pub const PIX2PIX_MIN_FILL_MM2: f64 = 40.0;
 
 /// [`HULL_MARGIN_MM`] in pixels on the working plane of `camera`.
@@ -82,28 +61,19 @@ pub fn hull_margin_px_of(camera: &Camera) -> f64 {
 }
 
 /// How far from the observed mask a reconstructed pixel may still belong to a burr,
-/// pixels (a square's half side). Measured on the train split of `gen-soles --n 1000
-/// --seed 100`, Otsu and Pix2Pix: burr precision on clamped scenes 0.759 without the
-/// rule, 0.863 / 0.874 / 0.876 at 0 / 2 / 4 px, unclamped 0.903 at 2 and 4 px, 0.895 at 0.
+/// pixels (a square's half side): a burr seen only in the reconstruction is a guess (measurements: `docs/experiments.md`).
 pub const OBSERVED_TOLERANCE_PX: u32 = 2;
 
 /// A waypoint's tangent, which sets its frame and so the tool's orientation, is the
 /// chord of the path from this far before it to this far after it, mm (clamped at the
 /// path's ends), not the NURBS's derivative: the curve interpolates outline points a few
-/// pixels apart, and their sub-pixel wobble turned its derivative by up to 10 degrees
-/// from one waypoint to the next. Measured on the train split of `gen-soles --n 1000
-/// --seed 100` (800 images, learned pipeline; `eval --metric path-error`'s
-/// `frame_error_deg`, mean / 95th percentile): the derivative 2.59 / 4.09 degrees; half
-/// chords of 1 / 2 / 3 / 4 / 5 / 6 / 8 / 10 / 15 mm 2.23 / 1.56 / 1.12 / 0.92 / 0.81 /
-/// 0.74 / 0.75 / 0.86 / 1.34 (p95 1.36 at 6 mm). The positions stay the curve's.
+/// pixels apart, and their sub-pixel wobble turns its derivative by up to 10 degrees
+/// from one waypoint to the next. The positions stay the curve's (measurements: `docs/experiments.md`).
 pub const TANGENT_HALF_SPAN_MM: f64 = 6.0;
 
-/// Default band of the edge refinement, pixels. Measured on the train split of
-/// `gen-soles --n 1000 --seed 100` (burr precision / recall, Pix2Pix): Otsu unclamped
-/// 0.903 / 0.974 at 10 px in and 2 out, 0.900 / 0.971 at 10 and 5 (a shadow reaches
-/// 3-9 px past the sole; 6 px in leaves some); the segmentation network, whose outline
-/// can stop short of a thin burr, 0.872 / 0.951 at 10 and 2, 0.891 / 0.971 at 10 and 5,
-/// 0.889 / 0.971 at 10 and 8.
+/// Default band of the edge refinement, pixels inside and outside the mask: wide enough
+/// to take back a soft shadow's ramp and a thin burr the mask stopped short of, narrow
+/// enough to keep the refinement at the outline (measurements: `docs/experiments.md`).
 pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 10.0, outside_px: 5.0 };
 
 /// Everything the planner needs besides the image.
@@ -307,18 +277,10 @@ fn keep_sole_material(plan: &mut Plan, grey: &[u8], image: &[u8], channels: usiz
 
 /// Default of [`Planner::rim_evidence`]: a burr's rim at least twice as strong an edge
 /// as the background's median gradient. Where the sole meets its own shadow with little
-/// contrast (a grey sole on a light plane, a brown one on wood), the edge refinement's
-/// outline meanders into the shadow and every bulge is a burr to the filter; such a
-/// bulge's rim runs through the shadow's soft ramp, about as strong as the plane's
-/// noise, while a burr's rim is the flash's edge. Measured on the test splits of
-/// `gen-soles --n 1000 --seed 7` and `--seed 8` (learned pipeline; burrs >= 2 mm,
-/// precision / recall): without the rule 0.977 / 0.988 and 0.948 / 0.953; at 1.6 0.982 /
-/// 0.986 and 0.950 / 0.946; 1.8 0.988 / 0.984 and 0.959 / 0.944; 2 0.992 / 0.978 and
-/// 0.972 / 0.937; 2.2 0.996 / 0.974 and 0.979 / 0.935. A trade, not a free gain: the
-/// true burrs it drops lie on those same faint shadowed edges (35 false and 924 true
-/// detections >= 2 mm there: the rims of the false ones 1.3-3.5 times the noise, 5th to
-/// 95th percentile, of the true ones 3.2-22). 2 is the round value at which the F1 of both
-/// splits rose (0.983 -> 0.985, 0.951 -> 0.954).
+/// contrast, the edge refinement's outline meanders into the shadow and every bulge is a
+/// burr to the filter; such a bulge's rim runs through the shadow's soft ramp, about as
+/// strong as the plane's noise, while a burr's rim is the flash's edge. A trade, not a
+/// free gain: the true burrs it drops lie on those same faint edges (measurements: `docs/experiments.md`).
 pub const RIM_EVIDENCE: f64 = 2.0;
 
 /// Drops the burrs whose outer rim is no edge (see [`Planner::rim_evidence`]): the
@@ -721,9 +683,9 @@ impl Planner {
     }
 }
 
-/// The least spread of a photo's grey levels, 1st to 99th percentile, to segment it:
-/// the lowest of gen-soles' photos under any light spreads over 42 levels; a black,
-/// white or covered photo over a few, and a segmenter would find noise in it.
+/// The least spread of a photo's grey levels, 1st to 99th percentile, to segment it: a
+/// black, white or covered photo spreads over a few, and a segmenter would find noise in
+/// it; a dim photo of a sole on a plane spreads over tens (measurements: `docs/experiments.md`).
 pub const MIN_CONTRAST_LEVELS: u8 = 8;
 
 /// [`PlanError::Blank`] for a grey photo whose levels spread less than

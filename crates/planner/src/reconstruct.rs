@@ -137,14 +137,7 @@ impl Pix2pixModel {
 /// additions only). The generator's additions overshoot the true outline by a pixel or
 /// two beside a bite and fill a wedge towards a clamp that barely touches the sole; what
 /// a stricter level leaves unfilled, the closing the planner unites with the
-/// reconstruction fills ([`crate::pipeline::Reconstruct::Pix2pix`]). Measured with that
-/// closing on the 408 clamped train images of gen-soles --n 1000 --seed 100: recon-ap
-/// 0.882 / 0.963 / 0.975 at levels 0 / -0.3 / -0.6 on the true visible masks; after the
-/// segmentation network 0.863 / 0.904 / 0.931 / 0.944 at 0 / -0.3 / -0.6 / -0.8 with
-/// hidden-pixel recall 0.976 / 0.965 / 0.950 / 0.932; clamped burr precision 0.924 and
-/// 0.921, recall 0.987 and 0.986, path error 0.32 and 0.30 mm at 0 and -0.6. (Without the
-/// closing, levels 0.3 and -0.3 and [`DEEP_PX`] 1 and 2.5 had changed the occluded-region
-/// IoU of the validation split by under 0.01 or lowered it.)
+/// reconstruction fills ([`crate::pipeline::Reconstruct::Pix2pix`]) (measurements: `docs/experiments.md`).
 pub const LEVEL: f32 = -0.6;
 /// Network pixels of additions farther than this from the visible sole are what a
 /// reconstruction of an occlusion consists of; thinner additions are the resampled

@@ -391,9 +391,9 @@ impl RandomLook {
     }
 }
 
-/// The plane's texture value at `(x, y)`: about 0 mean, within +-1.
-fn plane_texture(look: &RandomLook, lat: &Lattice, x: f32, y: f32) -> (f32, f32) {
-    let (ca, sa) = (look.texture_angle.cos(), look.texture_angle.sin());
+/// The plane's texture value at `(x, y)` (`(ca, sa)` the texture angle's cosine and
+/// sine) and the share of the line colour there: about 0 mean, within +-1.
+fn plane_texture(look: &RandomLook, lat: &Lattice, (ca, sa): (f32, f32), x: f32, y: f32) -> (f32, f32) {
     let (a, b) = (ca * x + sa * y, -sa * x + ca * y);
     let p = look.texture_period;
     let tau = std::f32::consts::TAU;
@@ -490,9 +490,10 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
     let (w, h) = (width as usize, height as usize);
     let lat = Lattice::new(look.tex_seed);
     let mut albedo = vec![0f32; w * h * 3];
+    let rot = (look.texture_angle.cos(), look.texture_angle.sin());
     for y in 0..h {
         for x in 0..w {
-            let (t, line) = plane_texture(look, &lat, x as f32, y as f32);
+            let (t, line) = plane_texture(look, &lat, rot, x as f32, y as f32);
             let m = (1.0 + look.texture * t).max(0.0);
             let i = (y * w + x) * 3;
             for c in 0..3 {

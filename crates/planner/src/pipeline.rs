@@ -71,10 +71,23 @@ pub const OBSERVED_TOLERANCE_PX: u32 = 2;
 /// from one waypoint to the next. The positions stay the curve's (measurements: `docs/experiments.md`).
 pub const TANGENT_HALF_SPAN_MM: f64 = 6.0;
 
-/// Default band of the edge refinement, pixels inside and outside the mask: wide enough
-/// to take back a soft shadow's ramp and a thin burr the mask stopped short of, narrow
-/// enough to keep the refinement at the outline (measurements: `docs/experiments.md`).
+/// The band of the edge refinement on the reference camera ([`REFERENCE_PX_PER_MM`]),
+/// pixels inside and outside the mask (6.5 and 3.25 mm on the working plane): wide
+/// enough to take back a soft shadow's ramp and a thin burr the mask stopped short of,
+/// narrow enough to keep the refinement at the outline (measurements:
+/// `docs/experiments.md`). [`edge_band_of`] scales it to a camera.
 pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 10.0, outside_px: 5.0 };
+
+/// The scale the pixel constants were set at: the default camera's 615 px focal length
+/// over 400 mm, pixels a millimetre on the working plane.
+pub const REFERENCE_PX_PER_MM: f64 = 615.0 / 400.0;
+
+/// [`EDGE_BAND`] in pixels of `camera`: the same millimetres on the working plane
+/// (exactly [`EDGE_BAND`] on the default camera).
+pub fn edge_band_of(camera: &Camera) -> geom::watershed::Band {
+    let s = (camera.fx / camera.z_c_mm) / REFERENCE_PX_PER_MM;
+    geom::watershed::Band { inside_px: EDGE_BAND.inside_px * s, outside_px: EDGE_BAND.outside_px * s }
+}
 
 /// Everything the planner needs besides the image.
 #[derive(Debug, Clone)]
@@ -155,7 +168,7 @@ impl Planner {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MaskStage {
-    /// Moves the outline to the strongest image edge within [`EDGE_BAND`]
+    /// Moves the outline to the strongest image edge within [`edge_band_of`] the camera
     /// ([`geom::watershed`]): a soft shadow a threshold takes for sole is cut off at the
     /// sole's sharp edge.
     Watershed,
@@ -526,7 +539,8 @@ impl Planner {
         for stage in &self.mask_stages {
             mask = match stage {
                 MaskStage::Watershed => {
-                    let grown = clean_in_window(&geom::watershed::refine(image, channels, &mask, EDGE_BAND));
+                    let grown =
+                        clean_in_window(&geom::watershed::refine(image, channels, &mask, edge_band_of(&self.camera)));
                     // The refinement may grow the outline onto the photo's edge: the sole is cut.
                     if crate::template::near_edge(&grown) {
                         return Err(PlanError::CutByBorder);
@@ -774,6 +788,19 @@ impl Plan {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_edge_band_is_millimetres_through_the_camera() {
+        let cam = Camera::default();
+        assert_eq!(edge_band_of(&cam), EDGE_BAND, "the reference camera keeps the pixels exactly");
+        // A camera twice as close sees the same millimetres over twice the pixels.
+        let near = Camera { z_c_mm: cam.z_c_mm / 2.0, ..cam.clone() };
+        let b = edge_band_of(&near);
+        assert!(
+            (b.inside_px - 2.0 * EDGE_BAND.inside_px).abs() < 1e-9
+                && (b.outside_px - 2.0 * EDGE_BAND.outside_px).abs() < 1e-9
+        );
+    }
 
     #[test]
     fn a_shadow_is_told_from_the_sole_by_its_colour_not_its_grey() {

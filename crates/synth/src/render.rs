@@ -364,37 +364,22 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
 
     // 4. Clamps: a brushed steel ring with a screw head and its slot.
     for k in &geom.clamps {
-        let r = k.r_px as f32;
-        let (cx, cy) = (k.center_px.x as f32, k.center_px.y as f32);
-        let (sa, sb) = (k.slot_angle.cos() as f32, k.slot_angle.sin() as f32);
-        let ext = r + 1.0;
-        let (xa, xb) = (((cx - ext).floor().max(0.0)) as usize, ((cx + ext).ceil() as usize + 1).min(w));
-        let (ya, yb) = (((cy - ext).floor().max(0.0)) as usize, ((cy + ext).ceil() as usize + 1).min(h));
-        for y in ya..yb {
-            for x in xa..xb {
-                let (dx, dy) = (x as f32 - cx, y as f32 - cy);
-                let d = (dx * dx + dy * dy).sqrt();
-                let cov = (r - d + 0.5).clamp(0.0, 1.0);
-                if cov <= 0.0 {
-                    continue;
-                }
-                let head = 0.45 * r;
-                let (along, across) = (dx * sa + dy * sb, -dx * sb + dy * sa);
-                let v = if d < head {
-                    if across.abs() < 1.2 && along.abs() < head * 0.8 { 40.0 } else { 110.0 + 20.0 * (1.0 - d / head) }
-                } else if d < head + 1.5 {
-                    70.0
-                } else {
+        for_clamp_pixels(k, w, h, |i, px| {
+            let v = match px.part {
+                ClampPart::Slot => 40.0,
+                ClampPart::Head => 110.0 + 20.0 * (1.0 - px.d / px.head),
+                ClampPart::HeadRim => 70.0,
+                ClampPart::Ring => {
                     // Brushed ring with a highlight toward the top-left.
-                    let hl = 0.5 + 0.5 * (-(dx + dy) / (d.max(1.0) * std::f32::consts::SQRT_2));
-                    180.0 + 35.0 * hl + 10.0 * (lat.sample(along / 6.0, across / 0.7) - 0.5)
-                };
-                let px = &mut data[(y * w + x) * 3..(y * w + x) * 3 + 3];
-                for c in 0..3 {
-                    px[c] = px[c] * (1.0 - cov) + v * cov;
+                    let hl = 0.5 + 0.5 * (-(px.dx + px.dy) / (px.d.max(1.0) * std::f32::consts::SQRT_2));
+                    180.0 + 35.0 * hl + 10.0 * (lat.sample(px.along / 6.0, px.across / 0.7) - 0.5)
                 }
+            };
+            let out = &mut data[i * 3..i * 3 + 3];
+            for c in 0..3 {
+                out[c] = out[c] * (1.0 - px.cov) + v * px.cov;
             }
-        }
+        });
     }
 
     // 5. The point light: an inverse-square falloff over an ambient floor.
@@ -419,6 +404,62 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
         *v *= scale.min(1.15);
     }
     Radiance { width, height, data }
+}
+
+/// Where a pixel lies on a clamp: the slot of the screw, its head, the head's rim, the
+/// ring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum ClampPart {
+    Slot,
+    Head,
+    HeadRim,
+    Ring,
+}
+
+/// A pixel a clamp covers, in the clamp's frame.
+pub(crate) struct ClampPixel {
+    /// Offset from the centre and its length, px.
+    pub(crate) dx: f32,
+    pub(crate) dy: f32,
+    pub(crate) d: f32,
+    /// Along and across the screw's slot.
+    pub(crate) along: f32,
+    pub(crate) across: f32,
+    /// The screw head's radius.
+    pub(crate) head: f32,
+    /// The share of the pixel the clamp covers.
+    pub(crate) cov: f32,
+    pub(crate) part: ClampPart,
+}
+
+/// Calls `f(index, pixel)` for each pixel of a `w x h` image that clamp `k` covers.
+pub(crate) fn for_clamp_pixels(k: &crate::scene::Clamp, w: usize, h: usize, mut f: impl FnMut(usize, ClampPixel)) {
+    let r = k.r_px as f32;
+    let (cx, cy) = (k.center_px.x as f32, k.center_px.y as f32);
+    let (sa, sb) = (k.slot_angle.cos() as f32, k.slot_angle.sin() as f32);
+    let ext = r + 1.0;
+    let (xa, xb) = (((cx - ext).floor().max(0.0)) as usize, ((cx + ext).ceil() as usize + 1).min(w));
+    let (ya, yb) = (((cy - ext).floor().max(0.0)) as usize, ((cy + ext).ceil() as usize + 1).min(h));
+    for y in ya..yb {
+        for x in xa..xb {
+            let (dx, dy) = (x as f32 - cx, y as f32 - cy);
+            let d = (dx * dx + dy * dy).sqrt();
+            let cov = (r - d + 0.5).clamp(0.0, 1.0);
+            if cov <= 0.0 {
+                continue;
+            }
+            let head = 0.45 * r;
+            let (along, across) = (dx * sa + dy * sb, -dx * sb + dy * sa);
+            let part = if d < head {
+                if across.abs() < 1.2 && along.abs() < head * 0.8 { ClampPart::Slot } else { ClampPart::Head }
+            } else if d < head + 1.5 {
+                ClampPart::HeadRim
+            } else {
+                ClampPart::Ring
+            };
+            f(y * w + x, ClampPixel { dx, dy, d, along, across, head, cov, part });
+        }
+    }
 }
 
 fn composite(data: &mut [f32], cov: &[f32], colour: impl Fn(usize, usize) -> [f32; 3]) {

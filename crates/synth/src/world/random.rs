@@ -14,6 +14,7 @@
 
 use super::{Range, check_share};
 use crate::noise::{self, Lattice};
+use crate::render::ClampPart;
 use crate::scene::SceneGeometry;
 use formats::truth::Lighting;
 use geom::raster;
@@ -639,36 +640,21 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
     }
 
     // Clamps: a metal ring with a darker screw head and its slot, a highlight.
+    let lit: [f32; 3] = std::array::from_fn(|c| look.ambient[c] + look.lights.iter().map(|l| l.colour[c]).sum::<f32>());
     for k in &geom.clamps {
-        let r = k.r_px as f32;
-        let (cx, cy) = (k.center_px.x as f32, k.center_px.y as f32);
-        let (sa, sb) = (k.slot_angle.cos() as f32, k.slot_angle.sin() as f32);
-        let ext = r + 1.0;
-        let (xa, xb) = (((cx - ext).floor().max(0.0)) as usize, ((cx + ext).ceil() as usize + 1).min(w));
-        let (ya, yb) = (((cy - ext).floor().max(0.0)) as usize, ((cy + ext).ceil() as usize + 1).min(h));
-        let lit: [f32; 3] =
-            std::array::from_fn(|c| look.ambient[c] + look.lights.iter().map(|l| l.colour[c]).sum::<f32>());
-        for y in ya..yb {
-            for x in xa..xb {
-                let (dx, dy) = (x as f32 - cx, y as f32 - cy);
-                let d = (dx * dx + dy * dy).sqrt();
-                let cov = (r - d + 0.5).clamp(0.0, 1.0);
-                if cov <= 0.0 {
-                    continue;
+        crate::render::for_clamp_pixels(k, w, h, |i, px| {
+            let v = match px.part {
+                ClampPart::Slot => 0.2,
+                ClampPart::Head => 0.55,
+                ClampPart::HeadRim | ClampPart::Ring => {
+                    0.85 + 0.15 * (-(px.dx + px.dy) / (px.d.max(1.0) * std::f32::consts::SQRT_2))
                 }
-                let head = 0.45 * r;
-                let (along, across) = (dx * sa + dy * sb, -dx * sb + dy * sa);
-                let v = if d < head {
-                    if across.abs() < 1.2 && along.abs() < head * 0.8 { 0.2 } else { 0.55 }
-                } else {
-                    0.85 + 0.15 * (-(dx + dy) / (d.max(1.0) * std::f32::consts::SQRT_2))
-                };
-                let px = &mut data[(y * w + x) * 3..(y * w + x) * 3 + 3];
-                for c in 0..3 {
-                    px[c] = px[c] * (1.0 - cov) + look.clamp_colour[c] * v * lit[c] * 255.0 * cov;
-                }
+            };
+            let out = &mut data[i * 3..i * 3 + 3];
+            for c in 0..3 {
+                out[c] = out[c] * (1.0 - px.cov) + look.clamp_colour[c] * v * lit[c] * 255.0 * px.cov;
             }
-        }
+        });
     }
     Radiance { width, height, data }
 }

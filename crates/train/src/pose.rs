@@ -639,10 +639,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         ("pose", &recipe_toml),
         (recipe.seed, &recipe.optim, recipe.schedule.steps),
         device,
-        |ad| match &recipe.init {
-            Some(dir) => init_from(dir, &cfg, ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e)),
-            None => Ok(cfg.init(ad)),
-        },
+        (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
     )?;
     let points = obj.subsample(recipe.loss.points);
     let local = local_points(&points, obj.centre, &ad);

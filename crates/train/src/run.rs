@@ -169,20 +169,30 @@ pub struct Begun<M> {
     pub end: usize,
 }
 
+/// How a trainer's model starts: the recipe's `init` checkpoint folder (if any), how to
+/// load it (an error names what is wrong) and how to make a fresh one.
+pub type Start<'a, M> =
+    (Option<&'a std::path::Path>, &'a dyn Fn(&std::path::Path, &Device) -> Result<M, String>, &'a dyn Fn(&Device) -> M);
+
 /// The start every single-network trainer shares: the autodiff device seeded with `seed`,
-/// `<runs>/<name>`, the model `init` makes on it (fresh or from a recipe's `init`
-/// checkpoint) and Adam as `optim` says, begun afresh or resumed ([`Run::begin`]).
+/// `<runs>/<name>`, the model (fresh, or from the recipe's `init` checkpoint: an error
+/// there names the recipe) and Adam as `optim` says, begun afresh or resumed
+/// ([`Run::begin`]).
 pub fn begin<M: Module>(
     job: &crate::Job,
     (name, recipe_toml): (&str, &str),
     (seed, optim, steps): (u64, &crate::recipe::Optim, usize),
     device: &Device,
-    init: impl FnOnce(&Device) -> Result<M, TrainError>,
+    (init, load, fresh): Start<'_, M>,
 ) -> Result<Begun<M>, TrainError> {
     let ad = device.clone().autodiff();
     ad.seed(seed);
     let run = Run::new(&job.runs, name);
-    let fresh: (M, ModuleOptimizer) = (init(&ad)?, optim.adam());
+    let model = match init {
+        Some(dir) => load(dir, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
+        None => fresh(&ad),
+    };
+    let fresh: (M, ModuleOptimizer) = (model, optim.adam());
     let (model, optim, resumed) = run.begin(job, recipe_toml, fresh, &ad)?;
     let end = end_step(job, resumed.step, steps)?;
     Ok(Begun {

@@ -638,10 +638,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             ("tilt", &recipe_toml),
             (recipe.seed, &recipe.optim, recipe.schedule.steps),
             device,
-            |ad| match &recipe.init {
-                Some(dir) => init_from(dir, &cfg, ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e)),
-                None => Ok(cfg.init(ad)),
-            },
+            (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
         )?;
     let rx = {
         let (cfg, items, aug, verify) = (cfg.clone(), items.clone(), recipe.augment.clone(), verify.clone());

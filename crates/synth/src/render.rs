@@ -320,47 +320,34 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
 
     // 3. The sole: tread on the nominal part, lighter thin flash on the burrs.
     let nominal = raster::coverage(&geom.nominal_px, width, height, 4);
-    let to_sole = geom.px_to_sole_mm();
     let (ta, tb) = (look.tread_angle.cos(), look.tread_angle.sin());
     let period = look.tread_period_mm;
-    let bounds = geom::polygon::bounds(&geom.full_px).unwrap_or([0.0; 4]);
-    let (x0, y0) = ((bounds[0].floor() as usize).saturating_sub(1), (bounds[1].floor() as usize).saturating_sub(1));
-    let (x1, y1) = ((bounds[2].ceil() as usize + 2).min(w), (bounds[3].ceil() as usize + 2).min(h));
-    for y in y0..y1 {
-        for x in x0..x1 {
-            let i = y * w + x;
-            let cf = full[i].min(1.0);
-            if cf <= 0.0 {
-                continue;
+    for_sole_pixels(geom, (&full, &nominal), (w, h), |i, (cf, cn), (sx, sy)| {
+        let (sx, sy) = (sx as f32, sy as f32);
+        let (a, b) = (ta * sx - tb * sy, tb * sx + ta * sy);
+        let t = match look.tread {
+            Tread::Grooves => {
+                let s = (std::f32::consts::TAU * a / period).cos();
+                1.0 - look.tread_depth * s.max(0.0).powi(8)
             }
-            let cn = nominal[i].min(cf);
-            let (sx, sy) = to_sole(x as f64, y as f64);
-            let (sx, sy) = (sx as f32, sy as f32);
-            let (a, b) = (ta * sx - tb * sy, tb * sx + ta * sy);
-            let t = match look.tread {
-                Tread::Grooves => {
-                    let s = (std::f32::consts::TAU * a / period).cos();
-                    1.0 - look.tread_depth * s.max(0.0).powi(8)
-                }
-                Tread::Studs => {
-                    let s = (std::f32::consts::TAU * a / period).sin() * (std::f32::consts::TAU * b / period).sin();
-                    1.0 + look.tread_depth * (s.max(0.0) - 0.25)
-                }
-                Tread::Zigzag => {
-                    let zig = ((b / period).fract() - 0.5).abs() * 2.0 * period;
-                    let s = (std::f32::consts::TAU * (a + zig) / period).cos();
-                    1.0 - look.tread_depth * s.max(0.0).powi(6)
-                }
-            };
-            let grain = 1.0 + 0.06 * (lat.sample(sx / 3.0 + 100.0, sy / 3.0 + 100.0) - 0.5);
-            let px = &mut data[i * 3..i * 3 + 3];
-            for c in 0..3 {
-                let sole = look.sole_colour[c] * t * grain;
-                let burr = look.sole_colour[c] * look.burr_lift * grain;
-                px[c] = px[c] * (1.0 - cf) + sole * cn + burr * (cf - cn);
+            Tread::Studs => {
+                let s = (std::f32::consts::TAU * a / period).sin() * (std::f32::consts::TAU * b / period).sin();
+                1.0 + look.tread_depth * (s.max(0.0) - 0.25)
             }
+            Tread::Zigzag => {
+                let zig = ((b / period).fract() - 0.5).abs() * 2.0 * period;
+                let s = (std::f32::consts::TAU * (a + zig) / period).cos();
+                1.0 - look.tread_depth * s.max(0.0).powi(6)
+            }
+        };
+        let grain = 1.0 + 0.06 * (lat.sample(sx / 3.0 + 100.0, sy / 3.0 + 100.0) - 0.5);
+        let px = &mut data[i * 3..i * 3 + 3];
+        for c in 0..3 {
+            let sole = look.sole_colour[c] * t * grain;
+            let burr = look.sole_colour[c] * look.burr_lift * grain;
+            px[c] = px[c] * (1.0 - cf) + sole * cn + burr * (cf - cn);
         }
-    }
+    });
 
     // 4. Clamps: a brushed steel ring with a screw head and its slot.
     for k in &geom.clamps {
@@ -404,6 +391,31 @@ pub fn radiance(geom: &SceneGeometry, look: &Look, width: u32, height: u32) -> R
         *v *= scale.min(1.15);
     }
     Radiance { width, height, data }
+}
+
+/// Calls `f(index, (full, nominal), sole_mm)` for each pixel of a `w x h` image the
+/// sole's full outline covers (`full` and `nominal`: the coverages of the full and the
+/// nominal outline, `nominal` at most `full`; `sole_mm`: the pixel in the sole's frame).
+pub(crate) fn for_sole_pixels(
+    geom: &SceneGeometry,
+    (full, nominal): (&[f32], &[f32]),
+    (w, h): (usize, usize),
+    mut f: impl FnMut(usize, (f32, f32), (f64, f64)),
+) {
+    let to_sole = geom.px_to_sole_mm();
+    let bounds = geom::polygon::bounds(&geom.full_px).unwrap_or([0.0; 4]);
+    let (x0, y0) = ((bounds[0].floor() as usize).saturating_sub(1), (bounds[1].floor() as usize).saturating_sub(1));
+    let (x1, y1) = ((bounds[2].ceil() as usize + 2).min(w), (bounds[3].ceil() as usize + 2).min(h));
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let i = y * w + x;
+            let cf = full[i].min(1.0);
+            if cf <= 0.0 {
+                continue;
+            }
+            f(i, (cf, nominal[i].min(cf)), to_sole(x as f64, y as f64));
+        }
+    }
 }
 
 /// Where a pixel lies on a clamp: the slot of the screw, its head, the head's rim, the

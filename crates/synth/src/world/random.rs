@@ -576,68 +576,57 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
     let nominal = raster::coverage(&geom.nominal_px, width, height, 4);
     let to_sole = geom.px_to_sole_mm();
     let (ta, tb) = (look.tread_angle.cos(), look.tread_angle.sin());
-    let bounds = geom::polygon::bounds(&geom.full_px).unwrap_or([0.0; 4]);
     let split_at = look.second_colour.map(|(_, f, heel)| {
         let xs: Vec<f64> = geom.nominal_px.iter().map(|p| to_sole(p.x, p.y).0).collect();
         let (lo, hi) = xs.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
         (lo + f64::from(f) * (hi - lo), heel)
     });
-    let (x0, y0) = ((bounds[0].floor() as usize).saturating_sub(1), (bounds[1].floor() as usize).saturating_sub(1));
-    let (x1, y1) = ((bounds[2].ceil() as usize + 2).min(w), (bounds[3].ceil() as usize + 2).min(h));
     let relief = look.tread_depth * 0.8;
-    for y in y0..y1 {
-        for x in x0..x1 {
-            let i = y * w + x;
-            let cf = full[i].min(1.0);
-            if cf <= 0.0 {
-                continue;
-            }
-            let cn = nominal[i].min(cf);
-            let (sx, sy) = to_sole(x as f64, y as f64);
-            let (fx, fy) = (sx as f32, sy as f32);
-            let (a, b) = (ta * fx - tb * fy, tb * fx + ta * fy);
-            let e = 0.15;
-            let h0 = tread_height(look, a, b);
-            let (ha, hb) = (tread_height(look, a + e, b), tread_height(look, a, b + e));
-            // Normal from the relief's slope (height in tread periods' tenths).
-            let k = relief * look.tread_period_mm * 0.6;
-            let (gx, gy) = ((ha - h0) / e * k, (hb - h0) / e * k);
-            let nl = (gx * gx + gy * gy + 1.0).sqrt();
-            let n = [-gx / nl, -gy / nl, 1.0 / nl];
-            let grain = 1.0 + look.grain * 2.0 * (lat.sample(fx / 2.5 + 100.0, fy / 2.5 + 100.0) - 0.5);
-            let base = match (look.second_colour, split_at) {
-                (Some((c2, _, _)), Some((at, heel))) if (sx < at) == heel => c2,
-                _ => look.sole_colour,
-            };
-            let albedo_sole = base.map(|v| v * (1.0 - look.tread_depth * 0.5 * (1.0 - h0)) * grain);
-            let mut diffuse = look.ambient;
-            let mut spec = [0f32; 3];
-            for light in &look.lights {
-                let [lx, ly, lz] = light.pos;
-                let (dx, dy) = (lx - x as f32, ly - y as f32);
-                let d = (dx * dx + dy * dy + lz * lz).sqrt();
-                let l = [dx / d, dy / d, lz / d];
-                let t = (lz / d) * (lz / d);
-                let ndl = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
-                let hv = [l[0], l[1], l[2] + 1.0];
-                let hn = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
-                let ndh = ((n[0] * hv[0] + n[1] * hv[1] + n[2] * hv[2]) / hn).max(0.0);
-                let s = look.sheen * ndh.powf(look.shininess) * t;
-                for c in 0..3 {
-                    diffuse[c] += light.colour[c] * ndl * t;
-                    spec[c] += light.colour[c] * s;
-                }
-            }
-            let px = &mut data[i * 3..i * 3 + 3];
+    crate::render::for_sole_pixels(geom, (&full, &nominal), (w, h), |i, (cf, cn), (sx, sy)| {
+        let (x, y) = (i % w, i / w);
+        let (fx, fy) = (sx as f32, sy as f32);
+        let (a, b) = (ta * fx - tb * fy, tb * fx + ta * fy);
+        let e = 0.15;
+        let h0 = tread_height(look, a, b);
+        let (ha, hb) = (tread_height(look, a + e, b), tread_height(look, a, b + e));
+        // Normal from the relief's slope (height in tread periods' tenths).
+        let k = relief * look.tread_period_mm * 0.6;
+        let (gx, gy) = ((ha - h0) / e * k, (hb - h0) / e * k);
+        let nl = (gx * gx + gy * gy + 1.0).sqrt();
+        let n = [-gx / nl, -gy / nl, 1.0 / nl];
+        let grain = 1.0 + look.grain * 2.0 * (lat.sample(fx / 2.5 + 100.0, fy / 2.5 + 100.0) - 0.5);
+        let base = match (look.second_colour, split_at) {
+            (Some((c2, _, _)), Some((at, heel))) if (sx < at) == heel => c2,
+            _ => look.sole_colour,
+        };
+        let albedo_sole = base.map(|v| v * (1.0 - look.tread_depth * 0.5 * (1.0 - h0)) * grain);
+        let mut diffuse = look.ambient;
+        let mut spec = [0f32; 3];
+        for light in &look.lights {
+            let [lx, ly, lz] = light.pos;
+            let (dx, dy) = (lx - x as f32, ly - y as f32);
+            let d = (dx * dx + dy * dy + lz * lz).sqrt();
+            let l = [dx / d, dy / d, lz / d];
+            let t = (lz / d) * (lz / d);
+            let ndl = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+            let hv = [l[0], l[1], l[2] + 1.0];
+            let hn = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2]).sqrt();
+            let ndh = ((n[0] * hv[0] + n[1] * hv[1] + n[2] * hv[2]) / hn).max(0.0);
+            let s = look.sheen * ndh.powf(look.shininess) * t;
             for c in 0..3 {
-                let top = (albedo_sole[c] * diffuse[c] + spec[c]) * 255.0;
-                let flat: f32 = look.ambient[c] + look.lights.iter().map(|l| l.colour[c] * 0.9).sum::<f32>();
-                let flash = look.flash_colour[c] * flat * 255.0;
-                let flash = flash * (1.0 - look.flash_alpha) + px[c] * look.flash_alpha;
-                px[c] = px[c] * (1.0 - cf) + top * cn + flash * (cf - cn);
+                diffuse[c] += light.colour[c] * ndl * t;
+                spec[c] += light.colour[c] * s;
             }
         }
-    }
+        let px = &mut data[i * 3..i * 3 + 3];
+        for c in 0..3 {
+            let top = (albedo_sole[c] * diffuse[c] + spec[c]) * 255.0;
+            let flat: f32 = look.ambient[c] + look.lights.iter().map(|l| l.colour[c] * 0.9).sum::<f32>();
+            let flash = look.flash_colour[c] * flat * 255.0;
+            let flash = flash * (1.0 - look.flash_alpha) + px[c] * look.flash_alpha;
+            px[c] = px[c] * (1.0 - cf) + top * cn + flash * (cf - cn);
+        }
+    });
 
     // Clamps: a metal ring with a darker screw head and its slot, a highlight.
     let lit: [f32; 3] = std::array::from_fn(|c| look.ambient[c] + look.lights.iter().map(|l| l.colour[c]).sum::<f32>());

@@ -45,7 +45,24 @@ impl World {
 
     /// Parses and checks a world recipe.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        let world: World = toml::from_str(text).map_err(|e| format!("not a world recipe: {}", e.message()))?;
+        let bad = |e: toml::de::Error| format!("not a world recipe: {}", e.message());
+        let mut table: toml::Table = toml::from_str(text).map_err(bad)?;
+        let appearance = match table.remove("appearance") {
+            Some(toml::Value::String(a)) => a,
+            Some(other) => return Err(format!("appearance = {other}: want \"default\", \"random\" or \"heldout\"")),
+            None => return Err("no `appearance` key: want \"default\", \"random\" or \"heldout\"".into()),
+        };
+        // The rest of the table is the appearance model's settings, every key known.
+        let rest = toml::to_string(&table).map_err(|e| e.to_string())?;
+        let world = match appearance.as_str() {
+            "default" => match table.keys().next() {
+                Some(k) => return Err(format!("unknown key `{k}`: the default world has no settings")),
+                None => World::Default,
+            },
+            "random" => World::Random(Box::new(toml::from_str(&rest).map_err(bad)?)),
+            "heldout" => World::Heldout(toml::from_str(&rest).map_err(bad)?),
+            other => return Err(format!("appearance = {other:?}: want \"default\", \"random\" or \"heldout\"")),
+        };
         match &world {
             World::Default => {}
             World::Random(w) => w.check()?,
@@ -112,5 +129,9 @@ mod tests {
         assert!(e.contains("sole.lightness"), "{e}");
         let e = World::from_toml(&format!("{text}\nglitter = 3\n")).unwrap_err();
         assert!(e.contains("glitter"), "{e}");
+        for world in ["default", "heldout"] {
+            let e = World::from_toml(&format!("appearance = \"{world}\"\nglitter = 3\n")).unwrap_err();
+            assert!(e.contains("glitter"), "{world}: {e}");
+        }
     }
 }

@@ -12,11 +12,9 @@ cargo build --release --locked -q -p toolchain
 tc=target/release/toolchain
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
-for world in random default heldout; do
-  data=datasets/generated/eval-1000-$world
-  [ -f "$data/annotations/test.json" ] ||
-    $tc gen-soles --quiet --n 1000 --seed 100 --world "recipes/world-$world.toml" --out "$data"
-done
+# shellcheck source=scripts/worlds-data.sh
+source scripts/worlds-data.sh
+worlds_data
 sets=("random val" "default test" "heldout test")
 stages=("default|" "no edge refinement|--edges none" "no shadow band|--shadow-band keep" "no colour band|--colour-band keep")
 for s in "${sets[@]}"; do

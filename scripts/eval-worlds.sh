@@ -17,10 +17,11 @@ cargo build --release --locked -q -p toolchain
 tc=target/release/toolchain
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
+# shellcheck source=scripts/worlds-data.sh
+source scripts/worlds-data.sh
+worlds_data
 for world in default random heldout; do
   data=datasets/generated/eval-1000-$world
-  [ -f "$data/annotations/test.json" ] ||
-    $tc gen-soles --quiet --n 1000 --seed 100 --world "recipes/world-$world.toml" --out "$data"
   for p in learned classic; do
     if [ "$p" = learned ]; then args=(--checkpoint "$seg"); else args=(--segmenter otsu --reconstruct closing); fi
     for m in segm-iou burrs path-error; do

@@ -582,6 +582,9 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
         (lo + f64::from(f) * (hi - lo), heel)
     });
     let relief = look.tread_depth * 0.8;
+    // The flash's light: flat, under the ambient and every light.
+    let flat: [f32; 3] =
+        std::array::from_fn(|c| look.ambient[c] + look.lights.iter().map(|l| l.colour[c] * 0.9).sum::<f32>());
     crate::render::for_sole_pixels(geom, (&full, &nominal), (w, h), |i, (cf, cn), (sx, sy)| {
         let (x, y) = (i % w, i / w);
         let (fx, fy) = (sx as f32, sy as f32);
@@ -621,8 +624,7 @@ pub fn radiance(geom: &SceneGeometry, look: &RandomLook, width: u32, height: u32
         let px = &mut data[i * 3..i * 3 + 3];
         for c in 0..3 {
             let top = (albedo_sole[c] * diffuse[c] + spec[c]) * 255.0;
-            let flat: f32 = look.ambient[c] + look.lights.iter().map(|l| l.colour[c] * 0.9).sum::<f32>();
-            let flash = look.flash_colour[c] * flat * 255.0;
+            let flash = look.flash_colour[c] * flat[c] * 255.0;
             let flash = flash * (1.0 - look.flash_alpha) + px[c] * look.flash_alpha;
             px[c] = px[c] * (1.0 - cf) + top * cn + flash * (cf - cn);
         }

@@ -31,7 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let seen = if truth {
             let raw = formats::rle::decode(&ann.segmentation.counts, img.width, img.height).ok_or("bad RLE")?;
-            planner::template::single_sole(&raw)?
+            planner::template::single_sole(&raw, Default::default())?
         } else {
             let rgb = formats::image::read_png(&data.join("images/test").join(&img.file_name))?.into_rgb();
             let grey = geom::threshold::rgb_to_grey(&rgb);

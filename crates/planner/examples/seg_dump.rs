@@ -9,7 +9,7 @@ fn main() {
     let (w, h) = (img.width, img.height);
     let grey = planner::template::grey_of(&img);
     let raw = planner::segment::Segmenter::Otsu.raw(&grey, w, h);
-    let otsu = planner::template::single_sole(&raw).expect("one sole");
+    let otsu = planner::template::single_sole(&raw, Default::default()).expect("one sole");
     let band = geom::watershed::Band {
         inside_px: args.get(3).map_or(10.0, |v| v.parse().expect("inside")),
         outside_px: args.get(4).map_or(5.0, |v| v.parse().expect("outside")),

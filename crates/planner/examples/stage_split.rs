@@ -47,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let Ok(pred) = seg.predict(&rgb, w, h) else { continue };
         tick(0);
-        let Ok(single) = planner::template::single_sole(&pred.raw) else { continue };
+        let Ok(single) = planner::template::single_sole(&pred.raw, Default::default()) else { continue };
         tick(1);
         let _refined = geom::watershed::refine(&rgb, 3, &single, planner::pipeline::EDGE_BAND);
         tick(2);

@@ -7,7 +7,7 @@ use crate::model::SegModel;
 use crate::nurbs::Curve;
 use crate::path::{self, Order};
 use crate::segment::Segmenter;
-use crate::template::{Template, single_sole};
+use crate::template::{SoleLimits, Template, single_sole};
 use geom::{Camera, Mask, Point, polygon};
 use nalgebra::{Matrix3, Vector3};
 use std::time::Instant;
@@ -532,7 +532,8 @@ impl Planner {
     /// then each of [`Planner::mask_stages`] in order on `image` (`channels` interleaved
     /// values a pixel), its result cleaned to the largest component with holes filled.
     pub fn sole_mask(&self, raw: &Mask, image: &[u8], channels: usize) -> Result<Mask, PlanError> {
-        let mut mask = single_sole(raw)?;
+        let limits = SoleLimits::of(&self.camera);
+        let mut mask = single_sole(raw, limits)?;
         // The clamps' discs, found once on the mask the first trim sees, serve every trim.
         let mut discs = None;
         let cleaned = |mask: Mask, trimmed: Option<Mask>| trimmed.map_or(mask, |t| clean_in_window(&t));
@@ -542,7 +543,7 @@ impl Planner {
                     let grown =
                         clean_in_window(&geom::watershed::refine(image, channels, &mask, edge_band_of(&self.camera)));
                     // The refinement may grow the outline onto the photo's edge: the sole is cut.
-                    if crate::template::near_edge(&grown) {
+                    if crate::template::near_edge(&grown, limits) {
                         return Err(PlanError::CutByBorder);
                     }
                     grown
@@ -906,16 +907,28 @@ mod tests {
     fn a_sole_near_the_photos_edge_is_cut() {
         let mut m = Mask::new(100, 80);
         m.fill_disc(Point::new(50.0, 40.0), 20.0);
-        assert!(!crate::template::near_edge(&m));
+        let limits = SoleLimits::default();
+        assert_eq!(limits, SoleLimits { min_area_px: 1500, edge_margin_px: 3 });
+        assert!(!crate::template::near_edge(&m, limits));
         // Two rows short of the top edge, as the network's mask of a sole the edge crosses.
         for x in 30..70 {
             m.set(x, 2, true);
         }
-        assert!(crate::template::near_edge(&m));
+        assert!(crate::template::near_edge(&m, limits));
         let mut r = Mask::new(100, 80);
         r.fill_disc(Point::new(80.0, 40.0), 17.0);
-        assert!(crate::template::near_edge(&r), "within 3 px of the right edge");
-        assert!(!crate::template::near_edge(&Mask::new(10, 10)));
+        assert!(crate::template::near_edge(&r, limits), "within 3 px of the right edge");
+        assert!(!crate::template::near_edge(&Mask::new(10, 10), limits));
+        // The same millimetres on a camera twice as close: 6 px.
+        let near = Camera { z_c_mm: 200.0, ..Camera::default() };
+        assert_eq!(SoleLimits::of(&near), SoleLimits { min_area_px: 6000, edge_margin_px: 6 });
+        let mut q = Mask::new(100, 80);
+        q.fill_disc(Point::new(50.0, 40.0), 20.0);
+        for x in 30..70 {
+            q.set(x, 5, true);
+        }
+        assert!(!crate::template::near_edge(&q, limits));
+        assert!(crate::template::near_edge(&q, SoleLimits::of(&near)));
     }
 
     #[test]

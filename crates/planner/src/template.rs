@@ -22,19 +22,54 @@ pub struct Template {
     pub tip: Point,
 }
 
-/// The minimum sole size in a photo, pixels.
-pub const MIN_SOLE_PX: u64 = 1500;
+/// The smallest sole a photo may show, mm² on the working plane (1500 px on the default
+/// camera; the smallest template sole covers about 20 times as much).
+pub const MIN_SOLE_MM2: f64 = 634.5;
+
+/// The free space a sole's mask keeps from every edge of the photo, mm on the working
+/// plane (3 px on the default camera). Nearer, the sole is taken as cut by the edge: a
+/// threshold's mask reaches a crossed edge, a segmentation network trained with shifted
+/// photos (`augment.shift`) stops a pixel or two short of it, and the closing of the
+/// clean-up erodes a crossed edge by a pixel.
+pub const EDGE_MARGIN_MM: f64 = 2.0;
+
+/// [`MIN_SOLE_MM2`] and [`EDGE_MARGIN_MM`] in pixels of one camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SoleLimits {
+    /// The smallest sole, pixels.
+    pub min_area_px: u64,
+    /// The free space kept from every edge, pixels (at least one).
+    pub edge_margin_px: u32,
+}
+
+impl SoleLimits {
+    /// The limits on `camera`'s working plane.
+    pub fn of(camera: &geom::Camera) -> Self {
+        let s = camera.fx / camera.z_c_mm;
+        Self {
+            min_area_px: (MIN_SOLE_MM2 * s * s).round() as u64,
+            edge_margin_px: (EDGE_MARGIN_MM * s).round().max(1.0) as u32,
+        }
+    }
+}
+
+impl Default for SoleLimits {
+    /// The default camera's: 1500 px and 3 px.
+    fn default() -> Self {
+        Self::of(&geom::Camera::default())
+    }
+}
 
 /// Checks a segmented photo: exactly one sole, inside the frame. Returns the cleaned
 /// mask of that sole.
-pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
+pub fn single_sole(raw: &Mask, limits: SoleLimits) -> Result<Mask, PlanError> {
     // The clean-up of segment::clean_up, done once: closing, components, the largest
     // kept, holes filled.
     let closed = geom::morph::close_square(raw, 1);
     let (labels, comps) = contour::components(&closed);
     let (best, largest) =
         comps.iter().enumerate().max_by_key(|(_, c)| c.0).map_or((0, 0), |(i, c)| (i as u32 + 1, c.0));
-    if largest < MIN_SOLE_PX {
+    if largest < limits.min_area_px {
         return Err(PlanError::NoSole(largest));
     }
     // A second region of more than a quarter of the largest is another sole.
@@ -44,24 +79,17 @@ pub fn single_sole(raw: &Mask) -> Result<Mask, PlanError> {
     }
     let data = labels.iter().map(|&l| u8::from(l == best)).collect();
     let sole = geom::morph::fill_holes(&Mask::from_raw(raw.width(), raw.height(), data)?);
-    if near_edge(&sole) {
+    if near_edge(&sole, limits) {
         return Err(PlanError::CutByBorder);
     }
     Ok(sole)
 }
 
-/// The free space a sole's mask keeps from every edge of the photo, pixels. Nearer, the
-/// sole is taken as cut by the edge: a threshold's mask reaches a crossed edge, but a
-/// segmentation network reads its first rows and columns through zero padding (the
-/// shipped one, at half resolution, stops 2 px short of a top or left edge the sole
-/// crosses), and the closing of the clean-up erodes a crossed edge by a pixel.
-pub const EDGE_MARGIN_PX: u32 = 3;
-
-/// Whether `mask` has a pixel within [`EDGE_MARGIN_PX`] of the image's edge (an empty
-/// mask has none).
-pub fn near_edge(mask: &Mask) -> bool {
+/// Whether `mask` has a pixel within the limits' edge margin of the image's edge (an
+/// empty mask has none).
+pub fn near_edge(mask: &Mask, limits: SoleLimits) -> bool {
     let Some([x0, y0, x1, y1]) = mask.bounds() else { return false };
-    let m = EDGE_MARGIN_PX;
+    let m = limits.edge_margin_px;
     x0 < m || y0 < m || x1 + m >= mask.width() || y1 + m >= mask.height()
 }
 
@@ -91,7 +119,7 @@ impl Template {
     pub fn from_grey(class: &str, grey: &[u8], width: u32, height: u32) -> Result<Self, PlanError> {
         let bad = |msg: String| PlanError::BadTemplate { class: class.into(), msg };
         let raw = Segmenter::Otsu.raw(grey, width, height);
-        let sole = single_sole(&raw).map_err(|e| bad(e.to_string()))?;
+        let sole = single_sole(&raw, SoleLimits::default()).map_err(|e| bad(e.to_string()))?;
         let outline = mask_outline(&sole).map_err(|e| bad(e.to_string()))?;
         Self::from_outline(class, &outline)
     }

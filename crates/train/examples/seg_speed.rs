@@ -1,7 +1,8 @@
 //! Times the segmentation network: inference with Burn and as the planner runs it
 //! (`SegNet::to_cpu`, direct convolutions), and a training step (forward, backward,
-//! Adam) at a batch size, for the CPU preset. `cargo run --release -p train --example
-//! seg_speed -- [batch] [height] [width]`.
+//! Adam) at a batch size, for the CPU preset or a config file's `[model]` (a recipe).
+//! `cargo run --release -p train --example seg_speed -- [batch] [height] [width]
+//! [recipe.toml]`.
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor};
 use models::seg::SegConfig;
@@ -12,7 +13,19 @@ fn main() {
     let b = args.first().copied().unwrap_or(4);
     let h = args.get(1).copied().unwrap_or(480);
     let w = args.get(2).copied().unwrap_or(640);
-    let cfg = SegConfig::cpu(vec!["a".into(), "b".into(), "c".into()]);
+    let classes = vec!["a".into(), "b".into(), "c".into()];
+    let cfg = match std::env::args().skip(1).find(|a| a.ends_with(".toml")) {
+        Some(path) => {
+            let text = std::fs::read_to_string(&path).expect("the recipe");
+            let recipe: toml::Value = toml::from_str(&text).expect("a TOML recipe");
+            let m = &recipe["model"];
+            let int = |k: &str| m[k].as_integer().expect("an integer") as usize;
+            let widths: Vec<usize> = m["widths"].as_array().expect("widths").iter().map(|v| v.as_integer().expect("a width") as usize).collect();
+            SegConfig { widths: widths.try_into().expect("five widths"), fpn: int("fpn"), refine: int("refine"), ..SegConfig::cpu(classes) }
+        }
+        None => SegConfig::cpu(classes),
+    };
+    println!("widths {:?}, fpn {}, refine {}", cfg.widths, cfg.fpn, cfg.refine);
     let device = Device::flex();
     let net = cfg.init(&device);
     let x = Tensor::<4>::zeros([1, 3, h, w], &device);

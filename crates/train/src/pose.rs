@@ -138,6 +138,7 @@ impl Augment {
             blur: self.blur,
             noise: self.noise,
             flip: false,
+            shift: 0.0,
         }
     }
 }

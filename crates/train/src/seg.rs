@@ -98,7 +98,7 @@ pub struct LossWeights {
     pub keypoints: f32,
 }
 
-/// Photometric and flip augmentation (ranges are symmetric in log space).
+/// Photometric, flip and shift augmentation (ranges are symmetric in log space).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Augment {
@@ -116,6 +116,12 @@ pub struct Augment {
     pub noise: f32,
     /// Random horizontal and vertical flips (the class of a sole does not change with its side).
     pub flip: bool,
+    /// Probability of translating the photo and its mask by up to a quarter of the image
+    /// each way, the edges replicated. gen-soles keeps every sole clear of the frame, so
+    /// without it a network never sees a sole cross an edge and learns to stop short of
+    /// one (the planner then cannot tell a cut sole from a whole one).
+    #[serde(default)]
+    pub shift: f32,
 }
 
 /// One training image of the index.
@@ -221,6 +227,15 @@ fn load_item(
                 kp[3] = (h - 1) as f32 - kp[3];
             }
         }
+        if a.shift > 0.0 && rng.random::<f32>() < a.shift {
+            let (qx, qy) = ((w / 4) as i64, (h / 4) as i64);
+            let (dx, dy) = (rng.random_range(-qx..=qx), rng.random_range(-qy..=qy));
+            shift(&mut x, 3, w, h, (dx, dy));
+            shift(&mut m, 1, w, h, (dx, dy));
+            for (i, k) in kp.iter_mut().enumerate() {
+                *k += if i % 2 == 0 { dx } else { dy } as f32;
+            }
+        }
     }
     if ds == 1 && w.is_multiple_of(SegConfig::STRIDE) && h.is_multiple_of(SegConfig::STRIDE) {
         return Ok((x, m, kp));
@@ -264,6 +279,22 @@ fn flip(v: &mut [f32], planes: usize, w: usize, h: usize, horizontal: bool) {
             for y in 0..h / 2 {
                 let (top, bottom) = plane.split_at_mut((h - 1 - y) * w);
                 top[y * w..(y + 1) * w].swap_with_slice(&mut bottom[..w]);
+            }
+        }
+    }
+}
+
+/// Moves each of `planes` planes by `(dx, dy)` pixels, the uncovered part taking the
+/// nearest edge pixel of the source.
+fn shift(v: &mut [f32], planes: usize, w: usize, h: usize, (dx, dy): (i64, i64)) {
+    let (wi, hi) = (w as i64, h as i64);
+    for p in 0..planes {
+        let plane = &mut v[p * w * h..(p + 1) * w * h];
+        let src = plane.to_vec();
+        for (y, row) in plane.chunks_exact_mut(w).enumerate() {
+            let sy = (y as i64 - dy).clamp(0, hi - 1) as usize;
+            for (x, out) in row.iter_mut().enumerate() {
+                *out = src[sy * w + (x as i64 - dx).clamp(0, wi - 1) as usize];
             }
         }
     }
@@ -603,6 +634,22 @@ mod tests {
         assert_eq!(a[5], 5.0);
         flip(&mut a, 1, w, h, false);
         assert_eq!(a, v);
+    }
+
+    #[test]
+    fn a_shift_moves_pixels_and_replicates_the_edge() {
+        let (w, h) = (4, 3);
+        let v: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        let mut a = v.clone();
+        shift(&mut a, 1, w, h, (1, 0));
+        assert_eq!(&a[..4], &[0.0, 0.0, 1.0, 2.0]);
+        let mut b = v.clone();
+        shift(&mut b, 1, w, h, (0, -1));
+        assert_eq!(&b[..4], &v[4..8]);
+        assert_eq!(&b[8..], &v[8..]);
+        let mut c = v.clone();
+        shift(&mut c, 1, w, h, (0, 0));
+        assert_eq!(c, v);
     }
 
     #[test]

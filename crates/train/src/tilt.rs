@@ -196,6 +196,7 @@ impl TiltAugment {
             blur: self.blur,
             noise: self.noise,
             flip: false,
+            shift: 0.0,
         }
     }
 

@@ -48,7 +48,7 @@ fn check_as_the_readme_asks(path: &std::path::Path, t: &planner::template::Templ
     let (w, h) = (img.width, img.height);
     let rgb = img.into_rgb();
     let grey = geom::threshold::rgb_to_grey(&rgb);
-    let sole = planner::template::single_sole(&planner::segment::Segmenter::Otsu.raw(&grey, w, h))?;
+    let sole = planner::template::single_sole(&planner::segment::Segmenter::Otsu.raw(&grey, w, h), Default::default())?;
     let far = geom::morph::dilate_square(&sole, 10);
     let (mut greys, mut chromas) = (Vec::new(), Vec::new());
     for (i, &m) in far.as_raw().iter().enumerate() {

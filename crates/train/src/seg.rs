@@ -652,6 +652,34 @@ mod tests {
         assert_eq!(c, v);
     }
 
+    /// `augment.shift` moves the photo, its mask and keypoints together; at 0 it is off.
+    #[test]
+    fn load_item_shifts_photo_mask_and_keypoints_together() {
+        use rand::SeedableRng;
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (64usize, 32usize);
+        let mut mask = geom::Mask::new(w as u32, h as u32);
+        mask.fill_disc(geom::Point::new(30.0, 16.0), 6.0);
+        let rgb: Vec<u8> = mask.as_raw().iter().flat_map(|&b| [if b != 0 { 20u8 } else { 200 }; 3]).collect();
+        let path = dir.path().join("a.png");
+        formats::image::write_png(&path, w as u32, h as u32, formats::image::Channels::Rgb, &rgb).unwrap();
+        let it = Item { path, rle: formats::rle::encode(&mask), class: 0, keypoints: [30.0, 16.0, 36.0, 16.0] };
+        let quiet = Augment { brightness: 0.0, contrast: 0.0, colour: 0.0, gamma: 0.0, blur: 0.0, noise: 0.0, flip: false, shift: 0.0 };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (x0, m0, k0) = load_item(&it, (w, h), 1, Some((&quiet, &mut rng))).unwrap();
+        assert_eq!(k0, it.keypoints, "shift 0 leaves the photo alone");
+        let shifting = Augment { shift: 1.0, ..quiet };
+        let (x1, m1, k1) = load_item(&it, (w, h), 1, Some((&shifting, &mut rng))).unwrap();
+        let (dx, dy) = (k1[0] - k0[0], k1[1] - k0[1]);
+        assert!(dx != 0.0 || dy != 0.0, "shift 1 moves every photo");
+        assert_eq!((k1[2] - k0[2], k1[3] - k0[3]), (dx, dy));
+        // The sole's pixel under the moved centre keypoint, in the photo and the mask.
+        let at = |v: &[f32], u: f32, v_: f32| v[v_ as usize * w + u as usize];
+        assert_eq!(at(&m1, k1[0], k1[1]), at(&m0, k0[0], k0[1]));
+        assert_eq!(at(&x1, k1[0], k1[1]), at(&x0, k0[0], k0[1]));
+        assert_ne!(m1, m0);
+    }
+
     #[test]
     fn soft_labels_sum_to_one_and_their_peak_reads_the_keypoint_back() {
         // A 64 x 48 input, stride 4: 16 x 12 cells.

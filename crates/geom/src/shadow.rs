@@ -799,9 +799,8 @@ pub(crate) mod tests {
         /// the bite it leaves, within 2 px (Kasa's fit runs short on a short arc). Where
         /// the bite is a shallow dent the closing's 24 px disc nearly fits into, no clamp
         /// is found: on an end whose curvature radius is near the clamp's own (29 px
-        /// here), or for a disc of over 20 px centred farther outside (gen-soles' reach
-        /// 13.8-21.5 px, 0.3 radii either way). The tuning split's clamps: 12 of 1590
-        /// missed.
+        /// here), or for a disc of over 20 px centred farther outside (measurements:
+        /// docs/experiments.md).
         #[test]
         fn a_clamp_is_recovered_from_its_bite(
             side in 0..2u8, u in 0.0f64..1.0, r in 14.0f64..20.0, off in -0.3f64..0.2,

@@ -335,10 +335,10 @@ pub fn match_templates_of(
         .collect();
     starts.sort_by(|a, b| b.0.total_cmp(&a.0));
     // A reading that starts far below the other reading of the same template and foot
-    // (heel and toe swapped) does not descend: measured on the 49 unclamped standard-light
-    // test masks of gen-soles --seed 100, true and Otsu's, the rectangle's wrong reading
-    // starts 0.10-0.29 below the right one and never overtakes it, while the other foot
-    // may start 0.07 below the right one and overtake it, so feet are not compared here.
+    // (heel and toe swapped) does not descend: the rectangle's wrong reading starts well
+    // below the right one and never overtakes it, while the other foot may start a little
+    // below the right one and overtake it, so feet are not compared here (measurements:
+    // docs/experiments.md).
     let flipped_far_below = |s: &(f64, usize, Pose)| starts.iter().any(|o| o.1 == s.1 && o.0 > s.0 + FLIP_MARGIN);
     let starts: Vec<(f64, usize, Pose)> = starts.iter().filter(|s| !flipped_far_below(s)).copied().collect();
     let mut best_fit = 0.0;

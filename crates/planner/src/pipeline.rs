@@ -805,8 +805,8 @@ mod tests {
 
     #[test]
     fn a_shadow_is_told_from_the_sole_by_its_colour_not_its_grey() {
-        // A grey-purple sole on sand under the brighter light (gen-soles seed 7, image
-        // 2759): its shadow, the sand darkened, has the sole's grey.
+        // A grey-purple sole on sand under the brighter light: its shadow, the sand
+        // darkened, has the sole's grey.
         let (sole, bg) = ([182.0, 172.0, 167.0], [229.0, 216.0, 194.0]);
         let shade = |k: f64| bg.map(|v| k * v);
         assert!(shadow_like(shade(0.82), sole, bg));

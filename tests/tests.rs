@@ -3,6 +3,7 @@
 // Helpers outside #[test] functions panic on failure too: that is how a test fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod camera;
 mod demos;
 mod eval;
 mod gen_occlusions;

@@ -18,8 +18,9 @@ pub struct CameraFile {
     /// `[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`.
     #[serde(rename = "K")]
     pub k: [[f64; 3]; 3],
-    /// `[k1, k2, p1, p2, k3]`.
-    pub dist: [f64; 5],
+    /// `[k1, k2, p1, p2]`, `[k1, k2, p1, p2, k3]` or `[k1, k2, p1, p2, k3, k4, k5, k6]`
+    /// (OpenCV's 4-, 5- and 8-coefficient models); written with 5 unless `k4..k6` are set.
+    pub dist: Vec<f64>,
     /// Camera-to-plane distance, mm.
     pub z_c_mm: f64,
     /// Camera to robot base (a fixed camera).
@@ -45,7 +46,7 @@ impl CameraFile {
             width: cam.width,
             height: cam.height,
             k: [[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]],
-            dist: cam.dist,
+            dist: if cam.dist[5..].iter().all(|&k| k == 0.0) { cam.dist[..5].to_vec() } else { cam.dist.to_vec() },
             z_c_mm: cam.z_c_mm,
             t_base_cam: Some(from_matrix(&cam.t_base_cam)),
             t_flange_cam: None,
@@ -60,6 +61,11 @@ impl CameraFile {
         let k = self.k;
         if k[0][1] != 0.0 || k[1][0] != 0.0 || k[2] != [0.0, 0.0, 1.0] {
             return Err(bad("K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]".into()));
+        }
+        let mut dist = [0.0; 8];
+        match self.dist.len() {
+            4 | 5 | 8 => dist[..self.dist.len()].copy_from_slice(&self.dist),
+            n => return Err(bad(format!("dist has {n} coefficients; OpenCV's models have 4, 5 or 8"))),
         }
         let t_base_cam = match (&self.t_base_cam, &self.t_flange_cam, flange_pose) {
             (Some(_), Some(_), _) => {
@@ -79,7 +85,7 @@ impl CameraFile {
             fy: k[1][1],
             cx: k[0][2],
             cy: k[1][2],
-            dist: self.dist,
+            dist,
             z_c_mm: self.z_c_mm,
             t_base_cam,
         };
@@ -114,6 +120,17 @@ mod tests {
         assert!(e.contains("camera.json") && e.contains("flange pose"), "{e}");
         let pose = Matrix4::identity();
         assert_eq!(f.to_camera(&p, Some(&pose)).unwrap(), Camera::default());
+        // 4 and 8 coefficients read; 8 written back as 8, 5 as 5; 6 refused by name.
+        let mut g = CameraFile::from_camera(&Camera::default());
+        assert_eq!(g.dist.len(), 5);
+        g.dist = vec![0.1, -0.2, 0.001, 0.002];
+        assert_eq!(g.to_camera(&p, None).unwrap().dist, [0.1, -0.2, 0.001, 0.002, 0.0, 0.0, 0.0, 0.0]);
+        g.dist = vec![0.1, -0.2, 0.001, 0.002, 0.03, 0.01, 0.0, 0.0];
+        let rational = g.to_camera(&p, None).unwrap();
+        assert_eq!(CameraFile::from_camera(&rational).dist.len(), 8);
+        g.dist = vec![0.0; 6];
+        let e = g.to_camera(&p, None).unwrap_err().to_string();
+        assert!(e.contains("camera.json") && e.contains("6 coefficients"), "{e}");
         std::fs::write(&p, "{\"width\": 640}").unwrap();
         assert!(read_camera(&p, None).unwrap_err().to_string().contains("camera.json"));
     }

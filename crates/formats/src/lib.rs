@@ -4,6 +4,7 @@
 //! per-image truth of `gen-soles` ([`truth`]).
 
 pub mod bop;
+pub mod calibration;
 pub mod camera;
 pub mod coco;
 pub mod error;

@@ -1,7 +1,8 @@
 //! The pinhole camera over the working plane, and pixel <-> base-frame mm mappings.
 //!
 //! OpenCV conventions: camera `x` right, `y` down, `z` forward; distortion
-//! `[k1, k2, p1, p2, k3]` (Brown-Conrady). The camera looks straight down at the working
+//! `[k1, k2, p1, p2, k3, k4, k5, k6]` (Brown-Conrady, with OpenCV's rational radial term;
+//! `k4..k6` zero for its 4- and 5-coefficient models). The camera looks straight down at the working
 //! plane from `z_c_mm`, so a pixel maps to the camera point `(x, y, z_c_mm)`;
 //! `t_base_cam` maps camera points to the robot base frame (Sec. IV-4 of the paper).
 
@@ -23,8 +24,8 @@ pub struct Camera {
     pub cx: f64,
     /// Principal point `v`.
     pub cy: f64,
-    /// `[k1, k2, p1, p2, k3]`.
-    pub dist: [f64; 5],
+    /// `[k1, k2, p1, p2, k3, k4, k5, k6]`, OpenCV's order.
+    pub dist: [f64; 8],
     /// Distance from the camera centre to the working plane along the optical axis, mm.
     pub z_c_mm: f64,
     /// Camera frame to robot base frame, mm.
@@ -51,7 +52,7 @@ impl Default for Camera {
             fy: 615.0,
             cx: 320.0,
             cy: 240.0,
-            dist: [0.0; 5],
+            dist: [0.0; 8],
             z_c_mm: 400.0,
             t_base_cam: t,
         }
@@ -124,9 +125,9 @@ impl Camera {
     }
 
     fn distort(&self, x: f64, y: f64) -> (f64, f64) {
-        let [k1, k2, p1, p2, k3] = self.dist;
+        let [k1, k2, p1, p2, k3, k4, k5, k6] = self.dist;
         let r2 = x * x + y * y;
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let radial = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)));
         (
             x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
             y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
@@ -215,7 +216,7 @@ mod tests {
         assert!(c.validate().is_err());
         // Finite but absurd values, whose mappings overflow (issue 40): refused.
         assert!(Camera { fx: 1e-300, ..Camera::default() }.validate().is_err());
-        assert!(Camera { dist: [1e300, 0.0, 0.0, 0.0, 0.0], ..Camera::default() }.validate().is_err());
+        assert!(Camera { dist: [1e300, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], ..Camera::default() }.validate().is_err());
         assert!(Camera { cx: f64::INFINITY, ..Camera::default() }.validate().is_err());
         let mut far = Camera::default();
         far.t_base_cam[(0, 3)] = 1e308;

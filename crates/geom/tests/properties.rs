@@ -192,11 +192,13 @@ proptest! {
         prop_assert!(!rect::near_convex(&hull, q + out * (margin * (1.0 + over)), margin));
     }
 
-    /// pixel -> base mm -> pixel round-trips, with distortion and any camera pose.
+    /// pixel -> base mm -> pixel round-trips, with distortion (OpenCV's rational model
+    /// included) and any camera pose.
     #[test]
     fn pixel_mm_pixel_round_trips(
         u in 0.0f64..640.0, v in 0.0f64..480.0,
         k1 in -0.15f64..0.15, k2 in -0.05f64..0.05, p1 in -0.002f64..0.002, p2 in -0.002f64..0.002,
+        k3 in -0.02f64..0.02, k4 in -0.1f64..0.1, k5 in -0.02f64..0.02,
         rx in -3.0f64..3.0, ry in -3.0f64..3.0, rz in -3.0f64..3.0, t in prop::array::uniform3(-800.0f64..800.0),
         z in 200.0f64..900.0,
     ) {
@@ -206,7 +208,7 @@ proptest! {
         m[(0, 3)] = t[0];
         m[(1, 3)] = t[1];
         m[(2, 3)] = t[2];
-        let cam = Camera { dist: [k1, k2, p1, p2, 0.0], z_c_mm: z, t_base_cam: m, ..Camera::default() };
+        let cam = Camera { dist: [k1, k2, p1, p2, k3, k4, k5, 0.0], z_c_mm: z, t_base_cam: m, ..Camera::default() };
         cam.validate().unwrap();
         let px = Point::new(u, v);
         let base: Point3 = cam.pixel_to_base(px).unwrap();

@@ -40,8 +40,10 @@ pub enum Command {
     /// Finishes a dataset generated in shards (`--shard I/N`): the COCO files of
     /// gen-soles, `pairs.jsonl` of gen-occlusions.
     MergeShards(MergeShardsArgs),
-    /// Weights trained elsewhere into a checkpoint folder: a reference PyTorch pix2pix
-    /// generator (`torch.save(netG.state_dict())`).
+    /// What other tools made, into the toolchain's files: a reference PyTorch pix2pix
+    /// generator (`torch.save(netG.state_dict())`) into a checkpoint folder, an OpenCV or
+    /// ROS camera calibration into camera.json.
+    #[command(subcommand)]
     Import(ImportArgs),
     /// A checkpoint's weights for other frameworks.
     Export(ExportArgs),
@@ -59,19 +61,21 @@ pub struct SealArgs {
     pub dirs: Vec<PathBuf>,
 }
 
-/// What `import` reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ImportModel {
+/// `import`: what it reads.
+#[derive(Debug, Subcommand)]
+pub enum ImportArgs {
     /// A `UnetGenerator` of junyanz/pytorch-CycleGAN-and-pix2pix (BatchNorm; `unet_256`,
     /// `unet_128` or another depth and `ngf`, read from the file).
-    Pix2pix,
+    Pix2pix(ImportPix2pixArgs),
+    /// A camera calibration: OpenCV's `cv::FileStorage` YAML or XML (`camera_matrix`,
+    /// `distortion_coefficients`: 4, 5 or 8) or ROS camera_info YAML, and optionally a
+    /// hand-eye result (easy_handeye or easy_handeye2 YAML, metres) into camera.json.
+    Camera(ImportCameraArgs),
 }
 
-/// `import`.
+/// `import pix2pix`.
 #[derive(Debug, Args)]
-pub struct ImportArgs {
-    /// Which model.
-    pub model: ImportModel,
+pub struct ImportPix2pixArgs {
     /// The `.pth` state_dict (`latest_net_G.pth` in the reference's checkpoints).
     #[arg(long)]
     pub pth: PathBuf,
@@ -82,6 +86,29 @@ pub struct ImportArgs {
     #[arg(long)]
     pub size: Option<usize>,
     /// Replace a checkpoint already in `--out`.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// `import camera`.
+#[derive(Debug, Args)]
+pub struct ImportCameraArgs {
+    /// The calibration file (OpenCV YAML/XML or ROS camera_info YAML).
+    #[arg(long = "from")]
+    pub from: PathBuf,
+    /// A hand-eye calibration (easy_handeye's `eye_on_hand` + `transformation`, or
+    /// easy_handeye2's `calibration_type` + `transform`): eye in hand gives
+    /// `T_flange_cam`, eye on base `T_base_cam` and the plane distance `z_c_mm`.
+    #[arg(long)]
+    pub hand_eye: Option<PathBuf>,
+    /// The camera.json whose extrinsics and `z_c_mm` are kept where the hand-eye result
+    /// does not give them (default: the bundled sample camera, 400 mm over the plane).
+    #[arg(long)]
+    pub base: Option<PathBuf>,
+    /// The camera.json to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace a file already at `--out`.
     #[arg(long)]
     pub overwrite: bool,
 }

@@ -20,8 +20,18 @@ fn main() {
             let recipe: toml::Value = toml::from_str(&text).expect("a TOML recipe");
             let m = &recipe["model"];
             let int = |k: &str| m[k].as_integer().expect("an integer") as usize;
-            let widths: Vec<usize> = m["widths"].as_array().expect("widths").iter().map(|v| v.as_integer().expect("a width") as usize).collect();
-            SegConfig { widths: widths.try_into().expect("five widths"), fpn: int("fpn"), refine: int("refine"), ..SegConfig::cpu(classes) }
+            let widths: Vec<usize> = m["widths"]
+                .as_array()
+                .expect("widths")
+                .iter()
+                .map(|v| v.as_integer().expect("a width") as usize)
+                .collect();
+            SegConfig {
+                widths: widths.try_into().expect("five widths"),
+                fpn: int("fpn"),
+                refine: int("refine"),
+                ..SegConfig::cpu(classes)
+            }
         }
         None => SegConfig::cpu(classes),
     };

@@ -664,7 +664,16 @@ mod tests {
         let path = dir.path().join("a.png");
         formats::image::write_png(&path, w as u32, h as u32, formats::image::Channels::Rgb, &rgb).unwrap();
         let it = Item { path, rle: formats::rle::encode(&mask), class: 0, keypoints: [30.0, 16.0, 36.0, 16.0] };
-        let quiet = Augment { brightness: 0.0, contrast: 0.0, colour: 0.0, gamma: 0.0, blur: 0.0, noise: 0.0, flip: false, shift: 0.0 };
+        let quiet = Augment {
+            brightness: 0.0,
+            contrast: 0.0,
+            colour: 0.0,
+            gamma: 0.0,
+            blur: 0.0,
+            noise: 0.0,
+            flip: false,
+            shift: 0.0,
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (x0, m0, k0) = load_item(&it, (w, h), 1, Some((&quiet, &mut rng))).unwrap();
         assert_eq!(k0, it.keypoints, "shift 0 leaves the photo alone");

@@ -609,36 +609,28 @@ fn a_config_file_sets_the_stages_and_the_flags_override_it() {
     fails_with(plan().args(["--segmenter", "truth", "--image"]).arg(&scene), "it is for `toolchain eval`");
 }
 
-/// Issue 41: each mask stage's flag changes the plan on a photo the test names. On the
-/// seed-100 test split (`gen-soles --n 1000 --seed 100`), photo 2740 (scene 913,
-/// standard light) keeps a band of plane the colour band trims: 2 burrs with it, as the
-/// truth has, 4 without; photo 2828 (scene 942, brighter light) has a band the shadow
-/// model trims: 1 burr with it, 4 without (the truth has 4: the trim costs burrs there).
+/// Issue 41: each mask stage's flag changes the plan on a photo the test names, both
+/// values named (so the test holds whatever the defaults are), on Otsu's mask (so it
+/// holds whatever the shipped network is). On the seed-100 test split (`gen-soles --n
+/// 1000 --seed 100`), photo 2807 (scene 935, brighter light; 2 burrs in the truth) keeps
+/// a band of shadow beside the sole: 3 burrs with neither band, 1 with either trim.
 #[test]
 fn each_mask_stage_flag_changes_the_plan_of_a_named_photo() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = GenSoles { n: 1000, seed: 100, camera: Camera::default(), world: Default::default() };
-    let photo = |scene: u64, light: usize| {
-        let s = render_scene(&cfg, &canonical_soles(), scene);
-        let img = &s.images[light];
-        let path = dir.path().join(format!("{:06}.png", img.id));
-        write_png(&path, 640, 480, Channels::Rgb, &img.rgb).unwrap();
-        (path, truth_of(&cfg, &s, img).unwrap())
+    let s = render_scene(&cfg, &canonical_soles(), 935);
+    let img = &s.images[1];
+    assert_eq!(img.id, 2807);
+    let path = dir.path().join("002807.png");
+    write_png(&path, 640, 480, Channels::Rgb, &img.rgb).unwrap();
+    let plan_of = |args: &[&str]| -> PlanFile {
+        let out = run_ok(plan().args(["--segmenter", "otsu", "-q", "--image"]).arg(&path).args(args));
+        serde_json::from_str(&out).unwrap()
     };
-    let burrs = |path: &Path, args: &[&str]| -> usize {
-        let p: PlanFile = serde_json::from_str(&run_ok(plan().arg("--image").arg(path).arg("-q").args(args))).unwrap();
-        p.burrs.len()
-    };
-    let (p2740, t2740) = photo(913, 0);
-    assert_eq!(burrs(&p2740, &[]), t2740.burrs.len());
-    assert_ne!(burrs(&p2740, &["--colour-band", "keep"]), burrs(&p2740, &[]));
-    let (p2828, _) = photo(942, 1);
-    assert_ne!(burrs(&p2828, &["--shadow-band", "keep"]), burrs(&p2828, &[]));
+    let burrs = |shadow: &str, colour: &str| plan_of(&["--shadow-band", shadow, "--colour-band", colour]).burrs.len();
+    let neither = burrs("keep", "keep");
+    assert_ne!(burrs("trim", "keep"), neither, "--shadow-band trim");
+    assert_ne!(burrs("keep", "trim"), neither, "--colour-band trim");
     // The watershed moves the outline on every photo: the template's fit changes.
-    let fit = |args: &[&str]| -> f64 {
-        let p: PlanFile =
-            serde_json::from_str(&run_ok(plan().arg("--image").arg(&p2740).arg("-q").args(args))).unwrap();
-        p.poa
-    };
-    assert_ne!(fit(&["--edges", "none"]), fit(&[]));
+    assert_ne!(plan_of(&["--edges", "none"]).poa, plan_of(&["--edges", "watershed"]).poa);
 }

@@ -284,3 +284,56 @@ fn worlds_redraw_the_photos_of_the_same_scenes() {
     );
     assert!(!out.exists());
 }
+
+/// Issue 43: a camera with distortion. gen-soles draws the ideal image and distorts it
+/// (photos, masks, truth and COCO pixels alike; the millimetres unchanged), and the
+/// planner undistorts the photo first: the path error stays under 1 mm as on an ideal
+/// camera, and planning the same photos as if the lens were ideal multiplies it.
+#[test]
+fn a_distorted_camera_is_drawn_distorted_and_planned_undistorted() {
+    let dir = util::tempdir();
+    let cam = Camera { dist: [-0.3, 0.1, 0.001, -0.001, 0.0, 0.0, 0.0, 0.0], ..Camera::default() };
+    let camera = dir.path().join("camera.json");
+    formats::camera::write_camera(&camera, &cam).unwrap();
+    let (ideal, bent) = (dir.path().join("ideal"), dir.path().join("bent"));
+    generate(&ideal, 100, 100);
+    ok(toolchain()
+        .args(["gen-soles", "--quiet", "--n", "100", "--seed", "100", "--camera"])
+        .arg(&camera)
+        .arg("--out")
+        .arg(&bent));
+    let name = "truth/test/000271.json";
+    let (ti, tb): (Truth, Truth) = (read_json(&ideal.join(name)).unwrap(), read_json(&bent.join(name)).unwrap());
+    // The same burrs in mm; their pixels where the distorted photo shows them.
+    assert_eq!(ti.burrs[0].path_mm, tb.burrs[0].path_mm);
+    let p = Point::new(ti.keypoints.tip_px[0], ti.keypoints.tip_px[1]);
+    let q = cam.distort_pixel(p);
+    assert!((tb.keypoints.tip_px[0] - q.x).abs() < 0.01 && (tb.keypoints.tip_px[1] - q.y).abs() < 0.01);
+    // The outline's vertex farthest from the image centre moves by pixels.
+    let far = |t: &Truth| -> Point {
+        let v = pts(&t.nominal);
+        let d = |p: &Point| (p - Point::new(320.0, 240.0)).norm();
+        v.iter().copied().max_by(|a, b| d(a).total_cmp(&d(b))).unwrap()
+    };
+    assert!((far(&tb) - far(&ti)).norm() > 1.0, "{} -> {}", far(&ti), far(&tb));
+    let full = read_mask_png(&bent.join(&tb.full_mask)).unwrap();
+    let c = tb.keypoints.center_px;
+    assert!(full.get(c[0].round() as i64, c[1].round() as i64));
+    assert_ne!(std::fs::read(bent.join(&tb.file)).unwrap(), std::fs::read(ideal.join(&ti.file)).unwrap());
+    let error = |data: &Path| -> f64 {
+        let json = data.join("pe.json");
+        ok(toolchain()
+            .args(["eval", "--metric", "path-error", "--segmenter", "otsu", "--reconstruct", "closing", "--data"])
+            .arg(data)
+            .arg("--json")
+            .arg(&json));
+        util::json(&json)["value"].as_f64().unwrap()
+    };
+    let (e_ideal, e_bent) = (error(&ideal), error(&bent));
+    // On these 30 photos: 0.52 mm distorted, 0.60 ideal, 4.0 with the distortion ignored.
+    assert!(e_bent < 1.0, "distorted {e_bent} mm, ideal {e_ideal} mm");
+    // The same photos planned as if the lens were ideal.
+    std::fs::copy(ideal.join("camera.json"), bent.join("camera.json")).unwrap();
+    let e_ignored = error(&bent);
+    assert!(e_ignored > e_bent + 0.3, "ignoring the distortion: {e_ignored} mm against {e_bent}");
+}

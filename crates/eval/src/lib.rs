@@ -193,13 +193,18 @@ fn frame_error_deg(
     (!angles.is_empty()).then(|| angles.iter().sum::<f64>() / angles.len() as f64)
 }
 
-fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
+/// Scores one photo's plan. With a `lens`, the plan's pixels are the undistorted
+/// photo's: the truth's photo pixels are undistorted the same way before they meet.
+fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera, lens: Option<&geom::lens::Lens>) -> Scored {
     let (w, h) = (it.visible.width(), it.visible.height());
+    let ideal = |m: Mask| lens.map_or_else(|| m.clone(), |l| l.undistort.mask(&m));
     let truth_masks: Vec<Mask> = it
         .truth
         .burrs
         .iter()
-        .map(|b| raster::fill_polygon(&b.region_px.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h))
+        .map(|b| {
+            ideal(raster::fill_polygon(&b.region_px.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h))
+        })
         .collect();
     let mut all_truth = Mask::new(w, h);
     for m in &truth_masks {
@@ -235,7 +240,7 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         all_pred = all_pred.or(m);
     }
     let [cx, cy] = it.truth.keypoints.center_px;
-    let kp1 = cam.pixel_to_base(Point::new(cx, cy)).ok().map(|p| p.coords);
+    let kp1 = lens.map_or(cam, |l| &l.camera).pixel_to_base(Point::new(cx, cy)).ok().map(|p| p.coords);
     let up = cam.up_base();
     // One-to-one matching, best IoU first.
     let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
@@ -291,7 +296,7 @@ fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera) -> Scored {
         paths.push((it.truth.burrs[i].height_mm, fwd, (fwd + back) / 2.0, share, frame.unwrap_or(f64::NAN)));
     }
     let nominal =
-        raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h);
+        ideal(raster::fill_polygon(&it.truth.nominal.iter().map(|p| Point::new(p[0], p[1])).collect::<Vec<_>>(), w, h));
     Scored {
         truth,
         preds,
@@ -317,7 +322,7 @@ fn run_planner(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> R
                 let (c, w, h) = rgb(&it.path)?;
                 planner.plan_rgb(&c, w, h).ok()
             };
-            Ok(score(it, plan.as_ref(), &planner.camera))
+            Ok(score(it, plan.as_ref(), &planner.camera, planner.lens.as_deref()))
         })
         .collect::<Result<_, EvalError>>()?;
     let n = scored.len();

@@ -134,6 +134,29 @@ impl Camera {
         )
     }
 
+    /// Whether the lens has distortion.
+    pub fn is_distorted(&self) -> bool {
+        self.dist.iter().any(|&d| d != 0.0)
+    }
+
+    /// The same camera without distortion: the pinhole an undistorted photo is taken by.
+    pub fn ideal(&self) -> Camera {
+        Camera { dist: [0.0; 8], ..self.clone() }
+    }
+
+    /// Where a pixel of the ideal (undistorted) image lies in the photo.
+    pub fn distort_pixel(&self, ideal: Point) -> Point {
+        let (x, y) = self.distort((ideal.x - self.cx) / self.fx, (ideal.y - self.cy) / self.fy);
+        Point::new(self.fx * x + self.cx, self.fy * y + self.cy)
+    }
+
+    /// Where a pixel of the photo lies in the ideal image (iteratively, as
+    /// [`Camera::pixel_to_cam`]).
+    pub fn undistort_pixel(&self, px: Point) -> Result<Point, GeomError> {
+        let p = self.pixel_to_cam(px)?;
+        Ok(Point::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+
     /// Camera-frame point to pixel (with distortion). `None` behind the camera.
     pub fn project(&self, p: Point3) -> Option<Point> {
         if p.z <= 0.0 {

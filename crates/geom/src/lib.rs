@@ -19,6 +19,7 @@ pub mod contour;
 pub mod distance;
 pub mod error;
 pub mod frames;
+pub mod lens;
 pub mod mask;
 pub mod morph;
 pub mod pnp;

@@ -404,7 +404,9 @@ fn plan_one(
         None => formats::io::write_stdout(text.as_bytes()).context("writing the plan to standard output")?,
     }
     if let Some(p) = overlay {
-        let pic = overlay::draw(img.as_raw(), w, h, &plan);
+        // The plan's pixels are the undistorted photo's (a camera with distortion).
+        let photo = planner.undistort(img.as_raw(), 3, (w, h))?;
+        let pic = overlay::draw(&photo, w, h, &plan);
         formats::image::write_png(p, w, h, formats::image::Channels::Rgb, &pic)?;
     }
     let n: usize = file.burrs.iter().map(|b| b.waypoints.len()).sum();

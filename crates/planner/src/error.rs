@@ -16,6 +16,18 @@ pub enum PlanError {
         /// The 99th.
         hi: u8,
     },
+    /// The photo's size is not the camera's.
+    #[error("the photo is {width}x{height} but the camera is {camera_width}x{camera_height}")]
+    ImageSize {
+        /// The photo's width.
+        width: u32,
+        /// Its height.
+        height: u32,
+        /// The camera's width.
+        camera_width: u32,
+        /// Its height.
+        camera_height: u32,
+    },
     /// Segmentation found no sole-sized region.
     #[error("no sole found in the image (largest region {0} px)")]
     NoSole(u64),

@@ -94,8 +94,12 @@ pub fn edge_band_of(camera: &Camera) -> geom::watershed::Band {
 pub struct Planner {
     /// Sole templates to match, with their mirror images.
     pub library: Library,
-    /// The camera that took the photo.
+    /// The camera that took the photo; its ideal pinhole when [`Planner::lens`] is set.
     pub camera: Camera,
+    /// A distorted camera's undistortion ([`geom::lens`]): every photo and observed mask
+    /// is warped to the ideal pinhole's image first, so the templates, the network and
+    /// the millimetres see pinhole geometry; a plan's pixels are then the ideal image's.
+    pub lens: Option<std::sync::Arc<geom::lens::Lens>>,
     /// Classic segmentation (used when `model` is `None`).
     pub segmenter: Segmenter,
     /// The learned segmenter: mask, class (which then chooses the template), KP1, KP2.
@@ -141,9 +145,11 @@ impl Planner {
     /// cut) until a learned R' replaces it.
     pub fn new(templates: Vec<Template>, camera: Camera) -> Self {
         let closing_px = closing_px_of(&camera);
+        let lens = camera.is_distorted().then(|| std::sync::Arc::new(geom::lens::Lens::new(&camera)));
         Self {
             library: Library::new(templates),
-            camera,
+            camera: camera.ideal(),
+            lens,
             segmenter: Segmenter::Otsu,
             model: None,
             class_confidence: 0.9,
@@ -449,9 +455,26 @@ fn ms(t: Instant) -> f64 {
 }
 
 impl Planner {
+    /// `image` (`channels` interleaved values a pixel) as the ideal pinhole would have
+    /// taken it: itself without a [`Planner::lens`]. An error if its size is not the
+    /// camera's.
+    pub fn undistort<'a>(
+        &self,
+        image: &'a [u8],
+        channels: usize,
+        (width, height): (u32, u32),
+    ) -> Result<std::borrow::Cow<'a, [u8]>, PlanError> {
+        let Some(lens) = self.lens.as_ref().map(|l| &l.undistort) else { return Ok(std::borrow::Cow::Borrowed(image)) };
+        if (width, height) != (lens.width, lens.height) || image.len() != width as usize * height as usize * channels {
+            return Err(PlanError::ImageSize { width, height, camera_width: lens.width, camera_height: lens.height });
+        }
+        Ok(std::borrow::Cow::Owned(lens.image(image, channels)))
+    }
+
     /// Plans from a grey image.
     pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
-        self.plan_classic(grey, grey, 1, width, height)
+        let grey = self.undistort(grey, 1, (width, height))?;
+        self.plan_classic(&grey, &grey, 1, width, height)
     }
 
     /// Classic segmentation of `grey`, the edges refined on `image` (`channels` values a
@@ -511,6 +534,7 @@ impl Planner {
     /// one (its class picks the template where the library has it), else classically
     /// from the grey image.
     pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
+        let rgb = &*self.undistort(rgb, 3, (width, height))?;
         let grey = geom::threshold::rgb_to_grey(rgb);
         check_contrast(&grey)?;
         let Some(model) = &self.model else { return self.plan_classic(&grey, rgb, 3, width, height) };
@@ -566,6 +590,10 @@ impl Planner {
     /// Reconstructs the occluded profile of an observed mask and plans from it: the
     /// template is matched to the reconstruction, burrs are sought in what was observed.
     pub fn plan_observed(&self, observed: Mask) -> Result<Plan, PlanError> {
+        let observed = match &self.lens {
+            Some(lens) => lens.undistort.mask(&observed),
+            None => observed,
+        };
         self.plan_observed_of(observed, None).map(|(plan, _)| plan)
     }
 

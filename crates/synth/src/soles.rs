@@ -186,7 +186,8 @@ pub struct RenderedImage {
 pub struct RenderedScene {
     /// Scene index.
     pub index: u64,
-    /// Geometry in pixels.
+    /// Geometry in pixels of the ideal (undistorted) image; [`photo_px`] maps them into
+    /// the photo of a camera with distortion.
     pub geometry: SceneGeometry,
     /// The full sole with burrs.
     pub full: Mask,
@@ -203,6 +204,30 @@ pub fn canonical_soles() -> Vec<CanonicalSole> {
     classes::classes().iter().map(|c| c.canonical()).collect()
 }
 
+/// A point of the ideal image in the photo of `cam` (itself for a camera without
+/// distortion, bit for bit).
+pub fn photo_px(cam: &Camera, p: Point) -> Point {
+    if cam.is_distorted() { cam.distort_pixel(p) } else { p }
+}
+
+/// The warp from the ideal image to the photo of a camera with distortion, computed
+/// once a camera for the run.
+fn lens_of(cam: &Camera) -> Result<std::sync::Arc<geom::lens::Remap>, geom::GeomError> {
+    use std::sync::{Arc, Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<Vec<(Camera, Arc<geom::lens::Remap>)>>> = OnceLock::new();
+    let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
+    if let Some((_, m)) =
+        cache.lock().map_err(|_| geom::GeomError::InvalidCamera("lens cache".into()))?.iter().find(|(c, _)| c == cam)
+    {
+        return Ok(m.clone());
+    }
+    let m = Arc::new(geom::lens::Remap::distort(cam)?);
+    if let Ok(mut c) = cache.lock() {
+        c.push((cam.clone(), m.clone()));
+    }
+    Ok(m)
+}
+
 /// Salt of the appearance stream of the worlds other than the default.
 const WORLD_STREAM: u64 = 0x574F_524C_44;
 
@@ -210,7 +235,9 @@ const WORLD_STREAM: u64 = 0x574F_524C_44;
 pub fn render_scene(cfg: &GenSoles, soles: &[CanonicalSole], i: u64) -> RenderedScene {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(i);
-    let cam = &cfg.camera;
+    // Drawn through the ideal pinhole; a lens's distortion is applied to the images below.
+    let ideal = cfg.camera.ideal();
+    let cam = &ideal;
     let geometry = scene::sample(&mut rng, soles, cam);
     let look = Look::sample(&mut rng, &geometry, cam.width, cam.height);
     let split = split_of(i, cfg.n);
@@ -253,12 +280,23 @@ pub fn render_scene(cfg: &GenSoles, soles: &[CanonicalSole], i: u64) -> Rendered
             seeds.iter().map(|&(l, _, s)| heldout::photograph(&scene, &look, l, s)).collect()
         }
     };
+    let (mut full, mut visible, mut nominal) = masks(&geometry, cam);
+    // A camera with distortion: the ideal image drawn above, warped into its photo
+    // (`generate` checks first that the warp exists; a camera whose lens cannot be
+    // inverted draws the ideal image, and `generate` refuses it).
+    let lens = if cfg.camera.is_distorted() { lens_of(&cfg.camera).ok() } else { None };
+    let rgbs: Vec<Vec<u8>> = match &lens {
+        Some(l) => {
+            (full, visible, nominal) = (l.mask(&full), l.mask(&visible), l.mask(&nominal));
+            rgbs.iter().map(|rgb| l.image(rgb, 3)).collect()
+        }
+        None => rgbs,
+    };
     let images = seeds
         .iter()
         .zip(rgbs)
         .map(|(&(l, k, _), rgb)| RenderedImage { id: 3 * i + k + 1, split, lighting: l, rgb })
         .collect();
-    let (full, visible, nominal) = masks(&geometry, cam);
     RenderedScene { index: i, geometry, full, visible, nominal, images }
 }
 
@@ -281,10 +319,14 @@ pub fn truth_of(cfg: &GenSoles, s: &RenderedScene, img: &RenderedImage) -> Resul
     let g = &s.geometry;
     let class = &classes::classes()[g.class_index];
     let split = SPLITS[img.split];
+    // The geometry is the ideal image's: millimetres through the ideal pinhole, pixels
+    // where the photo shows them.
+    let ideal = cfg.camera.ideal();
     let to_mm = |p: &Point| -> Result<[f64; 3], SynthError> {
-        let b = cfg.camera.pixel_to_base(*p).map_err(|e| SynthError::InvalidArgument(e.to_string()))?;
+        let b = ideal.pixel_to_base(*p).map_err(|e| SynthError::InvalidArgument(e.to_string()))?;
         Ok([round(b.x, 3), round(b.y, 3), round(b.z, 3)])
     };
+    let px = |p: Point| px(photo_px(&cfg.camera, p));
     let burrs = g
         .burrs
         .iter()
@@ -330,6 +372,7 @@ pub fn truth_of(cfg: &GenSoles, s: &RenderedScene, img: &RenderedImage) -> Resul
 /// The COCO image and annotation of one image.
 pub fn coco_of(s: &RenderedScene, img: &RenderedImage, cam: &Camera) -> (ImageEntry, Annotation) {
     let g = &s.geometry;
+    let px = |p: Point| px(photo_px(cam, p));
     let entry = ImageEntry { id: img.id, file_name: image_name(img.id), width: cam.width, height: cam.height };
     let [cx, cy] = px(g.center_px);
     let [tx, ty] = px(g.tip_px);
@@ -430,7 +473,9 @@ pub struct Summary {
 
 /// Renders the template photograph of each class: the nominal right sole on white.
 pub fn render_template(cfg: &GenSoles, soles: &[CanonicalSole], class_index: usize) -> Vec<u8> {
-    let cam = &cfg.camera;
+    // Templates are the ideal pinhole's: the planner matches undistorted photos.
+    let ideal = cfg.camera.ideal();
+    let cam = &ideal;
     let g = scene::template_geometry(soles, class_index, cam);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(u64::MAX - class_index as u64);
@@ -451,6 +496,12 @@ pub fn generate(
         return Err(SynthError::InvalidArgument("--n must be at least 1".into()));
     }
     cfg.camera.validate().map_err(|e| SynthError::InvalidArgument(e.to_string()))?;
+    if cfg.camera.is_distorted() {
+        // Once here, so that render_scene finds the warp in the cache.
+        lens_of(&cfg.camera).map_err(|e| {
+            SynthError::InvalidArgument(format!("--camera: its distortion cannot be inverted over the image: {e}"))
+        })?;
+    }
     prepare_output(out, cfg)?;
     write_json(&out.join("dataset.json"), &cfg.manifest())?;
     formats::camera::write_camera(&out.join("camera.json"), &cfg.camera)?;

@@ -957,6 +957,9 @@ mod tests {
         }
         assert!(!crate::template::near_edge(&q, limits));
         assert!(crate::template::near_edge(&q, SoleLimits::of(&near)));
+        // A camera twice as far: 1 mm is under a pixel, and the margin stays 3 px.
+        let far = Camera { z_c_mm: 800.0, ..Camera::default() };
+        assert_eq!(SoleLimits::of(&far), SoleLimits { min_area_px: 375, edge_margin_px: 3 });
     }
 
     #[test]

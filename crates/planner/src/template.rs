@@ -27,18 +27,22 @@ pub struct Template {
 pub const MIN_SOLE_MM2: f64 = 634.5;
 
 /// The free space a sole's mask keeps from every edge of the photo, mm on the working
-/// plane (3 px on the default camera). Nearer, the sole is taken as cut by the edge: a
-/// threshold's mask reaches a crossed edge, a segmentation network trained with shifted
-/// photos (`augment.shift`) stops a pixel or two short of it, and the closing of the
-/// clean-up erodes a crossed edge by a pixel.
+/// plane (3 px on the default camera), and at least [`EDGE_MARGIN_MIN_PX`]. Nearer, the
+/// sole is taken as cut by the edge: a threshold's mask reaches a crossed edge, a
+/// segmentation network trained with shifted photos (`augment.shift`) stops a pixel or
+/// two short of it, and the closing of the clean-up erodes a crossed edge by a pixel.
 pub const EDGE_MARGIN_MM: f64 = 2.0;
+
+/// The least edge margin, pixels: what the closing and the network lose at a crossed
+/// edge is pixels, whatever the scale.
+pub const EDGE_MARGIN_MIN_PX: u32 = 3;
 
 /// [`MIN_SOLE_MM2`] and [`EDGE_MARGIN_MM`] in pixels of one camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SoleLimits {
     /// The smallest sole, pixels.
     pub min_area_px: u64,
-    /// The free space kept from every edge, pixels (at least one).
+    /// The free space kept from every edge, pixels (at least [`EDGE_MARGIN_MIN_PX`]).
     pub edge_margin_px: u32,
 }
 
@@ -48,7 +52,7 @@ impl SoleLimits {
         let s = camera.fx / camera.z_c_mm;
         Self {
             min_area_px: (MIN_SOLE_MM2 * s * s).round() as u64,
-            edge_margin_px: (EDGE_MARGIN_MM * s).round().max(1.0) as u32,
+            edge_margin_px: ((EDGE_MARGIN_MM * s).round() as u32).max(EDGE_MARGIN_MIN_PX),
         }
     }
 }

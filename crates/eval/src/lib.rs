@@ -197,7 +197,10 @@ fn frame_error_deg(
 /// photo's: the truth's photo pixels are undistorted the same way before they meet.
 fn score(it: &Item, plan: Option<&Plan>, cam: &geom::Camera, lens: Option<&geom::lens::Lens>) -> Scored {
     let (w, h) = (it.visible.width(), it.visible.height());
-    let ideal = |m: Mask| lens.map_or_else(|| m.clone(), |l| l.undistort.mask(&m));
+    let ideal = |m: Mask| match lens {
+        Some(l) => l.undistort.mask(&m),
+        None => m,
+    };
     let truth_masks: Vec<Mask> = it
         .truth
         .burrs

@@ -216,15 +216,13 @@ fn lens_of(cam: &Camera) -> Result<std::sync::Arc<geom::lens::Remap>, geom::Geom
     use std::sync::{Arc, Mutex, OnceLock};
     static CACHE: OnceLock<Mutex<Vec<(Camera, Arc<geom::lens::Remap>)>>> = OnceLock::new();
     let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
-    if let Some((_, m)) =
-        cache.lock().map_err(|_| geom::GeomError::InvalidCamera("lens cache".into()))?.iter().find(|(c, _)| c == cam)
-    {
+    // A poisoned lock still holds finished warps only.
+    let lock = || cache.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some((_, m)) = lock().iter().find(|(c, _)| c == cam) {
         return Ok(m.clone());
     }
     let m = Arc::new(geom::lens::Remap::distort(cam)?);
-    if let Ok(mut c) = cache.lock() {
-        c.push((cam.clone(), m.clone()));
-    }
+    lock().push((cam.clone(), m.clone()));
     Ok(m)
 }
 

@@ -54,12 +54,12 @@ fn demo_writes_plan_json_and_overlay() {
     assert!(p.timings_ms.total > 0.0 && p.timings_ms.total >= p.timings_ms.match_);
     let img = formats::image::read_png(&dir.path().join("overlay.png")).unwrap();
     assert_eq!((img.width, img.height, img.channels), (640, 480, Channels::Rgb));
-    // The sample keeps no band of shadow: the trim leaves its plan as it is.
-    run_ok(plan().args(["--demo", "--shadow-band", "keep"]).current_dir(dir.path()));
+    // The sample keeps no band of shadow: the trim (off by default) leaves its plan as it is.
+    run_ok(plan().args(["--demo", "--shadow-band", "trim"]).current_dir(dir.path()));
     let k: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     assert_eq!(k.burrs.len(), p.burrs.len());
     // Nor a band of the plane's colour.
-    run_ok(plan().args(["--demo", "--colour-band", "keep"]).current_dir(dir.path()));
+    run_ok(plan().args(["--demo", "--colour-band", "trim"]).current_dir(dir.path()));
     let k: PlanFile = formats::io::read_json(&dir.path().join("plan.json")).unwrap();
     assert_eq!(k.burrs.len(), p.burrs.len());
 }

@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod camera;
+mod coco;
 mod demos;
 mod eval;
 mod gen_occlusions;

@@ -6,7 +6,7 @@ use crate::util::{self, fails_with, ok, toolchain};
 use serde_json::Value;
 use std::path::Path;
 
-const RECIPE: &str = r#"seed = 5
+pub(crate) const RECIPE: &str = r#"seed = 5
 
 [data]
 dir = "unused: --data overrides it"

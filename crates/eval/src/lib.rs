@@ -53,7 +53,20 @@ pub(crate) struct Item {
     pub(crate) path: PathBuf,
 }
 
+/// Refuses a split without gen-soles' truth files (a COCO-only set of `import coco`),
+/// for the metrics that need them.
+pub fn require_truth(dir: &Path, split: &str) -> Result<(), EvalError> {
+    if dir.join("truth").join(split).is_dir() {
+        return Ok(());
+    }
+    Err(EvalError::Invalid(format!(
+        "{}: no truth/{split}/: this metric needs gen-soles' truth files; a COCO-only set (`toolchain import coco`) is scored by segm-iou and segm-ap",
+        dir.display()
+    )))
+}
+
 pub(crate) fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>, EvalError> {
+    require_truth(dir, split)?;
     let coco: Coco = read_json(&dir.join(format!("annotations/{split}.json")))?;
     let mut items = Vec::new();
     for (img, ann) in coco.images.iter().zip(&coco.annotations) {
@@ -73,6 +86,50 @@ pub(crate) fn load(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<Item>
     }
     if items.is_empty() {
         return Err(EvalError::Invalid(format!("{}: no {split} image matches the selection", dir.display())));
+    }
+    Ok(items)
+}
+
+/// One image of a split with its true visible mask, and its lighting where the set
+/// has truth files.
+pub(crate) struct MaskItem {
+    pub(crate) path: PathBuf,
+    pub(crate) visible: Mask,
+    pub(crate) lighting: Option<formats::truth::Lighting>,
+}
+
+/// The images and true masks of a split: of a gen-soles set (its truth files give the
+/// lighting and the selection), or of a COCO-only one (`toolchain import coco`: the
+/// annotations alone, no selection).
+pub(crate) fn load_masks(dir: &Path, split: &str, sel: &Selection) -> Result<Vec<MaskItem>, EvalError> {
+    if dir.join("truth").join(split).is_dir() {
+        let items = load(dir, split, sel)?;
+        return Ok(items
+            .into_iter()
+            .map(|it| MaskItem { path: it.path, visible: it.visible, lighting: Some(it.truth.lighting) })
+            .collect());
+    }
+    if sel.lighting.is_some() || sel.clamps.is_some() || sel.oracle_mask {
+        return Err(EvalError::Invalid(format!(
+            "{}: no truth/{split}/ (a COCO-only set): --lighting, --clamps and --segmenter truth need gen-soles' truth files",
+            dir.display()
+        )));
+    }
+    let ann = dir.join(format!("annotations/{split}.json"));
+    let coco: Coco = read_json(&ann)?;
+    let mut items = Vec::with_capacity(coco.images.len());
+    for (img, a) in coco.images.iter().zip(&coco.annotations) {
+        if a.image_id != img.id {
+            return Err(
+                formats::FormatError::invalid(&ann, format!("annotation {}: not image {}'s", a.id, img.id)).into()
+            );
+        }
+        let visible = formats::rle::decode(&a.segmentation.counts, img.width, img.height)
+            .ok_or_else(|| formats::FormatError::invalid(&ann, format!("annotation {}: bad RLE", a.id)))?;
+        items.push(MaskItem { path: dir.join("images").join(split).join(&img.file_name), visible, lighting: None });
+    }
+    if items.is_empty() {
+        return Err(EvalError::Invalid(format!("{}: no {split} image", ann.display())));
     }
     Ok(items)
 }
@@ -114,21 +171,21 @@ pub struct Report {
 
 /// Table II: segmentation IoU per lighting condition.
 pub fn segm_iou(dir: &Path, split: &str, sel: &Selection, planner: &Planner) -> Result<Report, EvalError> {
-    let items = load(dir, split, sel)?;
-    let scores: Vec<(formats::truth::Lighting, f64)> = items
+    let items = load_masks(dir, split, sel)?;
+    let scores: Vec<(Option<formats::truth::Lighting>, f64)> = items
         .par_iter()
         .map(|it| {
             let mask = segment(planner, &it.path)?;
-            Ok((it.truth.lighting, mask.iou(&it.visible)))
+            Ok((it.lighting, mask.iou(&it.visible)))
         })
         .collect::<Result<_, EvalError>>()?;
-    let mean = |f: &dyn Fn(&formats::truth::Lighting) -> bool| {
+    let mean = |f: &dyn Fn(&Option<formats::truth::Lighting>) -> bool| {
         let v: Vec<f64> = scores.iter().filter(|s| f(&s.0)).map(|s| s.1).collect();
         if v.is_empty() { Value::Null } else { json!(v.iter().sum::<f64>() / v.len() as f64) }
     };
     let mut by = serde_json::Map::new();
     for l in formats::truth::Lighting::ALL {
-        by.insert(l.name().into(), mean(&|x| *x == l));
+        by.insert(l.name().into(), mean(&|x| *x == Some(l)));
     }
     let value = scores.iter().map(|s| s.1).sum::<f64>() / scores.len() as f64;
     Ok(Report { metric: "segm-iou".into(), value, n: scores.len(), by: Value::Object(by), extra: Default::default() })

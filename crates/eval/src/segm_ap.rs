@@ -19,7 +19,7 @@
 //! feature: about twice COCO's hips), 0.025 for the tip (a sharp point, COCO's eyes and
 //! nose). pycocotools takes them as `kpt_oks_sigmas`.
 
-use crate::{EvalError, Report, Selection, load, rgb};
+use crate::{EvalError, Report, Selection, load_masks, rgb};
 use planner::model::SegModel;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -136,7 +136,7 @@ pub fn segm_ap(
             model.classes()
         )));
     }
-    let items = load(dir, split, sel)?;
+    let items = load_masks(dir, split, sel)?;
     let by_file: std::collections::HashMap<String, (&formats::coco::ImageEntry, &formats::coco::Annotation)> = coco
         .images
         .iter()

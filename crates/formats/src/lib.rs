@@ -7,6 +7,7 @@ pub mod bop;
 pub mod calibration;
 pub mod camera;
 pub mod coco;
+pub mod coco_in;
 pub mod error;
 pub mod image;
 pub mod io;

@@ -90,7 +90,13 @@ pub fn encode(mask: &Mask) -> String {
 /// Decodes a compressed RLE string of a `width x height` mask; `None` when the string
 /// is malformed or its runs do not add up to the image.
 pub fn decode(s: &str, width: u32, height: u32) -> Option<Mask> {
-    let counts = decompress(s)?;
+    from_runs(&decompress(s)?, width, height)
+}
+
+/// The mask of uncompressed column-major runs (background first, as [`runs`] gives and
+/// COCO's uncompressed `{"counts": [..]}` holds); `None` when they do not add up to the
+/// image.
+pub fn from_runs(counts: &[u32], width: u32, height: u32) -> Option<Mask> {
     let (w, h) = (width as usize, height as usize);
     if counts.iter().map(|&c| c as usize).sum::<usize>() != w * h {
         return None;

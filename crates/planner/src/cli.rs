@@ -55,14 +55,14 @@ pub struct PlannerArgs {
     /// the side its colour is nearer; or keep the segmentation as it is.
     #[arg(long, value_enum, help_heading = "Stages")]
     pub edges: Option<EdgesArg>,
-    /// Trim the band of drop shadow a fitted shadow model finds (default), or keep it.
+    /// Trim the band of drop shadow a fitted shadow model finds, or keep it (default).
     ///
     /// After the edges, cut off a band of the sole's drop shadow the mask keeps (a brown
     /// sole on wood, a grey one on a grey bench: no edge parts them) where a fitted
     /// shadow model says it is shadow; or keep the mask as it is.
     #[arg(long, value_enum, help_heading = "Stages")]
     pub shadow_band: Option<BandArg>,
-    /// Trim the band along the outline of the plane's colour (default), or keep it.
+    /// Trim the band along the outline of the plane's colour, or keep it (default).
     ///
     /// Last, cut off a band along the outline whose colour is the plane's (a shadow keeps
     /// the plane's chromaticity, a little off the sole's, where no edge and no shadow
@@ -155,8 +155,13 @@ mod tests {
     fn flags_edit_the_stage_list_and_override_the_defaults() {
         let none = PlannerArgs::default().config().unwrap();
         assert_eq!(none, PlannerConfig::default());
-        let keep = PlannerArgs { shadow_band: Some(BandArg::Keep), ..Default::default() }.config().unwrap();
-        assert_eq!(keep.mask_stages, vec![MaskStage::Watershed, MaskStage::ColourBand]);
+        assert_eq!(none.mask_stages, vec![MaskStage::Watershed]);
+        let trim = PlannerArgs { colour_band: Some(BandArg::Trim), ..Default::default() }.config().unwrap();
+        assert_eq!(trim.mask_stages, vec![MaskStage::Watershed, MaskStage::ColourBand]);
+        let both =
+            PlannerArgs { colour_band: Some(BandArg::Trim), shadow_band: Some(BandArg::Trim), ..Default::default() };
+        let all = both.config().unwrap().mask_stages;
+        assert_eq!(all, MaskStage::ALL.to_vec(), "a stage named goes to its place in the order");
         let bare = PlannerArgs {
             edges: Some(EdgesArg::None),
             shadow_band: Some(BandArg::Keep),

@@ -72,7 +72,7 @@ impl Default for PlannerConfig {
         Self {
             segmenter: SegmenterKind::Model,
             reconstruct: ReconstructKind::Pix2pix,
-            mask_stages: MaskStage::ALL.to_vec(),
+            mask_stages: MaskStage::DEFAULT.to_vec(),
             order: Order::Contour,
             min_burr_px: 2.0,
             rim_evidence: RIM_EVIDENCE,

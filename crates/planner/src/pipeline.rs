@@ -163,7 +163,7 @@ impl Planner {
             material_check: Some(0.4),
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
-            mask_stages: MaskStage::ALL.to_vec(),
+            mask_stages: MaskStage::DEFAULT.to_vec(),
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
@@ -191,8 +191,12 @@ pub enum MaskStage {
 }
 
 impl MaskStage {
-    /// Every stage, in the default order.
+    /// Every stage, in the order they run when named.
     pub const ALL: [Self; 3] = [Self::Watershed, Self::ShadowBand, Self::ColourBand];
+    /// The stages `plan` runs unless told otherwise: the edge refinement alone. The two
+    /// bands model the default world's shadow and gain nothing on the randomised world's
+    /// tuning split with the network trained on both worlds (docs/results/worlds.md).
+    pub const DEFAULT: [Self; 1] = [Self::Watershed];
 }
 
 /// One waypoint of a burr's path.

@@ -71,6 +71,43 @@ pub enum ImportArgs {
     /// `distortion_coefficients`: 4, 5 or 8) or ROS camera_info YAML, and optionally a
     /// hand-eye result (easy_handeye or easy_handeye2 YAML, metres) into camera.json.
     Camera(ImportCameraArgs),
+    /// Labelled photos from a COCO instance file (CVAT, Label Studio, labelme2coco:
+    /// polygons or RLE, any image size) into a training set for `train seg`: images at
+    /// the network's size, `annotations/train.json` and `val.json`, camera.json.
+    Coco(ImportCocoArgs),
+}
+
+/// `import coco`.
+#[derive(Debug, Args)]
+pub struct ImportCocoArgs {
+    /// The folder the COCO file's `file_name`s are relative to (PNG or JPEG).
+    #[arg(long)]
+    pub images: PathBuf,
+    /// The COCO instance file: one sole annotated an image, its category a sole class.
+    #[arg(long)]
+    pub annotations: PathBuf,
+    /// The training set to write: `images/{train,val}/`, `annotations/{train,val}.json`,
+    /// `camera.json`, `import.json` (each written image's source).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The share of the images that goes to `val.json`, drawn with `--seed`.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_frac: f64,
+    /// Seeds the train/val draw.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The camera the photos are planned with, written as the set's camera.json; its
+    /// size is the size each photo is brought to, scaled to fit and padded (default: the
+    /// bundled sample camera, 640x480, the shipped network's input).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Maps a category of the file to a sole class (`--category "Women's sole=women"`,
+    /// repeatable); other categories map to the class of their name.
+    #[arg(long = "category", value_name = "NAME=CLASS")]
+    pub rename: Vec<String>,
+    /// Replace a folder already at `--out`.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// `import pix2pix`.

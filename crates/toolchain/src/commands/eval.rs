@@ -107,8 +107,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         None
     };
     let tdir = a.templates.clone().unwrap_or_else(|| data.join("templates"));
-    let templates =
-        planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?;
+    // The mask metrics match no template: a COCO-only set (`import coco`) has none.
+    let masks_only = matches!(a.metric.as_str(), "segm-iou" | "segm-ap");
+    if !masks_only {
+        eval::require_truth(&data, &a.split)?;
+    }
+    let templates = if masks_only && a.templates.is_none() && !tdir.exists() {
+        Vec::new()
+    } else {
+        planner::template::load_dir(&tdir).with_context(|| format!("loading templates from {}", tdir.display()))?
+    };
     let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
     cfg.apply(&mut planner);

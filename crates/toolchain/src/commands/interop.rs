@@ -10,6 +10,7 @@ pub fn import(a: ImportArgs) -> anyhow::Result<ExitCode> {
     match a {
         ImportArgs::Pix2pix(a) => import_pix2pix(a),
         ImportArgs::Camera(a) => import_camera(a),
+        ImportArgs::Coco(a) => super::import_coco::run(a),
     }
 }
 

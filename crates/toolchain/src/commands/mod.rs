@@ -5,6 +5,7 @@ mod eval;
 mod gen_demos;
 mod gen_occlusions;
 mod gen_soles;
+mod import_coco;
 mod interop;
 mod learn_orientation;
 mod merge_shards;

@@ -109,7 +109,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let tdir = a.templates.clone().unwrap_or_else(|| data.join("templates"));
     // The mask metrics match no template: a COCO-only set (`import coco`) has none.
     let masks_only = matches!(a.metric.as_str(), "segm-iou" | "segm-ap");
-    if !masks_only {
+    if !masks_only && data.join(format!("annotations/{}.json", a.split)).is_file() {
+        // A COCO-only set: say so before its missing templates do.
         eval::require_truth(&data, &a.split)?;
     }
     let templates = if masks_only && a.templates.is_none() && !tdir.exists() {

@@ -1,6 +1,6 @@
 //! The command line.
 
-use clap::{ArgGroup, Parser, ValueEnum};
+use clap::{ArgGroup, Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
 /// Plans the deburring path of the sole in one top-view photo: ordered 6D tool poses in
@@ -8,9 +8,12 @@ use std::path::PathBuf;
 ///
 /// `-h` gives a line an option, `--help` the whole of each.
 #[derive(Debug, Parser)]
-#[command(name = "plan", version, about)]
+#[command(name = "plan", version, about, subcommand_negates_reqs = true, args_conflicts_with_subcommands = true)]
 #[command(group(ArgGroup::new("input").required(true).multiple(true).args(["image", "images", "demo"])))]
 pub struct Cli {
+    /// `plan serve`: the planner as an HTTP service.
+    #[command(subcommand)]
+    pub command: Option<Command>,
     /// A photo (PNG or JPEG) to plan; more than once, a batch.
     ///
     /// A top view of one sole on the working plane. Given more than once, a batch (see
@@ -28,6 +31,26 @@ pub struct Cli {
     /// Plan the bundled sample scene; writes plan.json and overlay.png here.
     #[arg(long, conflicts_with = "image", help_heading = "Input")]
     pub demo: bool,
+    /// The camera, the models, the stages and the output's form (shared with `plan serve`).
+    #[command(flatten)]
+    pub setup: Setup,
+    /// Write the plan here (default: standard output; a folder for a batch).
+    ///
+    /// For a batch, the folder of the plans and `summary.csv` (required). A symlink is
+    /// followed; a FIFO or device is written through.
+    #[arg(long, help_heading = "Output")]
+    pub out: Option<PathBuf>,
+    /// Draw the mask, template, burrs, path and frames here (a folder for a batch).
+    #[arg(long, help_heading = "Output")]
+    pub overlay: Option<PathBuf>,
+    /// Print nothing but errors.
+    #[arg(long, short, help_heading = "Output")]
+    pub quiet: bool,
+}
+
+/// What a plan is made with and how it is written: `plan` and `plan serve` alike.
+#[derive(Debug, Args)]
+pub struct Setup {
     /// camera.json (default: the bundled camera gen-soles uses).
     #[arg(long, help_heading = "Input")]
     pub camera: Option<PathBuf>,
@@ -58,18 +81,9 @@ pub struct Cli {
     /// The stages and their thresholds (shared with `toolchain eval`).
     #[command(flatten)]
     pub planner: planner::cli::PlannerArgs,
-    /// Write the plan here (default: standard output; a folder for a batch).
-    ///
-    /// For a batch, the folder of the plans and `summary.csv` (required). A symlink is
-    /// followed; a FIFO or device is written through.
-    #[arg(long, help_heading = "Output")]
-    pub out: Option<PathBuf>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Json, help_heading = "Output")]
     pub format: Format,
-    /// Draw the mask, template, burrs, path and frames here (a folder for a batch).
-    #[arg(long, help_heading = "Output")]
-    pub overlay: Option<PathBuf>,
     /// Give the waypoints as flange poses instead of TCP poses.
     ///
     /// T_base_flange = T_base_tcp T_flange_tcp^-1, with the tool of `--tool`.
@@ -78,8 +92,37 @@ pub struct Cli {
     /// tool.json with T_flange_tcp (default: the bundled tool's).
     #[arg(long, help_heading = "Output")]
     pub tool: Option<PathBuf>,
+}
+
+/// `plan`'s subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve plans over HTTP to a cell controller: models loaded once, `POST /plan` with a
+    /// photo, `GET /health`.
+    ///
+    /// `POST /plan` takes a PNG or JPEG body and answers what `plan --out` writes (JSON,
+    /// CSV or ROS YAML by `--format`, or `?format=`), `?name=` naming the photo in the plan
+    /// and in messages, `?flange_pose=` 16 numbers (row-major 4x4, mm) for a camera on the
+    /// flange. A bad photo (400), a body over `--max-body` (413) or a refused sole (422)
+    /// answers `{"error": "<plan's one-line message>"}` and the service goes on. SIGTERM
+    /// or Ctrl-C stops it once the requests in flight are answered.
+    Serve(ServeArgs),
+}
+
+/// `plan serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// The address to listen on (`0.0.0.0:7878` for every interface; port 0 picks one).
+    #[arg(long, default_value = "127.0.0.1:7878")]
+    pub listen: String,
+    /// The largest request body accepted, bytes.
+    #[arg(long, default_value_t = 32 << 20)]
+    pub max_body: usize,
+    /// The camera, the models, the stages and the output's form.
+    #[command(flatten)]
+    pub setup: Setup,
     /// Print nothing but errors.
-    #[arg(long, short, help_heading = "Output")]
+    #[arg(long, short)]
     pub quiet: bool,
 }
 

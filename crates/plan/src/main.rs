@@ -4,10 +4,11 @@
 
 mod cli;
 mod overlay;
+mod serve;
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use cli::{Cli, Format};
+use cli::{Cli, Command, Format, Setup};
 use nalgebra::{Matrix3, Matrix4};
 use planner::config::{ReconstructKind, SegmenterKind};
 use planner::pipeline::Planner;
@@ -146,13 +147,16 @@ struct Outcome {
     total_ms: f64,
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+fn run(mut cli: Cli) -> anyhow::Result<()> {
     let t_load = Instant::now();
+    if let Some(Command::Serve(s)) = cli.command.take() {
+        return serve::run(s);
+    }
     if cli.demo {
         let name = "datasets/samples/sole/scene.png";
-        let camera = camera(&cli)?;
+        let camera = camera(&cli.setup)?;
         let (planner, img) =
-            rayon::join(|| setup(&cli, camera.clone()), || decode(name, planner::bundled::DEMO_SCENE, &camera));
+            rayon::join(|| setup(&cli.setup, camera.clone()), || decode(name, planner::bundled::DEMO_SCENE, &camera));
         let (planner, img) = (planner?, img?);
         let load = t_load.elapsed().as_secs_f64() * 1e3;
         let (out, overlay) = (PathBuf::from("plan.json"), PathBuf::from("overlay.png"));
@@ -166,8 +170,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
     let name = p.display().to_string();
     // The photo is decoded while the models load.
-    let camera = camera(&cli)?;
-    let (planner, img) = rayon::join(|| setup(&cli, camera.clone()), || decode(&name, &bytes, &camera));
+    let camera = camera(&cli.setup)?;
+    let (planner, img) = rayon::join(|| setup(&cli.setup, camera.clone()), || decode(&name, &bytes, &camera));
     let (planner, img) = (planner?, img?);
     let load = t_load.elapsed().as_secs_f64() * 1e3;
     plan_one(&cli, &planner, &name, img, cli.out.as_deref(), cli.overlay.as_deref(), load)?;
@@ -214,20 +218,20 @@ fn batch(cli: &Cli, t_load: Instant) -> anyhow::Result<()> {
     let mut seen = std::collections::HashMap::new();
     for (p, stem) in &named {
         if let Some(other) = seen.insert(stem, p) {
-            bail!("{} and {} would both write {stem}.{}", other.display(), p.display(), cli.format.extension());
+            bail!("{} and {} would both write {stem}.{}", other.display(), p.display(), cli.setup.format.extension());
         }
     }
     for d in std::iter::once(&out_dir).chain(cli.overlay.as_ref()) {
         std::fs::create_dir_all(d).with_context(|| format!("creating the folder {}", d.display()))?;
     }
-    let planner = setup(cli, camera(cli)?)?;
+    let planner = setup(&cli.setup, camera(&cli.setup)?)?;
     let load = t_load.elapsed().as_secs_f64() * 1e3;
     let t0 = Instant::now();
     let outcomes: Vec<(String, anyhow::Result<Outcome>)> = named
         .par_iter()
         .map(|(p, stem)| {
             let name = p.display().to_string();
-            let out = out_dir.join(format!("{stem}.{}", cli.format.extension()));
+            let out = out_dir.join(format!("{stem}.{}", cli.setup.format.extension()));
             let overlay = cli.overlay.as_ref().map(|d| d.join(format!("{stem}.png")));
             let r = std::fs::read(p)
                 .with_context(|| format!("reading {name}"))
@@ -304,7 +308,7 @@ fn load_if<T>(
 }
 
 /// The camera: `--camera` (with `--flange-pose`), else the bundled one.
-fn camera(cli: &Cli) -> anyhow::Result<geom::Camera> {
+fn camera(cli: &Setup) -> anyhow::Result<geom::Camera> {
     let flange_pose = cli.flange_pose.as_deref().map(read_matrix4).transpose()?;
     Ok(match &cli.camera {
         Some(p) => formats::camera::read_camera(p, flange_pose.as_ref())?,
@@ -315,7 +319,7 @@ fn camera(cli: &Cli) -> anyhow::Result<geom::Camera> {
 /// The planner the command line asks for: templates, camera, models, order, R'. The
 /// templates and the two networks are read at once, on both cores (each is a few
 /// milliseconds of decoding or of reading weights).
-fn setup(cli: &Cli, camera: geom::Camera) -> anyhow::Result<Planner> {
+fn setup(cli: &Setup, camera: geom::Camera) -> anyhow::Result<Planner> {
     let cfg = cli.planner.config()?;
     if cfg.segmenter == SegmenterKind::Truth {
         bail!("--segmenter truth plans from a dataset's true masks: it is for `toolchain eval`");
@@ -370,6 +374,35 @@ fn decode(name: &str, bytes: &[u8], camera: &geom::Camera) -> anyhow::Result<ima
     Ok(reader().context("reading a photo from memory")?.decode().with_context(unreadable)?.to_rgb8())
 }
 
+/// The plan of one photo (`img`, called `name` in messages; `decode` checked its size) as
+/// `plan` writes it: flange poses where `--flange` asks, every number finite, the text in
+/// `format`; `load` is the models' loading time to record, ms.
+fn plan_file(
+    setup: &Setup,
+    planner: &Planner,
+    name: &str,
+    img: &image::RgbImage,
+    format: Format,
+    load: f64,
+) -> anyhow::Result<(planner::pipeline::Plan, formats::plan::PlanFile, String)> {
+    let (w, h) = img.dimensions();
+    let plan = planner.plan_rgb(img.as_raw(), w, h).with_context(|| format!("planning {name}"))?;
+    let mut file = plan.to_file(name, &planner.library);
+    if setup.flange {
+        to_flange_poses(&mut file, setup.tool.as_deref())?;
+    }
+    file.timings_ms.load = (load * 1000.0).round() / 1000.0;
+    if let Some(place) = file.first_non_finite() {
+        bail!("planning {name}: {place} is not a finite number (check the camera, flange pose and tool files)");
+    }
+    let text = match format {
+        Format::Json => serde_json::to_string_pretty(&file)? + "\n",
+        Format::Csv => file.to_csv(),
+        Format::RosYaml => file.to_ros_yaml(),
+    };
+    Ok((plan, file, text))
+}
+
 /// Plans one photo (`img`, called `name` in messages) and writes its plan to `out`
 /// (standard output without) and the overlay to `overlay`.
 fn plan_one(
@@ -381,23 +414,8 @@ fn plan_one(
     overlay: Option<&Path>,
     load: f64,
 ) -> anyhow::Result<Outcome> {
-    // `decode` checked the size against the camera.
     let (w, h) = img.dimensions();
-
-    let plan = planner.plan_rgb(img.as_raw(), w, h).with_context(|| format!("planning {name}"))?;
-    let mut file = plan.to_file(name, &planner.library);
-    if cli.flange {
-        to_flange_poses(&mut file, cli.tool.as_deref())?;
-    }
-    file.timings_ms.load = (load * 1000.0).round() / 1000.0;
-    if let Some(place) = file.first_non_finite() {
-        bail!("planning {name}: {place} is not a finite number (check the camera, flange pose and tool files)");
-    }
-    let text = match cli.format {
-        Format::Json => serde_json::to_string_pretty(&file)? + "\n",
-        Format::Csv => file.to_csv(),
-        Format::RosYaml => file.to_ros_yaml(),
-    };
+    let (plan, file, text) = plan_file(&cli.setup, planner, name, &img, cli.setup.format, load)?;
     match out {
         Some(p) => formats::io::write_atomic(p, text.as_bytes())?,
         // A reader that stops early (`| head`) is not an error; a full disk is.

@@ -634,3 +634,57 @@ fn each_mask_stage_flag_changes_the_plan_of_a_named_photo() {
     // The watershed moves the outline on every photo: the template's fit changes.
     assert_ne!(plan_of(&["--edges", "none"]).poa, plan_of(&["--edges", "watershed"]).poa);
 }
+
+/// Issue 41: the default pipeline's plans of eight fixed photos (gen-soles seed 100,
+/// test scenes 900-903 in the default and the randomised world, each scene's light in
+/// turn), timings aside, hashed and held in `tests/fixtures/golden-plans.json`: a change
+/// that moves a mask, a match or a waypoint fails here. After a change meant to alter
+/// plans, `SOLE_BLESS_GOLDEN=1 cargo test --release -p plan --test plan_e2e golden`
+/// rewrites the file (commit it with the reason).
+#[test]
+fn the_default_pipeline_plans_the_golden_photos_as_committed() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let dir = tempfile::tempdir().unwrap();
+    let photos = dir.path().join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    for world in ["default", "random"] {
+        let world_file = root.join(format!("recipes/world-{world}.toml"));
+        let w = synth::world::World::from_file(&world_file).unwrap();
+        let cfg = GenSoles { n: 1000, seed: 100, camera: Camera::default(), world: w };
+        for scene in 900..904u64 {
+            let s = render_scene(&cfg, &canonical_soles(), scene);
+            let img = &s.images[(scene % 3) as usize];
+            write_png(&photos.join(format!("{world}-{:06}.png", img.id)), 640, 480, Channels::Rgb, &img.rgb).unwrap();
+        }
+    }
+    let out = dir.path().join("plans");
+    // Every photo planned or refused; the summary names which.
+    let _ = plan().arg("--images").arg(&photos).arg("--out").arg(&out).arg("-q").output().unwrap();
+    let mut got = serde_json::Map::new();
+    let mut names: Vec<_> = std::fs::read_dir(&photos).unwrap().map(|e| e.unwrap().path()).collect();
+    names.sort();
+    for p in names {
+        let stem = p.file_stem().unwrap().to_string_lossy().into_owned();
+        let text = match std::fs::read(out.join(format!("{stem}.json"))) {
+            Ok(b) => {
+                let mut v: serde_json::Value = serde_json::from_slice(&b).unwrap();
+                v.as_object_mut().unwrap().remove("timings_ms");
+                v["image"] = serde_json::json!(stem);
+                v.to_string()
+            }
+            Err(_) => {
+                let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+                let row = summary.lines().find(|l| l.contains(&stem)).unwrap().to_owned();
+                format!("refused: {}", row.rsplit(",error,").next().unwrap().split(": ").last().unwrap())
+            }
+        };
+        got.insert(stem, serde_json::json!(format!("{:016x}", synth::occlusions::fnv1a64(text.as_bytes()))));
+    }
+    let fixture = root.join("tests/fixtures/golden-plans.json");
+    let got = serde_json::Value::Object(got);
+    if std::env::var_os("SOLE_BLESS_GOLDEN").is_some() {
+        std::fs::write(&fixture, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
+    }
+    let want: serde_json::Value = serde_json::from_slice(&std::fs::read(&fixture).unwrap()).unwrap();
+    assert_eq!(got, want, "the default pipeline's plans changed (see this test's doc comment)");
+}

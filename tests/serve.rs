@@ -172,3 +172,53 @@ fn the_service_answers_as_the_cli_under_load_and_stops_gracefully() {
     let status = child.wait().unwrap();
     assert!(status.success(), "{status}");
 }
+
+/// A camera on the flange: each request's `?flange_pose=` places it, as `plan
+/// --flange-pose` does; without one the request is refused; `?format=` is `--format`.
+#[test]
+fn each_request_is_planned_at_its_flange_pose_and_in_its_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let sample = root.join("datasets/samples/sole/scene.png");
+    let bytes = std::fs::read(&sample).unwrap();
+    // The sample camera 300 mm ahead of a flange: T_flange_cam with the sample's rotation.
+    let mut cam: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("datasets/samples/sole/camera.json")).unwrap()).unwrap();
+    let t = cam.as_object_mut().unwrap().remove("T_base_cam").unwrap();
+    let mut t_fc = t.clone();
+    t_fc[0][3] = serde_json::json!(300.0);
+    t_fc[2][3] = serde_json::json!(0.0);
+    cam["T_flange_cam"] = t_fc;
+    let camera = dir.path().join("camera.json");
+    std::fs::write(&camera, cam.to_string()).unwrap();
+    let cam_arg = camera.to_str().unwrap();
+    let poses = [[150.0, 0.0, 400.0], [150.0, 80.0, 420.0]];
+    let (mut child, addr) = start(&["--camera", cam_arg, "-q"]);
+    let (status, body) = request(&addr, "POST", "/plan", &bytes);
+    assert_eq!(status, 400);
+    assert!(String::from_utf8_lossy(&body).contains("give the flange's pose, ?flange_pose="));
+    let mut answers = Vec::new();
+    for (i, [x, y, z]) in poses.iter().enumerate() {
+        let pose = dir.path().join(format!("flange{i}.json"));
+        std::fs::write(&pose, format!("{{\"T\": [[1,0,0,{x}],[0,1,0,{y}],[0,0,1,{z}],[0,0,0,1]]}}")).unwrap();
+        let out = dir.path().join("cli.csv");
+        let o = plan()
+            .arg("--image")
+            .arg(&sample)
+            .args(["--camera", cam_arg, "--format", "csv", "-q", "--flange-pose"])
+            .arg(&pose)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let q = format!("/plan?format=csv&flange_pose=1,0,0,{x},0,1,0,{y},0,0,1,{z},0,0,0,1");
+        let (status, body) = request(&addr, "POST", &q, &bytes);
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+        assert_eq!(String::from_utf8(body).unwrap(), std::fs::read_to_string(&out).unwrap(), "flange pose {i}");
+        answers.push(std::fs::read_to_string(&out).unwrap());
+    }
+    assert_ne!(answers[0], answers[1], "the flange pose moves the waypoints");
+    child.kill().unwrap();
+    let _ = child.wait();
+}

@@ -91,3 +91,37 @@ fn a_bad_calibration_is_named_and_nothing_is_written() {
     fails_with(&mut c, "up.yaml: the hand-eye camera does not look down");
     assert!(!out.exists());
 }
+
+/// OpenCV's 8-coefficient model, read from both formats, projects as `cv2.projectPoints`
+/// does: the expected pixels computed by hand from OpenCV's documented formula
+/// (`x'' = x' (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6) + 2 p1 x' y' +
+/// p2 (r^2 + 2 x'^2)`, and `y''` alike), and a pixel maps back to its ray.
+#[test]
+fn both_formats_project_as_opencv_s_model() {
+    let dir = tempdir();
+    let d = "[ -0.28, 0.09, 0.0012, -0.0008, -0.01, 0.02, -0.004, 0.001 ]";
+    let opencv = format!(
+        "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 612.5, 0., 318., 0., 610., 243.5, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 8\n   dt: d\n   data: {d}\n"
+    );
+    let ros = format!(
+        "image_width: 640\nimage_height: 480\ncamera_name: top\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [612.5, 0, 318, 0, 610, 243.5, 0, 0, 1]\ndistortion_model: rational_polynomial\ndistortion_coefficients:\n  rows: 1\n  cols: 8\n  data: {d}\nrectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]\nprojection_matrix:\n  rows: 3\n  cols: 4\n  data: [612.5, 0, 318, 0, 0, 610, 243.5, 0, 0, 0, 1, 0]\n"
+    );
+    let cases = [
+        ([120.0, -80.0, 400.0], [494.648505434, 126.267872583]),
+        ([-150.0, 110.0, 420.0], [110.944950744, 394.793997274]),
+        ([10.0, 5.0, 390.0], [333.700693419, 251.319106582]),
+    ];
+    for (name, text) in [("calib.yml", opencv), ("camera_info.yaml", ros)] {
+        let (from, out) = (dir.path().join(name), dir.path().join(format!("{name}.json")));
+        std::fs::write(&from, text).unwrap();
+        ok(toolchain().args(["import", "camera", "--from"]).arg(&from).arg("--out").arg(&out));
+        let c = camera(&out);
+        for (p, want) in cases {
+            let px = c.project(geom::types::Point3::new(p[0], p[1], p[2])).unwrap();
+            assert!((px.x - want[0]).abs() < 1e-6 && (px.y - want[1]).abs() < 1e-6, "{name}: {px:?} vs {want:?}");
+            let ray = c.pixel_to_cam(px).unwrap();
+            let (x, y) = (ray.x / ray.z, ray.y / ray.z);
+            assert!((x - p[0] / p[2]).abs() < 1e-9 && (y - p[1] / p[2]).abs() < 1e-9, "{name}: back to the ray");
+        }
+    }
+}

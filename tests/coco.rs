@@ -156,9 +156,22 @@ fn an_imported_set_trains_and_is_scored_without_truth_files() {
         toolchain().args(["eval", "--metric", "burrs", "--split", "val", "--data"]).arg(&out),
         "a COCO-only set (`toolchain import coco`) is scored by segm-iou and segm-ap",
     );
-    // A few steps of train seg on it.
-    let recipe = dir.path().join("r.toml");
-    std::fs::write(&recipe, crate::train::RECIPE).unwrap();
-    ok(&mut crate::util::train_in("seg", dir.path(), &out, &recipe, ("runs", "ck"), &["--stop-after", "2"]));
-    assert!(dir.path().join("runs/seg/latest.json").is_file());
+    // A few steps of recipes/seg-finetune.toml from the shipped weights lower its loss.
+    let root = crate::util::repo();
+    let text = std::fs::read_to_string(root.join("recipes/seg-finetune.toml")).unwrap();
+    let init = root.join("checkpoints/seg").display().to_string();
+    let text = text
+        .replace("init = \"checkpoints/seg\"", &format!("init = {init:?}"))
+        .replace("steps = 300", "steps = 12")
+        .replace("batch = 4", "batch = 2")
+        .replace("checkpoint_every = 100", "checkpoint_every = 4")
+        .replace("log_every = 10", "log_every = 4")
+        .replace("val_images = 10", "val_images = 1")
+        .replace("warmup_steps = 20", "warmup_steps = 2");
+    let recipe = dir.path().join("finetune.toml");
+    std::fs::write(&recipe, text).unwrap();
+    ok(&mut crate::util::train_in("seg", dir.path(), &out, &recipe, ("runs", "ck"), &[]));
+    let log = crate::util::jsonl(&dir.path().join("ck/log.jsonl"));
+    let total: Vec<f64> = log.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect();
+    assert!(total.len() >= 3 && total[total.len() - 1] < total[0], "the fine-tune's loss: {total:?}");
 }

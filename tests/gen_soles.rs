@@ -164,6 +164,42 @@ fn same_seed_same_bytes_and_shards_merge_to_the_same_dataset() {
     assert!(!a.iter().any(|f| f.to_string_lossy().contains(".tmp-")));
 }
 
+/// scripts/slurm/shard.sbatch as three tasks of a job array (Slurm's variables set by
+/// hand, the array numbered from 1) writes the shards that merge into a single run's
+/// dataset; outside an array it refuses to run.
+#[test]
+fn the_slurm_array_script_writes_the_shards() {
+    let dir = util::tempdir();
+    let (whole, sharded) = (dir.path().join("whole"), dir.path().join("sharded"));
+    generate(&whole, 5, 4);
+    let script = util::repo().join("scripts/slurm/shard.sbatch");
+    let task = |id: Option<u32>| {
+        let mut c = std::process::Command::new("bash");
+        c.arg(&script)
+            .args(["gen-soles", "--quiet", "--n", "5", "--seed", "4", "--out"])
+            .arg(&sharded)
+            .env("TOOLCHAIN", env!("CARGO_BIN_EXE_toolchain"))
+            .env_remove("SLURM_ARRAY_TASK_ID");
+        if let Some(id) = id {
+            c.env("SLURM_ARRAY_TASK_ID", id.to_string())
+                .env("SLURM_ARRAY_TASK_COUNT", "3")
+                .env("SLURM_ARRAY_TASK_MIN", "1");
+        }
+        c
+    };
+    let out = task(None).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("run as a job array"));
+    for id in [3, 1, 2] {
+        ok(&mut task(Some(id)));
+    }
+    ok(toolchain().arg("merge-shards").arg(&sharded));
+    let a = files(&whole);
+    assert_eq!(files(&sharded), a);
+    for f in &a {
+        assert!(std::fs::read(whole.join(f)).unwrap() == std::fs::read(sharded.join(f)).unwrap(), "{}", f.display());
+    }
+}
+
 #[test]
 fn bad_input_is_refused_and_nothing_is_overwritten() {
     let dir = util::tempdir();

@@ -4,9 +4,8 @@
 # usage: scripts/bench-gen-occlusions.sh [extra gen-occlusions flags]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p toolchain
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 bench() {
   local threads=$1 best=""
   for _ in 1 2 3; do

@@ -6,9 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-1000}
-cargo build --release --locked -q -p toolchain
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 run() {
   local threads=$1 world=$2 out="$tmp/t$1-$2"
   local t0 t1

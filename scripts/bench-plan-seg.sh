@@ -6,9 +6,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 old=$1 new=$2 n=${3:-300}
-cargo build --release --locked -q -p toolchain -p plan
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+cargo build --release --locked -q -p plan
 target/release/toolchain gen-soles --quiet --n "$n" --seed 7 --out "$tmp/d"
 for k in old new; do
   mkdir -p "$tmp/ck-$k"

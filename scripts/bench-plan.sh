@@ -12,9 +12,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-500}
-cargo build --release --locked -q -p toolchain -p plan
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+cargo build --release --locked -q -p plan
 target/release/toolchain gen-soles --quiet --n "$n" --seed 7 --out "$tmp/d"
 run() {
   local name=$1 cores=$2; shift 2

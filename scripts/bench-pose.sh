@@ -12,10 +12,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pose}
 cargo build --release --locked -q -p train --example pose_speed
-cargo build --release --locked -q -p toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 target/release/examples/pose_speed recipes/pose-cpu-tune.toml
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 target/release/toolchain render-tool --quiet --n 1000 --seed 1042 --out "$tmp/d"
 runs=("1" "4" "6" "6 --verify none")
 for i in "${!runs[@]}"; do

@@ -5,9 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-1000}
-cargo build --release --locked -q -p toolchain
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 for threads in "$(nproc)" 1; do
   t0=$(date +%s.%N)
   RAYON_NUM_THREADS=$threads target/release/toolchain render-tool --quiet --n "$n" --seed 1 --out "$tmp/t$threads"

@@ -10,10 +10,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 b=${1:-4}
 cargo build --release --locked -q -p train --example seg_speed
-cargo build --release --locked -q -p toolchain -p plan
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+cargo build --release --locked -q -p plan
 target/release/examples/seg_speed "$b" 256 320
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 target/release/toolchain gen-soles --quiet --n 100 --seed 7 --out "$tmp/d"
 for img in "$tmp"/d/images/test/*.png; do
   target/release/plan --segmenter model --image "$img" --templates "$tmp/d/templates" --out "$tmp/$(basename "$img" .png).json" 2>/dev/null || true

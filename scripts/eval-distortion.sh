@@ -7,10 +7,8 @@
 # usage: scripts/eval-distortion.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 python3 - datasets/samples/sole/camera.json "$tmp/distorted.json" <<'PY'
 import json, sys
 c = json.load(open(sys.argv[1])); c["dist"] = [-0.3, 0.1, 0.0, 0.0, 0.0]

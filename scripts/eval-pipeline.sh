@@ -12,10 +12,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=${1:-datasets/generated/eval-1000-seed100}
-cargo build --release --locked -q -p toolchain
-[ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
-out=$(mktemp -d)
-trap 'rm -rf "$out"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+eval_data "$data"
+out=$tmp
 ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" "$@" > /dev/null; }
 for sel in all with without; do
   c=(); [ "$sel" = all ] || c=(--clamps "$sel")

@@ -13,17 +13,15 @@ cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pix2pix}
 data=datasets/generated/eval-1000
 # (two commands: with --example, cargo builds the example alone)
-cargo build --release --locked -q -p toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 cargo build --release --locked -q -p planner --example recon_speed
-[ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
-tc=target/release/toolchain
+eval_data "$data"
 $tc eval --metric recon-ap --data "$data" --reconstruct pix2pix --checkpoint "$ck" --json "$ck/eval.json"
 for r in closing none; do
   echo "--reconstruct $r"
   $tc eval --metric recon-ap --data "$data" --reconstruct "$r" --json "$ck/eval-recon-$r.json"
 done
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 for r in pix2pix closing none; do
   for c in with without; do
     for m in burrs path-error; do

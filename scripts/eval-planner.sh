@@ -6,10 +6,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=${1:-datasets/generated/eval-1000-seed100}
-cargo build --release --locked -q -p toolchain
-[ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
-out=$(mktemp -d)
-trap 'rm -rf "$out"' EXIT
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+eval_data "$data"
+out=$tmp
 # The classic pipeline of issue 4 (Otsu, closing), whatever checkpoints are bundled.
 ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" --reconstruct closing "$@" > /dev/null; }
 for s in simple otsu adaptive; do ev "segm-$s" --metric segm-iou --segmenter "$s"; done

@@ -10,13 +10,11 @@ cd "$(dirname "$0")/.."
 ck=checkpoints/pose-base
 held=datasets/generated/tool-heldout
 same=datasets/generated/tool
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 [ -f "$held/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 5000 --seed 1042 --out "$held"
 chain=(--checkpoint "$ck" --tilt none --verify none --starts 1)
 $tc eval --metric add-s "${chain[@]}" --data "$held" --split test --json "$ck/eval.json"
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 $tc predict-pose --quiet "${chain[@]}" --data "$held" --split test --out "$tmp/pred.json" --csv "$ck/heldout-bop19.csv"
 [ -f "$same/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 10000 --seed 42 --out "$same"
 $tc eval --metric add-s "${chain[@]}" --data "$same" --split test --json "$ck/eval-seed42-test.json"

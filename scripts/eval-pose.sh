@@ -17,8 +17,8 @@ cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pose}
 held=datasets/generated/tool-heldout
 same=datasets/generated/tool
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 [ -f "$held/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 5000 --seed 1042 --out "$held"
 $tc eval --metric add-s --checkpoint "$ck" --data "$held" --split test --json "$ck/eval.json"
 tilt=$(dirname "$ck")/tilt
@@ -31,8 +31,6 @@ if [ -f "$verify/config.json" ]; then
   cp "$ck/eval.json" "$verify/eval.json"
   $tc eval --metric add-s --checkpoint "$ck" --verify none --data "$held" --split test --json "$ck/eval-no-verify.json"
 fi
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 $tc predict-pose --quiet --checkpoint "$ck" --data "$held" --split test --out "$tmp/pred.json" --csv "$ck/heldout-bop19.csv"
 [ -f "$same/test/000000/scene_gt.json" ] || $tc render-tool --quiet --n 10000 --seed 42 --out "$same"
 $tc eval --metric add-s --checkpoint "$ck" --data "$same" --split test --json "$ck/eval-seed42-test.json"

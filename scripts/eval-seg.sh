@@ -8,16 +8,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/seg}
 data=datasets/generated/eval-1000
-cargo build --release --locked -q -p toolchain
-[ -f "$data/annotations/test.json" ] || target/release/toolchain gen-soles --quiet --n 1000 --seed 100 --out "$data"
-tc=target/release/toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+eval_data "$data"
 $tc eval --metric segm-iou --segmenter model --checkpoint "$ck" --data "$data" --json "$ck/eval.json"
 for s in otsu adaptive simple; do
   echo "--segmenter $s"
   $tc eval --metric segm-iou --segmenter "$s" --data "$data"
 done
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 $tc eval --metric segm-ap --checkpoint "$ck" --data "$data" --predictions-out "$tmp/pred.json" --json "$ck/eval-segm-ap.json"
 py=target/pyenv/bin/python
 [ -x "$py" ] || py=python3

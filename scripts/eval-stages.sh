@@ -8,12 +8,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seg=${1:-checkpoints/seg}
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
-out=$(mktemp -d)
-trap 'rm -rf "$out"' EXIT
-# shellcheck source=scripts/worlds-data.sh
-source scripts/worlds-data.sh
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+out=$tmp
 worlds_data
 sets=("random val" "default test" "heldout test")
 stages=("default|" "no edge refinement|--edges none" "no shadow band|--shadow-band keep" "no colour band|--colour-band keep")

@@ -13,12 +13,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seg=${1:-checkpoints/seg}
 json_out=${2:-}
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
-out=$(mktemp -d)
-trap 'rm -rf "$out"' EXIT
-# shellcheck source=scripts/worlds-data.sh
-source scripts/worlds-data.sh
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
+out=$tmp
 worlds_data
 for world in default random heldout; do
   data=datasets/generated/eval-1000-$world

@@ -8,8 +8,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-runs/seg-cell}
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 g=datasets/generated
 [ -f $g/cell-train/annotations/train.json ] ||
   $tc gen-soles --quiet --n 50 --seed 7 --world recipes/world-cell.toml --out $g/cell-train
@@ -19,8 +19,6 @@ $tc import coco --images $g/cell-train/images/train --annotations $g/cell-train/
   --out $g/cell-finetune --val-frac 0.25 --seed 1 --overwrite
 $tc import coco --images $g/cell-photos/images/test --annotations $g/cell-photos/annotations/test.json \
   --out $g/cell-test --val-frac 1 --overwrite
-tmp=$(mktemp -d)
-trap 'rm -rf "$tmp"' EXIT
 score() { # $1 tag, $2 checkpoint
   for m in segm-iou segm-ap; do
     $tc eval --metric $m --split val --data $g/cell-test --checkpoint "$2" --json "$tmp/$1-$m.json" > /dev/null

@@ -10,8 +10,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pose}
 demos=datasets/generated/demos
-cargo build --release --locked -q -p toolchain
-tc=target/release/toolchain
+# shellcheck source=scripts/common.sh
+source scripts/common.sh
 [ -f "$demos/demos.json" ] || $tc gen-demos --quiet --seed 42 --out "$demos"
 $tc learn-orientation --demos "$demos" --pose "$ck" --out checkpoints/orientation.json
 $tc eval --metric orientation --demos "$demos" --orientation checkpoints/orientation.json \

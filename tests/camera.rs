@@ -79,15 +79,14 @@ fn a_bad_calibration_is_named_and_nothing_is_written() {
     ] {
         let p = dir.path().join(name);
         std::fs::write(&p, text).unwrap();
-        fails_with(toolchain().args(["import", "camera", "--from"]).arg(&p).arg("--out").arg(&out), needle);
+        fails_with(&mut tc!("import camera --from", &p, "--out", &out), needle);
         assert!(!out.exists());
     }
     let calib = dir.path().join("calib.yml");
     std::fs::write(&calib, OPENCV).unwrap();
     let he = dir.path().join("up.yaml");
     std::fs::write(&he, HAND_EYE.replace("qw: 0.0\n  qx: 1.0", "qw: 1.0\n  qx: 0.0")).unwrap();
-    let mut c = toolchain();
-    c.args(["import", "camera", "--from"]).arg(&calib).arg("--hand-eye").arg(&he).arg("--out").arg(&out);
+    let mut c = tc!("import camera --from", &calib, "--hand-eye", &he, "--out", &out);
     fails_with(&mut c, "up.yaml: the hand-eye camera does not look down");
     assert!(!out.exists());
 }
@@ -114,7 +113,7 @@ fn both_formats_project_as_opencv_s_model() {
     for (name, text) in [("calib.yml", opencv), ("camera_info.yaml", ros)] {
         let (from, out) = (dir.path().join(name), dir.path().join(format!("{name}.json")));
         std::fs::write(&from, text).unwrap();
-        ok(toolchain().args(["import", "camera", "--from"]).arg(&from).arg("--out").arg(&out));
+        ok(&mut tc!("import camera --from", &from, "--out", &out));
         let c = camera(&out);
         for (p, want) in cases {
             let px = c.project(geom::types::Point3::new(p[0], p[1], p[2])).unwrap();

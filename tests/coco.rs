@@ -13,7 +13,7 @@ use std::path::Path;
 /// `dir/d`: 5 gen-soles scenes (3 training photos), seed 3.
 fn soles(dir: &Path) -> std::path::PathBuf {
     let d = dir.join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "5", "--seed", "3", "--out"]).arg(&d));
+    ok(&mut tc!("gen-soles --quiet --n 5 --seed 3 --out", &d));
     d
 }
 
@@ -144,16 +144,12 @@ fn an_imported_set_trains_and_is_scored_without_truth_files() {
     assert_ne!(first.get_pixel(320, 240).0, [114, 114, 114], "the photo");
     // segm-iou on the COCO-only val split; burrs needs the truth files, and says so.
     let json = dir.path().join("iou.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--split", "val", "--data"])
-        .arg(&out)
-        .arg("--json")
-        .arg(&json));
+    ok(&mut tc!("eval --metric segm-iou --split val --data", &out, "--json", &json));
     let r: Value = formats::io::read_json(&json).unwrap();
     assert_eq!(r["n"], 1);
     assert!(r["value"].as_f64().unwrap() > 0.5, "{r}");
     fails_with(
-        toolchain().args(["eval", "--metric", "burrs", "--split", "val", "--data"]).arg(&out),
+        &mut tc!("eval --metric burrs --split val --data", &out),
         "a COCO-only set (`toolchain import coco`) is scored by segm-iou and segm-ap",
     );
     // A few steps of recipes/seg-finetune.toml from the shipped weights lower its loss.

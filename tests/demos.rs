@@ -1,16 +1,14 @@
 //! `gen-demos`, `learn-orientation` and `eval --metric orientation` (issue 9, without the
 //! pose model yet): learned from the true poses, R' comes back within the frames' spread.
 
-use crate::util::{self, fails_with, ok, toolchain};
+use crate::util::{self, fails_with, ok};
 use serde_json::Value;
 
 #[test]
 fn orientation_is_learned_back_from_true_poses() {
     let dir = util::tempdir();
     let demos = dir.path().join("demos");
-    ok(toolchain()
-        .args(["gen-demos", "--quiet", "--videos", "2", "--frames", "12", "--seed", "3", "--out"])
-        .arg(&demos));
+    ok(&mut tc!("gen-demos --quiet --videos 2 --frames 12 --seed 3 --out", &demos));
     for v in ["video_00", "video_01"] {
         assert!(demos.join(v).join("sole.png").is_file() && demos.join(v).join("frames/000011.png").is_file());
         // The expert is filmed: the blade's tip is in view in every frame.
@@ -25,19 +23,13 @@ fn orientation_is_learned_back_from_true_poses() {
         }
     }
     let learned = dir.path().join("orientation.json");
-    ok(toolchain().args(["learn-orientation", "--poses", "truth", "--demos"]).arg(&demos).arg("--out").arg(&learned));
+    ok(&mut tc!("learn-orientation --poses truth --demos", &demos, "--out", &learned));
     let l: Value = formats::io::read_json(&learned).unwrap();
     assert_eq!(l["frames_used"], 24);
     assert_eq!(l["frames_outliers"], 0, "{l}");
     assert_eq!(l["videos_skipped"].as_array().map(Vec::len), Some(0));
     let json = dir.path().join("eval.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "orientation", "--demos"])
-        .arg(&demos)
-        .arg("--orientation")
-        .arg(&learned)
-        .arg("--json")
-        .arg(&json));
+    ok(&mut tc!("eval --metric orientation --demos", &demos, "--orientation", &learned, "--json", &json));
     let e: Value = formats::io::read_json(&json).unwrap();
     // The mean of 24 frames whose R' spreads about 3-4 degrees (the tremor, and the
     // vision module's burr frames, one per video): measured 0.17-0.97 degrees over seeds
@@ -56,22 +48,12 @@ fn orientation_is_learned_back_from_true_poses() {
     let pf = dir.path().join("poses.json");
     std::fs::write(&pf, serde_json::to_string(&results).unwrap()).unwrap();
     let again = dir.path().join("again.json");
-    ok(toolchain().args(["learn-orientation", "--demos"]).arg(&demos).arg("--poses").arg(&pf).arg("--out").arg(&again));
+    ok(&mut tc!("learn-orientation --demos", &demos, "--poses", &pf, "--out", &again));
     let a: Value = formats::io::read_json(&again).unwrap();
     assert_eq!(a["R"], l["R"]);
-    fails_with(toolchain().args(["eval", "--metric", "orientation", "--demos"]).arg(&demos), "--orientation");
+    fails_with(&mut tc!("eval --metric orientation --demos", &demos), "--orientation");
     let bad = dir.path().join("bad.json");
-    fails_with(
-        toolchain()
-            .args(["learn-orientation", "--poses", "truth", "--gate-deg", "0", "--demos"])
-            .arg(&demos)
-            .arg("--out")
-            .arg(&bad),
-        "--gate-deg",
-    );
+    fails_with(&mut tc!("learn-orientation --poses truth --gate-deg 0 --demos", &demos, "--out", &bad), "--gate-deg");
     assert!(!bad.exists());
-    fails_with(
-        toolchain().args(["gen-demos", "--frames", "1", "--out"]).arg(dir.path().join("x")),
-        "--frames at least 2",
-    );
+    fails_with(&mut tc!("gen-demos --frames 1 --out", dir.path().join("x")), "--frames at least 2");
 }

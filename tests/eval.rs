@@ -1,24 +1,18 @@
 //! `toolchain eval` and `toolchain add-template` (issue 4) on a small generated set.
 
-use crate::util::{self, fails_with, ok, toolchain};
+use crate::util::{self, fails_with, ok};
 use serde_json::Value;
 
 #[test]
 fn eval_writes_the_design_keys() {
     let dir = util::tempdir();
     let data = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "30", "--seed", "3", "--out"]).arg(&data));
+    ok(&mut tc!("gen-soles --quiet --n 30 --seed 3 --out", &data));
     // The classic stages, named (issue 40: the defaults are the learned ones).
     let classic = ["--segmenter", "otsu", "--reconstruct", "closing"];
     for metric in ["segm-iou", "burrs", "path-error"] {
         let json = dir.path().join(format!("{metric}.json"));
-        ok(toolchain()
-            .args(["eval", "--metric", metric])
-            .args(classic)
-            .arg("--data")
-            .arg(&data)
-            .arg("--json")
-            .arg(&json));
+        ok(tc!("eval --metric", metric).args(classic).arg("--data").arg(&data).arg("--json").arg(&json));
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         assert_eq!(v["metric"], metric);
         assert_eq!(v["n"], 9, "3 test scenes, three lighting conditions each");
@@ -47,35 +41,25 @@ fn eval_writes_the_design_keys() {
     // The defaults are the shipped models, found as `plan` finds them; an empty
     // checkpoints folder is an error naming what is missing, not Otsu in their place.
     let learned = dir.path().join("learned.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--data"])
-        .arg(&data)
-        .arg("--checkpoints")
-        .arg(util::repo().join("checkpoints"))
-        .arg("--json")
-        .arg(&learned));
+    ok(&mut tc!(
+        "eval --metric segm-iou --data",
+        &data,
+        "--checkpoints",
+        util::repo().join("checkpoints"),
+        "--json",
+        &learned
+    ));
     assert!(util::json(&learned)["value"].as_f64().unwrap() > 0.98);
     let empty = dir.path().join("empty");
     std::fs::create_dir(&empty).unwrap();
+    fails_with(&mut tc!("eval --metric segm-iou --data", &data, "--checkpoints", &empty), "empty/seg/config.json");
     fails_with(
-        toolchain().args(["eval", "--metric", "segm-iou", "--data"]).arg(&data).arg("--checkpoints").arg(&empty),
-        "empty/seg/config.json",
-    );
-    fails_with(
-        toolchain()
-            .args(["eval", "--metric", "segm-iou", "--segmenter", "otsu", "--data"])
-            .arg(&data)
-            .arg("--checkpoints")
-            .arg(&empty),
+        &mut tc!("eval --metric segm-iou --segmenter otsu --data", &data, "--checkpoints", &empty),
         "empty/pix2pix",
     );
     // The simple threshold breaks under the modified light, as in Table II.
     let json = dir.path().join("simple.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-iou", "--segmenter", "simple", "--reconstruct", "closing", "--data"])
-        .arg(&data)
-        .arg("--json")
-        .arg(&json));
+    ok(&mut tc!("eval --metric segm-iou --segmenter simple --reconstruct closing --data", &data, "--json", &json));
     let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["by"]["brighter"].as_f64().unwrap() < 0.5);
     // The shadow band's trim and the colour band's can each be left out; a wrong word is
@@ -85,71 +69,45 @@ fn eval_writes_the_design_keys() {
         ("--shadow-band", "invalid value 'maybe' for '--shadow-band"),
         ("--colour-band", "invalid value 'maybe' for '--colour-band"),
     ] {
-        ok(toolchain()
-            .args(["eval", "--metric", "segm-iou", flag, "keep"])
-            .args(classic)
-            .arg("--data")
-            .arg(&data)
-            .arg("--json")
-            .arg(&keep));
+        ok(tc!("eval --metric segm-iou", flag, "keep").args(classic).arg("--data").arg(&data).arg("--json").arg(&keep));
         let v: Value = serde_json::from_str(&std::fs::read_to_string(&keep).unwrap()).unwrap();
         assert!((0.9..=1.0).contains(&v["value"].as_f64().unwrap()));
         // Refused by the command line's parser (the flag is `plan`'s, shared).
-        let o = util::run(toolchain().args(["eval", "--metric", "segm-iou", flag, "maybe", "--data"]).arg(&data));
+        let o = util::run(&mut tc!("eval --metric segm-iou", flag, "maybe --data", &data));
         assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(refused));
     }
-    fails_with(toolchain().args(["eval", "--metric", "segm-apx", "--data"]).arg(&data), "--metric must be");
+    fails_with(&mut tc!("eval --metric segm-apx --data", &data), "--metric must be");
     // segm-ap needs a segmentation checkpoint, and says which folder it looked in.
     fails_with(
-        toolchain().args(["eval", "--metric", "segm-ap", "--checkpoint", "no-such-dir", "--data"]).arg(&data),
+        &mut tc!("eval --metric segm-ap --checkpoint no-such-dir --data", &data),
         "loading the segmentation checkpoint no-such-dir",
     );
-    fails_with(
-        toolchain().args(["eval", "--metric", "burrs", "--lighting", "dim"]).args(classic).arg("--data").arg(&data),
-        "--lighting",
-    );
-    fails_with(
-        toolchain().args(["eval", "--metric", "burrs"]).args(classic).arg("--data").arg(dir.path().join("none")),
-        "templates",
-    );
+    fails_with(tc!("eval --metric burrs --lighting dim").args(classic).arg("--data").arg(&data), "--lighting");
+    fails_with(tc!("eval --metric burrs").args(classic).arg("--data").arg(dir.path().join("none")), "templates");
 }
 
 #[test]
 fn add_template_checks_the_photo() {
     let dir = util::tempdir();
     let data = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "3", "--out"]).arg(&data));
+    ok(&mut tc!("gen-soles --quiet --n 3 --out", &data));
     let tdir = dir.path().join("templates");
-    ok(toolchain()
-        .args(["add-template", "--class", "clog", "--templates"])
-        .arg(&tdir)
-        .arg("--image")
-        .arg(data.join("templates/child.png")));
+    ok(&mut tc!("add-template --class clog --templates", &tdir, "--image", data.join("templates/child.png")));
     assert!(tdir.join("clog.png").is_file());
     fails_with(
-        toolchain()
-            .args(["add-template", "--class", "clog", "--templates"])
-            .arg(&tdir)
-            .arg("--image")
-            .arg(data.join("templates/women.png")),
+        &mut tc!("add-template --class clog --templates", &tdir, "--image", data.join("templates/women.png")),
         "already exists",
     );
     let blank = dir.path().join("blank.png");
     formats::image::write_png(&blank, 64, 48, formats::image::Channels::Grey, &[250u8; 64 * 48]).unwrap();
-    fails_with(
-        toolchain().args(["add-template", "--class", "x", "--templates"]).arg(&tdir).arg("--image").arg(&blank),
-        "no sole found",
-    );
-    fails_with(
-        toolchain().args(["add-template", "--class", "a/b", "--templates"]).arg(&tdir).arg("--image").arg(&blank),
-        "--class",
-    );
+    fails_with(&mut tc!("add-template --class x --templates", &tdir, "--image", &blank), "no sole found");
+    fails_with(&mut tc!("add-template --class a/b --templates", &tdir, "--image", &blank), "--class");
     assert!(!tdir.join("x.png").exists());
     // Issue 40: what the README asks of the photo is checked, each refusal with its
     // reason: a white background, the long axis along x, the toe to the right.
     let wood = data.join("images/test/000007.png");
     fails_with(
-        toolchain().args(["add-template", "--class", "wood", "--templates"]).arg(&tdir).arg("--image").arg(&wood),
+        &mut tc!("add-template --class wood --templates", &tdir, "--image", &wood),
         "the background is not white",
     );
     let t = formats::image::read_png(&data.join("templates/child.png")).unwrap();
@@ -163,10 +121,7 @@ fn add_template_checks_the_photo() {
     {
         let p = dir.path().join(format!("{name}.png"));
         formats::image::write_png(&p, pw as u32, ph as u32, formats::image::Channels::Rgb, &pixels).unwrap();
-        fails_with(
-            toolchain().args(["add-template", "--class", name, "--templates"]).arg(&tdir).arg("--image").arg(&p),
-            needle,
-        );
+        fails_with(&mut tc!("add-template --class", name, "--templates", &tdir, "--image", &p), needle);
         assert!(!tdir.join(format!("{name}.png")).exists());
     }
 }

@@ -2,7 +2,7 @@
 //! discs sit on B's contour with radii in range, the split is exact, and the output is
 //! deterministic, shardable and refuses bad masks by name.
 
-use crate::util::{self, fails_with, files, ok, toolchain};
+use crate::util::{self, fails_with, files, ok};
 use formats::image::{Channels, read_png, write_png};
 use geom::{Mask, contour};
 use std::collections::HashSet;
@@ -77,7 +77,7 @@ fn pairs_obey_the_rule_and_are_deterministic() {
     let dir = util::tempdir();
     let (one, two, sh) = (dir.path().join("one"), dir.path().join("two"), dir.path().join("sh"));
     for out in [&one, &two] {
-        ok(toolchain().args(["gen-occlusions", "--quiet", "--seed", "4"]).args(SMALL).arg("--out").arg(out));
+        ok(tc!("gen-occlusions --quiet --seed 4").args(SMALL).arg("--out").arg(out));
     }
     assert_eq!(check_pairs(&one, 128, [10.0, 30.0], [1, 4]), 30);
     // PIL reads them as the reference pix2pix's aligned dataset does.
@@ -86,14 +86,10 @@ fn pairs_obey_the_rule_and_are_deterministic() {
     );
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
     for s in ["0/2", "1/2"] {
-        ok(toolchain()
-            .args(["gen-occlusions", "--quiet", "--seed", "4", "--shard", s])
-            .args(SMALL)
-            .arg("--out")
-            .arg(&sh));
+        ok(tc!("gen-occlusions --quiet --seed 4 --shard", s).args(SMALL).arg("--out").arg(&sh));
     }
     assert!(!sh.join("pairs.jsonl").exists());
-    ok(toolchain().arg("merge-shards").arg(&sh));
+    ok(&mut tc!("merge-shards", &sh));
     let a = files(&one);
     for other in [&two, &sh] {
         let b: Vec<_> = files(other).into_iter().filter(|p| !p.to_string_lossy().contains("-of-")).collect();
@@ -103,18 +99,15 @@ fn pairs_obey_the_rule_and_are_deterministic() {
         }
     }
     // A re-run into the complete dataset is a no-op that says so.
-    let out = ok(toolchain().args(["gen-occlusions", "--seed", "4"]).args(SMALL).arg("--out").arg(&one));
+    let out = ok(tc!("gen-occlusions --seed 4").args(SMALL).arg("--out").arg(&one));
     assert!(String::from_utf8_lossy(&out.stderr).contains("nothing to do"));
-    fails_with(
-        toolchain().args(["gen-occlusions", "--seed", "5"]).args(SMALL).arg("--out").arg(&one),
-        "different dataset",
-    );
+    fails_with(tc!("gen-occlusions --seed 5").args(SMALL).arg("--out").arg(&one), "different dataset");
     // Other settings are honoured: disc counts, radii scaled with the size.
     let custom = dir.path().join("custom");
-    ok(toolchain()
-        .args(["gen-occlusions", "--quiet", "--n-masks", "2", "--n-gt", "1", "--per-gt", "4", "--size", "64"])
-        .args(["--radius", "8..12", "--discs", "2..3", "--out"])
-        .arg(&custom));
+    ok(&mut tc!(
+        "gen-occlusions --quiet --n-masks 2 --n-gt 1 --per-gt 4 --size 64 --radius 8..12 --discs 2..3 --out",
+        &custom
+    ));
     assert_eq!(check_pairs(&custom, 64, [8.0, 12.0], [2, 3]), 8);
 }
 
@@ -122,14 +115,10 @@ fn pairs_obey_the_rule_and_are_deterministic() {
 fn masks_from_files_are_checked_and_used() {
     let dir = util::tempdir();
     let soles = dir.path().join("soles");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "3", "--out"]).arg(&soles));
+    ok(&mut tc!("gen-soles --quiet --n 3 --out", &soles));
     let masks = soles.join("masks/test"); // three files, one a lighting condition
     let out = dir.path().join("occ");
-    ok(toolchain()
-        .args(["gen-occlusions", "--quiet", "--n-gt", "2", "--per-gt", "3", "--size", "96", "--masks"])
-        .arg(&masks)
-        .arg("--out")
-        .arg(&out));
+    ok(&mut tc!("gen-occlusions --quiet --n-gt 2 --per-gt 3 --size 96 --masks", &masks, "--out", &out));
     // One base mask per file, --n-masks ignored.
     let recs = records(&out);
     assert_eq!(recs.len(), 3 * 2 * 3);
@@ -143,8 +132,7 @@ fn masks_from_files_are_checked_and_used() {
     grey[15 * 40 + 20] = 128;
     write_png(&bad.join("b.png"), 40, 30, Channels::Grey, &grey).unwrap();
     let run = |d: &Path| {
-        let mut c = toolchain();
-        c.args(["gen-occlusions", "--masks"]).arg(d).arg("--out").arg(dir.path().join("never"));
+        let c = tc!("gen-occlusions --masks", d, "--out", dir.path().join("never"));
         c
     };
     fails_with(&mut run(&bad), "b.png: not a binary mask");
@@ -155,13 +143,7 @@ fn masks_from_files_are_checked_and_used() {
     write_png(&bad.join("b.png"), 40, 30, Channels::Grey, &edge).unwrap();
     fails_with(&mut run(&bad), "b.png: the sole touches the image border");
     assert!(!dir.path().join("never").exists(), "nothing written when a mask is refused");
-    fails_with(
-        toolchain().args(["gen-occlusions", "--radius", "30..10", "--out"]).arg(dir.path().join("x")),
-        "--radius",
-    );
-    fails_with(toolchain().args(["gen-occlusions", "--discs", "a..b", "--out"]).arg(dir.path().join("x")), "--discs");
-    fails_with(
-        toolchain().args(["gen-occlusions", "--val-frac", "2", "--out"]).arg(dir.path().join("x")),
-        "--val-frac",
-    );
+    fails_with(&mut tc!("gen-occlusions --radius 30..10 --out", dir.path().join("x")), "--radius");
+    fails_with(&mut tc!("gen-occlusions --discs a..b --out", dir.path().join("x")), "--discs");
+    fails_with(&mut tc!("gen-occlusions --val-frac 2 --out", dir.path().join("x")), "--val-frac");
 }

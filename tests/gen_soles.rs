@@ -2,7 +2,7 @@
 //! whose COCO, masks, keypoints and truth agree, byte-identical reruns and shards, and
 //! clean refusals of bad input.
 
-use crate::util::{self, fails_with, files, ok, toolchain};
+use crate::util::{self, fails_with, files, ok};
 use formats::coco::Coco;
 use formats::image::read_mask_png;
 use formats::io::read_json;
@@ -11,9 +11,7 @@ use geom::{Camera, Point, distance, polygon, raster};
 use std::path::Path;
 
 fn generate(out: &Path, n: u64, seed: u64) {
-    ok(toolchain()
-        .args(["gen-soles", "--quiet", "--n", &n.to_string(), "--seed", &seed.to_string(), "--out"])
-        .arg(out));
+    ok(&mut tc!("gen-soles --quiet --n", &n.to_string(), "--seed", &seed.to_string(), "--out", out));
 }
 
 fn pts(v: &[[f64; 2]]) -> Vec<Point> {
@@ -142,11 +140,11 @@ fn same_seed_same_bytes_and_shards_merge_to_the_same_dataset() {
     let (whole, sharded) = (dir.path().join("whole"), dir.path().join("sharded"));
     generate(&whole, 7, 9);
     for s in ["1/3", "0/3", "2/3"] {
-        ok(toolchain().args(["gen-soles", "--quiet", "--n", "7", "--seed", "9", "--shard", s, "--out"]).arg(&sharded));
+        ok(&mut tc!("gen-soles --quiet --n 7 --seed 9 --shard", s, "--out", &sharded));
     }
     // Before the merge there are no COCO files, and merge-shards writes them.
     assert!(!sharded.join("annotations/train.json").exists());
-    ok(toolchain().arg("merge-shards").arg(&sharded));
+    ok(&mut tc!("merge-shards", &sharded));
     let a: Vec<_> = files(&whole);
     // The parts are gone: the folder is the one a single run writes (issue 40).
     assert_eq!(files(&sharded), a);
@@ -192,7 +190,7 @@ fn the_slurm_array_script_writes_the_shards() {
     for id in [3, 1, 2] {
         ok(&mut task(Some(id)));
     }
-    ok(toolchain().arg("merge-shards").arg(&sharded));
+    ok(&mut tc!("merge-shards", &sharded));
     let a = files(&whole);
     assert_eq!(files(&sharded), a);
     for f in &a {
@@ -204,40 +202,34 @@ fn the_slurm_array_script_writes_the_shards() {
 fn bad_input_is_refused_and_nothing_is_overwritten() {
     let dir = util::tempdir();
     let out = dir.path().join("d");
-    fails_with(toolchain().args(["gen-soles", "--n", "0", "--out"]).arg(&out), "--n must be at least 1");
+    fails_with(&mut tc!("gen-soles --n 0 --out", &out), "--n must be at least 1");
     for bad in ["2/2", "x", "1", "0/0"] {
-        fails_with(
-            toolchain().args(["gen-soles", "--n", "4", "--shard", bad, "--out"]).arg(&out),
-            "--shard must be I/N",
-        );
+        fails_with(&mut tc!("gen-soles --n 4 --shard", bad, "--out", &out), "--shard must be I/N");
     }
     assert!(!out.exists(), "nothing written on bad arguments");
 
     generate(&out, 3, 1);
     let before = std::fs::read(out.join("dataset.json")).unwrap();
     let img = std::fs::read(out.join("images/test/000009.png")).unwrap();
-    fails_with(
-        toolchain().args(["gen-soles", "--n", "3", "--seed", "2", "--out"]).arg(&out),
-        "different dataset (seed 1, 3 scenes",
-    );
+    fails_with(&mut tc!("gen-soles --n 3 --seed 2 --out", &out), "different dataset (seed 1, 3 scenes");
     assert_eq!(std::fs::read(out.join("dataset.json")).unwrap(), before);
     assert_eq!(std::fs::read(out.join("images/test/000009.png")).unwrap(), img);
 
     let file = dir.path().join("a-file");
     std::fs::write(&file, "x").unwrap();
-    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out"]).arg(&file), "not a directory");
+    fails_with(&mut tc!("gen-soles --n 3 --out", &file), "not a directory");
     let busy = dir.path().join("busy");
     std::fs::create_dir(&busy).unwrap();
     std::fs::write(busy.join("notes.txt"), "mine").unwrap();
-    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out"]).arg(&busy), "holds no gen-soles dataset");
+    fails_with(&mut tc!("gen-soles --n 3 --out", &busy), "holds no gen-soles dataset");
     assert_eq!(std::fs::read_to_string(busy.join("notes.txt")).unwrap(), "mine");
-    fails_with(toolchain().args(["gen-soles", "--n", "3", "--out", "/proc/no-such-place/d"]), "/proc/no-such-place/d");
+    fails_with(&mut tc!("gen-soles --n 3 --out /proc/no-such-place/d"), "/proc/no-such-place/d");
 
     // merge-shards names what is missing.
     let sh = dir.path().join("sh");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "5", "--shard", "0/2", "--out"]).arg(&sh));
-    fails_with(toolchain().arg("merge-shards").arg(&sh), "shards [1] of 2");
-    fails_with(toolchain().arg("merge-shards").arg(dir.path().join("nothing")), "dataset.json");
+    ok(&mut tc!("gen-soles --quiet --n 5 --shard 0/2 --out", &sh));
+    fails_with(&mut tc!("merge-shards", &sh), "shards [1] of 2");
+    fails_with(&mut tc!("merge-shards", dir.path().join("nothing")), "dataset.json");
 }
 
 /// Issue 40: a count or size past its cap, or a dataset larger than the free disk, is
@@ -247,16 +239,10 @@ fn huge_requests_are_refused_before_anything_is_written() {
     let dir = util::tempdir();
     let out = dir.path().join("d");
     let start = std::time::Instant::now();
-    fails_with(toolchain().args(["gen-soles", "--n", "4000000000", "--out"]).arg(&out), "at most 10000000 scenes");
-    fails_with(toolchain().args(["gen-soles", "--n", "9000000", "--out"]).arg(&out), "free");
-    fails_with(
-        toolchain().args(["gen-occlusions", "--size", "100000", "--out"]).arg(&out),
-        "each side must be 1 to 4096",
-    );
-    fails_with(
-        toolchain().args(["render-tool", "--size", "100000x100000", "--out"]).arg(&out),
-        "each side must be 1 to 4096",
-    );
+    fails_with(&mut tc!("gen-soles --n 4000000000 --out", &out), "at most 10000000 scenes");
+    fails_with(&mut tc!("gen-soles --n 9000000 --out", &out), "free");
+    fails_with(&mut tc!("gen-occlusions --size 100000 --out", &out), "each side must be 1 to 4096");
+    fails_with(&mut tc!("render-tool --size 100000x100000 --out", &out), "each side must be 1 to 4096");
     assert!(start.elapsed().as_secs() < 20, "refused at once");
     assert!(!out.exists(), "nothing written");
 }
@@ -272,11 +258,7 @@ fn worlds_redraw_the_photos_of_the_same_scenes() {
     for world in ["random", "heldout"] {
         let out = dir.path().join(world);
         let recipe = util::repo().join(format!("recipes/world-{world}.toml"));
-        ok(toolchain()
-            .args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--world"])
-            .arg(&recipe)
-            .arg("--out")
-            .arg(&out));
+        ok(&mut tc!("gen-soles --quiet --n 6 --seed 3 --world", &recipe, "--out", &out));
         assert_eq!(files(&out), names, "{world}");
         let mut photos = 0;
         for f in &names {
@@ -294,19 +276,12 @@ fn worlds_redraw_the_photos_of_the_same_scenes() {
         }
         assert_eq!(photos, 8, "{world}");
         // A re-run with another world into the folder is another dataset: refused.
-        fails_with(
-            toolchain().args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--out"]).arg(&out),
-            "different dataset",
-        );
+        fails_with(&mut tc!("gen-soles --quiet --n 6 --seed 3 --out", &out), "different dataset");
     }
     // The same seed and recipe give the same bytes.
     let again = dir.path().join("again");
     let recipe = util::repo().join("recipes/world-random.toml");
-    ok(toolchain()
-        .args(["gen-soles", "--quiet", "--n", "6", "--seed", "3", "--world"])
-        .arg(&recipe)
-        .arg("--out")
-        .arg(&again));
+    ok(&mut tc!("gen-soles --quiet --n 6 --seed 3 --world", &recipe, "--out", &again));
     for f in &names {
         assert!(std::fs::read(again.join(f)).unwrap() == std::fs::read(dir.path().join("random").join(f)).unwrap());
     }
@@ -314,10 +289,7 @@ fn worlds_redraw_the_photos_of_the_same_scenes() {
     let bad = dir.path().join("bad.toml");
     std::fs::write(&bad, "appearance = \"random\"\n[sole]\nlightness = [0.9, 0.1]\n").unwrap();
     let out = dir.path().join("never");
-    fails_with(
-        toolchain().args(["gen-soles", "--quiet", "--n", "6", "--world"]).arg(&bad).arg("--out").arg(&out),
-        "bad.toml",
-    );
+    fails_with(&mut tc!("gen-soles --quiet --n 6 --world", &bad, "--out", &out), "bad.toml");
     assert!(!out.exists());
 }
 
@@ -333,11 +305,7 @@ fn a_distorted_camera_is_drawn_distorted_and_planned_undistorted() {
     formats::camera::write_camera(&camera, &cam).unwrap();
     let (ideal, bent) = (dir.path().join("ideal"), dir.path().join("bent"));
     generate(&ideal, 100, 100);
-    ok(toolchain()
-        .args(["gen-soles", "--quiet", "--n", "100", "--seed", "100", "--camera"])
-        .arg(&camera)
-        .arg("--out")
-        .arg(&bent));
+    ok(&mut tc!("gen-soles --quiet --n 100 --seed 100 --camera", &camera, "--out", &bent));
     let name = "truth/test/000271.json";
     let (ti, tb): (Truth, Truth) = (read_json(&ideal.join(name)).unwrap(), read_json(&bent.join(name)).unwrap());
     // The same burrs in mm; their pixels where the distorted photo shows them.
@@ -358,11 +326,7 @@ fn a_distorted_camera_is_drawn_distorted_and_planned_undistorted() {
     assert_ne!(std::fs::read(bent.join(&tb.file)).unwrap(), std::fs::read(ideal.join(&ti.file)).unwrap());
     let error = |data: &Path| -> f64 {
         let json = data.join("pe.json");
-        ok(toolchain()
-            .args(["eval", "--metric", "path-error", "--segmenter", "otsu", "--reconstruct", "closing", "--data"])
-            .arg(data)
-            .arg("--json")
-            .arg(&json));
+        ok(&mut tc!("eval --metric path-error --segmenter otsu --reconstruct closing --data", data, "--json", &json));
         util::json(&json)["value"].as_f64().unwrap()
     };
     let (e_ideal, e_bent) = (error(&ideal), error(&bent));

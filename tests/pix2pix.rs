@@ -4,7 +4,7 @@
 //! imported reference generator evaluate; bad input is named. (`plan` with a pix2pix
 //! checkpoint: tests/plan.rs.)
 
-use crate::util::{self, fails_with, ok, toolchain};
+use crate::util::{self, fails_with, ok};
 use serde_json::Value;
 use std::path::Path;
 
@@ -48,22 +48,21 @@ flip = true
 fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     let dir = util::tempdir();
     let pairs = dir.path().join("pairs");
-    ok(toolchain()
-        .args(["gen-occlusions", "--quiet", "--n-masks", "2", "--n-gt", "2", "--per-gt", "4", "--size", "64", "--out"])
-        .arg(&pairs));
+    ok(&mut tc!("gen-occlusions --quiet --n-masks 2 --n-gt 2 --per-gt 4 --size 64 --out", &pairs));
     let recipe = dir.path().join("p2p-test.toml");
     std::fs::write(&recipe, RECIPE).unwrap();
     let train = |runs: &str, out: &str, extra: &[&str]| {
-        ok(toolchain()
-            .args(["train", "pix2pix", "--quiet", "--data"])
-            .arg(&pairs)
-            .arg("--recipe")
-            .arg(&recipe)
-            .arg("--runs")
-            .arg(dir.path().join(runs))
-            .arg("--out")
-            .arg(dir.path().join(out))
-            .args(extra));
+        ok(tc!(
+            "train pix2pix --quiet --data",
+            &pairs,
+            "--recipe",
+            &recipe,
+            "--runs",
+            dir.path().join(runs),
+            "--out",
+            dir.path().join(out)
+        )
+        .args(extra));
     };
     train("runs-a", "ck-a", &[]);
     train("runs-b", "ck-b", &["--stop-after", "6"]);
@@ -74,34 +73,28 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     train("runs-b", "ck-b", &["--resume"]);
     let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 3);
-    for key in ["total", "g_l1", "d_real", "d_fake"] {
-        let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        for (x, y) in la.iter().zip(&lb) {
-            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
-        }
-    }
-    let l1: Vec<f64> = a.iter().map(|l| l["losses"]["g_l1"].as_f64().unwrap()).collect();
+    util::assert_resumed_alike(&a, &b, &["total", "g_l1", "d_real", "d_fake"]);
+    let l1 = util::losses(&a, "g_l1");
     assert!(l1[2] < l1[0], "L1 falls: {l1:?}");
     assert!(a[2]["val"]["hidden_recall"].is_number());
-    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
-        assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
-    }
-    assert_eq!(util::json(&dir.path().join("ck-a/config.json"))["model"], "pix2pix");
+    util::assert_checkpoint(&dir.path().join("ck-a"), "pix2pix");
 
     // The checkpoint reconstructs in eval; the baselines score beside it.
     let data = dir.path().join("soles");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "30", "--seed", "4", "--out"]).arg(&data));
+    ok(&mut tc!("gen-soles --quiet --n 30 --seed 4 --out", &data));
     let mut values = Vec::new();
     for rec in ["pix2pix", "closing", "none"] {
         let json = dir.path().join(format!("recon-{rec}.json"));
-        ok(toolchain()
-            .args(["eval", "--metric", "recon-ap", "--segmenter", "truth", "--reconstruct", rec, "--data"])
-            .arg(&data)
-            .arg("--checkpoint")
-            .arg(dir.path().join("ck-a"))
-            .arg("--json")
-            .arg(&json));
+        ok(&mut tc!(
+            "eval --metric recon-ap --segmenter truth --reconstruct",
+            rec,
+            "--data",
+            &data,
+            "--checkpoint",
+            dir.path().join("ck-a"),
+            "--json",
+            &json
+        ));
         let v = util::json(&json);
         assert_eq!(v["metric"], "recon-ap");
         for k in ["whole_mask_ap90", "occluded_iou_mean", "whole_iou_mean", "hidden_recall", "boundary_px"] {
@@ -113,11 +106,7 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     // the closing restores some.
     assert_eq!(values[2], 0.0);
     assert!(values[1] > 0.3, "closing: {values:?}");
-    let mut bad = toolchain();
-    bad.args(["eval", "--metric", "recon-ap", "--segmenter", "truth", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&data);
+    let mut bad = tc!("eval --metric recon-ap --segmenter truth --data", &data, "--checkpoint", &data);
     fails_with(&mut bad, "config.json");
 }
 
@@ -126,19 +115,18 @@ fn a_reference_generator_imports_exports_and_is_refused_when_it_is_none() {
     let dir = util::tempdir();
     let fixture = util::repo().join("tests/fixtures/pix2pix");
     let out = dir.path().join("imported");
-    ok(toolchain().args(["import", "pix2pix", "--pth"]).arg(fixture.join("netG.pth")).arg("--out").arg(&out));
+    ok(&mut tc!("import pix2pix --pth", fixture.join("netG.pth"), "--out", &out));
     let cfg = util::json(&out.join("config.json"));
     assert_eq!(cfg["model"], "pix2pix");
     assert_eq!((cfg["config"]["ngf"].as_u64(), cfg["config"]["depth"].as_u64()), (Some(2), Some(6)));
     assert_eq!(cfg["config"]["size"], 64);
     assert!(out.join("model.bpk").is_file() && out.join("source.json").is_file());
     // Not replaced silently.
-    let mut again = toolchain();
-    again.args(["import", "pix2pix", "--pth"]).arg(fixture.join("netG.pth")).arg("--out").arg(&out);
+    let mut again = tc!("import pix2pix --pth", fixture.join("netG.pth"), "--out", &out);
     fails_with(&mut again, "--overwrite");
     // Exported for other frameworks: a safetensors file with the generator's tensors.
     let st = dir.path().join("g.safetensors");
-    ok(toolchain().args(["export", "safetensors", "--checkpoint"]).arg(&out).arg("--out").arg(&st));
+    ok(&mut tc!("export safetensors --checkpoint", &out, "--out", &st));
     let bytes = std::fs::read(&st).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
@@ -147,11 +135,9 @@ fn a_reference_generator_imports_exports_and_is_refused_when_it_is_none() {
     // A file that is no state_dict, and a missing one, are named.
     let junk = dir.path().join("junk.pth");
     std::fs::write(&junk, b"not a pickle").unwrap();
-    let mut e = toolchain();
-    e.args(["import", "pix2pix", "--pth"]).arg(&junk).arg("--out").arg(dir.path().join("x"));
+    let mut e = tc!("import pix2pix --pth", &junk, "--out", dir.path().join("x"));
     fails_with(&mut e, "junk.pth");
-    let mut e = toolchain();
-    e.args(["import", "pix2pix", "--pth"]).arg(dir.path().join("missing.pth")).arg("--out").arg(dir.path().join("x"));
+    let mut e = tc!("import pix2pix --pth", dir.path().join("missing.pth"), "--out", dir.path().join("x"));
     fails_with(&mut e, "missing.pth");
     assert!(!dir.path().join("x").exists(), "nothing written for bad input");
 }
@@ -161,8 +147,7 @@ fn bad_pix2pix_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
     let cmd = |data: &Path| {
-        let mut c = toolchain();
-        c.args(["train", "pix2pix", "--quiet", "--data"]).arg(data).arg("--recipe").arg(&recipe);
+        let mut c = tc!("train pix2pix --quiet --data", data, "--recipe", &recipe);
         c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
         c
     };

@@ -68,9 +68,7 @@ fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &
 fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let dir = util::tempdir();
     let data = dir.path().join("tool");
-    ok(toolchain()
-        .args(["render-tool", "--quiet", "--n", "40", "--size", "160x120", "--seed", "6", "--out"])
-        .arg(&data));
+    ok(&mut tc!("render-tool --quiet --n 40 --size 160x120 --seed 6 --out", &data));
     let recipe = dir.path().join("pose-test.toml");
     std::fs::write(&recipe, RECIPE).unwrap();
     train(dir.path(), &data, &recipe, "runs-a", "ck-a", &[]);
@@ -83,32 +81,28 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--resume"]);
     let (a, b) = (util::jsonl(&dir.path().join("ck-a/log.jsonl")), util::jsonl(&dir.path().join("ck-b/log.jsonl")));
     assert_eq!(a.len(), 4);
-    for key in ["total", "objectness", "transformation", "rotation", "translation", "keypoints"] {
-        let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        for (x, y) in la.iter().zip(&lb) {
-            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
-        }
-    }
-    let tr: Vec<f64> = a.iter().map(|l| l["losses"]["transformation"].as_f64().unwrap()).collect();
+    util::assert_resumed_alike(
+        &a,
+        &b,
+        &["total", "objectness", "transformation", "rotation", "translation", "keypoints"],
+    );
+    let tr = util::losses(&a, "transformation");
     assert!(tr[3] < tr[0], "the transformation loss falls: {tr:?}");
     assert!(a[3]["val"]["add_s"].is_number());
-    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
-        assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
-    }
-    assert_eq!(util::json(&dir.path().join("ck-a/config.json"))["model"], "pose");
+    util::assert_checkpoint(&dir.path().join("ck-a"), "pose");
 
     // predict-pose writes one result a test frame, as JSON and BOP19 CSV; eval reads it.
     let (pred, csv) = (dir.path().join("pred.json"), dir.path().join("pred.csv"));
-    ok(toolchain()
-        .args(["predict-pose", "--quiet", "--checkpoint"])
-        .arg(dir.path().join("ck-a"))
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&pred)
-        .arg("--csv")
-        .arg(&csv));
+    ok(&mut tc!(
+        "predict-pose --quiet --checkpoint",
+        dir.path().join("ck-a"),
+        "--data",
+        &data,
+        "--out",
+        &pred,
+        "--csv",
+        &csv
+    ));
     let list = util::json(&pred);
     let list = list.as_array().unwrap();
     assert_eq!(list.len(), 4);
@@ -138,15 +132,14 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let one = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap(), "--starts", "1"], None);
     assert_eq!(one["by"]["starts"], 1);
     assert_eq!(one["n"], direct["n"]);
-    let zero = util::run(
-        toolchain()
-            .args(["predict-pose", "--starts", "0", "--checkpoint"])
-            .arg(dir.path().join("ck-a"))
-            .arg("--data")
-            .arg(&data)
-            .arg("--out")
-            .arg(dir.path().join("p0.json")),
-    );
+    let zero = util::run(&mut tc!(
+        "predict-pose --starts 0 --checkpoint",
+        dir.path().join("ck-a"),
+        "--data",
+        &data,
+        "--out",
+        dir.path().join("p0.json")
+    ));
     assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("--starts"));
     assert!(!dir.path().join("p0.json").exists());
     let (x, y) = (direct["by"]["mean_add_mm"].as_f64().unwrap(), from_file["by"]["mean_add_mm"].as_f64().unwrap());
@@ -162,10 +155,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         bad[1][key] = value;
         let bad_path = dir.path().join("bad-poses.json");
         std::fs::write(&bad_path, bad.to_string()).unwrap();
-        fails_with(
-            toolchain().args(["eval", "--metric", "add-s", "--data"]).arg(&data).arg("--poses").arg(&bad_path),
-            needle,
-        );
+        fails_with(&mut tc!("eval --metric add-s --data", &data, "--poses", &bad_path), needle);
     }
 
     // A recipe's `init` starts from a checkpoint's weights: at learning rate 0 they come
@@ -185,13 +175,14 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     // the centre it starts from).
     let raw = |ck: &str, out: &str| {
         let f = dir.path().join(out);
-        ok(toolchain()
-            .args(["predict-pose", "--quiet", "--refine", "none", "--checkpoint"])
-            .arg(dir.path().join(ck))
-            .arg("--data")
-            .arg(&data)
-            .arg("--out")
-            .arg(&f));
+        ok(&mut tc!(
+            "predict-pose --quiet --refine none --checkpoint",
+            dir.path().join(ck),
+            "--data",
+            &data,
+            "--out",
+            &f
+        ));
         util::json(&f)
     };
     let (base, closer) = (raw("ck-a", "pred-a.json"), raw("ck-t", "pred-t.json"));
@@ -213,39 +204,33 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     // learn-orientation reads demonstration frames with the pose model (every frame
     // kept here: the tiny model's poses are far from any path).
     let demos = dir.path().join("demos");
-    ok(toolchain()
-        .args(["gen-demos", "--quiet", "--videos", "1", "--frames", "3", "--seed", "2", "--out"])
-        .arg(&demos));
+    ok(&mut tc!("gen-demos --quiet --videos 1 --frames 3 --seed 2 --out", &demos));
     let learned = dir.path().join("orientation.json");
-    ok(toolchain()
-        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
-        .arg(&demos)
-        .arg("--pose")
-        .arg(dir.path().join("ck-a"))
-        .arg("--out")
-        .arg(&learned));
+    ok(&mut tc!(
+        "learn-orientation --max-dist-mm 1e9 --demos",
+        &demos,
+        "--pose",
+        dir.path().join("ck-a"),
+        "--out",
+        &learned
+    ));
     let l = util::json(&learned);
     assert_eq!(l["frames_used"].as_u64().unwrap() + l["frames_outliers"].as_u64().unwrap(), 3, "{l}");
     assert!(l["poses"].as_str().unwrap().ends_with("ck-a"));
     // The model's poses written as BOP results give the same R' read back.
     let (poses, again) = (dir.path().join("demo-poses.json"), dir.path().join("again.json"));
-    ok(toolchain()
-        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
-        .arg(&demos)
-        .arg("--pose")
-        .arg(dir.path().join("ck-a"))
-        .arg("--poses-out")
-        .arg(&poses)
-        .arg("--out")
-        .arg(&again));
+    ok(&mut tc!(
+        "learn-orientation --max-dist-mm 1e9 --demos",
+        &demos,
+        "--pose",
+        dir.path().join("ck-a"),
+        "--poses-out",
+        &poses,
+        "--out",
+        &again
+    ));
     assert_eq!(util::json(&poses).as_array().map(Vec::len), Some(3));
-    ok(toolchain()
-        .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
-        .arg(&demos)
-        .arg("--poses")
-        .arg(&poses)
-        .arg("--out")
-        .arg(&again));
+    ok(&mut tc!("learn-orientation --max-dist-mm 1e9 --demos", &demos, "--poses", &poses, "--out", &again));
     assert_eq!(util::json(&again)["R"], l["R"]);
     // A recorded demonstration has no truth and no demos.json: its folders with a
     // sole.png, their frames/*.png in name order, give the same R'.
@@ -259,23 +244,20 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     }
     let from_recorded = dir.path().join("recorded.json");
     let learn_recorded = || {
-        let mut c = toolchain();
-        c.args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
-            .arg(&recorded)
-            .arg("--pose")
-            .arg(dir.path().join("ck-a"))
-            .arg("--out")
-            .arg(&from_recorded);
+        let c = tc!(
+            "learn-orientation --max-dist-mm 1e9 --demos",
+            &recorded,
+            "--pose",
+            dir.path().join("ck-a"),
+            "--out",
+            &from_recorded
+        );
         c
     };
     ok(&mut learn_recorded());
     assert_eq!(util::json(&from_recorded)["R"], l["R"]);
     fails_with(
-        toolchain()
-            .args(["learn-orientation", "--poses", "truth", "--demos"])
-            .arg(&recorded)
-            .arg("--out")
-            .arg(dir.path().join("t.json")),
+        &mut tc!("learn-orientation --poses truth --demos", &recorded, "--out", dir.path().join("t.json")),
         "--poses truth needs",
     );
     // A video file in place of the frames is decoded by ffmpeg, and named where there is
@@ -288,13 +270,14 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     fails_with(learn_recorded().env("PATH", &empty_path), "take.mp4: decoding a video needs ffmpeg on the PATH");
     assert!(!from_recorded.exists());
     fails_with(
-        toolchain()
-            .args(["learn-orientation", "--demos"])
-            .arg(&demos)
-            .arg("--pose")
-            .arg(dir.path().join("none"))
-            .arg("--out")
-            .arg(dir.path().join("o2.json")),
+        &mut tc!(
+            "learn-orientation --demos",
+            &demos,
+            "--pose",
+            dir.path().join("none"),
+            "--out",
+            dir.path().join("o2.json")
+        ),
         "none",
     );
     assert!(!dir.path().join("o2.json").exists());
@@ -302,13 +285,14 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let frame = demos.join("video_00/frames/000001.png");
     formats::image::write_png(&frame, 320, 240, formats::image::Channels::Rgb, &vec![90u8; 320 * 240 * 3]).unwrap();
     fails_with(
-        toolchain()
-            .args(["learn-orientation", "--max-dist-mm", "1e9", "--demos"])
-            .arg(&demos)
-            .arg("--pose")
-            .arg(dir.path().join("ck-a"))
-            .arg("--out")
-            .arg(dir.path().join("o3.json")),
+        &mut tc!(
+            "learn-orientation --max-dist-mm 1e9 --demos",
+            &demos,
+            "--pose",
+            dir.path().join("ck-a"),
+            "--out",
+            dir.path().join("o3.json")
+        ),
         "000001.png over",
     );
     assert!(!dir.path().join("o3.json").exists());
@@ -321,8 +305,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     std::fs::write(other.join("config.json"), cfg.replace("\"pose\"", "\"seg\"")).unwrap();
     let out2 = dir.path().join("pred2.json");
     let predict = |ck: &Path| {
-        let mut c = toolchain();
-        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(ck).arg("--data").arg(&data).arg("--out").arg(&out2);
+        let c = tc!("predict-pose --quiet --checkpoint", ck, "--data", &data, "--out", &out2);
         c
     };
     fails_with(&mut predict(&other), "not of pose");
@@ -338,13 +321,12 @@ fn bad_pose_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
     let cmd = |data: &Path| {
-        let mut c = toolchain();
-        c.args(["train", "pose", "--quiet", "--data"]).arg(data).arg("--recipe").arg(&recipe);
+        let mut c = tc!("train pose --quiet --data", data, "--recipe", &recipe);
         c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
         c
     };
     let data = dir.path().join("tool");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "10", "--size", "160x120", "--out"]).arg(&data));
+    ok(&mut tc!("render-tool --quiet --n 10 --size 160x120 --out", &data));
     std::fs::write(
         &recipe,
         RECIPE.replace("stride = 2, channels = 16, repeats = 1 },\n]", "stride = 1, channels = 16, repeats = 1 },\n]"),

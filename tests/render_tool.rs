@@ -1,7 +1,7 @@
 //! `toolchain render-tool` (issue 7): masks, depth and pose agree; the BOP layout reads
 //! back with a small reader; output is deterministic and shardable; bad arguments fail.
 
-use crate::util::{self, fails_with, files, ok, toolchain};
+use crate::util::{self, fails_with, files, ok};
 use formats::bop::{BopCamera, ModelInfo, SceneCameras, SceneGt, SceneGtInfo, read_ply};
 use formats::image::{read_mask_png, read_png16};
 use formats::io::read_json;
@@ -142,13 +142,13 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
 fn frames_masks_depth_and_poses_agree() {
     let dir = util::tempdir();
     let out = dir.path().join("bop");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--out"]).arg(&out));
+    ok(&mut tc!("render-tool --quiet --n 12 --seed 5 --out", &out));
     check_dataset(&out, [10, 1, 1]);
     // Same seed, same bytes; two shards of scene folders make the same dataset.
     let (again, sh) = (dir.path().join("again"), dir.path().join("sh"));
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--out"]).arg(&again));
+    ok(&mut tc!("render-tool --quiet --n 12 --seed 5 --out", &again));
     for s in ["1/2", "0/2"] {
-        ok(toolchain().args(["render-tool", "--quiet", "--n", "12", "--seed", "5", "--shard", s, "--out"]).arg(&sh));
+        ok(&mut tc!("render-tool --quiet --n 12 --seed 5 --shard", s, "--out", &sh));
     }
     let a = files(&out);
     for other in [&again, &sh] {
@@ -171,13 +171,7 @@ fn frames_masks_depth_and_poses_agree() {
         let pf = dir.path().join("pred.json");
         std::fs::write(&pf, serde_json::to_string(&list).unwrap()).unwrap();
         let jf = dir.path().join("adds.json");
-        ok(toolchain()
-            .args(["eval", "--metric", "add-s", "--data"])
-            .arg(&out)
-            .arg("--poses")
-            .arg(&pf)
-            .arg("--json")
-            .arg(&jf));
+        ok(&mut tc!("eval --metric add-s --data", &out, "--poses", &pf, "--json", &jf));
         let v: serde_json::Value = read_json(&jf).unwrap();
         assert_eq!((v["metric"].as_str(), v["value"].as_f64(), v["n"].as_u64()), (Some("add-s"), Some(want), Some(1)));
     }
@@ -191,8 +185,7 @@ fn frames_masks_depth_and_poses_agree() {
     std::fs::write(&info_path, serde_json::to_string(&info).unwrap()).unwrap();
     let pf = dir.path().join("pred.json");
     let eval = || {
-        let mut c = toolchain();
-        c.args(["eval", "--metric", "add-s", "--data"]).arg(&out).arg("--poses").arg(&pf);
+        let c = tc!("eval --metric add-s --data", &out, "--poses", &pf);
         c
     };
     fails_with(&mut eval(), "at least 0.1 visible (1 less)");
@@ -207,26 +200,16 @@ fn frames_masks_depth_and_poses_agree() {
 fn render_tool_refuses_bad_arguments() {
     let dir = util::tempdir();
     let out = dir.path().join("bop");
-    fails_with(toolchain().args(["render-tool", "--n", "0", "--out"]).arg(&out), "--n must be at least 1");
-    fails_with(toolchain().args(["render-tool", "--size", "big", "--out"]).arg(&out), "--size must be WxH");
-    fails_with(toolchain().args(["render-tool", "--size", "8x8", "--n", "3", "--out"]).arg(&out), "at least 16x16");
-    fails_with(toolchain().args(["render-tool", "--shard", "3/2", "--out"]).arg(&out), "--shard");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "3", "--size", "64x48", "--out"]).arg(&out));
-    fails_with(
-        toolchain().args(["render-tool", "--n", "4", "--size", "64x48", "--out"]).arg(&out),
-        "different dataset",
-    );
+    fails_with(&mut tc!("render-tool --n 0 --out", &out), "--n must be at least 1");
+    fails_with(&mut tc!("render-tool --size big --out", &out), "--size must be WxH");
+    fails_with(&mut tc!("render-tool --size 8x8 --n 3 --out", &out), "at least 16x16");
+    fails_with(&mut tc!("render-tool --shard 3/2 --out", &out), "--shard");
+    ok(&mut tc!("render-tool --quiet --n 3 --size 64x48 --out", &out));
+    fails_with(&mut tc!("render-tool --n 4 --size 64x48 --out", &out), "different dataset");
     // Without --poses, add-s predicts with --checkpoint: a folder that holds none is named.
+    fails_with(&mut tc!("eval --metric add-s --data", &out, "--checkpoint", dir.path().join("no-ck")), "no-ck");
     fails_with(
-        toolchain()
-            .args(["eval", "--metric", "add-s", "--data"])
-            .arg(&out)
-            .arg("--checkpoint")
-            .arg(dir.path().join("no-ck")),
-        "no-ck",
-    );
-    fails_with(
-        toolchain().args(["render-tool", "--camera", "/no/such/camera.json", "--out"]).arg(dir.path().join("c")),
+        &mut tc!("render-tool --camera /no/such/camera.json --out", dir.path().join("c")),
         "/no/such/camera.json",
     );
     // A camera.json of our own sets the intrinsics and the size.
@@ -235,7 +218,7 @@ fn render_tool_refuses_bad_arguments() {
         geom::Camera { width: 80, height: 60, fx: 77.0, fy: 77.0, cx: 40.0, cy: 30.0, ..geom::Camera::default() };
     formats::camera::write_camera(&cam_file, &small).unwrap();
     let c = dir.path().join("c");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "3", "--camera"]).arg(&cam_file).arg("--out").arg(&c));
+    ok(&mut tc!("render-tool --quiet --n 3 --camera", &cam_file, "--out", &c));
     let bc: BopCamera = read_json(&c.join("camera.json")).unwrap();
     assert_eq!((bc.width, bc.height, bc.fx, bc.cx), (80, 60, 77.0, 40.0));
 }

@@ -2,7 +2,7 @@
 //! byte: this regenerates it and compares. After a deliberate change to the generator,
 //! rewrite it with `REGENERATE=1 scripts/test.sh samples`.
 
-use crate::util::{self, ok, toolchain};
+use crate::util::{self, ok};
 
 /// The sample: test scene 9 of `gen-soles --n 10 --seed 8` (image 28, standard light):
 /// a left sneaker with three burrs and two clamps.
@@ -22,7 +22,7 @@ const FILES: [(&str, &str); 7] = [
 fn bundled_sample_is_reproducible() {
     let dir = util::tempdir();
     let out = dir.path().join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", N, "--seed", SEED, "--out"]).arg(&out));
+    ok(&mut tc!("gen-soles --quiet --n", N, "--seed", SEED, "--out", &out));
     let sample = util::repo().join("datasets/samples/sole");
     for (from, to) in FILES {
         let fresh = std::fs::read(out.join(from)).unwrap();
@@ -43,7 +43,7 @@ fn bundled_sample_is_reproducible() {
 fn bundled_tool_model_is_reproducible() {
     let dir = util::tempdir();
     let out = dir.path().join("bop");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "1", "--size", "64x48", "--out"]).arg(&out));
+    ok(&mut tc!("render-tool --quiet --n 1 --size 64x48 --out", &out));
     let bundle = util::repo().join("datasets/tool");
     for (from, to) in [
         ("models/obj_000001.ply", "obj_000001.ply"),

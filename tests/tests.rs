@@ -3,6 +3,16 @@
 // Helpers outside #[test] functions panic on failure too: that is how a test fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+/// `toolchain` with its arguments: a string is split at white space, a path is one
+/// argument (`tc!("eval --metric segm-iou --data", &dir)`).
+macro_rules! tc {
+    ($($a:expr),* $(,)?) => {{
+        let mut c = crate::util::toolchain();
+        $(crate::util::Arg::add_to($a, &mut c);)*
+        c
+    }};
+}
+
 mod camera;
 mod coco;
 mod demos;

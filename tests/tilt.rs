@@ -3,7 +3,7 @@
 //! uninterrupted one, `predict-pose` and `eval --metric add-s` use the reader beside the
 //! pose checkpoint or the one `--tilt` names, and bad input is named and writes nothing.
 
-use crate::util::{self, fails_with, ok, toolchain};
+use crate::util::{self, fails_with, ok};
 use std::path::Path;
 
 const RECIPE: &str = r#"seed = 3
@@ -66,9 +66,7 @@ threshold = 0.1
 fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let dir = util::tempdir();
     let data = dir.path().join("tool");
-    ok(toolchain()
-        .args(["render-tool", "--quiet", "--n", "40", "--size", "160x120", "--seed", "6", "--out"])
-        .arg(&data));
+    ok(&mut tc!("render-tool --quiet --n 40 --size 160x120 --seed 6 --out", &data));
     let recipe = dir.path().join("tilt-test.toml");
     std::fs::write(&recipe, RECIPE).unwrap();
     // The pose network first (as tests/pose.rs's), to follow.
@@ -79,13 +77,14 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // Its poses of the training frames, for strips cut where the reader will be given
     // them, and a depth to read.
     let preds = dir.path().join("train-poses.json");
-    ok(toolchain()
-        .args(["predict-pose", "--quiet", "--tilt", "none", "--split", "train_pbr", "--checkpoint"])
-        .arg(models.join("pose"))
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&preds));
+    ok(&mut tc!(
+        "predict-pose --quiet --tilt none --split train_pbr --checkpoint",
+        models.join("pose"),
+        "--data",
+        &data,
+        "--out",
+        &preds
+    ));
     let recipe_text = RECIPE
         .replace("hidden = 8", "hidden = 8\ndepth = true")
         .replace("sign = 1.0", "sign = 1.0\ndepth = 2.0")
@@ -102,29 +101,19 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let a = util::jsonl(&models.join("tilt/log.jsonl"));
     let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
     assert_eq!(a.len(), 4);
-    for key in ["total", "tilt_l1", "sign_bce", "depth_l1"] {
-        let la: Vec<f64> = a.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        let lb: Vec<f64> = b.iter().map(|l| l["losses"][key].as_f64().unwrap()).collect();
-        for (x, y) in la.iter().zip(&lb) {
-            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
-        }
-    }
-    let total: Vec<f64> = a.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect();
+    util::assert_resumed_alike(&a, &b, &["total", "tilt_l1", "sign_bce", "depth_l1"]);
+    let total = util::losses(&a, "total");
     assert!(total[3] < total[0], "the loss falls: {total:?}");
     for key in ["sign_accuracy", "tilt_error_deg", "depth_error_log"] {
         assert!(a[3]["val"][key].is_number(), "{key}");
     }
-    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
-        assert!(models.join("tilt").join(f).is_file(), "{f}");
-    }
-    assert_eq!(util::json(&models.join("tilt/config.json"))["model"], "tilt");
+    util::assert_checkpoint(&models.join("tilt"), "tilt");
 
     // predict-pose: the reader beside the pose checkpoint by default, --tilt none
     // without it; a reader that moves the tilt changes some pose.
     let predict = |extra: &[&str], out: &str| {
         let f = dir.path().join(out);
-        let mut c = toolchain();
-        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+        let mut c = tc!("predict-pose --quiet --checkpoint", models.join("pose"));
         c.arg("--data").arg(&data).arg("--out").arg(&f).args(extra);
         ok(&mut c);
         util::json(&f)
@@ -139,8 +128,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // eval says which reader it used.
     let eval = |out: &str| {
         let jf = dir.path().join(out);
-        let mut c = toolchain();
-        c.args(["eval", "--metric", "add-s", "--data"]).arg(&data).arg("--checkpoint").arg(models.join("pose"));
+        let mut c = tc!("eval --metric add-s --data", &data, "--checkpoint", models.join("pose"));
         ok(c.arg("--json").arg(&jf));
         util::json(&jf)
     };
@@ -152,14 +140,14 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // It learns from every start's refined pose of some training frames too
     // (`predict-pose --all-starts`: one result per start, before the reader).
     let starts = dir.path().join("train-starts.json");
-    ok(toolchain()
-        .args(["predict-pose", "--quiet", "--all-starts", "--starts", "3", "--split", "train_pbr"])
-        .arg("--checkpoint")
-        .arg(models.join("pose"))
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(&starts));
+    ok(&mut tc!(
+        "predict-pose --quiet --all-starts --starts 3 --split train_pbr --checkpoint",
+        models.join("pose"),
+        "--data",
+        &data,
+        "--out",
+        &starts
+    ));
     let hyps = util::json(&starts);
     let hyps = hyps.as_array().unwrap();
     let frames = util::json(&preds).as_array().unwrap().len();
@@ -205,8 +193,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     assert_eq!(beside.as_array().unwrap().len(), with.len());
     assert_eq!(eval("adds-v.json")["by"]["verify"], models.join("verify").display().to_string());
     let out = dir.path().join("bad-v.json");
-    let mut c = toolchain();
-    c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+    let mut c = tc!("predict-pose --quiet --checkpoint", models.join("pose"));
     c.arg("--data").arg(&data).arg("--out").arg(&out).arg("--verify").arg(models.join("tilt"));
     fails_with(&mut c, "does not verify");
     assert!(!out.exists());
@@ -215,8 +202,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // written.
     let out = dir.path().join("bad.json");
     let bad = |tilt: &Path| {
-        let mut c = toolchain();
-        c.args(["predict-pose", "--quiet", "--checkpoint"]).arg(models.join("pose"));
+        let mut c = tc!("predict-pose --quiet --checkpoint", models.join("pose"));
         c.arg("--data").arg(&data).arg("--out").arg(&out).arg("--tilt").arg(tilt);
         c
     };
@@ -230,7 +216,7 @@ fn bad_tilt_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
     let data = dir.path().join("tool");
-    ok(toolchain().args(["render-tool", "--quiet", "--n", "10", "--size", "160x120", "--out"]).arg(&data));
+    ok(&mut tc!("render-tool --quiet --n 10 --size 160x120 --out", &data));
     let cmd = |data: &Path| util::train_in("tilt", dir.path(), data, &recipe, ("runs", "ck"), &[]);
     std::fs::write(&recipe, RECIPE.replace("strip = [32, 16]", "strip = [30, 16]")).unwrap();
     fails_with(&mut cmd(&data), "multiples of 8");

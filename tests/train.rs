@@ -2,7 +2,7 @@
 //! falls, a resumed run repeats the uninterrupted one, the checkpoint loads for eval and
 //! `segm-ap` agrees with pycocotools; bad recipes, data and checkpoints are refused.
 
-use crate::util::{self, fails_with, ok, toolchain};
+use crate::util::{self, fails_with, ok};
 use serde_json::Value;
 use std::path::Path;
 
@@ -47,14 +47,14 @@ flip = true
 
 /// `toolchain eval ARGS --data DATA --checkpoint CK --json JSON`, which must succeed; the JSON.
 fn eval_with(data: &Path, ck: &Path, args: &[&str], json: &Path) -> Value {
-    ok(toolchain().arg("eval").args(args).arg("--data").arg(data).arg("--checkpoint").arg(ck).arg("--json").arg(json));
+    ok(tc!("eval").args(args).arg("--data").arg(data).arg("--checkpoint").arg(ck).arg("--json").arg(json));
     util::json(json)
 }
 
 /// A tiny gen-soles folder `dir/d` (10 scenes, seed 3).
 fn soles(dir: &Path) -> std::path::PathBuf {
     let data = dir.join("d");
-    ok(toolchain().args(["gen-soles", "--quiet", "--n", "10", "--seed", "3", "--out"]).arg(&data));
+    ok(&mut tc!("gen-soles --quiet --n 10 --seed 3 --out", &data));
     data
 }
 
@@ -62,10 +62,6 @@ fn soles(dir: &Path) -> std::path::PathBuf {
 /// which must succeed.
 fn train_seg(data: &Path, recipe: &Path, dir: &Path, (runs, out): (&str, &str), extra: &[&str]) {
     ok(&mut util::train_command("seg", data, recipe, (&dir.join(runs), &dir.join(out)), extra));
-}
-
-fn losses(lines: &[Value]) -> Vec<f64> {
-    lines.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect()
 }
 
 #[test]
@@ -85,10 +81,8 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     let b = util::jsonl(&dir.path().join("ck-b/log.jsonl"));
     assert_eq!(a.len(), 3, "a line every 4 steps");
     assert_eq!(b.iter().map(|l| l["step"].as_u64().unwrap()).collect::<Vec<_>>(), vec![4, 8, 12]);
-    let (la, lb) = (losses(&a), losses(&b));
-    for (x, y) in la.iter().zip(&lb) {
-        assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "resumed {lb:?} vs uninterrupted {la:?}");
-    }
+    util::assert_resumed_alike(&a, &b, &["total"]);
+    let la = util::losses(&a, "total");
     assert!(la[2] < la[0], "the loss falls: {la:?}");
     for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
         assert!(dir.path().join("ck-a").join(f).is_file(), "{f}");
@@ -96,13 +90,11 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     let png = formats::image::read_png(&dir.path().join("ck-a/loss.png")).unwrap();
     assert_eq!((png.width, png.height), (800, 400));
     // A run is not silently replaced.
-    let mut again = toolchain();
-    again.args(["train", "seg", "--quiet", "--data"]).arg(&data).arg("--recipe").arg(&recipe);
+    let mut again = tc!("train seg --quiet --data", &data, "--recipe", &recipe);
     again.arg("--runs").arg(dir.path().join("runs-a")).arg("--out").arg(dir.path().join("ck-c"));
     fails_with(&mut again, "--resume");
     // Nor a finished checkpoint in --out (issue 40), but with --overwrite.
-    let mut again = toolchain();
-    again.args(["train", "seg", "--quiet", "--data"]).arg(&data).arg("--recipe").arg(&recipe);
+    let mut again = tc!("train seg --quiet --data", &data, "--recipe", &recipe);
     again.arg("--runs").arg(dir.path().join("runs-c")).arg("--out").arg(dir.path().join("ck-a"));
     fails_with(&mut again, "holds a trained checkpoint already");
 
@@ -110,15 +102,16 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     let ck = dir.path().join("ck-a");
     let json = dir.path().join("ap.json");
     let preds = dir.path().join("preds.json");
-    ok(toolchain()
-        .args(["eval", "--metric", "segm-ap", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&ck)
-        .arg("--predictions-out")
-        .arg(&preds)
-        .arg("--json")
-        .arg(&json));
+    ok(&mut tc!(
+        "eval --metric segm-ap --data",
+        &data,
+        "--checkpoint",
+        &ck,
+        "--predictions-out",
+        &preds,
+        "--json",
+        &json
+    ));
     let v = util::json(&json);
     assert_eq!(v["metric"], "segm-ap");
     assert_eq!(v["n"], 3);
@@ -142,11 +135,7 @@ fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     std::fs::create_dir_all(&other).unwrap();
     std::fs::copy(ck.join("model.bpk"), other.join("model.bpk")).unwrap();
     std::fs::write(other.join("config.json"), r#"{"model": "pose", "version": 1, "config": {}}"#).unwrap();
-    let mut e = toolchain();
-    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"])
-        .arg(&data)
-        .arg("--checkpoint")
-        .arg(&other);
+    let mut e = tc!("eval --metric segm-iou --segmenter model --data", &data, "--checkpoint", &other);
     fails_with(&mut e, "a checkpoint of pose version 1, not of seg");
 }
 
@@ -156,8 +145,7 @@ fn bad_recipes_and_data_are_named() {
     let data = soles(dir.path());
     let recipe = dir.path().join("bad.toml");
     let cmd = |data: &Path| {
-        let mut c = toolchain();
-        c.args(["train", "seg", "--quiet", "--data"]).arg(data).arg("--recipe").arg(&recipe);
+        let mut c = tc!("train seg --quiet --data", data, "--recipe", &recipe);
         c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
         c
     };
@@ -215,7 +203,7 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     train_seg(&data, &recipe, dir.path(), ("runs", "ck"), &[]);
     let ck = dir.path().join("ck");
     let log = util::jsonl(&ck.join("log.jsonl"));
-    let la = losses(&log);
+    let la = util::losses(&log, "total");
     assert!(la[2] < la[0], "the loss falls: {la:?}");
     let cfg = util::json(&ck.join("config.json"));
     assert_eq!(
@@ -232,8 +220,7 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     // A config.json whose input_downsample the network cannot read is refused by name.
     let text = std::fs::read_to_string(ck.join("config.json")).unwrap();
     std::fs::write(ck.join("config.json"), text.replace("\"input_downsample\": 2", "\"input_downsample\": 0")).unwrap();
-    let mut e = toolchain();
-    e.args(["eval", "--metric", "segm-iou", "--segmenter", "model", "--data"]).arg(&data).arg("--checkpoint").arg(&ck);
+    let mut e = tc!("eval --metric segm-iou --segmenter model --data", &data, "--checkpoint", &ck);
     let err = fails_with(&mut e, "config.json");
     assert!(err.contains("input_downsample must be 1 to 4, not 0"), "{err}");
 }

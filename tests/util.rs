@@ -10,6 +10,48 @@ pub fn toolchain() -> Command {
     c
 }
 
+/// An argument of `tc!`: a string is split at white space, a path is one argument.
+pub trait Arg {
+    /// Appends it to `c`.
+    fn add_to(self, c: &mut Command);
+}
+
+impl Arg for &str {
+    fn add_to(self, c: &mut Command) {
+        c.args(self.split_whitespace());
+    }
+}
+
+impl Arg for &String {
+    fn add_to(self, c: &mut Command) {
+        c.args(self.split_whitespace());
+    }
+}
+
+impl Arg for String {
+    fn add_to(self, c: &mut Command) {
+        c.args(self.split_whitespace());
+    }
+}
+
+impl Arg for &Path {
+    fn add_to(self, c: &mut Command) {
+        c.arg(self);
+    }
+}
+
+impl Arg for &PathBuf {
+    fn add_to(self, c: &mut Command) {
+        c.arg(self);
+    }
+}
+
+impl Arg for PathBuf {
+    fn add_to(self, c: &mut Command) {
+        c.arg(self);
+    }
+}
+
 /// `toolchain train MODEL --quiet --data DATA --recipe RECIPE --runs RUNS --out OUT EXTRA..`.
 pub fn train_command(model: &str, data: &Path, recipe: &Path, (runs, out): (&Path, &Path), extra: &[&str]) -> Command {
     let mut c = toolchain();
@@ -100,4 +142,28 @@ pub fn json(path: &Path) -> serde_json::Value {
 /// A JSON-lines file (a training log), one value a line.
 pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path).expect("readable").lines().map(|l| serde_json::from_str(l).expect("JSON")).collect()
+}
+
+/// The loss `key` at each line of a training log.
+pub fn losses(log: &[serde_json::Value], key: &str) -> Vec<f64> {
+    log.iter().map(|l| l["losses"][key].as_f64().expect("a logged loss")).collect()
+}
+
+/// Asserts that the resumed run's log `b` logs the uninterrupted `a`'s losses `keys`.
+pub fn assert_resumed_alike(a: &[serde_json::Value], b: &[serde_json::Value], keys: &[&str]) {
+    for key in keys {
+        let (la, lb) = (losses(a, key), losses(b, key));
+        assert_eq!(la.len(), lb.len(), "{key}: as many lines");
+        for (x, y) in la.iter().zip(&lb) {
+            assert!((x - y).abs() <= 1e-4 * x.abs().max(1.0), "{key}: resumed {lb:?} vs uninterrupted {la:?}");
+        }
+    }
+}
+
+/// Asserts that `dir` is a finished checkpoint of `model` (weights, config, recipe, log, plot).
+pub fn assert_checkpoint(dir: &Path, model: &str) {
+    for f in ["model.bpk", "config.json", "recipe.toml", "log.jsonl", "loss.png"] {
+        assert!(dir.join(f).is_file(), "{}: {f}", dir.display());
+    }
+    assert_eq!(json(&dir.join("config.json"))["model"], model);
 }

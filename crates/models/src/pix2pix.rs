@@ -36,9 +36,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct UnetConfig {
-    /// Input channels (1: a grey mask).
+    /// Input channels (1, the default: a grey mask).
+    #[serde(default = "one")]
     pub input_nc: usize,
-    /// Output channels.
+    /// Output channels (1, the default).
+    #[serde(default = "one")]
     pub output_nc: usize,
     /// Filters of the outermost level.
     pub ngf: usize,
@@ -54,12 +56,21 @@ pub struct UnetConfig {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PatchConfig {
-    /// Input channels: A and B concatenated.
+    /// Input channels: A and B concatenated (2, the default, for grey masks).
+    #[serde(default = "two")]
     pub input_nc: usize,
     /// Filters of the first layer.
     pub ndf: usize,
     /// Stride-2 layers (3: the 70x70 PatchGAN).
     pub n_layers: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn two() -> usize {
+    2
 }
 
 impl UnetConfig {

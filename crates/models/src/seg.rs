@@ -60,11 +60,13 @@ pub struct SegConfig {
     pub fpn: usize,
     /// Channels of the full-resolution refinement head.
     pub refine: usize,
-    /// Class names, in the order of the class logits.
+    /// Class names, in the order of the class logits (none in a recipe: training takes
+    /// them from the data).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub classes: Vec<String>,
     /// The mask logit above which a pixel is sole: chosen by training on the validation
     /// split (the IoU-best level; 0, i.e. p > 0.5, before calibration).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub threshold: f32,
     /// Feed the refinement head the input pixels themselves too (space-to-depth: the
     /// four full-resolution RGB pixels of each half-resolution cell, 12 channels), so the
@@ -92,6 +94,10 @@ pub struct SegConfig {
 
 fn one() -> usize {
     1
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 impl SegConfig {

@@ -56,14 +56,9 @@ fn main() {
     let iters = [1usize, 2, 3, 4, 6];
     let mut ok_iter = vec![0usize; iters.len()];
     let mut ok_iter_refit = vec![0usize; iters.len()];
-    for im in items.iter().take(n) {
-        let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
-        if vis < 0.1 {
-            continue;
-        }
+    for (im, rgb, size, r, t) in probe::targets(&items, n) {
         count += 1;
-        let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
-        let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
+        let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
         // From the starts the commands try (STARTS=1: the first pass's best cell alone),
         // judged by the verifier VERIFY=DIR where given, as the commands' default.
         let (net, a) =

@@ -12,6 +12,8 @@
 //! axis alone 1.82 -> 1.78 (random 2), the image-plane direction 2.01 -> 1.89; compare
 //! `pose_kp`, where dense keypoint heatmaps learn in the same budget.
 
+mod probe;
+
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
@@ -56,15 +58,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let recipe: train::pose::PoseRecipe =
-        toml::from_str(&std::fs::read_to_string(&args[1]).expect("recipe")).expect("parses");
-    let dir = std::path::Path::new(&args[2]);
-    let n_train: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2000);
-    let steps: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(600);
-    let lr: f64 = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(1e-3);
-    let obj = train::pose::Object::read(dir).expect("object");
-    let cfg = train::pose::config_of(&recipe.model, &obj, 615.0, (640, 480));
+    let probe::TrainArgs { dir, n_train, steps, lr, cfg, .. } = probe::TrainArgs::parse();
+    let dir = dir.as_path();
     let size = cfg.input[0];
     let items = formats::bop::read_split(dir, "train_pbr").expect("split");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);

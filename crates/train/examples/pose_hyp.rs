@@ -15,7 +15,7 @@ mod probe;
 
 use burn::tensor::Device;
 use models::pose::Starts;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
 fn main() {
     let device = Device::flex();
@@ -50,14 +50,9 @@ fn main() {
     // Choice rules: the fit score alone, and the starts' final poses voting (the most
     // others within 0.1 d; ties to the better fit score).
     let (mut by_fit, mut by_vote) = (0usize, 0usize);
-    for im in items.iter().take(n) {
-        let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
-        if vis < 0.1 {
-            continue;
-        }
+    for (im, rgb, size, r, t) in probe::targets(&items, n) {
         count += 1;
-        let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
-        let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
+        let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
         let k = im.k;
         let first = pnet.first_pass(&pcfg, &rgb, size, k, Starts { n: kmax, sep_px: sep }, &device);
         let good = |p: &models::pose::Pose| {

@@ -10,19 +10,11 @@ mod probe;
 use burn::tensor::Device;
 use models::pose::PoseNet;
 use nalgebra::{Matrix3, Vector3};
-use std::path::Path;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let dir = Path::new(&args[3]);
-    let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
-    let split = args.get(5).map_or("test", String::as_str);
     let device = Device::flex();
-    let (mut cfg, net, obj) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
-    // `PASSES=K` runs K passes instead of the recipe's.
-    if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
-        cfg.passes = p;
-    }
+    let probe::NetArgs { mut cfg, net, obj, dir, n, split } = probe::NetArgs::parse(200, "test", &device);
+    let (dir, split) = (dir.as_path(), split.as_str());
     // `DEPTH_PASS=F` adds (or replaces) the closer last pass at window factor F; 0 drops it.
     if let Some(f) = std::env::var("DEPTH_PASS").ok().and_then(|s| s.parse::<f64>().ok()) {
         cfg.depth_pass = (f > 0.0).then_some(f);

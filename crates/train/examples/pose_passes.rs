@@ -10,18 +10,11 @@ mod probe;
 use burn::tensor::{Device, Tensor, TensorData};
 use models::pose::{KEYPOINTS, PoseNet, Window, warp_frame};
 use nalgebra::{Matrix3, Vector3};
-use std::path::Path;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let dir = Path::new(&args[3]);
-    let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(50);
-    let split = args.get(5).map_or("val", String::as_str);
     let device = Device::flex();
-    let (mut cfg, net, _) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
-    if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
-        cfg.passes = p;
-    }
+    let probe::NetArgs { cfg, net, obj: _, dir, n, split } = probe::NetArgs::parse(50, "val", &device);
+    let (dir, split) = (dir.as_path(), split.as_str());
     let items = formats::bop::read_split(dir, split).expect("split");
     let size = cfg.input[0];
     let model_kp = cfg.keypoint_model();

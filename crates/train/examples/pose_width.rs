@@ -7,15 +7,11 @@ mod probe;
 use burn::tensor::Device;
 use geom::silhouette::{Frame, Lathe};
 use nalgebra::{Matrix3, Vector2, Vector3};
-use std::path::Path;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let dir = Path::new(&args[3]);
-    let n: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(200);
-    let split = args.get(5).map_or("test", String::as_str);
     let device = Device::flex();
-    let (cfg, net, obj) = probe::load_probe(Path::new(&args[1]), Path::new(&args[2]), dir, &device).expect("model");
+    let probe::NetArgs { cfg, net, obj, dir, n, split } = probe::NetArgs::parse(200, "test", &device);
+    let (dir, split) = (dir.as_path(), split.as_str());
     let items = formats::bop::read_split(dir, split).expect("split");
     let verts = obj.scoring_vertices();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));

@@ -35,10 +35,10 @@ pub struct Pix2pixRecipe {
     pub seed: u64,
     /// Data.
     pub data: DataSpec,
-    /// The generator.
-    pub generator: GeneratorSpec,
-    /// The discriminator.
-    pub discriminator: DiscriminatorSpec,
+    /// The generator (grey in, grey out: `input_nc` and `output_nc` default to 1).
+    pub generator: UnetConfig,
+    /// The PatchGAN (`input_nc` defaults to 2: A and B concatenated).
+    pub discriminator: PatchConfig,
     /// Losses.
     pub loss: LossSpec,
     /// Adam for both networks (the reference: lr 2e-4, beta1 0.5, linear decay).
@@ -47,30 +47,6 @@ pub struct Pix2pixRecipe {
     pub schedule: Schedule,
     /// Augmentation.
     pub augment: Augment,
-}
-
-/// The U-Net's sizes (grey in, grey out).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GeneratorSpec {
-    /// Filters of the outermost level.
-    pub ngf: usize,
-    /// Levels (8: `unet_256`).
-    pub depth: usize,
-    /// The side the network trains at (the crop).
-    pub size: usize,
-    /// Dropout in the inner decoder blocks.
-    pub dropout: bool,
-}
-
-/// The PatchGAN's sizes.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DiscriminatorSpec {
-    /// Filters of the first layer.
-    pub ndf: usize,
-    /// Stride-2 layers (3: 70x70 patches).
-    pub n_layers: usize,
 }
 
 /// Which adversarial loss.
@@ -276,15 +252,17 @@ fn gan_loss(mode: GanMode, pred: Tensor<4>, real: bool) -> Tensor<1> {
     }
 }
 
-fn generator_config(spec: &GeneratorSpec) -> UnetConfig {
-    UnetConfig { input_nc: 1, output_nc: 1, ngf: spec.ngf, depth: spec.depth, size: spec.size, dropout: spec.dropout }
-}
-
 /// Trains (or resumes) the generator and its discriminator.
 pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: Pix2pixRecipe = crate::recipe::read(&job.recipe_path)?;
     let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
-    let cfg = generator_config(&recipe.generator);
+    let cfg = recipe.generator.clone();
+    if (cfg.input_nc, cfg.output_nc, recipe.discriminator.input_nc) != (1, 1, 2) {
+        return Err(TrainError::Recipe(
+            job.recipe_path.clone(),
+            "the networks see grey masks: generator input_nc and output_nc 1, discriminator input_nc 2".into(),
+        ));
+    }
     cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), format!("[generator]: {e}")))?;
     recipe.data.only_one(&job.recipe_path)?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
@@ -298,7 +276,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let mut g = cfg.init(&ad);
     let mut opt_g = recipe.optim.adam();
     // The discriminator and its Adam state, unless the loss is L1 alone.
-    let dcfg = PatchConfig { input_nc: 2, ndf: recipe.discriminator.ndf, n_layers: recipe.discriminator.n_layers };
+    let dcfg = recipe.discriminator.clone();
     let mut disc: Option<(PatchGan, ModuleOptimizer)> =
         (gan != GanMode::None).then(|| (dcfg.init(&ad), recipe.optim.adam()));
     let mut start = 0;
@@ -537,7 +515,7 @@ mod tests {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
         for scale in ["cpu", "paper"] {
             let r: Pix2pixRecipe = crate::recipe::read(&dir.join(format!("pix2pix-{scale}.toml"))).expect("parses");
-            generator_config(&r.generator).check().expect("a network");
+            r.generator.check().expect("a network");
             assert!(r.augment.load_size >= r.generator.size);
         }
     }

@@ -29,9 +29,8 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::{Job, Progress, Summary, TrainError, scalar};
+use crate::{Job, Progress, Summary, TrainError};
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -101,18 +100,9 @@ fn is_zero(v: &f32) -> bool {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Augment {
-    /// Brightness gain `exp(U(-b, b))`.
-    pub brightness: f32,
-    /// Contrast `exp(U(-c, c))`.
-    pub contrast: f32,
-    /// Per-channel gain `exp(U(-c, c))`.
-    pub colour: f32,
-    /// Gamma `exp(U(-g, g))`.
-    pub gamma: f32,
-    /// Probability of a 3x3 blur.
-    pub blur: f32,
-    /// Gaussian noise sigma `U(0, s)`.
-    pub noise: f32,
+    /// Brightness, contrast, colour, gamma, blur, noise.
+    #[serde(flatten)]
+    pub photometric: crate::seg::Photometric,
     /// Probability of the 6D rotation augmentation.
     pub rotate: f32,
     /// Its largest angle, degrees (uniform in `[-a, a]`).
@@ -126,21 +116,6 @@ pub struct Augment {
     /// trains the closer window of [`PoseConfig::depth_pass`] too.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window_factors: Option<[f64; 2]>,
-}
-
-impl Augment {
-    fn photometric(&self) -> crate::seg::Augment {
-        crate::seg::Augment {
-            brightness: self.brightness,
-            contrast: self.contrast,
-            colour: self.colour,
-            gamma: self.gamma,
-            blur: self.blur,
-            noise: self.noise,
-            flip: false,
-            shift: 0.0,
-        }
-    }
 }
 
 /// The model and its points.
@@ -252,7 +227,7 @@ fn load_sample(
     };
     let size = cfg.input[0];
     let mut x = models::pose::warp_frame(&rgb, (w0, h0), win, size, (im.k[2], im.k[3]), angle);
-    crate::seg::photometric(&mut x, size, size, &a.photometric(), rng);
+    crate::seg::photometric(&mut x, size, size, &a.photometric, rng);
     Ok(Sample { x, r, t, k: win.intrinsics(im.k, size) })
 }
 
@@ -635,13 +610,15 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cam: formats::bop::BopCamera = formats::io::read_json(&data.join("camera.json"))?;
     let cfg = config_of(&recipe.model, &obj, first.k[0], (cam.width as usize, cam.height as usize));
     cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
-    let crate::run::Begun { ad, run, mut model, mut optim, start, mut log, pending, total, end } = crate::run::begin(
+    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(
         job,
         ("pose", &recipe_toml),
-        (recipe.seed, &recipe.optim, recipe.schedule.steps),
+        (recipe.seed, &recipe.optim, &recipe.schedule),
         device,
         (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
+        progress,
     )?;
+    let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let points = obj.subsample(recipe.loss.points);
     let local = local_points(&points, obj.centre, &ad);
     let obj = std::sync::Arc::new(obj);
@@ -651,31 +628,16 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         prefetch(start, end, 3, move |step| make_batch(&cfg, &obj, &points, &items, (seed, batch, step), &aug))
     };
     let (w, h) = (cfg.input[0], cfg.input[1]);
-    progress.start(start, total);
-    let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let mut b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(&mut b.images), [b.n, 3, h, w]), &ad);
-        let out = model.forward(x);
-        let (loss, parts) = losses(&out, &b, &cfg, &local, obj.diameter, &recipe.loss, &ad);
-        let lr = recipe.optim.lr_at(step, total);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(lr, model, grads);
-        let vals: Vec<(&'static str, f64)> =
-            std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
-        let done = step + 1;
-        ledger.add(done, &vals)?;
-        progress.step(done, vals[0].1, lr);
-        run.after_step(
-            (done, end, total),
-            (lr, &recipe.schedule),
-            (&mut ledger, &mut log),
-            (&model, &optim, &recipe_toml),
-            || validate(&model.valid(), &cfg, &obj, &val, recipe.schedule.val_images, device),
-        )?;
+        let (loss, parts) = losses(&model.forward(x), &b, &cfg, &local, obj.diameter, &recipe.loss, &ad);
+        let vals = crate::run::named(&loss, &parts);
+        model = trainer.step((step, recipe.optim.lr_at(step, total)), (model, loss), &vals, |m| {
+            validate(&m.valid(), &cfg, &obj, &val, recipe.schedule.val_images, device)
+        })?;
     }
-    progress.finish();
-    let finished = end == total;
+    let (log, finished) = trainer.finish();
     if finished {
         crate::write_checkpoint(&job.out, "pose", &cfg, &model.valid(), &job.recipe_path, &log)?;
     }
@@ -743,6 +705,7 @@ fn validate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scalar;
 
     fn obj() -> Object {
         // A rod along z with a hook at the tip towards +x, like the tool.

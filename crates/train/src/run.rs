@@ -146,27 +146,26 @@ pub struct Resumed {
     pub pending: Pending,
 }
 
-/// A run begun: the autodiff device, seeded; the run folder; the model and Adam, fresh
-/// or resumed; where this invocation starts and ends and where the schedule does.
-pub struct Begun<M> {
-    /// The autodiff device the model lives on.
-    pub ad: Device,
+/// The training loop every single-network trainer shares: begun afresh or resumed
+/// ([`Trainer::begin`]), each step ended by [`Trainer::step`] (Adam's step, the losses
+/// logged, validation and checkpoints on the schedule's cadence).
+pub struct Trainer<'a> {
     /// The run folder.
     pub run: Run,
-    /// The model.
-    pub model: M,
     /// Adam's state.
     pub optim: ModuleOptimizer,
-    /// Steps done already.
-    pub start: usize,
     /// The log lines so far.
     pub log: Vec<LogLine>,
-    /// The losses since the last log line.
-    pub pending: Pending,
-    /// The schedule's steps.
-    pub total: usize,
+    /// Steps done already when this invocation began.
+    pub start: usize,
     /// The last step of this invocation ([`end_step`]).
     pub end: usize,
+    /// The schedule's steps.
+    pub total: usize,
+    ledger: Ledger,
+    sched: &'a crate::recipe::Schedule,
+    recipe_toml: &'a str,
+    progress: &'a dyn crate::Progress,
 }
 
 /// How a trainer's model starts: the recipe's `init` checkpoint folder (if any), how to
@@ -174,38 +173,83 @@ pub struct Begun<M> {
 pub type Start<'a, M> =
     (Option<&'a std::path::Path>, &'a dyn Fn(&std::path::Path, &Device) -> Result<M, String>, &'a dyn Fn(&Device) -> M);
 
-/// The start every single-network trainer shares: the autodiff device seeded with `seed`,
-/// `<runs>/<name>`, the model (fresh, or from the recipe's `init` checkpoint: an error
-/// there names the recipe) and Adam as `optim` says, begun afresh or resumed
-/// ([`Run::begin`]).
-pub fn begin<M: Module>(
-    job: &crate::Job,
-    (name, recipe_toml): (&str, &str),
-    (seed, optim, steps): (u64, &crate::recipe::Optim, usize),
-    device: &Device,
-    (init, load, fresh): Start<'_, M>,
-) -> Result<Begun<M>, TrainError> {
-    let ad = device.clone().autodiff();
-    ad.seed(seed);
-    let run = Run::new(&job.runs, name);
-    let model = match init {
-        Some(dir) => load(dir, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
-        None => fresh(&ad),
-    };
-    let fresh: (M, ModuleOptimizer) = (model, optim.adam());
-    let (model, optim, resumed) = run.begin(job, recipe_toml, fresh, &ad)?;
-    let end = end_step(job, resumed.step, steps)?;
-    Ok(Begun {
-        ad,
-        run,
-        model,
-        optim,
-        start: resumed.step,
-        log: resumed.log,
-        pending: resumed.pending,
-        total: steps,
-        end,
-    })
+impl<'a> Trainer<'a> {
+    /// The autodiff device seeded with `seed`, the model (fresh, or from the recipe's
+    /// `init` checkpoint: an error there names the recipe) and the loop in
+    /// `<runs>/<name>` with Adam as `optim` says, begun afresh or resumed
+    /// ([`Run::begin`]).
+    pub fn begin<M: Module>(
+        job: &crate::Job,
+        (name, recipe_toml): (&str, &'a str),
+        (seed, optim, sched): (u64, &crate::recipe::Optim, &'a crate::recipe::Schedule),
+        device: &Device,
+        (init, load, fresh): Start<'_, M>,
+        progress: &'a dyn crate::Progress,
+    ) -> Result<(Device, M, Self), TrainError> {
+        let ad = device.clone().autodiff();
+        ad.seed(seed);
+        let run = Run::new(&job.runs, name);
+        let model = match init {
+            Some(dir) => load(dir, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
+            None => fresh(&ad),
+        };
+        let (model, optim, resumed) = run.begin(job, recipe_toml, (model, optim.adam()), &ad)?;
+        let end = end_step(job, resumed.step, sched.steps)?;
+        progress.start(resumed.step, sched.steps);
+        let trainer = Self {
+            run,
+            optim,
+            log: resumed.log,
+            start: resumed.step,
+            end,
+            total: sched.steps,
+            ledger: Ledger::new(&resumed.pending),
+            sched,
+            recipe_toml,
+            progress,
+        };
+        Ok((ad, model, trainer))
+    }
+
+    /// Ends step `step` (0-based): `model` stepped down the gradient of `loss` at `lr`,
+    /// the step's losses `vals` (the total first) added and reported, then what
+    /// [`Run::after_step`] does, `val` scoring the stepped model where a line asks.
+    pub fn step<M: Module>(
+        &mut self,
+        (step, lr): (usize, f64),
+        (model, loss): (M, burn::tensor::Tensor<1>),
+        vals: &[(&'static str, f64)],
+        val: impl FnOnce(&M) -> Result<serde_json::Map<String, serde_json::Value>, TrainError>,
+    ) -> Result<M, TrainError> {
+        let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &model);
+        let model = self.optim.step(lr, model, grads);
+        let done = step + 1;
+        self.ledger.add(done, vals)?;
+        self.progress.step(done, vals[0].1, lr);
+        self.run.after_step(
+            (done, self.end, self.total),
+            (lr, self.sched),
+            (&mut self.ledger, &mut self.log),
+            (&model, &self.optim, self.recipe_toml),
+            || val(&model),
+        )?;
+        Ok(model)
+    }
+
+    /// The log, and whether the schedule is done (then the trainer writes the
+    /// inference checkpoint).
+    pub fn finish(self) -> (Vec<LogLine>, bool) {
+        self.progress.finish();
+        (self.log, self.end == self.total)
+    }
+}
+
+/// A step's losses as the log names them: `("total", loss)` first, then `parts`.
+pub fn named(
+    loss: &burn::tensor::Tensor<1>,
+    parts: &[(&'static str, burn::tensor::Tensor<1>)],
+) -> Vec<(&'static str, f64)> {
+    std::iter::once(("total", crate::scalar(loss))).chain(parts.iter().map(|(n, t)| (*n, crate::scalar(t)))).collect()
 }
 
 /// The last step of this invocation: the recipe's `total`, or `--stop-after` when it is

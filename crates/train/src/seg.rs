@@ -14,9 +14,8 @@
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
-use crate::{Job, Progress, Summary, TrainError, scalar};
+use crate::{Job, Progress, Summary, TrainError};
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_sigmoid, log_softmax, sigmoid};
 use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
@@ -36,8 +35,8 @@ pub struct SegRecipe {
     pub seed: u64,
     /// Data.
     pub data: DataSpec,
-    /// Network sizes (the classes come from the data).
-    pub model: ModelSpec,
+    /// The network (its classes come from the data, its threshold from calibration).
+    pub model: SegConfig,
     /// Optimiser and schedule.
     pub optim: Optim,
     /// Steps, batch, checkpoints.
@@ -49,34 +48,6 @@ pub struct SegRecipe {
     /// A seg checkpoint to start from (fine-tuning), whose network is this recipe's.
     #[serde(default)]
     pub init: Option<PathBuf>,
-}
-
-/// The network's sizes, without the classes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelSpec {
-    /// Encoder widths.
-    pub widths: [usize; 5],
-    /// FPN width.
-    pub fpn: usize,
-    /// Refinement head width.
-    pub refine: usize,
-    /// See [`SegConfig::input_skip`].
-    #[serde(default)]
-    pub input_skip: bool,
-    /// See [`SegConfig::max_pool`].
-    #[serde(default)]
-    pub max_pool: bool,
-    /// See [`SegConfig::input_downsample`].
-    #[serde(default = "one")]
-    pub input_downsample: usize,
-    /// See [`SegConfig::keypoint_peak`].
-    #[serde(default)]
-    pub keypoint_peak: bool,
-}
-
-fn one() -> usize {
-    1
 }
 
 /// The Gaussian soft labels' sigma, heatmap cells.
@@ -98,10 +69,10 @@ pub struct LossWeights {
     pub keypoints: f32,
 }
 
-/// Photometric, flip and shift augmentation (ranges are symmetric in log space).
+/// The photometric augmentation every model's recipe shares (its keys stand in the
+/// model's `[augment]` table; ranges are symmetric in log space).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Augment {
+pub struct Photometric {
     /// Brightness gain `exp(U(-b, b))`.
     pub brightness: f32,
     /// Contrast about the image mean, `exp(U(-c, c))`.
@@ -114,6 +85,20 @@ pub struct Augment {
     pub blur: f32,
     /// Gaussian noise sigma `U(0, s)` (of the [0, 1] range).
     pub noise: f32,
+}
+
+impl Photometric {
+    /// No photometric change.
+    pub const NONE: Self = Self { brightness: 0.0, contrast: 0.0, colour: 0.0, gamma: 0.0, blur: 0.0, noise: 0.0 };
+}
+
+/// Photometric, flip and shift augmentation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Augment {
+    /// Brightness, contrast, colour, gamma, blur, noise.
+    #[serde(flatten)]
+    pub photometric: Photometric,
     /// Random horizontal and vertical flips (the class of a sole does not change with its side).
     pub flip: bool,
     /// Probability of translating the photo and its mask by up to a quarter of the image
@@ -212,7 +197,7 @@ fn load_item(
     let mut m: Vec<f32> = mask.as_raw().iter().map(|&b| f32::from(b)).collect();
     let mut kp = it.keypoints;
     if let Some((a, rng)) = aug {
-        photometric(&mut x, w, h, a, rng);
+        photometric(&mut x, w, h, &a.photometric, rng);
         if a.flip {
             if rng.random::<bool>() {
                 flip(&mut x, 3, w, h, true);
@@ -300,7 +285,7 @@ fn shift(v: &mut [f32], planes: usize, w: usize, h: usize, (dx, dy): (i64, i64))
     }
 }
 
-pub(crate) fn photometric(x: &mut [f32], w: usize, h: usize, a: &Augment, rng: &mut rand_chacha::ChaCha8Rng) {
+pub(crate) fn photometric(x: &mut [f32], w: usize, h: usize, a: &Photometric, rng: &mut rand_chacha::ChaCha8Rng) {
     let plane = w * h;
     let mut sym = |r: f32| if r > 0.0 { rng.random_range(-r..r).exp() } else { 1.0 };
     let gain = sym(a.brightness);
@@ -354,7 +339,7 @@ fn binomial_blur(p: &mut [f32], w: usize, h: usize) {
 
 fn make_batch(
     idx: &Index,
-    model: &ModelSpec,
+    model: &SegConfig,
     (seed, batch, step): (u64, usize, usize),
     aug: &Augment,
 ) -> Result<Batch, TrainError> {
@@ -460,26 +445,24 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     if val.classes != idx.classes {
         return Err(TrainError::Invalid(format!("{}: train and val categories differ", data.display())));
     }
-    let cfg = SegConfig {
-        widths: recipe.model.widths,
-        fpn: recipe.model.fpn,
-        refine: recipe.model.refine,
-        classes: idx.classes.clone(),
-        threshold: 0.0,
-        input_skip: recipe.model.input_skip,
-        max_pool: recipe.model.max_pool,
-        input_downsample: recipe.model.input_downsample,
-        keypoint_peak: recipe.model.keypoint_peak,
-    };
+    if !recipe.model.classes.is_empty() || recipe.model.threshold != 0.0 {
+        return Err(TrainError::Recipe(
+            job.recipe_path.clone(),
+            "model.classes and model.threshold come from the data and the calibration, not the recipe".into(),
+        ));
+    }
+    let cfg = SegConfig { classes: idx.classes.clone(), ..recipe.model.clone() };
     cfg.check().map_err(|e| TrainError::Invalid(format!("{}: model.{e}", job.recipe_path.display())))?;
     let (w, h) = net_size(idx.width, idx.height, cfg.input_downsample);
-    let crate::run::Begun { ad, run, mut model, mut optim, start, mut log, pending, total, end } = crate::run::begin(
+    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(
         job,
         ("seg", &recipe_toml),
-        (recipe.seed, &recipe.optim, recipe.schedule.steps),
+        (recipe.seed, &recipe.optim, &recipe.schedule),
         device,
         (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
+        progress,
     )?;
+    let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
     let spec = recipe.model.clone();
@@ -489,31 +472,16 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         let idx = idx.clone();
         prefetch(start, end, 3, move |step| make_batch(&idx, &spec, (seed, sched.batch, step), &aug))
     };
-    progress.start(start, total);
-    let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let mut b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(&mut b.images), [b.n, 3, h, w]), &ad);
-        let out = model.forward(x);
-        let (loss, parts) = losses(out, &b, w, h, &recipe.loss, &ad);
-        let lr = recipe.optim.lr_at(step, total);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(lr, model, grads);
-        let vals: Vec<(&'static str, f64)> =
-            std::iter::once(("total", scalar(&loss))).chain(parts.iter().map(|(n, t)| (*n, scalar(t)))).collect();
-        let done = step + 1;
-        ledger.add(done, &vals)?;
-        progress.step(done, vals[0].1, lr);
-        run.after_step(
-            (done, end, total),
-            (lr, &recipe.schedule),
-            (&mut ledger, &mut log),
-            (&model, &optim, &recipe_toml),
-            || validate(&model.valid(), &cfg, &val, recipe.schedule.val_images, device),
-        )?;
+        let (loss, parts) = losses(model.forward(x), &b, w, h, &recipe.loss, &ad);
+        let vals = crate::run::named(&loss, &parts);
+        model = trainer.step((step, recipe.optim.lr_at(step, total)), (model, loss), &vals, |m| {
+            validate(&m.valid(), &cfg, &val, recipe.schedule.val_images, device)
+        })?;
     }
-    progress.finish();
-    let finished = end == total;
+    let (log, finished) = trainer.finish();
     if finished {
         let net = model.valid();
         let cfg = SegConfig { threshold: calibrate(&net, &cfg, &val, device)?, ..cfg };
@@ -610,6 +578,7 @@ fn calibrate(model: &SegNet, cfg: &SegConfig, val: &Index, device: &Device) -> R
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scalar;
 
     #[test]
     fn the_committed_recipes_parse() {
@@ -664,16 +633,7 @@ mod tests {
         let path = dir.path().join("a.png");
         formats::image::write_png(&path, w as u32, h as u32, formats::image::Channels::Rgb, &rgb).unwrap();
         let it = Item { path, rle: formats::rle::encode(&mask), class: 0, keypoints: [30.0, 16.0, 36.0, 16.0] };
-        let quiet = Augment {
-            brightness: 0.0,
-            contrast: 0.0,
-            colour: 0.0,
-            gamma: 0.0,
-            blur: 0.0,
-            noise: 0.0,
-            flip: false,
-            shift: 0.0,
-        };
+        let quiet = Augment { photometric: Photometric::NONE, flip: false, shift: 0.0 };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (x0, m0, k0) = load_item(&it, (w, h), 1, Some((&quiet, &mut rng))).unwrap();
         assert_eq!(k0, it.keypoints, "shift 0 leaves the photo alone");

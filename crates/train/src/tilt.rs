@@ -31,7 +31,6 @@ use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
 use crate::{Job, Progress, Summary, TrainError, scalar};
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 use formats::bop::SplitImage;
@@ -172,34 +171,12 @@ pub struct TiltAugment {
     pub flip: f32,
     /// Frames with the tool less visible than this are left out.
     pub min_visib: f64,
-    /// Brightness gain `exp(U(-b, b))`.
-    pub brightness: f32,
-    /// Contrast `exp(U(-c, c))`.
-    pub contrast: f32,
-    /// Per-channel gain `exp(U(-c, c))`.
-    pub colour: f32,
-    /// Gamma `exp(U(-g, g))`.
-    pub gamma: f32,
-    /// Probability of a 3x3 blur.
-    pub blur: f32,
-    /// Gaussian noise sigma `U(0, s)`.
-    pub noise: f32,
+    /// Brightness, contrast, colour, gamma, blur, noise.
+    #[serde(flatten)]
+    pub photometric: crate::seg::Photometric,
 }
 
 impl TiltAugment {
-    fn photometric(&self) -> crate::seg::Augment {
-        crate::seg::Augment {
-            brightness: self.brightness,
-            contrast: self.contrast,
-            colour: self.colour,
-            gamma: self.gamma,
-            blur: self.blur,
-            noise: self.noise,
-            flip: false,
-            shift: 0.0,
-        }
-    }
-
     fn jitter(&self, rng: &mut rand_chacha::ChaCha8Rng) -> Jitter {
         let mut sym = |a: f64| if a > 0.0 { rng.random_range(-a..a) } else { 0.0 };
         let mut j = Jitter {
@@ -439,7 +416,7 @@ fn load_sample(
     let mut s = s.ok_or_else(|| TrainError::Invalid(format!("{}: no strip on the pose", im.rgb.display())))?;
     let [w, h] = cfg.strip;
     if photometric {
-        crate::seg::photometric(&mut s, w, h, &aug.photometric(), rng);
+        crate::seg::photometric(&mut s, w, h, &aug.photometric, rng);
         if rng.random::<f32>() < aug.flip {
             for p in s.chunks_exact_mut(w * h) {
                 for y in 0..h / 2 {
@@ -633,14 +610,15 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let share = recipe.predicted.as_ref().map_or(0.0, |p| p.share);
     let verify = verify_ctx(&recipe, &data).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
     let items = with_starts(items, verify.as_ref().map(|v| &v.spec))?;
-    let crate::run::Begun { ad, run, model: mut net, mut optim, start, mut log, pending, total, end } =
-        crate::run::begin(
-            job,
-            ("tilt", &recipe_toml),
-            (recipe.seed, &recipe.optim, recipe.schedule.steps),
-            device,
-            (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
-        )?;
+    let (ad, mut net, mut trainer) = crate::run::Trainer::begin(
+        job,
+        ("tilt", &recipe_toml),
+        (recipe.seed, &recipe.optim, &recipe.schedule),
+        device,
+        (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
+        progress,
+    )?;
+    let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let rx = {
         let (cfg, items, aug, verify) = (cfg.clone(), items.clone(), recipe.augment.clone(), verify.clone());
         let (seed, batch) = (recipe.seed, recipe.schedule.batch);
@@ -648,8 +626,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             make_batch(&cfg, &items, (seed, batch, step), &aug, (share, verify.as_ref()))
         })
     };
-    progress.start(start, total);
-    let mut ledger = crate::run::Ledger::new(&pending);
     for step in start..end {
         let b = rx.recv().map_err(|_| TrainError::Invalid("the data loader stopped".into()))??;
         ad.seed(recipe.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -662,21 +638,11 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
         if cfg.verify {
             vals.push(("verify_bce", scalar(&vbce)));
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &net);
-        net = optim.step(lr, net, grads);
-        let done = step + 1;
-        ledger.add(done, &vals)?;
-        progress.step(done, vals[0].1, lr);
-        run.after_step(
-            (done, end, total),
-            (lr, &recipe.schedule),
-            (&mut ledger, &mut log),
-            (&net, &optim, &recipe_toml),
-            || validate(&net.valid(), &cfg, &val, &recipe, verify.as_ref(), device),
-        )?;
+        net = trainer.step((step, lr), (net, loss), &vals, |n| {
+            validate(&n.valid(), &cfg, &val, &recipe, verify.as_ref(), device)
+        })?;
     }
-    progress.finish();
-    let finished = end == total;
+    let (log, finished) = trainer.finish();
     if finished {
         crate::write_checkpoint(&job.out, "tilt", &cfg, &net.valid(), &job.recipe_path, &log)?;
     }
@@ -831,12 +797,7 @@ mod tests {
             wide_scale_log: 0.0,
             flip: 0.5,
             min_visib: 0.3,
-            brightness: 0.0,
-            contrast: 0.0,
-            colour: 0.0,
-            gamma: 0.0,
-            blur: 0.0,
-            noise: 0.0,
+            photometric: crate::seg::Photometric::NONE,
         }
     }
 

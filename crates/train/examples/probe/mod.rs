@@ -83,3 +83,96 @@ pub fn load_probe(
         .map_err(|e| TrainError::Invalid(format!("{}: {e}", weights.display())))?;
     Ok((cfg, net, obj))
 }
+
+/// The command line of the probes of a recipe's network: `RECIPE WEIGHTS BOP_DIR [N
+/// [SPLIT]]`, the network loaded ([`load_probe`]) with `PASSES=K` passes where the
+/// environment says so. Panics on a bad one (a probe).
+pub struct NetArgs {
+    /// The network's config.
+    pub cfg: PoseConfig,
+    /// The network.
+    pub net: PoseNet,
+    /// The BOP folder's object.
+    pub obj: Object,
+    /// The BOP folder.
+    pub dir: std::path::PathBuf,
+    /// At most this many images.
+    pub n: usize,
+    /// The split.
+    pub split: String,
+}
+
+impl NetArgs {
+    /// From the process's arguments, `n` and `split` by default, the network on `device`.
+    pub fn parse(n: usize, split: &str, device: &Device) -> Self {
+        let args: Vec<String> = std::env::args().collect();
+        assert!(args.len() >= 4, "usage: RECIPE WEIGHTS BOP_DIR [N [SPLIT]]");
+        let dir = std::path::PathBuf::from(&args[3]);
+        let (mut cfg, net, obj) = load_probe(Path::new(&args[1]), Path::new(&args[2]), &dir, device).expect("model");
+        if let Some(p) = std::env::var("PASSES").ok().and_then(|s| s.parse().ok()) {
+            cfg.passes = p;
+        }
+        Self {
+            cfg,
+            net,
+            obj,
+            dir,
+            n: args.get(4).and_then(|s| s.parse().ok()).unwrap_or(n),
+            split: args.get(5).cloned().unwrap_or_else(|| split.into()),
+        }
+    }
+}
+
+/// The command line of the training probes: `RECIPE BOP_DIR [N_TRAIN [STEPS [LR]]]`
+/// (defaults 2000, 600, 1e-3), the recipe's network configured for the folder's object.
+pub struct TrainArgs {
+    /// The recipe.
+    pub recipe: PoseRecipe,
+    /// The BOP folder.
+    pub dir: std::path::PathBuf,
+    /// Training frames.
+    pub n_train: usize,
+    /// Steps.
+    pub steps: usize,
+    /// Learning rate.
+    pub lr: f64,
+    /// The folder's object.
+    pub obj: Object,
+    /// The network's config (`config_of` at 615 px and 640 x 480).
+    pub cfg: PoseConfig,
+}
+
+impl TrainArgs {
+    /// From the process's arguments.
+    pub fn parse() -> Self {
+        let args: Vec<String> = std::env::args().collect();
+        assert!(args.len() >= 3, "usage: RECIPE BOP_DIR [N_TRAIN [STEPS [LR]]]");
+        let recipe: PoseRecipe = train::recipe::read(Path::new(&args[1])).expect("recipe");
+        let dir = std::path::PathBuf::from(&args[2]);
+        let obj = Object::read(&dir).expect("object");
+        let cfg = config_of(&recipe.model, &obj, 615.0, (640, 480));
+        let arg = |i: usize| args.get(i).and_then(|s| s.parse::<f64>().ok());
+        Self {
+            n_train: arg(3).map_or(2000, |v| v as usize),
+            steps: arg(4).map_or(600, |v| v as usize),
+            lr: arg(5).unwrap_or(1e-3),
+            recipe,
+            dir,
+            obj,
+            cfg,
+        }
+    }
+}
+
+/// The first `n` images of `items` with the tool at least a tenth visible (BOP19's
+/// targets), each with its photo, size and true pose (model to camera, mm).
+pub fn targets(
+    items: &[formats::bop::SplitImage],
+    n: usize,
+) -> impl Iterator<Item = (&formats::bop::SplitImage, Vec<u8>, (usize, usize), nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>)>
+{
+    items.iter().take(n).filter(|im| im.visib_fract.first().copied().flatten().unwrap_or(0.0) >= 0.1).map(|im| {
+        let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
+        (im, rgb, size, nalgebra::Matrix3::from_fn(|i, j| r[i][j]), nalgebra::Vector3::from(t))
+    })
+}

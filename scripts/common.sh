@@ -6,9 +6,11 @@ tc=target/release/toolchain
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 
-# eval_data DIR: gen-soles --n 1000 --seed 100 (the default world) into DIR.
+# eval_data [DIR]: sets $data to DIR (default datasets/generated/eval-1000) and makes
+# gen-soles --n 1000 --seed 100 (the default world) there where it is missing.
 eval_data() {
-  [ -f "$1/annotations/test.json" ] || $tc gen-soles --quiet --n 1000 --seed 100 --out "$1"
+  data=${1:-datasets/generated/eval-1000}
+  [ -f "$data/annotations/test.json" ] || $tc gen-soles --quiet --n 1000 --seed 100 --out "$data"
 }
 
 # worlds_data: datasets/generated/eval-1000-<world>, gen-soles --n 1000 --seed 100 in each

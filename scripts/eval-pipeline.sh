@@ -8,15 +8,13 @@
 # uses by default) and with Otsu and no reconstruction; all images, then with and
 # without clamps; and the angle of the waypoints' local frames from the true ones
 # (that of R_TCP = R_burr R' from the truth, whatever R').
-# usage: scripts/eval-pipeline.sh [DATASET_DIR] (generated there if missing)
+# usage: scripts/eval-pipeline.sh [DATASET_DIR] (default datasets/generated/eval-1000, generated there if missing)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-data=${1:-datasets/generated/eval-1000-seed100}
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
-eval_data "$data"
-out=$tmp
-ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" "$@" > /dev/null; }
+eval_data "${1:-}"
+ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$tmp/$name.json" "$@" > /dev/null; }
 for sel in all with without; do
   c=(); [ "$sel" = all ] || c=(--clamps "$sel")
   for m in burrs path-error; do
@@ -24,7 +22,7 @@ for sel in all with without; do
     ev "$m-classic-$sel" --metric "$m" --segmenter otsu --reconstruct none "${c[@]}"
   done
 done
-python3 - "$out" <<'PY'
+python3 - "$tmp" <<'PY'
 import json, sys
 d = sys.argv[1]
 j = lambda n: json.load(open(f"{d}/{n}.json"))

@@ -11,12 +11,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/pix2pix}
-data=datasets/generated/eval-1000
 # (two commands: with --example, cargo builds the example alone)
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
 cargo build --release --locked -q -p planner --example recon_speed
-eval_data "$data"
+eval_data
 $tc eval --metric recon-ap --data "$data" --reconstruct pix2pix --checkpoint "$ck" --json "$ck/eval.json"
 for r in closing none; do
   echo "--reconstruct $r"

@@ -2,16 +2,14 @@
 # The planner's figures on a 100-scene test split (gen-soles --n 1000 --seed 100):
 # Table II segmentation IoU for the classic segmenters, burr precision/recall and the
 # path error (Table III), with Otsu masks and with the true masks (a perfect segmenter).
-# usage: scripts/eval-planner.sh [DATASET_DIR] (generated there if missing)
+# usage: scripts/eval-planner.sh [DATASET_DIR] (default datasets/generated/eval-1000, generated there if missing)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-data=${1:-datasets/generated/eval-1000-seed100}
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
-eval_data "$data"
-out=$tmp
+eval_data "${1:-}"
 # The classic pipeline of issue 4 (Otsu, closing), whatever checkpoints are bundled.
-ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$out/$name.json" --reconstruct closing "$@" > /dev/null; }
+ev() { local name=$1; shift; target/release/toolchain eval --data "$data" --json "$tmp/$name.json" --reconstruct closing "$@" > /dev/null; }
 for s in simple otsu adaptive; do ev "segm-$s" --metric segm-iou --segmenter "$s"; done
 ev burrs-otsu-clean --metric burrs --clamps without --lighting standard --segmenter otsu
 ev path-otsu-clean --metric path-error --clamps without --lighting standard --segmenter otsu
@@ -22,7 +20,7 @@ ev path-otsu-clamped --metric path-error --clamps with --lighting standard --seg
 ev burrs-truth-clamped --metric burrs --clamps with --lighting standard --segmenter truth
 ev burrs-otsu-all --metric burrs --segmenter otsu
 ev path-otsu-all --metric path-error --segmenter otsu
-python3 - "$out" <<'PY'
+python3 - "$tmp" <<'PY'
 import json, sys
 d = sys.argv[1]
 j = lambda n: json.load(open(f"{d}/{n}.json"))

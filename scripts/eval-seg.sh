@@ -7,10 +7,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ck=${1:-checkpoints/seg}
-data=datasets/generated/eval-1000
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
-eval_data "$data"
+eval_data
 $tc eval --metric segm-iou --segmenter model --checkpoint "$ck" --data "$data" --json "$ck/eval.json"
 for s in otsu adaptive simple; do
   echo "--segmenter $s"

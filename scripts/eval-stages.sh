@@ -10,7 +10,6 @@ cd "$(dirname "$0")/.."
 seg=${1:-checkpoints/seg}
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
-out=$tmp
 worlds_data
 sets=("random val" "default test" "heldout test")
 stages=("default|" "no edge refinement|--edges none" "no shadow band|--shadow-band keep" "no colour band|--colour-band keep")
@@ -21,11 +20,11 @@ for s in "${sets[@]}"; do
     tag="$world-$split-${name// /_}"
     for m in segm-iou burrs; do
       # shellcheck disable=SC2086
-      $tc eval --metric "$m" --split "$split" --data "datasets/generated/eval-1000-$world" --checkpoint "$seg" $args --json "$out/$tag-$m.json" > /dev/null
+      $tc eval --metric "$m" --split "$split" --data "datasets/generated/eval-1000-$world" --checkpoint "$seg" $args --json "$tmp/$tag-$m.json" > /dev/null
     done
   done
 done
-python3 - "$out" "$seg" <<'PY'
+python3 - "$tmp" "$seg" <<'PY'
 import json, sys
 d, seg = sys.argv[1:3]
 print(f"seg network: {seg}")

@@ -15,19 +15,18 @@ seg=${1:-checkpoints/seg}
 json_out=${2:-}
 # shellcheck source=scripts/common.sh
 source scripts/common.sh
-out=$tmp
 worlds_data
 for world in default random heldout; do
   data=datasets/generated/eval-1000-$world
   for p in learned classic; do
     if [ "$p" = learned ]; then args=(--checkpoint "$seg"); else args=(--segmenter otsu --reconstruct closing); fi
     for m in segm-iou burrs path-error; do
-      $tc eval --metric "$m" --data "$data" --json "$out/$world-$p-$m.json" "${args[@]}" > /dev/null
+      $tc eval --metric "$m" --data "$data" --json "$tmp/$world-$p-$m.json" "${args[@]}" > /dev/null
     done
   done
-  $tc eval --metric segm-ap --data "$data" --json "$out/$world-learned-segm-ap.json" --checkpoint "$seg" > /dev/null
+  $tc eval --metric segm-ap --data "$data" --json "$tmp/$world-learned-segm-ap.json" --checkpoint "$seg" > /dev/null
 done
-python3 - "$out" "$seg" "$json_out" <<'PY'
+python3 - "$tmp" "$seg" "$json_out" <<'PY'
 import json, sys
 d, seg, json_out = sys.argv[1:4]
 j = lambda n: json.load(open(f"{d}/{n}.json"))

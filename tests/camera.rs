@@ -2,7 +2,7 @@
 //! bundled sample camera give back that camera.json; `--base`, `--hand-eye` and
 //! `--overwrite` each change what is written; a bad file is named and nothing written.
 
-use crate::util::{fails_with, ok, repo, tempdir, toolchain};
+use crate::util::{self, fails_with, ok, repo, tempdir, toolchain};
 use std::path::Path;
 
 const OPENCV: &str = "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 615., 0., 320., 0., 615., 240., 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]\n";
@@ -82,10 +82,8 @@ fn a_bad_calibration_is_named_and_nothing_is_written() {
         fails_with(&mut tc!("import camera --from", &p, "--out", &out), needle);
         assert!(!out.exists());
     }
-    let calib = dir.path().join("calib.yml");
-    std::fs::write(&calib, OPENCV).unwrap();
-    let he = dir.path().join("up.yaml");
-    std::fs::write(&he, HAND_EYE.replace("qw: 0.0\n  qx: 1.0", "qw: 1.0\n  qx: 0.0")).unwrap();
+    let calib = util::written(dir.path(), "calib.yml", OPENCV);
+    let he = util::written(dir.path(), "up.yaml", HAND_EYE.replace("qw: 0.0\n  qx: 1.0", "qw: 1.0\n  qx: 0.0"));
     let mut c = tc!("import camera --from", &calib, "--hand-eye", &he, "--out", &out);
     fails_with(&mut c, "up.yaml: the hand-eye camera does not look down");
     assert!(!out.exists());

@@ -5,7 +5,7 @@
 //! a bad annotation is named and nothing written; the set trains and evaluates as a
 //! COCO-only set.
 
-use crate::util::{fails_with, ok, tempdir, toolchain};
+use crate::util::{self, fails_with, ok, tempdir, toolchain};
 use formats::coco::Coco;
 use serde_json::{Value, json};
 use std::path::Path;
@@ -15,6 +15,11 @@ fn soles(dir: &Path) -> std::path::PathBuf {
     let d = dir.join("d");
     ok(&mut tc!("gen-soles --quiet --n 5 --seed 3 --out", &d));
     d
+}
+
+/// The [`export`] of [`soles`] in `dir`.
+fn exported(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, Coco) {
+    export(&soles(dir), dir)
 }
 
 /// The export: `dir/export/*.jpg` at 1280x960 and `dir/export.json`; every second
@@ -63,8 +68,7 @@ fn import(images: &Path, ann: &Path, out: &Path, extra: &[&str]) -> std::process
 #[test]
 fn a_labelling_tools_export_comes_back_as_the_training_set() {
     let dir = tempdir();
-    let d = soles(dir.path());
-    let (images, ann, orig) = export(&d, dir.path());
+    let (images, ann, orig) = exported(dir.path());
     let out = dir.path().join("set");
     // "Women's sole" is no class name until --category names it.
     fails_with(&mut import(&images, &ann, &out, &[]), "unknown category \"Women's sole\"");
@@ -123,8 +127,7 @@ fn a_labelling_tools_export_comes_back_as_the_training_set() {
 #[test]
 fn an_imported_set_trains_and_is_scored_without_truth_files() {
     let dir = tempdir();
-    let d = soles(dir.path());
-    let (images, ann, _) = export(&d, dir.path());
+    let (images, ann, _) = exported(dir.path());
     let out = dir.path().join("set");
     ok(&mut import(&images, &ann, &out, &["--category", "Women's sole=women", "--val-frac", "0.25"]));
     // Padded: a photo of another aspect is scaled to fit and centred on grey.
@@ -164,8 +167,7 @@ fn an_imported_set_trains_and_is_scored_without_truth_files() {
         .replace("log_every = 10", "log_every = 4")
         .replace("val_images = 10", "val_images = 1")
         .replace("warmup_steps = 20", "warmup_steps = 2");
-    let recipe = dir.path().join("finetune.toml");
-    std::fs::write(&recipe, text).unwrap();
+    let recipe = util::written(dir.path(), "finetune.toml", text);
     ok(&mut crate::util::train_in("seg", dir.path(), &out, &recipe, ("runs", "ck"), &[]));
     let log = crate::util::jsonl(&dir.path().join("ck/log.jsonl"));
     let total: Vec<f64> = log.iter().map(|l| l["losses"]["total"].as_f64().unwrap()).collect();

@@ -7,8 +7,7 @@ use serde_json::Value;
 #[test]
 fn orientation_is_learned_back_from_true_poses() {
     let dir = util::tempdir();
-    let demos = dir.path().join("demos");
-    ok(&mut tc!("gen-demos --quiet --videos 2 --frames 12 --seed 3 --out", &demos));
+    let demos = util::made(dir.path(), "demos", "gen-demos --quiet --videos 2 --frames 12 --seed 3");
     for v in ["video_00", "video_01"] {
         assert!(demos.join(v).join("sole.png").is_file() && demos.join(v).join("frames/000011.png").is_file());
         // The expert is filmed: the blade's tip is in view in every frame.
@@ -45,8 +44,7 @@ fn orientation_is_learned_back_from_true_poses() {
             results.push(serde_json::json!({"scene_id": v, "im_id": f, "obj_id": 1, "score": 1.0, "R": fr["cam_R_m2c"], "t": fr["cam_t_m2c"]}));
         }
     }
-    let pf = dir.path().join("poses.json");
-    std::fs::write(&pf, serde_json::to_string(&results).unwrap()).unwrap();
+    let pf = util::written(dir.path(), "poses.json", serde_json::to_string(&results).unwrap());
     let again = dir.path().join("again.json");
     ok(&mut tc!("learn-orientation --demos", &demos, "--poses", &pf, "--out", &again));
     let a: Value = formats::io::read_json(&again).unwrap();

@@ -6,8 +6,7 @@ use serde_json::Value;
 #[test]
 fn eval_writes_the_design_keys() {
     let dir = util::tempdir();
-    let data = dir.path().join("d");
-    ok(&mut tc!("gen-soles --quiet --n 30 --seed 3 --out", &data));
+    let data = util::made(dir.path(), "d", "gen-soles --quiet --n 30 --seed 3");
     // The classic stages, named (issue 40: the defaults are the learned ones).
     let classic = ["--segmenter", "otsu", "--reconstruct", "closing"];
     for metric in ["segm-iou", "burrs", "path-error"] {
@@ -89,8 +88,7 @@ fn eval_writes_the_design_keys() {
 #[test]
 fn add_template_checks_the_photo() {
     let dir = util::tempdir();
-    let data = dir.path().join("d");
-    ok(&mut tc!("gen-soles --quiet --n 3 --out", &data));
+    let data = util::made(dir.path(), "d", "gen-soles --quiet --n 3");
     let tdir = dir.path().join("templates");
     ok(&mut tc!("add-template --class clog --templates", &tdir, "--image", data.join("templates/child.png")));
     assert!(tdir.join("clog.png").is_file());

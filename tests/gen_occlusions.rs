@@ -114,8 +114,7 @@ fn pairs_obey_the_rule_and_are_deterministic() {
 #[test]
 fn masks_from_files_are_checked_and_used() {
     let dir = util::tempdir();
-    let soles = dir.path().join("soles");
-    ok(&mut tc!("gen-soles --quiet --n 3 --out", &soles));
+    let soles = util::made(dir.path(), "soles", "gen-soles --quiet --n 3");
     let masks = soles.join("masks/test"); // three files, one a lighting condition
     let out = dir.path().join("occ");
     ok(&mut tc!("gen-occlusions --quiet --n-gt 2 --per-gt 3 --size 96 --masks", &masks, "--out", &out));

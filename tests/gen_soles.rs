@@ -215,8 +215,7 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     assert_eq!(std::fs::read(out.join("dataset.json")).unwrap(), before);
     assert_eq!(std::fs::read(out.join("images/test/000009.png")).unwrap(), img);
 
-    let file = dir.path().join("a-file");
-    std::fs::write(&file, "x").unwrap();
+    let file = util::written(dir.path(), "a-file", "x");
     fails_with(&mut tc!("gen-soles --n 3 --out", &file), "not a directory");
     let busy = dir.path().join("busy");
     std::fs::create_dir(&busy).unwrap();
@@ -226,8 +225,7 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     fails_with(&mut tc!("gen-soles --n 3 --out /proc/no-such-place/d"), "/proc/no-such-place/d");
 
     // merge-shards names what is missing.
-    let sh = dir.path().join("sh");
-    ok(&mut tc!("gen-soles --quiet --n 5 --shard 0/2 --out", &sh));
+    let sh = util::made(dir.path(), "sh", "gen-soles --quiet --n 5 --shard 0/2");
     fails_with(&mut tc!("merge-shards", &sh), "shards [1] of 2");
     fails_with(&mut tc!("merge-shards", dir.path().join("nothing")), "dataset.json");
 }
@@ -286,8 +284,7 @@ fn worlds_redraw_the_photos_of_the_same_scenes() {
         assert!(std::fs::read(again.join(f)).unwrap() == std::fs::read(dir.path().join("random").join(f)).unwrap());
     }
     // A bad recipe names its file and the problem; nothing is written.
-    let bad = dir.path().join("bad.toml");
-    std::fs::write(&bad, "appearance = \"random\"\n[sole]\nlightness = [0.9, 0.1]\n").unwrap();
+    let bad = util::written(dir.path(), "bad.toml", "appearance = \"random\"\n[sole]\nlightness = [0.9, 0.1]\n");
     let out = dir.path().join("never");
     fails_with(&mut tc!("gen-soles --quiet --n 6 --world", &bad, "--out", &out), "bad.toml");
     assert!(!out.exists());

@@ -47,10 +47,8 @@ flip = true
 #[test]
 fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     let dir = util::tempdir();
-    let pairs = dir.path().join("pairs");
-    ok(&mut tc!("gen-occlusions --quiet --n-masks 2 --n-gt 2 --per-gt 4 --size 64 --out", &pairs));
-    let recipe = dir.path().join("p2p-test.toml");
-    std::fs::write(&recipe, RECIPE).unwrap();
+    let pairs = util::made(dir.path(), "pairs", "gen-occlusions --quiet --n-masks 2 --n-gt 2 --per-gt 4 --size 64");
+    let recipe = util::written(dir.path(), "p2p-test.toml", RECIPE);
     let train = |runs: &str, out: &str, extra: &[&str]| {
         ok(tc!(
             "train pix2pix --quiet --data",
@@ -80,8 +78,7 @@ fn training_lowers_l1_resumes_exactly_and_the_checkpoint_reconstructs() {
     util::assert_checkpoint(&dir.path().join("ck-a"), "pix2pix");
 
     // The checkpoint reconstructs in eval; the baselines score beside it.
-    let data = dir.path().join("soles");
-    ok(&mut tc!("gen-soles --quiet --n 30 --seed 4 --out", &data));
+    let data = util::made(dir.path(), "soles", "gen-soles --quiet --n 30 --seed 4");
     let mut values = Vec::new();
     for rec in ["pix2pix", "closing", "none"] {
         let json = dir.path().join(format!("recon-{rec}.json"));
@@ -133,8 +130,7 @@ fn a_reference_generator_imports_exports_and_is_refused_when_it_is_none() {
     assert_eq!(header["levels.0.down.weight"]["shape"], serde_json::json!([2, 1, 4, 4]));
     assert!(header["levels.1.down_norm.running_var"].is_object(), "{header}");
     // A file that is no state_dict, and a missing one, are named.
-    let junk = dir.path().join("junk.pth");
-    std::fs::write(&junk, b"not a pickle").unwrap();
+    let junk = util::written(dir.path(), "junk.pth", b"not a pickle");
     let mut e = tc!("import pix2pix --pth", &junk, "--out", dir.path().join("x"));
     fails_with(&mut e, "junk.pth");
     let mut e = tc!("import pix2pix --pth", dir.path().join("missing.pth"), "--out", dir.path().join("x"));
@@ -146,11 +142,7 @@ fn a_reference_generator_imports_exports_and_is_refused_when_it_is_none() {
 fn bad_pix2pix_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
-    let cmd = |data: &Path| {
-        let mut c = tc!("train pix2pix --quiet --data", data, "--recipe", &recipe);
-        c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
-        c
-    };
+    let cmd = |data: &Path| util::train_in("pix2pix", dir.path(), data, &recipe, ("runs", "ck"), &[]);
     std::fs::write(&recipe, RECIPE.replace("size = 64", "size = 60")).unwrap();
     fails_with(&mut cmd(dir.path()), "multiple of 2^depth");
     std::fs::write(&recipe, RECIPE.replace("gan = \"lsgan\"", "gan = \"wgan\"")).unwrap();

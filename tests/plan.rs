@@ -7,7 +7,7 @@ use formats::image::{Channels, write_png};
 use formats::plan::PlanFile;
 use formats::truth::Lighting;
 use geom::{Camera, Point, distance};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use synth::soles::{GenSoles, canonical_soles, render_scene, truth_of};
 
@@ -465,10 +465,16 @@ fn save_pix2pix(dir: &Path, cfg: models::pix2pix::UnetConfig, net: models::pix2p
     models::checkpoint::save(dir, "pix2pix", &cfg, &net).unwrap();
 }
 
-#[test]
-fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
+/// A temporary folder and the checkpoints folder to be made in it.
+fn with_checkpoints() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let ck = dir.path().join("checkpoints");
+    (dir, ck)
+}
+
+#[test]
+fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
+    let (dir, ck) = with_checkpoints();
     tiny_pix2pix(&ck.join("pix2pix"));
     let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let (image, _) = scene(dir.path(), &cfg, 3);
@@ -523,8 +529,7 @@ fn a_pix2pix_checkpoint_is_the_default_reconstruction_and_a_bad_one_is_named() {
 
 #[test]
 fn pix2pix_is_skipped_where_the_closing_fills_no_occlusion() {
-    let dir = tempfile::tempdir().unwrap();
-    let ck = dir.path().join("checkpoints");
+    let (dir, ck) = with_checkpoints();
     filling_pix2pix(&ck.join("pix2pix"));
     let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
     let out = dir.path().join("p.json");

@@ -67,10 +67,8 @@ fn train(dir: &Path, data: &Path, recipe: &Path, runs: &str, out: &str, extra: &
 #[test]
 fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let dir = util::tempdir();
-    let data = dir.path().join("tool");
-    ok(&mut tc!("render-tool --quiet --n 40 --size 160x120 --seed 6 --out", &data));
-    let recipe = dir.path().join("pose-test.toml");
-    std::fs::write(&recipe, RECIPE).unwrap();
+    let data = util::made(dir.path(), "tool", "render-tool --quiet --n 40 --size 160x120 --seed 6");
+    let recipe = util::written(dir.path(), "pose-test.toml", RECIPE);
     train(dir.path(), &data, &recipe, "runs-a", "ck-a", &[]);
     train(dir.path(), &data, &recipe, "runs-b", "ck-b", &["--stop-after", "8"]);
     assert!(!dir.path().join("ck-b").exists(), "no inference checkpoint before the schedule ends");
@@ -89,20 +87,12 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let tr = util::losses(&a, "transformation");
     assert!(tr[3] < tr[0], "the transformation loss falls: {tr:?}");
     assert!(a[3]["val"]["add_s"].is_number());
-    util::assert_checkpoint(&dir.path().join("ck-a"), "pose");
+    let ck_a = dir.path().join("ck-a");
+    util::assert_checkpoint(&ck_a, "pose");
 
     // predict-pose writes one result a test frame, as JSON and BOP19 CSV; eval reads it.
     let (pred, csv) = (dir.path().join("pred.json"), dir.path().join("pred.csv"));
-    ok(&mut tc!(
-        "predict-pose --quiet --checkpoint",
-        dir.path().join("ck-a"),
-        "--data",
-        &data,
-        "--out",
-        &pred,
-        "--csv",
-        &csv
-    ));
+    ok(&mut tc!("predict-pose --quiet --checkpoint", &ck_a, "--data", &data, "--out", &pred, "--csv", &csv));
     let list = util::json(&pred);
     let list = list.as_array().unwrap();
     assert_eq!(list.len(), 4);
@@ -124,17 +114,17 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert_eq!(from_file["n"].as_u64().unwrap() + excluded, 4);
     assert_eq!(score(&["--visib-gt-min", "0"], Some(&pred))["n"], 4);
     assert!(from_file["by"]["by_distance_mm"]["<350"]["n"].is_number());
-    let direct = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap()], None);
+    let direct = score(&["--checkpoint", ck_a.to_str().unwrap()], None);
     assert_eq!(direct["value"], from_file["value"]);
     assert_eq!(direct["by"]["refine"], "silhouette");
     assert_eq!(direct["by"]["starts"], 6);
     // One start follows the first pass's best cell alone; none is refused by name.
-    let one = score(&["--checkpoint", dir.path().join("ck-a").to_str().unwrap(), "--starts", "1"], None);
+    let one = score(&["--checkpoint", ck_a.to_str().unwrap(), "--starts", "1"], None);
     assert_eq!(one["by"]["starts"], 1);
     assert_eq!(one["n"], direct["n"]);
     let zero = util::run(&mut tc!(
         "predict-pose --starts 0 --checkpoint",
-        dir.path().join("ck-a"),
+        &ck_a,
         "--data",
         &data,
         "--out",
@@ -153,8 +143,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     ] {
         let mut bad = util::json(&pred);
         bad[1][key] = value;
-        let bad_path = dir.path().join("bad-poses.json");
-        std::fs::write(&bad_path, bad.to_string()).unwrap();
+        let bad_path = util::written(dir.path(), "bad-poses.json", bad.to_string());
         fails_with(&mut tc!("eval --metric add-s --data", &data, "--poses", &bad_path), needle);
     }
 
@@ -162,7 +151,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     // out unchanged, so the rotations predicted are ck-a's; the closer last pass
     // (depth_pass) moves only the centre.
     let tune = dir.path().join("tune.toml");
-    let init_line = format!("seed = 2\ninit = {:?}\n", dir.path().join("ck-a").display().to_string());
+    let init_line = format!("seed = 2\ninit = {:?}\n", ck_a.display().to_string());
     let tuned = RECIPE
         .replacen("seed = 2\n", &init_line, 1)
         .replace("lr = 3e-3", "lr = 0.0")
@@ -191,7 +180,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     assert!(base.iter().zip(closer).all(|(a, b)| a["R"] == b["R"]), "the same weights, the same rotations");
     assert!(base.iter().zip(closer).any(|(a, b)| a["t"] != b["t"]), "the closer pass moves the centre");
     // An init that is no pose checkpoint, or holds another network, is named.
-    std::fs::write(&tune, tuned.replace(&*dir.path().join("ck-a").display().to_string(), "/no/such/ck")).unwrap();
+    std::fs::write(&tune, tuned.replace(&*ck_a.display().to_string(), "/no/such/ck")).unwrap();
     fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "/no/such/ck");
     std::fs::write(&tune, tuned.replace("bifpn_width = 8", "bifpn_width = 16")).unwrap();
     fails_with(&mut util::train_in("pose", dir.path(), &data, &tune, ("runs-u", "ck-u"), &[]), "another network");
@@ -203,17 +192,9 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
 
     // learn-orientation reads demonstration frames with the pose model (every frame
     // kept here: the tiny model's poses are far from any path).
-    let demos = dir.path().join("demos");
-    ok(&mut tc!("gen-demos --quiet --videos 1 --frames 3 --seed 2 --out", &demos));
+    let demos = util::made(dir.path(), "demos", "gen-demos --quiet --videos 1 --frames 3 --seed 2");
     let learned = dir.path().join("orientation.json");
-    ok(&mut tc!(
-        "learn-orientation --max-dist-mm 1e9 --demos",
-        &demos,
-        "--pose",
-        dir.path().join("ck-a"),
-        "--out",
-        &learned
-    ));
+    ok(&mut tc!("learn-orientation --max-dist-mm 1e9 --demos", &demos, "--pose", &ck_a, "--out", &learned));
     let l = util::json(&learned);
     assert_eq!(l["frames_used"].as_u64().unwrap() + l["frames_outliers"].as_u64().unwrap(), 3, "{l}");
     assert!(l["poses"].as_str().unwrap().ends_with("ck-a"));
@@ -223,7 +204,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
         "learn-orientation --max-dist-mm 1e9 --demos",
         &demos,
         "--pose",
-        dir.path().join("ck-a"),
+        &ck_a,
         "--poses-out",
         &poses,
         "--out",
@@ -244,14 +225,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     }
     let from_recorded = dir.path().join("recorded.json");
     let learn_recorded = || {
-        let c = tc!(
-            "learn-orientation --max-dist-mm 1e9 --demos",
-            &recorded,
-            "--pose",
-            dir.path().join("ck-a"),
-            "--out",
-            &from_recorded
-        );
+        let c = tc!("learn-orientation --max-dist-mm 1e9 --demos", &recorded, "--pose", &ck_a, "--out", &from_recorded);
         c
     };
     ok(&mut learn_recorded());
@@ -269,32 +243,13 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     std::fs::create_dir_all(&empty_path).unwrap();
     fails_with(learn_recorded().env("PATH", &empty_path), "take.mp4: decoding a video needs ffmpeg on the PATH");
     assert!(!from_recorded.exists());
-    fails_with(
-        &mut tc!(
-            "learn-orientation --demos",
-            &demos,
-            "--pose",
-            dir.path().join("none"),
-            "--out",
-            dir.path().join("o2.json")
-        ),
-        "none",
-    );
-    assert!(!dir.path().join("o2.json").exists());
+    let (at, learn) = (|name: &str| dir.path().join(name), "learn-orientation --max-dist-mm 1e9 --demos");
+    fails_with(&mut tc!(learn, &demos, "--pose", at("none"), "--out", at("o2.json")), "none");
+    assert!(!at("o2.json").exists());
     // A frame another size than the video's sole.png cannot be laid over it: named.
     let frame = demos.join("video_00/frames/000001.png");
     formats::image::write_png(&frame, 320, 240, formats::image::Channels::Rgb, &vec![90u8; 320 * 240 * 3]).unwrap();
-    fails_with(
-        &mut tc!(
-            "learn-orientation --max-dist-mm 1e9 --demos",
-            &demos,
-            "--pose",
-            dir.path().join("ck-a"),
-            "--out",
-            dir.path().join("o3.json")
-        ),
-        "000001.png over",
-    );
+    fails_with(&mut tc!(learn, &demos, "--pose", at("ck-a"), "--out", at("o3.json")), "000001.png over");
     assert!(!dir.path().join("o3.json").exists());
 
     // A checkpoint of another model, and a corrupt frame, are named; no result is written.
@@ -312,7 +267,7 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
     let frame = data.join("test/000000/rgb/000000.png");
     let bytes = std::fs::read(&frame).unwrap();
     std::fs::write(&frame, &bytes[..bytes.len() / 2]).unwrap();
-    fails_with(&mut predict(&dir.path().join("ck-a")), "000000.png");
+    fails_with(&mut predict(&ck_a), "000000.png");
     assert!(!out2.exists(), "nothing written for bad input");
 }
 
@@ -320,13 +275,8 @@ fn training_lowers_the_loss_resumes_exactly_and_predictions_score() {
 fn bad_pose_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
-    let cmd = |data: &Path| {
-        let mut c = tc!("train pose --quiet --data", data, "--recipe", &recipe);
-        c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
-        c
-    };
-    let data = dir.path().join("tool");
-    ok(&mut tc!("render-tool --quiet --n 10 --size 160x120 --out", &data));
+    let cmd = |data: &Path| util::train_in("pose", dir.path(), data, &recipe, ("runs", "ck"), &[]);
+    let data = util::made(dir.path(), "tool", "render-tool --quiet --n 10 --size 160x120");
     std::fs::write(
         &recipe,
         RECIPE.replace("stride = 2, channels = 16, repeats = 1 },\n]", "stride = 1, channels = 16, repeats = 1 },\n]"),

@@ -141,8 +141,7 @@ fn check_dataset(dir: &Path, frames: [usize; 3]) {
 #[test]
 fn frames_masks_depth_and_poses_agree() {
     let dir = util::tempdir();
-    let out = dir.path().join("bop");
-    ok(&mut tc!("render-tool --quiet --n 12 --seed 5 --out", &out));
+    let out = util::made(dir.path(), "bop", "render-tool --quiet --n 12 --seed 5");
     check_dataset(&out, [10, 1, 1]);
     // Same seed, same bytes; two shards of scene folders make the same dataset.
     let (again, sh) = (dir.path().join("again"), dir.path().join("sh"));
@@ -168,8 +167,7 @@ fn frames_masks_depth_and_poses_agree() {
         shifted.push(entry(0.2 * 152.6));
     }
     for (list, want) in [(preds, 1.0), (shifted, 0.0)] {
-        let pf = dir.path().join("pred.json");
-        std::fs::write(&pf, serde_json::to_string(&list).unwrap()).unwrap();
+        let pf = util::written(dir.path(), "pred.json", serde_json::to_string(&list).unwrap());
         let jf = dir.path().join("adds.json");
         ok(&mut tc!("eval --metric add-s --data", &out, "--poses", &pf, "--json", &jf));
         let v: serde_json::Value = read_json(&jf).unwrap();

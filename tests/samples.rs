@@ -23,17 +23,22 @@ fn bundled_sample_is_reproducible() {
     let dir = util::tempdir();
     let out = dir.path().join("d");
     ok(&mut tc!("gen-soles --quiet --n", N, "--seed", SEED, "--out", &out));
-    let sample = util::repo().join("datasets/samples/sole");
-    for (from, to) in FILES {
+    assert_bundled(&out, &FILES, &util::repo().join("datasets/samples/sole"), "gen-soles");
+}
+
+/// Each `(from, to)` of `files`: `out/from` is `bundle/to`, byte for byte, or with
+/// `REGENERATE` set is written there.
+fn assert_bundled(out: &std::path::Path, files: &[(&str, &str)], bundle: &std::path::Path, what: &str) {
+    for (from, to) in files {
         let fresh = std::fs::read(out.join(from)).unwrap();
-        let path = sample.join(to);
+        let path = bundle.join(to);
         if std::env::var_os("REGENERATE").is_some() {
             std::fs::create_dir_all(path.parent().unwrap()).unwrap();
             std::fs::write(&path, &fresh).unwrap();
             continue;
         }
         let kept = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        assert!(kept == fresh, "{} is no longer what gen-soles writes (REGENERATE=1 rewrites it)", path.display());
+        assert!(kept == fresh, "{} is no longer what {what} writes (REGENERATE=1 rewrites it)", path.display());
     }
 }
 
@@ -42,24 +47,13 @@ fn bundled_sample_is_reproducible() {
 #[test]
 fn bundled_tool_model_is_reproducible() {
     let dir = util::tempdir();
-    let out = dir.path().join("bop");
-    ok(&mut tc!("render-tool --quiet --n 1 --size 64x48 --out", &out));
-    let bundle = util::repo().join("datasets/tool");
-    for (from, to) in [
+    let out = util::made(dir.path(), "bop", "render-tool --quiet --n 1 --size 64x48");
+    let files = [
         ("models/obj_000001.ply", "obj_000001.ply"),
         ("models/models_info.json", "models_info.json"),
         ("tool.json", "tool.json"),
-    ] {
-        let fresh = std::fs::read(out.join(from)).unwrap();
-        let path = bundle.join(to);
-        if std::env::var_os("REGENERATE").is_some() {
-            std::fs::create_dir_all(&bundle).unwrap();
-            std::fs::write(&path, &fresh).unwrap();
-            continue;
-        }
-        let kept = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-        assert!(kept == fresh, "{} is no longer what render-tool writes (REGENERATE=1 rewrites it)", path.display());
-    }
+    ];
+    assert_bundled(&out, &files, &util::repo().join("datasets/tool"), "render-tool");
 }
 
 /// The command reference's description of the bundled tool model gives the PLY's own

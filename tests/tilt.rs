@@ -65,13 +65,10 @@ threshold = 0.1
 #[test]
 fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     let dir = util::tempdir();
-    let data = dir.path().join("tool");
-    ok(&mut tc!("render-tool --quiet --n 40 --size 160x120 --seed 6 --out", &data));
-    let recipe = dir.path().join("tilt-test.toml");
-    std::fs::write(&recipe, RECIPE).unwrap();
+    let data = util::made(dir.path(), "tool", "render-tool --quiet --n 40 --size 160x120 --seed 6");
+    let recipe = util::written(dir.path(), "tilt-test.toml", RECIPE);
     // The pose network first (as tests/pose.rs's), to follow.
-    let pose_recipe = dir.path().join("pose-test.toml");
-    std::fs::write(&pose_recipe, crate::pose::RECIPE).unwrap();
+    let pose_recipe = util::written(dir.path(), "pose-test.toml", crate::pose::RECIPE);
     let models = dir.path().join("models");
     ok(&mut util::train_command("pose", &data, &pose_recipe, (&dir.path().join("runs-p"), &models.join("pose")), &[]));
     // Its poses of the training frames, for strips cut where the reader will be given
@@ -140,14 +137,8 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
     // It learns from every start's refined pose of some training frames too
     // (`predict-pose --all-starts`: one result per start, before the reader).
     let starts = dir.path().join("train-starts.json");
-    ok(&mut tc!(
-        "predict-pose --quiet --all-starts --starts 3 --split train_pbr --checkpoint",
-        models.join("pose"),
-        "--data",
-        &data,
-        "--out",
-        &starts
-    ));
+    let all_starts = "predict-pose --quiet --all-starts --starts 3 --split train_pbr --checkpoint";
+    ok(&mut tc!(all_starts, models.join("pose"), "--data", &data, "--out", &starts));
     let hyps = util::json(&starts);
     let hyps = hyps.as_array().unwrap();
     let frames = util::json(&preds).as_array().unwrap().len();
@@ -215,8 +206,7 @@ fn the_tilt_reader_trains_resumes_exactly_and_follows_the_pose_network() {
 fn bad_tilt_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let recipe = dir.path().join("bad.toml");
-    let data = dir.path().join("tool");
-    ok(&mut tc!("render-tool --quiet --n 10 --size 160x120 --out", &data));
+    let data = util::made(dir.path(), "tool", "render-tool --quiet --n 10 --size 160x120");
     let cmd = |data: &Path| util::train_in("tilt", dir.path(), data, &recipe, ("runs", "ck"), &[]);
     std::fs::write(&recipe, RECIPE.replace("strip = [32, 16]", "strip = [30, 16]")).unwrap();
     fails_with(&mut cmd(&data), "multiples of 8");

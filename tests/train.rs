@@ -68,8 +68,7 @@ fn train_seg(data: &Path, recipe: &Path, dir: &Path, (runs, out): (&str, &str), 
 fn training_lowers_the_loss_resumes_exactly_and_evaluates() {
     let dir = util::tempdir();
     let data = soles(dir.path());
-    let recipe = dir.path().join("seg-test.toml");
-    std::fs::write(&recipe, RECIPE).unwrap();
+    let recipe = util::written(dir.path(), "seg-test.toml", RECIPE);
     let train = |runs: &str, out: &str, extra: &[&str]| train_seg(&data, &recipe, dir.path(), (runs, out), extra);
     // Uninterrupted.
     train("runs-a", "ck-a", &[]);
@@ -144,11 +143,7 @@ fn bad_recipes_and_data_are_named() {
     let dir = util::tempdir();
     let data = soles(dir.path());
     let recipe = dir.path().join("bad.toml");
-    let cmd = |data: &Path| {
-        let mut c = tc!("train seg --quiet --data", data, "--recipe", &recipe);
-        c.arg("--runs").arg(dir.path().join("runs")).arg("--out").arg(dir.path().join("ck"));
-        c
-    };
+    let cmd = |data: &Path| util::train_in("seg", dir.path(), data, &recipe, ("runs", "ck"), &[]);
     std::fs::write(&recipe, RECIPE.replace("fpn = 8", "fpn = 8\nfnp = 9")).unwrap();
     let e = fails_with(&mut cmd(&data), "bad.toml");
     assert!(e.contains("fnp"), "{e}");

@@ -101,6 +101,20 @@ pub fn fails_with(cmd: &mut Command, needle: &str) -> String {
     err
 }
 
+/// `dir/name`, made by `toolchain CMD --out dir/name` (CMD split at white space).
+pub fn made(dir: &Path, name: &str, cmd: &str) -> PathBuf {
+    let out = dir.join(name);
+    ok(toolchain().args(cmd.split_whitespace()).arg("--out").arg(&out));
+    out
+}
+
+/// `dir/name`, holding `text`.
+pub fn written(dir: &Path, name: &str, text: impl AsRef<[u8]>) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).expect("a writable temporary folder");
+    path
+}
+
 /// A fresh temporary folder.
 pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("a temporary folder")

@@ -3,6 +3,10 @@
 //! weights). A checkpoint is loaded only when its weights match the checksum and every
 //! weight is finite: random bytes or NaNs that still parse would plan something else.
 
+use crate::pix2pix::{UnetConfig, UnetGenerator};
+use crate::pose::{PoseConfig, PoseNet};
+use crate::seg::{SegConfig, SegNet};
+use crate::tilt::{TiltConfig, TiltNet};
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
@@ -201,55 +205,48 @@ pub fn load_weights<M: Module>(dir: &Path, module: M, device: &Device) -> Result
     Ok(m)
 }
 
-/// The segmentation network of a checkpoint folder, ready for inference.
-pub fn load_seg(dir: &Path, device: &Device) -> Result<(crate::seg::SegConfig, crate::seg::SegNet), CheckpointError> {
-    let meta: Meta<crate::seg::SegConfig> = read_meta(dir, "seg")?;
-    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
-    let net = load_weights(dir, meta.config.init(device), device)?;
+/// A checkpoint's config and network, or what is wrong with the folder.
+pub type Loaded<C, N> = Result<(C, N), CheckpointError>;
+
+/// The network of the `model` checkpoint folder `dir` whose config passes `check`, built
+/// by `init` and loaded from its weights.
+fn load_net<C: for<'de> Deserialize<'de>, N: Module>(
+    (dir, model): (&Path, &str),
+    device: &Device,
+    check: fn(&C) -> Result<(), String>,
+    init: fn(&C, &Device) -> N,
+) -> Loaded<C, N> {
+    let meta: Meta<C> = read_meta(dir, model)?;
+    check(&meta.config).map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
+    let net = load_weights(dir, init(&meta.config, device), device)?;
     Ok((meta.config, net))
+}
+
+/// The segmentation network of a checkpoint folder, ready for inference.
+pub fn load_seg(dir: &Path, device: &Device) -> Loaded<SegConfig, SegNet> {
+    load_net((dir, "seg"), device, SegConfig::check, SegConfig::init)
 }
 
 /// The pix2pix generator of a checkpoint folder, ready for inference (eval mode: the
 /// BatchNorm running statistics, no dropout).
-pub fn load_pix2pix(
-    dir: &Path,
-    device: &Device,
-) -> Result<(crate::pix2pix::UnetConfig, crate::pix2pix::UnetGenerator), CheckpointError> {
-    let meta: Meta<crate::pix2pix::UnetConfig> = read_meta(dir, "pix2pix")?;
-    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
-    let net = load_weights(dir, meta.config.init(device), device)?;
-    Ok((meta.config, net))
+pub fn load_pix2pix(dir: &Path, device: &Device) -> Loaded<UnetConfig, UnetGenerator> {
+    load_net((dir, "pix2pix"), device, UnetConfig::check, UnetConfig::init)
 }
 
 /// The tool pose network of a checkpoint folder, ready for inference.
-pub fn load_pose(
-    dir: &Path,
-    device: &Device,
-) -> Result<(crate::pose::PoseConfig, crate::pose::PoseNet), CheckpointError> {
-    let meta: Meta<crate::pose::PoseConfig> = read_meta(dir, "pose")?;
-    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
-    let net = load_weights(dir, meta.config.init(device), device)?;
-    Ok((meta.config, net))
+pub fn load_pose(dir: &Path, device: &Device) -> Loaded<PoseConfig, PoseNet> {
+    load_net((dir, "pose"), device, PoseConfig::check, PoseConfig::init)
 }
 
 /// The tilt reader of a checkpoint folder, ready for inference (eval mode: the
 /// BatchNorm running statistics).
-pub fn load_tilt(
-    dir: &Path,
-    device: &Device,
-) -> Result<(crate::tilt::TiltConfig, crate::tilt::TiltNet), CheckpointError> {
-    let meta: Meta<crate::tilt::TiltConfig> = read_meta(dir, "tilt")?;
-    meta.config.check().map_err(|e| CheckpointError::Invalid(dir.join("config.json"), e))?;
-    let net = load_weights(dir, meta.config.init(device), device)?;
-    Ok((meta.config, net))
+pub fn load_tilt(dir: &Path, device: &Device) -> Loaded<TiltConfig, TiltNet> {
+    load_net((dir, "tilt"), device, TiltConfig::check, TiltConfig::init)
 }
 
 /// [`load_tilt`] with the network's layers read out into plain Rust
 /// (`crate::tilt::TiltCpu`, what the commands run): a reader, or a verifier.
-pub fn load_tilt_cpu(
-    dir: &Path,
-    device: &Device,
-) -> Result<(crate::tilt::TiltConfig, crate::tilt::TiltCpu), CheckpointError> {
+pub fn load_tilt_cpu(dir: &Path, device: &Device) -> Loaded<TiltConfig, crate::tilt::TiltCpu> {
     let (cfg, net) = load_tilt(dir, device)?;
     let cpu = net.to_cpu().map_err(|e| CheckpointError::Weights(dir.join("model.bpk"), e))?;
     Ok((cfg, cpu))
@@ -291,10 +288,24 @@ fn read_weights<M: Module>(module: &M) -> Option<String> {
     check.bad
 }
 
+/// `module` with every float weight NaN: what a diverged run would save (for the tests of
+/// the checks that refuse such weights).
+pub fn nan_weights<M: Module>(module: M) -> M {
+    struct Nan;
+    impl burn::module::ModuleMapper for Nan {
+        fn map_float<const D: usize>(
+            &mut self,
+            param: burn::module::Param<burn::tensor::Tensor<D>>,
+        ) -> burn::module::Param<burn::tensor::Tensor<D>> {
+            param.map(|t| t.zeros_like().add_scalar(f32::NAN))
+        }
+    }
+    module.map(&mut Nan)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::module::Module;
 
     fn tiny() -> crate::pix2pix::UnetConfig {
         crate::pix2pix::UnetConfig { input_nc: 1, output_nc: 1, ngf: 2, depth: 6, size: 64, dropout: true }
@@ -343,24 +354,12 @@ mod tests {
         assert_eq!(std::fs::read(&w).unwrap(), good);
         load_pix2pix(dir.path(), &device).unwrap();
         // NaN weights, saved and sealed as they are: refused by the finiteness check.
-        let nan = tiny().init(&device).map(&mut Nan);
+        let nan = nan_weights(tiny().init(&device));
         save(dir.path(), "pix2pix", &tiny(), &nan).unwrap();
         let e = load_pix2pix(dir.path(), &device).unwrap_err().to_string();
         assert!(e.contains("non-finite"), "{e}");
         // A folder that is not a checkpoint is not sealed.
         std::fs::write(&cfg, r#"{"name": "x"}"#).unwrap();
         assert!(seal(dir.path()).unwrap_err().to_string().contains("not a checkpoint manifest"));
-    }
-
-    /// Every weight NaN.
-    struct Nan;
-
-    impl burn::module::ModuleMapper for Nan {
-        fn map_float<const D: usize>(
-            &mut self,
-            param: burn::module::Param<burn::tensor::Tensor<D>>,
-        ) -> burn::module::Param<burn::tensor::Tensor<D>> {
-            param.map(|t| t.zeros_like().add_scalar(f32::NAN))
-        }
     }
 }

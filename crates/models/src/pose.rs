@@ -96,6 +96,67 @@ use serde::{Deserialize, Serialize};
 pub use tool::*;
 pub use window::*;
 
+#[cfg(test)]
+impl PoseConfig {
+    /// A small network for the tests: `input` a side, these stages, the BiFPN's width
+    /// and depth, the reference focal length; two passes, 6D rotations, keypoints.
+    pub(crate) fn small(
+        input: usize,
+        stages: Vec<MbStage>,
+        (bifpn_width, bifpn_depth): (usize, usize),
+        focal_ref: f32,
+    ) -> Self {
+        Self {
+            input: [input, input],
+            stem: 8,
+            stages,
+            bifpn_width,
+            bifpn_depth,
+            head_depth: 2,
+            refine: 1,
+            passes: 2,
+            depth_pass: None,
+            rotation: RotationRepr::SixD,
+            keypoints: true,
+            keypoints_mm: Vec::new(),
+            object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref },
+        }
+    }
+}
+
+/// `h` through `blocks` in turn, the outputs of the blocks `taps` and `tap2` kept: the
+/// features the BiFPN and the keypoint head read.
+fn tapped<B, X: Clone>(
+    blocks: &[B],
+    (taps, tap2): (&[usize], Option<usize>),
+    mut h: X,
+    forward: impl Fn(&B, X) -> X,
+) -> (Vec<X>, Option<X>) {
+    let (mut c, mut c2) = (Vec::with_capacity(taps.len()), None);
+    for (i, b) in blocks.iter().enumerate() {
+        h = forward(b, h);
+        if taps.contains(&i) {
+            c.push(h.clone());
+        }
+        if tap2 == Some(i) {
+            c2 = Some(h.clone());
+        }
+    }
+    (c, c2)
+}
+
+/// P3-P7 from C3-C5 (`c`): the laterals 0-2 of C3, C4 and C5, then P6 (C5's lateral 3,
+/// pooled) and P7 (P6 pooled).
+fn pyramid<X>(c: &[X], lateral: impl Fn(usize, &X) -> X, pool: impl Fn(&X) -> X) -> Vec<X> {
+    let p6 = pool(&lateral(3, &c[2]));
+    let p7 = pool(&p6);
+    vec![lateral(0, &c[0]), lateral(1, &c[1]), lateral(2, &c[2]), p6, p7]
+}
+
+/// A photo as the pose chain reads it: interleaved RGB, its `(w, h)` and the camera's
+/// intrinsics `[fx, fy, cx, cy]`.
+pub type Photo<'a> = (&'a [u8], (usize, usize), [f64; 4]);
+
 /// One stage of MBConv blocks.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -440,6 +501,26 @@ impl PoseConfig {
 mod tests {
     use super::*;
 
+    /// The host's rotations `host` of `xs`, asserted equal to the tensor version
+    /// `to_matrix`'s (to float rounding).
+    fn on_tensors<const N: usize>(
+        xs: &[[f32; N]],
+        to_matrix: fn(Tensor<2>) -> Tensor<3>,
+        host: fn([f32; N]) -> [[f64; 3]; 3],
+        d: &Device,
+    ) -> Vec<[[f64; 3]; 3]> {
+        let flat: Vec<f32> = xs.iter().flatten().copied().collect();
+        let m = to_matrix(Tensor::<2>::from_data(TensorData::new(flat, [xs.len(), N]), d));
+        let v = m.into_data().try_to_vec::<f32>().unwrap();
+        let hs: Vec<[[f64; 3]; 3]> = xs.iter().map(|x| host(*x)).collect();
+        for (j, h) in hs.iter().enumerate() {
+            for q in 0..9 {
+                assert!((f64::from(v[j * 9 + q]) - h[q / 3][q % 3]).abs() < 1e-5, "{j} {q}");
+            }
+        }
+        hs
+    }
+
     #[test]
     fn translation_decoding_matches_hand_computed_cases() {
         // fx 307.5, principal point (160, 120), the reference focal length the same.
@@ -467,14 +548,9 @@ mod tests {
     fn six_d_on_tensors_matches_the_host_is_orthonormal_and_zero_is_the_identity() {
         let d = Device::flex();
         let vs = [[0.0f32; 6], [0.3, -1.2, 2.0, 0.5, 0.1, -0.7], [-2.0, 0.0, 0.0, 0.0, -3.0, 0.2]];
-        let flat: Vec<f32> = vs.iter().flatten().copied().collect();
-        let m = six_d_to_matrix(Tensor::<2>::from_data(TensorData::new(flat, [3, 6]), &d));
-        let v = m.into_data().try_to_vec::<f32>().unwrap();
-        for (j, x) in vs.iter().enumerate() {
-            let h = six_d_of(*x);
+        for h in on_tensors(&vs, six_d_to_matrix, six_d_of, &d) {
             for a in 0..3 {
                 for b in 0..3 {
-                    assert!((f64::from(v[j * 9 + a * 3 + b]) - h[a][b]).abs() < 1e-5, "{j} {a} {b}");
                     let dot: f64 = (0..3).map(|k| h[k][a] * h[k][b]).sum();
                     assert!((dot - f64::from(u8::from(a == b))).abs() < 1e-7);
                 }
@@ -579,16 +655,7 @@ mod tests {
     fn rodrigues_on_tensors_matches_the_host_and_is_orthonormal() {
         let d = Device::flex();
         let rs = [[0.0f32, 0.0, 0.0], [0.3, -1.2, 2.0], [1e-5, 0.0, 0.0], [3.0, 0.1, -0.2]];
-        let flat: Vec<f32> = rs.iter().flatten().copied().collect();
-        let m = axis_angle_to_matrix(Tensor::<2>::from_data(TensorData::new(flat, [4, 3]), &d));
-        let v = m.into_data().try_to_vec::<f32>().unwrap();
-        for (j, r) in rs.iter().enumerate() {
-            let h = rotation_of(*r);
-            for a in 0..3 {
-                for b in 0..3 {
-                    assert!((f64::from(v[j * 9 + a * 3 + b]) - h[a][b]).abs() < 1e-5, "{j} {a} {b}");
-                }
-            }
+        for h in on_tensors(&rs, axis_angle_to_matrix, rotation_of, &d) {
             for a in 0..3 {
                 for b in 0..3 {
                     let dot: f64 = (0..3).map(|k| h[a][k] * h[b][k]).sum();
@@ -602,26 +669,9 @@ mod tests {
     fn phi0_is_efficientnet_b0_and_a_forward_gives_five_levels() {
         let cfg = PoseConfig::phi0();
         cfg.check().unwrap();
-        let small = PoseConfig {
-            input: [128, 128],
-            stem: 8,
-            stages: vec![
-                MbStage { expand: 1, kernel: 3, stride: 2, channels: 8, repeats: 1 },
-                MbStage { expand: 2, kernel: 3, stride: 2, channels: 8, repeats: 1 },
-                MbStage { expand: 2, kernel: 5, stride: 2, channels: 16, repeats: 2 },
-                MbStage { expand: 2, kernel: 3, stride: 2, channels: 16, repeats: 1 },
-            ],
-            bifpn_width: 8,
-            bifpn_depth: 1,
-            head_depth: 2,
-            refine: 1,
-            passes: 2,
-            depth_pass: None,
-            rotation: RotationRepr::SixD,
-            keypoints: true,
-            keypoints_mm: Vec::new(),
-            object: ObjectFrame { centre_mm: [0.0, 0.0, 75.0], size_mm: [26.0, 26.0, 150.0], focal_ref: 123.0 },
-        };
+        let stage = |expand, kernel, channels, repeats| MbStage { expand, kernel, stride: 2, channels, repeats };
+        let stages = vec![stage(1, 3, 8, 1), stage(2, 3, 8, 1), stage(2, 5, 16, 2), stage(2, 3, 16, 1)];
+        let small = PoseConfig::small(128, stages, (8, 1), 123.0);
         small.check().unwrap();
         let d = Device::flex();
         let net = small.init(&d);
@@ -635,14 +685,14 @@ mod tests {
         assert!(plain.init(&d).forward(Tensor::zeros([1, 3, 128, 128], &d)).keypoints.is_none());
         let p = PoseNet::decode(&out, 0, [100.0, 100.0, 64.0, 64.0], 128, &small.object);
         assert!(p.score > 0.0 && p.score < 1.0);
-        let two = net.estimate(&small, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);
+        let two = net.estimate(&small, (&vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0]), 2, &d);
         assert!(two.t.iter().all(|v| v.is_finite()));
         let bad = PoseConfig { stages: small.stages[..3].to_vec(), ..small.clone() };
         assert!(bad.check().unwrap_err().contains("stride"));
         // The closer last pass keeps the rotation and moves the centre.
         let closer = PoseConfig { depth_pass: Some(0.6), ..small.clone() };
         assert!(closer.check().is_ok());
-        let three = net.estimate(&closer, &vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0], 2, &d);
+        let three = net.estimate(&closer, (&vec![128u8; 64 * 48 * 3], (64, 48), [60.0, 60.0, 32.0, 24.0]), 2, &d);
         assert_eq!(three.r, two.r);
         assert!(three.t.iter().all(|v| v.is_finite()) && three.t != two.t);
         let bad = PoseConfig { depth_pass: Some(3.0), ..small.clone() };

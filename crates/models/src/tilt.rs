@@ -27,7 +27,7 @@
 //! strip is cut at the pose's scale, so a depth off shows as a handle too wide or too
 //! narrow in it. Trained on strips cut on the true pose jittered by about the
 //! refinement's errors and on the network's and the refinement's own poses of the
-//! training frames (`train::tilt`). After the refinement ([`TiltNet::correct`],
+//! training frames (`train::tilt`). After the refinement ([`TiltCpu::correct`],
 //! [`TiltRule`]): see docs/results/pose.md.
 
 use burn::module::Module;
@@ -162,10 +162,8 @@ impl TiltNet {
     pub fn read(
         &self,
         cfg: &TiltConfig,
-        frame: &Frame,
-        k: [f64; 4],
-        r: &Matrix3<f64>,
-        t: &Vector3<f64>,
+        (frame, k): (&Frame, [f64; 4]),
+        (r, t): (&Matrix3<f64>, &Vector3<f64>),
         device: &Device,
     ) -> Option<TiltReading> {
         let s = strip(cfg, frame, k, r, t, Jitter::default())?;
@@ -175,7 +173,7 @@ impl TiltNet {
     }
 }
 
-/// How a reading corrects a refined pose ([`TiltNet::correct`]).
+/// How a reading corrects a refined pose ([`TiltCpu::correct`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TiltRule {
     /// Where the reading's sign disagrees with the pose's and its logit is beyond this
@@ -215,34 +213,13 @@ impl Default for TiltRule {
     }
 }
 
-impl TiltNet {
-    /// The pose `pose` (already refined on the silhouette) corrected by this reader's
-    /// reading in the interleaved RGB frame `rgb` of `w x h` pixels with intrinsics `k`,
-    /// as `rule` says; the pose as it was where no strip can be cut. The same as
-    /// [`TiltCpu::correct`], which the commands use.
-    #[allow(clippy::too_many_arguments)]
-    pub fn correct(
-        &self,
-        cfg: &TiltConfig,
-        pose: crate::pose::Pose,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
-        rule: TiltRule,
-        device: &Device,
-    ) -> crate::pose::Pose {
-        correct_with(cfg, pose, rgb, size, k, rule, |frame, r, t| self.read(cfg, frame, k, r, t, device))
-    }
-}
-
-/// [`TiltNet::correct`] with `read_on` the reading on a pose in the frame (what the
-/// readers share; a probe can pass its own).
+/// The pose `pose` (already refined on the silhouette) corrected by `read_on`'s reading
+/// on a pose in the photo, as `rule` says; the pose as it was where no strip can be cut
+/// (what the readers share; a probe can pass its own).
 pub fn correct_with(
     cfg: &TiltConfig,
     pose: crate::pose::Pose,
-    rgb: &[u8],
-    (w, h): (usize, usize),
-    k: [f64; 4],
+    (rgb, (w, h), k): crate::pose::Photo,
     rule: TiltRule,
     read_on: impl Fn(&Frame, &Matrix3<f64>, &Vector3<f64>) -> Option<TiltReading>,
 ) -> crate::pose::Pose {
@@ -257,7 +234,7 @@ pub fn correct_with(
     let depth_to = if rule.depth_reads == 0 { moved(read.depth, &r, &t) } else { None };
     let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
         let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
-        crate::pose::refine_on_silhouette_tilted(pose, rgb, (w, h), k, tilt)
+        crate::pose::refine_on_silhouette_tilted(pose, (rgb, (w, h), k), tilt)
     } else {
         pose
     };
@@ -335,26 +312,22 @@ impl TiltCpu {
     pub fn read(
         &self,
         cfg: &TiltConfig,
-        frame: &Frame,
-        k: [f64; 4],
-        r: &Matrix3<f64>,
-        t: &Vector3<f64>,
+        (frame, k): (&Frame, [f64; 4]),
+        (r, t): (&Matrix3<f64>, &Vector3<f64>),
     ) -> Option<TiltReading> {
         let s = strip(cfg, frame, k, r, t, Jitter::default())?;
         TiltReading::of_outputs(cfg, &self.forward(&s, cfg.strip)?)
     }
 
-    /// [`TiltNet::correct`] with this reader.
+    /// [`correct_with`] this reader's reading (what the commands run).
     pub fn correct(
         &self,
         cfg: &TiltConfig,
         pose: crate::pose::Pose,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
+        (rgb, size, k): crate::pose::Photo,
         rule: TiltRule,
     ) -> crate::pose::Pose {
-        correct_with(cfg, pose, rgb, size, k, rule, |frame, r, t| self.read(cfg, frame, k, r, t))
+        correct_with(cfg, pose, (rgb, size, k), rule, |frame, r, t| self.read(cfg, (frame, k), (r, t)))
     }
 }
 
@@ -641,7 +614,7 @@ mod tests {
                 Some(TiltReading { tilt: own, logit: 5.0, depth: Some(d), verify: None })
             };
             let rule = TiltRule { depth_reads: reads, ..TiltRule::default() };
-            let p = correct_with(&cfg, start, &rgb, (64, 64), [60.0, 60.0, 32.0, 32.0], rule, read);
+            let p = correct_with(&cfg, start, (&rgb, (64, 64), [60.0, 60.0, 32.0, 32.0]), rule, read);
             let (r, t) = p.rt();
             (axis_point(&cfg, &r, &t).z, calls.get())
         };

@@ -9,7 +9,7 @@ use geom::mask::Mask;
 use models::pose::{Pose, PoseConfig, PoseCpu, Starts};
 use models::tilt::{TiltConfig, TiltCpu, TiltRule};
 use rayon::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// What follows the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -109,7 +109,7 @@ pub type Verifier = (TiltConfig, TiltCpu);
 /// cannot cut a strip on it (seen end-on), so that the fit score alone decides.
 pub fn verdict((cfg, net): &Verifier, frame: &geom::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
     let (r, t) = pose.rt();
-    net.read(cfg, frame, k, &r, &t).and_then(|x| x.verify).unwrap_or(0.0)
+    net.read(cfg, (frame, k), (&r, &t)).and_then(|x| x.verify).unwrap_or(0.0)
 }
 
 /// [`refine_from_starts`] where `verifier` (if any) adds its logit ([`verdict`]) on each
@@ -123,12 +123,12 @@ pub fn judge_starts(
     device: &Device,
 ) -> (Pose, Pose) {
     if starts.starts.n <= 1 || !follows(cfg) {
-        let pose = net.estimate(cfg, rgb, size, k, cfg.passes, device);
-        return (pose, models::pose::refine_on_silhouette(pose, rgb, size, k));
+        let pose = net.estimate(cfg, (rgb, size, k), cfg.passes, device);
+        return (pose, models::pose::refine_on_silhouette(pose, (rgb, size, k)));
     }
     let accept = if verifier.is_some() { starts.verified.accept } else { starts.accept };
     let judge = verifier.map(|v| (v, starts.verified.weight));
-    let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
+    let first = net.first_pass(cfg, (rgb, size, k), starts.starts, device);
     let fit = |c: &[f64; 3]| refine_start(net, cfg, (rgb, size, k), *c, judge, device);
     let best = fit(&first.starts[0]);
     if best.0 >= accept {
@@ -157,8 +157,8 @@ fn refine_start(
     judge: Option<(&Verifier, f64)>,
     device: &Device,
 ) -> (f64, Pose, Pose) {
-    let p = net.follow(cfg, rgb, size, k, cfg.passes, c, device);
-    let (a, f) = models::pose::refine_on_silhouette_fit(p, rgb, size, k, geom::silhouette::Tilt::Either);
+    let p = net.follow(cfg, (rgb, size, k), cfg.passes, c, device);
+    let (a, f) = models::pose::refine_on_silhouette_fit(p, (rgb, size, k), geom::silhouette::Tilt::Either);
     let frame = geom::silhouette::Frame { rgb, width: size.0, height: size.1 };
     let logit = judge.map_or(0.0, |(v, weight)| weight * verdict(v, &frame, k, &a));
     (fit_score(a.score, f.as_ref()) + logit, p, a)
@@ -180,7 +180,7 @@ pub fn all_starts(
         return Vec::new();
     }
     let (rgb, size, k) = frame;
-    let first = net.first_pass(cfg, rgb, size, k, starts.starts, device);
+    let first = net.first_pass(cfg, (rgb, size, k), starts.starts, device);
     let judge = verifier.map(|v| (v, starts.verified.weight));
     first.starts.par_iter().map(|c| refine_start(net, cfg, frame, *c, judge, device)).map(|(s, _, a)| (s, a)).collect()
 }
@@ -205,6 +205,43 @@ pub struct PoseModel {
     starts: MultiStart,
 }
 
+/// What follows the pose network, as the commands name it (`predict-pose`, `eval
+/// --metric add-s`): the refinement, the tilt reader's and the verifier's checkpoint
+/// folders, and how many of the first pass's cells to start from ([`MultiStart`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Chain {
+    /// The refinement after the network.
+    pub refine: Refine,
+    /// The tilt reader's folder, if any.
+    pub tilt: Option<PathBuf>,
+    /// The verifier's folder, if any.
+    pub verify: Option<PathBuf>,
+    /// The starts (1: the first pass's best cell alone).
+    pub starts: u32,
+}
+
+impl Chain {
+    /// The chain after the pose checkpoint `checkpoint` whose `--tilt` and `--verify`
+    /// say `tilt` and `verify`: `none`, a folder, or (not given) `tilt/` and `verify/`
+    /// beside the checkpoint where they hold a `config.json`.
+    pub fn beside(
+        checkpoint: &Path,
+        refine: Refine,
+        (tilt, verify): (Option<&str>, Option<&str>),
+        starts: u32,
+    ) -> Self {
+        let folder = |flag: Option<&str>, name: &str| match flag {
+            Some("none") => None,
+            Some(dir) => Some(PathBuf::from(dir)),
+            None => {
+                let beside = checkpoint.parent().map_or_else(|| PathBuf::from(name), |p| p.join(name));
+                beside.join("config.json").is_file().then_some(beside)
+            }
+        };
+        Self { refine, tilt: folder(tilt, "tilt"), verify: folder(verify, "verify"), starts }
+    }
+}
+
 impl PoseModel {
     /// Loads `dir/config.json` and `dir/model.bpk`.
     pub fn load(dir: &Path) -> Result<Self, PlanError> {
@@ -220,6 +257,23 @@ impl PoseModel {
             verifier: None,
             starts: MultiStart::default(),
         })
+    }
+
+    /// The checkpoint `dir` with `chain` after it; an error names the folder that fails.
+    pub fn load_chain(dir: &Path, chain: &Chain) -> Result<Self, PlanError> {
+        let named = |what: &str, d: &Path, e: PlanError| PlanError::File(format!("loading {what}{}: {e}", d.display()));
+        let mut model =
+            Self::load(dir).map_err(|e| named("", dir, e))?.with_refine(chain.refine).with_starts(MultiStart {
+                starts: Starts { n: chain.starts as usize, ..MultiStart::default().starts },
+                ..Default::default()
+            });
+        if let Some(d) = &chain.tilt {
+            model = model.with_tilt_reader(d).map_err(|e| named("the tilt reader ", d, e))?;
+        }
+        if let Some(d) = &chain.verify {
+            model = model.with_verifier(d).map_err(|e| named("the verifier ", d, e))?;
+        }
+        Ok(model)
     }
 
     /// The same model with the tilt reader of the checkpoint folder `dir` after the
@@ -266,17 +320,17 @@ impl PoseModel {
     /// `[fx, fy, cx, cy]`: the network's, refined as [`PoseModel::with_refine`] says.
     pub fn predict(&self, rgb: &[u8], (w, h): (usize, usize), k: [f64; 4]) -> Result<Pose, PlanError> {
         check_frame(rgb, (w, h))?;
-        let estimate = || self.net.estimate(&self.config, rgb, (w, h), k, self.config.passes, &self.device);
+        let estimate = || self.net.estimate(&self.config, (rgb, (w, h), k), self.config.passes, &self.device);
         Ok(match self.refine {
             Refine::Silhouette => {
                 let pose = self.refined(rgb, (w, h), k);
                 match &self.tilt {
-                    Some((cfg, net)) => net.correct(cfg, pose, rgb, (w, h), k, TiltRule::default()),
+                    Some((cfg, net)) => net.correct(cfg, pose, (rgb, (w, h), k), TiltRule::default()),
                     None => pose,
                 }
             }
             Refine::SilhouetteDown => {
-                models::pose::refine_on_silhouette_tilted(estimate(), rgb, (w, h), k, geom::silhouette::Tilt::Away)
+                models::pose::refine_on_silhouette_tilted(estimate(), (rgb, (w, h), k), geom::silhouette::Tilt::Away)
             }
             Refine::None => estimate(),
         })
@@ -428,5 +482,20 @@ mod tests {
         assert_eq!((f[0], f[1], f[2]), ("2", "7", "1"));
         assert_eq!(f[4].split(' ').count(), 9);
         assert_eq!(f[5].split(' ').count(), 3);
+    }
+
+    /// `--tilt`/`--verify`: `none` is none, a folder is that folder, and by default the
+    /// folder beside the checkpoint is taken only where it holds a config.
+    #[test]
+    fn the_chain_takes_the_folders_beside_the_checkpoint_that_hold_a_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let ck = dir.path().join("pose");
+        std::fs::create_dir_all(dir.path().join("tilt")).unwrap();
+        std::fs::write(dir.path().join("tilt/config.json"), "{}").unwrap();
+        std::fs::create_dir_all(dir.path().join("verify")).unwrap();
+        let c = Chain::beside(&ck, Refine::None, (None, None), 3);
+        assert_eq!((c.tilt, c.verify, c.starts), (Some(dir.path().join("tilt")), None, 3));
+        let c = Chain::beside(&ck, Refine::None, (Some("none"), Some("/v")), 1);
+        assert_eq!((c.tilt, c.verify), (None, Some(PathBuf::from("/v"))));
     }
 }

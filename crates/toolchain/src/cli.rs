@@ -250,6 +250,18 @@ pub struct PoseChainArgs {
     pub starts: u32,
 }
 
+impl PoseChainArgs {
+    /// The chain these flags name after the pose checkpoint `checkpoint`.
+    pub fn resolve(&self, checkpoint: &std::path::Path) -> planner::pose::Chain {
+        planner::pose::Chain::beside(
+            checkpoint,
+            self.refine.into(),
+            (self.tilt.as_deref(), self.verify.as_deref()),
+            self.starts,
+        )
+    }
+}
+
 /// `predict-pose`.
 #[derive(Debug, Args)]
 pub struct PredictPoseArgs {

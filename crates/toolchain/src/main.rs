@@ -4,6 +4,7 @@
 mod budget;
 mod cli;
 mod commands;
+mod poses;
 mod progress;
 
 use clap::Parser;

@@ -40,18 +40,18 @@ fn main() {
         let (net, a) =
             planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, verifier.as_ref(), &device);
         let (ra, ta) = a.rt();
-        let read_a = tnet.read(&tcfg, &frame, im.k, &ra, &ta);
+        let read_a = tnet.read(&tcfg, (&frame, im.k), (&ra, &ta));
         // The chain without its depth step.
         let rule = models::tilt::TiltRule { depth_min: f64::INFINITY, depth_reads: 0, ..Default::default() };
-        let q = tnet.correct(&tcfg, a, &rgb, size, im.k, rule);
-        let shipped = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
+        let q = tnet.correct(&tcfg, a, (&rgb, size, im.k), rule);
+        let shipped = tnet.correct(&tcfg, a, (&rgb, size, im.k), models::tilt::TiltRule::default());
         let (rq, tq) = q.rt();
-        let rd = tnet.read(&tcfg, &frame, im.k, &rq, &tq);
+        let rd = tnet.read(&tcfg, (&frame, im.k), (&rq, &tq));
         let read_q = rd.as_ref().and_then(|x| x.depth);
         // The pose moved along its axis point's ray by exp(d).
         let zq = models::tilt::axis_point(&tcfg, &rq, &tq).z;
         let moved = |d: f64| models::tilt::at_depth(&tcfg, &rq, &tq, zq * d.exp());
-        let read_q2 = read_q.and_then(|d| tnet.read(&tcfg, &frame, im.k, &rq, &moved(d)).and_then(|x| x.depth));
+        let read_q2 = read_q.and_then(|d| tnet.read(&tcfg, (&frame, im.k), (&rq, &moved(d))).and_then(|x| x.depth));
         let err = |rr: &Matrix3<f64>, tt: &Vector3<f64>| geom::frames::add_errors(&verts, (&r, &t), (rr, tt)).1;
         let (rs, ts) = shipped.rt();
         let e_shipped = err(&rs, &ts);
@@ -68,9 +68,9 @@ fn main() {
             read.push((d - d_true).abs());
         }
         let (rn, tn) = net.rt();
-        let nc = tnet.correct(&tcfg, net, &rgb, size, im.k, models::tilt::TiltRule::default());
+        let nc = tnet.correct(&tcfg, net, (&rgb, size, im.k), models::tilt::TiltRule::default());
         let (rnc, tnc) = nc.rt();
-        let (_, fit) = models::pose::refine_on_silhouette_fit(net, &rgb, size, im.k, geom::silhouette::Tilt::Either);
+        let (_, fit) = models::pose::refine_on_silhouette_fit(net, (&rgb, size, im.k), geom::silhouette::Tilt::Either);
         let fit = fit.map_or("nan,nan,nan,nan".to_string(), |f| {
             format!("{},{:.3},{:.4},{:.4}", f.measured, f.misfit, f.ratio, f.stretch)
         });

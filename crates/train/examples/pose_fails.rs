@@ -64,7 +64,7 @@ fn main() {
         let (net, a) =
             planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, verifier.as_ref(), &device);
         let refused = a == net;
-        let p = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default());
+        let p = tnet.correct(&tcfg, a, (&rgb, size, im.k), models::tilt::TiltRule::default());
         let (rp, tp) = p.rt();
         // The reading averaged with the one on the strip mirrored across the axis (the
         // tilt unchanged; the reader trained with such mirrors).
@@ -82,7 +82,7 @@ fn main() {
             let v: Vec<f64> = a.iter().zip(&b).map(|(x, y)| f64::from(x + y) / 2.0).collect();
             Some(models::tilt::TiltReading { tilt: v[0], logit: v[1], depth: tcfg.depth.then(|| v[2]), verify: None })
         };
-        let pm = models::tilt::correct_with(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), both);
+        let pm = models::tilt::correct_with(&tcfg, a, (&rgb, size, im.k), models::tilt::TiltRule::default(), both);
         let good = |rr: &Matrix3<f64>, c: &Vector3<f64>| {
             usize::from(geom::frames::add_errors(&verts, (&r, &t), (rr, &(c - rr * m))).1 < thr)
         };
@@ -111,7 +111,7 @@ fn main() {
         if tcfg.depth {
             for (o, &(depth_min, depth_blend)) in ok_rule.iter_mut().zip(&rules) {
                 let rule = models::tilt::TiltRule { depth_min, depth_blend, depth_reads: 0, ..Default::default() };
-                let q = tnet.correct(&tcfg, a, &rgb, size, im.k, rule);
+                let q = tnet.correct(&tcfg, a, (&rgb, size, im.k), rule);
                 let (rq, tq) = q.rt();
                 *o += good(&rq, &(rq * m + tq));
             }
@@ -119,11 +119,11 @@ fn main() {
         if tcfg.depth {
             let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
             let rule = models::tilt::TiltRule { depth_min: f64::INFINITY, depth_reads: 0, ..Default::default() };
-            let q0 = tnet.correct(&tcfg, a, &rgb, size, im.k, rule);
+            let q0 = tnet.correct(&tcfg, a, (&rgb, size, im.k), rule);
             for (j, &n_it) in iters.iter().enumerate() {
                 let (rq, mut tq) = q0.rt();
                 for _ in 0..n_it {
-                    let Some(d) = tnet.read(&tcfg, &frame, im.k, &rq, &tq).and_then(|x| x.depth) else {
+                    let Some(d) = tnet.read(&tcfg, (&frame, im.k), (&rq, &tq)).and_then(|x| x.depth) else {
                         break;
                     };
                     if d.abs() <= 0.05 {
@@ -140,7 +140,7 @@ fn main() {
                 } else {
                     geom::silhouette::Tilt::Toward
                 };
-                let f = models::pose::refine_on_silhouette_tilted(moved, &rgb, size, im.k, sign);
+                let f = models::pose::refine_on_silhouette_tilted(moved, (&rgb, size, im.k), sign);
                 let (rf, tf) = f.rt();
                 ok_iter_refit[j] += good(&rf, &(rf * m + tf));
             }
@@ -193,7 +193,7 @@ fn main() {
                 let (ra, ta) = a.rt();
                 let axis = |r: &Matrix3<f64>, t: &Vector3<f64>| models::tilt::axis_point(&tcfg, r, t).z;
                 let d_true = (axis(&r, &t) / axis(&ra, &ta)).ln();
-                let d_read = tnet.read(&tcfg, &frame, im.k, &ra, &ta).and_then(|x| x.depth);
+                let d_read = tnet.read(&tcfg, (&frame, im.k), (&ra, &ta)).and_then(|x| x.depth);
                 eprintln!("  depth log ratio: true {d_true:.3}, read {d_read:?}");
                 let (rn, tn) = net.rt();
                 let c_net = rn * m + tn;

@@ -64,18 +64,7 @@ fn main() {
     let items = formats::bop::read_split(dir, "train_pbr").expect("split");
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let load = |im: &formats::bop::SplitImage, rng: &mut rand_chacha::ChaCha8Rng| {
-        let img = formats::image::read_png(&im.rgb).expect("png");
-        let (w0, h0) = (img.width as usize, img.height as usize);
-        let g = &im.gt[0];
-        let m = &g.cam_r_m2c;
-        let r = [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]];
-        let t = g.cam_t_m2c;
-        let cm = cfg.object.centre_mm.map(f64::from);
-        let c: [f64; 3] = std::array::from_fn(|q| t[q] + (0..3).map(|j| r[q][j] * cm[j]).sum::<f64>());
-        let mut win = models::pose::Window::on_centre(c, cfg.object.extent(), im.k, rng.random_range(1.0..1.6));
-        win.x0 += rng.random_range(-0.1..0.1) * win.side;
-        win.y0 += rng.random_range(-0.1..0.1) * win.side;
-        let x = models::pose::warp_frame(&img.into_rgb(), (w0, h0), win, size, (im.k[2], im.k[3]), 0.0);
+        let (x, win, r, _) = probe::jittered_window(im, &cfg, size, rng);
         let ray = models::pose::window_ray(win.intrinsics(im.k, size), size);
         let mut rel: Vec<f32> =
             (0..9).map(|q| (0..3).map(|p| ray[p][q / 3] * r[p][q % 3]).sum::<f64>() as f32).collect();

@@ -54,7 +54,7 @@ fn main() {
         count += 1;
         let vis = im.visib_fract.first().copied().flatten().unwrap_or(0.0);
         let k = im.k;
-        let first = pnet.first_pass(&pcfg, &rgb, size, k, Starts { n: kmax, sep_px: sep }, &device);
+        let first = pnet.first_pass(&pcfg, (&rgb, size, k), Starts { n: kmax, sep_px: sep }, &device);
         let good = |p: &models::pose::Pose| {
             let (rr, tt) = p.rt();
             geom::frames::add_errors(&verts, (&r, &t), (&rr, &tt)).1 < thr
@@ -64,15 +64,15 @@ fn main() {
         let mut fits = Vec::new();
         for (si, c) in first.starts.iter().enumerate() {
             let passes = if si == 0 { pcfg.passes } else { extra_passes.unwrap_or(pcfg.passes) };
-            let p = pnet.follow(&pcfg, &rgb, size, k, passes, *c, &device);
+            let p = pnet.follow(&pcfg, (&rgb, size, k), passes, *c, &device);
             // With DEPTHS, the same pose also moved along its centre's ray to these
             // multiples of its depth.
             let (rp, tp) = p.rt();
             let centre = rp * m + tp;
             for f in std::iter::once(1.0).chain(depths.iter().copied()) {
                 let p = models::pose::Pose::from_rt(p.score, &rp, &(centre * f - rp * m));
-                let (a, f) = models::pose::refine_on_silhouette_fit(p, &rgb, size, k, geom::silhouette::Tilt::Either);
-                fins.push(tnet.correct(&tcfg, a, &rgb, size, k, models::tilt::TiltRule::default()));
+                let (a, f) = models::pose::refine_on_silhouette_fit(p, (&rgb, size, k), geom::silhouette::Tilt::Either);
+                fins.push(tnet.correct(&tcfg, a, (&rgb, size, k), models::tilt::TiltRule::default()));
                 refined.push(a);
                 fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
             }

@@ -37,7 +37,7 @@ fn main() {
         let rgb = img.into_rgb();
         let g = &im.gt[0];
         let (r, t) = (Matrix3::from_row_slice(&g.cam_r_m2c), Vector3::from(g.cam_t_m2c));
-        let mut p = net.estimate(&cfg, &rgb, size, im.k, cfg.passes, &device);
+        let mut p = net.estimate(&cfg, (&rgb, size, im.k), cfg.passes, &device);
         // `TTA=F1,F2,..`: the centre as the mean of the translation heads' over windows of
         // these factors round the estimated centre (test-time augmentation).
         if let Ok(list) = std::env::var("TTA") {

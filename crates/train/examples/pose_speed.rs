@@ -56,7 +56,7 @@ fn main() {
     let frame = vec![100u8; 640 * 480 * 3];
     let k = [615.0, 615.0, 320.0, 240.0];
     let est = ms_per_call(|| {
-        let _ = inf.estimate(&cfg, &frame, (640, 480), k, cfg.passes, &device);
+        let _ = inf.estimate(&cfg, (&frame, (640, 480), k), cfg.passes, &device);
     });
     println!("estimate ({} passes, resampling included): {est:.1} ms a frame", cfg.passes);
     // The same network in plain Rust (models::pose::PoseCpu), as the commands run it.
@@ -66,7 +66,7 @@ fn main() {
     });
     println!("plain inference: {pass:.1} ms a pass");
     let est = ms_per_call(|| {
-        let _ = plain.estimate(&cfg, &frame, (640, 480), k, cfg.passes, &device);
+        let _ = plain.estimate(&cfg, (&frame, (640, 480), k), cfg.passes, &device);
     });
     println!("plain estimate ({} passes): {est:.1} ms a frame", cfg.passes);
 }

@@ -31,7 +31,7 @@ fn main() {
         count += 1;
         let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
         let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
-        let p = net.estimate(&cfg, &rgb, size, im.k, cfg.passes, &device);
+        let p = net.estimate(&cfg, (&rgb, size, im.k), cfg.passes, &device);
         let rp = Matrix3::from_fn(|i, j| p.r[i][j]);
         let tp = Vector3::from(p.t);
         let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };

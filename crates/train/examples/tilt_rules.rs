@@ -45,16 +45,17 @@ fn main() {
             usize::from(geom::frames::add_errors(&verts, (&r, &t), (&rr, &tt)).1 < thr)
         };
         let t1 = std::time::Instant::now();
-        let net = pnet.estimate(&pcfg, &rgb, size, im.k, pcfg.passes, &device);
-        let a = models::pose::refine_on_silhouette(net, &rgb, size, im.k);
+        let net = pnet.estimate(&pcfg, (&rgb, size, im.k), pcfg.passes, &device);
+        let a = models::pose::refine_on_silhouette(net, (&rgb, size, im.k));
         let t2 = std::time::Instant::now();
-        let _ = tnet.correct(&tcfg, a, &rgb, size, im.k, models::tilt::TiltRule::default(), &device);
+        let read = |frame: &Frame, r: &Matrix3<f64>, t: &Vector3<f64>| tnet.read(&tcfg, (frame, im.k), (r, t), &device);
+        let _ = models::tilt::correct_with(&tcfg, a, (&rgb, size, im.k), models::tilt::TiltRule::default(), read);
         ms.0 += (t2 - t1).as_secs_f64() * 1e3;
         ms.1 += t2.elapsed().as_secs_f64() * 1e3;
         ok_base += ok(&a);
         let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
         let (ra, ta) = a.rt();
-        let Some(read) = tnet.read(&tcfg, &frame, im.k, &ra, &ta, &device) else {
+        let Some(read) = tnet.read(&tcfg, (&frame, im.k), (&ra, &ta), &device) else {
             ok_sign.iter_mut().for_each(|o| *o += ok(&a));
             ok_blend.iter_mut().flatten().for_each(|o| *o += ok(&a));
             ok_iter += ok(&a);
@@ -80,7 +81,7 @@ fn main() {
         }
         let forced = |p: Pose, logit: f64| {
             let tilt = if logit > 0.0 { Tilt::Away } else { Tilt::Toward };
-            models::pose::refine_on_silhouette_tilted(p, &rgb, size, im.k, tilt)
+            models::pose::refine_on_silhouette_tilted(p, (&rgb, size, im.k), tilt)
         };
         // The network's own pose refined with the reader's sign, whatever the margin.
         ok_net_sign += ok(&forced(net, read.logit));
@@ -98,7 +99,7 @@ fn main() {
             if mi == 1 {
                 // Read again on the re-refined pose.
                 let (rb, tb) = b.rt();
-                let c = match tnet.read(&tcfg, &frame, im.k, &rb, &tb, &device) {
+                let c = match tnet.read(&tcfg, (&frame, im.k), (&rb, &tb), &device) {
                     Some(r2) if (r2.logit > 0.0) != (tb_tilt > 0.0) && r2.logit.abs() > m => forced(b, r2.logit),
                     _ => b,
                 };

@@ -3,12 +3,13 @@
 //! training loops themselves. Everything here runs on an autodiff device; the models
 //! crate it trains stays free of it.
 
+#[macro_use]
+pub mod run;
 pub mod data;
 pub mod pix2pix;
 pub mod plot;
 pub mod pose;
 pub mod recipe;
-pub mod run;
 pub mod seg;
 pub mod tilt;
 

@@ -512,9 +512,7 @@ mod tests {
 
     #[test]
     fn the_committed_recipes_parse_and_make_networks() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
-        for scale in ["cpu", "paper"] {
-            let r: Pix2pixRecipe = crate::recipe::read(&dir.join(format!("pix2pix-{scale}.toml"))).expect("parses");
+        for r in crate::recipe::committed::<Pix2pixRecipe>("pix2pix") {
             r.generator.check().expect("a network");
             assert!(r.augment.load_size >= r.generator.size);
         }

@@ -65,6 +65,9 @@ pub struct PoseRecipe {
     pub init: Option<std::path::PathBuf>,
 }
 
+run_recipe!(PoseRecipe, "pose");
+trainable!(PoseConfig, PoseNet, init_from);
+
 /// Loss weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -588,7 +591,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             format!("augment.window_factors [{lo}, {hi}]: needs 0 < low < high"),
         ));
     }
-    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     recipe.data.only_one(&job.recipe_path)?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let items: Vec<SplitImage> = formats::bop::read_split(&data, &recipe.data.train)?
@@ -610,14 +612,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cam: formats::bop::BopCamera = formats::io::read_json(&data.join("camera.json"))?;
     let cfg = config_of(&recipe.model, &obj, first.k[0], (cam.width as usize, cam.height as usize));
     cfg.check().map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
-    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(
-        job,
-        ("pose", &recipe_toml),
-        (recipe.seed, &recipe.optim, &recipe.schedule),
-        device,
-        (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
-        progress,
-    )?;
+    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(job, &recipe, &cfg, device, progress)?;
     let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let points = obj.subsample(recipe.loss.points);
     let local = local_points(&points, obj.centre, &ad);
@@ -660,10 +655,7 @@ fn init_from(dir: &std::path::Path, cfg: &PoseConfig, device: &Device) -> Result
             cfg
         ));
     }
-    // Loaded into the autodiff device's fresh parameters, as leaves (no `to_device`,
-    // which would make them outputs of a graph; as `Run::load`).
-    let p = dir.join("model.bpk");
-    cfg.init(device).try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))
+    crate::run::init_weights(cfg.init(device), dir)
 }
 
 /// ADD-S and ADD recall at 0.1 d and the mean errors on the first `n` validation frames.
@@ -681,7 +673,7 @@ fn validate(
     let (mut adds_ok, mut add_ok, mut terr, mut rerr) = (0usize, 0usize, 0.0, 0.0);
     for im in val.iter().take(n) {
         let (rgb, size, r, t) = read_frame(im)?;
-        let p = model.estimate(cfg, &rgb, size, im.k, cfg.passes, device);
+        let p = model.estimate(cfg, (&rgb, size, im.k), cfg.passes, device);
         let (add, adds) = geom::frames::add_errors(
             &verts,
             (&mat(&r), &nalgebra::Vector3::from(t)),
@@ -801,9 +793,7 @@ mod tests {
 
     #[test]
     fn the_committed_recipes_parse() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
-        for scale in ["cpu", "paper"] {
-            let r: PoseRecipe = crate::recipe::read(&dir.join(format!("pose-{scale}.toml"))).expect("parses");
+        for r in crate::recipe::committed::<PoseRecipe>("pose") {
             let cfg = config_of(&r.model, &obj(), 615.0, (640, 480));
             cfg.check().expect("valid sizes");
         }

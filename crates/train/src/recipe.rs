@@ -245,6 +245,21 @@ pub fn data_dir(recipe_data: &str, cli: Option<&Path>) -> PathBuf {
     cli.map_or_else(|| PathBuf::from(recipe_data), Path::to_path_buf)
 }
 
+/// Every committed recipe `recipes/<model>-*.toml`, parsed (for the tests that check
+/// them all).
+#[cfg(test)]
+pub(crate) fn committed<R: for<'de> Deserialize<'de>>(model: &str) -> Vec<R> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("recipes/")
+        .map(|e| e.expect("an entry").path())
+        .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(&format!("{model}-"))))
+        .collect();
+    paths.sort();
+    assert!(paths.len() >= 2, "recipes/{model}-*.toml: a CPU and a paper scale at least");
+    paths.iter().map(|p| read(p).unwrap_or_else(|e| panic!("{e}"))).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -164,36 +164,88 @@ pub struct Trainer<'a> {
     pub total: usize,
     ledger: Ledger,
     sched: &'a crate::recipe::Schedule,
-    recipe_toml: &'a str,
+    recipe_toml: String,
     progress: &'a dyn crate::Progress,
 }
 
-/// How a trainer's model starts: the recipe's `init` checkpoint folder (if any), how to
-/// load it (an error names what is wrong) and how to make a fresh one.
-pub type Start<'a, M> =
-    (Option<&'a std::path::Path>, &'a dyn Fn(&std::path::Path, &Device) -> Result<M, String>, &'a dyn Fn(&Device) -> M);
+/// A recipe the training loop begins from ([`run_recipe!`] implements it).
+pub trait RunRecipe: Serialize {
+    /// The model's name: its run folder's and its checkpoint's.
+    const MODEL: &'static str;
+    /// The seed, Adam, the schedule and the checkpoint to start from (`init`).
+    fn run(&self) -> (u64, &crate::recipe::Optim, &crate::recipe::Schedule, Option<&Path>);
+}
+
+/// A network config the training loop builds afresh or loads from a recipe's `init`
+/// checkpoint ([`trainable!`] implements it).
+pub trait Trainable {
+    /// The network.
+    type Net: Module;
+    /// Freshly initialised weights.
+    fn fresh(&self, device: &Device) -> Self::Net;
+    /// The weights of the checkpoint `dir`, or what keeps them from being this network's.
+    fn from_init(&self, dir: &Path, device: &Device) -> Result<Self::Net, String>;
+}
+
+/// `fresh` with the weights of the checkpoint folder `dir` (a recipe's `init`), loaded
+/// into its parameters on the autodiff device as leaves (no `to_device`, which would make
+/// them outputs of a graph; as [`Run::load`]).
+pub fn init_weights<M: Module>(fresh: M, dir: &Path) -> Result<M, String> {
+    let p = dir.join("model.bpk");
+    fresh.try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))
+}
+
+/// `run_recipe!(Recipe, "model")`: [`RunRecipe`] for a recipe with `seed`, `optim`,
+/// `schedule` and `init` fields.
+macro_rules! run_recipe {
+    ($recipe:ty, $model:literal) => {
+        impl crate::run::RunRecipe for $recipe {
+            const MODEL: &'static str = $model;
+            fn run(&self) -> (u64, &crate::recipe::Optim, &crate::recipe::Schedule, Option<&std::path::Path>) {
+                (self.seed, &self.optim, &self.schedule, self.init.as_deref())
+            }
+        }
+    };
+}
+
+/// `trainable!(Config, Net, init_from)`: [`Trainable`] for a config whose `init` builds
+/// the network, `init_from(dir, &config, device)` loading a checkpoint's.
+macro_rules! trainable {
+    ($cfg:ty, $net:ty, $init_from:path) => {
+        impl crate::run::Trainable for $cfg {
+            type Net = $net;
+            fn fresh(&self, device: &burn::tensor::Device) -> $net {
+                self.init(device)
+            }
+            fn from_init(&self, dir: &std::path::Path, device: &burn::tensor::Device) -> Result<$net, String> {
+                $init_from(dir, self, device)
+            }
+        }
+    };
+}
 
 impl<'a> Trainer<'a> {
-    /// The autodiff device seeded with `seed`, the model (fresh, or from the recipe's
-    /// `init` checkpoint: an error there names the recipe) and the loop in
-    /// `<runs>/<name>` with Adam as `optim` says, begun afresh or resumed
+    /// The autodiff device seeded with the recipe's seed, the network of `cfg` (fresh, or
+    /// from the recipe's `init` checkpoint: an error there names the recipe) and the loop
+    /// in `<runs>/<model>` with Adam as the recipe says, begun afresh or resumed
     /// ([`Run::begin`]).
-    pub fn begin<M: Module>(
+    pub fn begin<R: RunRecipe, C: Trainable>(
         job: &crate::Job,
-        (name, recipe_toml): (&str, &'a str),
-        (seed, optim, sched): (u64, &crate::recipe::Optim, &'a crate::recipe::Schedule),
+        recipe: &'a R,
+        cfg: &C,
         device: &Device,
-        (init, load, fresh): Start<'_, M>,
         progress: &'a dyn crate::Progress,
-    ) -> Result<(Device, M, Self), TrainError> {
+    ) -> Result<(Device, C::Net, Self), TrainError> {
+        let recipe_toml = toml::to_string(recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
+        let (seed, optim, sched, init) = recipe.run();
         let ad = device.clone().autodiff();
         ad.seed(seed);
-        let run = Run::new(&job.runs, name);
+        let run = Run::new(&job.runs, R::MODEL);
         let model = match init {
-            Some(dir) => load(dir, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
-            None => fresh(&ad),
+            Some(dir) => cfg.from_init(dir, &ad).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?,
+            None => cfg.fresh(&ad),
         };
-        let (model, optim, resumed) = run.begin(job, recipe_toml, (model, optim.adam()), &ad)?;
+        let (model, optim, resumed) = run.begin(job, &recipe_toml, (model, optim.adam()), &ad)?;
         let end = end_step(job, resumed.step, sched.steps)?;
         progress.start(resumed.step, sched.steps);
         let trainer = Self {
@@ -230,7 +282,7 @@ impl<'a> Trainer<'a> {
             (done, self.end, self.total),
             (lr, self.sched),
             (&mut self.ledger, &mut self.log),
-            (&model, &self.optim, self.recipe_toml),
+            (&model, &self.optim, &self.recipe_toml),
             || val(&model),
         )?;
         Ok(model)

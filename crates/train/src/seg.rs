@@ -50,6 +50,9 @@ pub struct SegRecipe {
     pub init: Option<PathBuf>,
 }
 
+run_recipe!(SegRecipe, "seg");
+trainable!(SegConfig, SegNet, init_from);
+
 /// The Gaussian soft labels' sigma, heatmap cells.
 const KEYPOINT_SIGMA: f32 = 1.0;
 
@@ -425,7 +428,6 @@ fn losses(
 /// Trains (or resumes) the segmentation network.
 pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summary, TrainError> {
     let recipe: SegRecipe = crate::recipe::read(&job.recipe_path)?;
-    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let mut idx = index(&data, &recipe.data.train)?;
     for more in &recipe.data.also {
@@ -454,14 +456,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let cfg = SegConfig { classes: idx.classes.clone(), ..recipe.model.clone() };
     cfg.check().map_err(|e| TrainError::Invalid(format!("{}: model.{e}", job.recipe_path.display())))?;
     let (w, h) = net_size(idx.width, idx.height, cfg.input_downsample);
-    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(
-        job,
-        ("seg", &recipe_toml),
-        (recipe.seed, &recipe.optim, &recipe.schedule),
-        device,
-        (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
-        progress,
-    )?;
+    let (ad, mut model, mut trainer) = crate::run::Trainer::begin(job, &recipe, &cfg, device, progress)?;
     let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let sched = recipe.schedule.clone();
     let aug = recipe.augment.clone();
@@ -502,9 +497,7 @@ fn init_from(dir: &Path, cfg: &SegConfig, device: &Device) -> Result<SegNet, Str
             dir.display()
         ));
     }
-    // Loaded into the autodiff device's fresh parameters, as leaves (as `Run::load`).
-    let p = dir.join("model.bpk");
-    cfg.init(device).try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))
+    crate::run::init_weights(cfg.init(device), dir)
 }
 
 /// Mean IoU (at the network's resolution), class accuracy and keypoint error (photo
@@ -582,9 +575,7 @@ mod tests {
 
     #[test]
     fn the_committed_recipes_parse() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
-        for scale in ["cpu", "paper"] {
-            let r: SegRecipe = crate::recipe::read(&dir.join(format!("seg-{scale}.toml"))).expect("parses");
+        for r in crate::recipe::committed::<SegRecipe>("seg") {
             assert!(r.schedule.steps > 0 && r.schedule.batch > 0);
         }
     }

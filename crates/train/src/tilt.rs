@@ -72,6 +72,9 @@ pub struct TiltRecipe {
     pub verify: Option<VerifySpec>,
 }
 
+run_recipe!(TiltRecipe, "tilt");
+trainable!(TiltConfig, TiltNet, init_from);
+
 /// Samples for the verifier's output (`model.verify`): strips cut on pose hypotheses like
 /// those the starts of `planner::pose::MultiStart` end in, each labelled by whether it is
 /// right (ADD-S within `threshold` diameters of the truth). Only the verifier's loss
@@ -558,9 +561,7 @@ fn init_from(dir: &std::path::Path, cfg: &TiltConfig, device: &Device) -> Result
             dir.display()
         ));
     }
-    // Loaded into the autodiff device's fresh parameters, as leaves (as `Run::load`).
-    let p = dir.join("model.bpk");
-    let old = have.init(device).try_load_file(&p).map_err(|e| format!("init: {}: {e}", p.display()))?;
+    let old = crate::run::init_weights(have.init(device), dir)?;
     if have == *cfg {
         return Ok(old);
     }
@@ -593,7 +594,6 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
             format!("[predicted] share must be between 0 and 1, not {}", p.share),
         ));
     }
-    let recipe_toml = toml::to_string(&recipe).map_err(|e| TrainError::Invalid(e.to_string()))?;
     recipe.data.only_one(&job.recipe_path)?;
     let data = crate::recipe::data_dir(&recipe.data.dir, job.data.as_deref());
     let cfg = recipe.model.clone();
@@ -610,14 +610,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     let share = recipe.predicted.as_ref().map_or(0.0, |p| p.share);
     let verify = verify_ctx(&recipe, &data).map_err(|e| TrainError::Recipe(job.recipe_path.clone(), e))?;
     let items = with_starts(items, verify.as_ref().map(|v| &v.spec))?;
-    let (ad, mut net, mut trainer) = crate::run::Trainer::begin(
-        job,
-        ("tilt", &recipe_toml),
-        (recipe.seed, &recipe.optim, &recipe.schedule),
-        device,
-        (recipe.init.as_deref(), &|dir, ad| init_from(dir, &cfg, ad), &|ad| cfg.init(ad)),
-        progress,
-    )?;
+    let (ad, mut net, mut trainer) = crate::run::Trainer::begin(job, &recipe, &cfg, device, progress)?;
     let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let rx = {
         let (cfg, items, aug, verify) = (cfg.clone(), items.clone(), recipe.augment.clone(), verify.clone());

@@ -257,27 +257,9 @@ impl PoseNet {
         let stat =
             |v: [f32; 3]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [3]), &device).reshape([1, 3, 1, 1]);
         let (mean, std) = (stat(IMAGENET_MEAN), stat(IMAGENET_STD));
-        let mut h = silu(self.stem.forward((x - mean) / std));
-        let mut c = Vec::with_capacity(3);
-        let mut c2 = None;
-        for (i, b) in self.blocks.iter().enumerate() {
-            h = b.forward(h);
-            if self.taps.contains(&i) {
-                c.push(h.clone());
-            }
-            if self.tap2 == Some(i) {
-                c2 = Some(h.clone());
-            }
-        }
-        let p6 = downsample(self.lateral[3].forward(c[2].clone()));
-        let p7 = downsample(p6.clone());
-        let mut p = vec![
-            self.lateral[0].forward(c[0].clone()),
-            self.lateral[1].forward(c[1].clone()),
-            self.lateral[2].forward(c[2].clone()),
-            p6,
-            p7,
-        ];
+        let h = silu(self.stem.forward((x - mean) / std));
+        let (c, c2) = super::tapped(&self.blocks, (&self.taps, self.tap2), h, |b, h| b.forward(h));
+        let mut p = super::pyramid(&c, |i, x| self.lateral[i].forward(x.clone()), |x| downsample(x.clone()));
         for layer in &self.bifpn {
             p = layer.forward(p);
         }

@@ -291,27 +291,9 @@ impl PoseCpu {
                 plane.iter_mut().for_each(|v| *v = (*v - mean[i]) / std[i]);
             }
         }
-        let mut h = self.stem.forward(&x).silu();
-        let mut c = Vec::with_capacity(3);
-        let mut c2 = None;
-        for (i, b) in self.blocks.iter().enumerate() {
-            h = b.forward(h);
-            if self.taps.contains(&i) {
-                c.push(h.clone());
-            }
-            if self.tap2 == Some(i) {
-                c2 = Some(h.clone());
-            }
-        }
-        let p6 = self.lateral[3].forward(&c[2]).max_pool3_s2();
-        let p7 = p6.max_pool3_s2();
-        let mut p = vec![
-            self.lateral[0].forward(&c[0]),
-            self.lateral[1].forward(&c[1]),
-            self.lateral[2].forward(&c[2]),
-            p6,
-            p7,
-        ];
+        let h = self.stem.forward(&x).silu();
+        let (c, c2) = super::tapped(&self.blocks, (&self.taps, self.tap2), h, |b, h| b.forward(h));
+        let mut p = super::pyramid(&c, |i, x| self.lateral[i].forward(x), Planes::max_pool3_s2);
         for layer in &self.bifpn {
             p = layer.forward(p);
         }
@@ -347,9 +329,7 @@ impl PoseCpu {
     pub fn first_pass(
         &self,
         cfg: &PoseConfig,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
+        (rgb, size, k): super::Photo,
         starts: super::Starts,
         device: &Device,
     ) -> super::FirstPass {
@@ -359,13 +339,10 @@ impl PoseCpu {
     /// The later passes from the start `centre` (camera frame, mm; one of
     /// [`super::FirstPass::starts`]): `passes - 1` windows, each on the centre the one
     /// before found; the last one's pose.
-    #[allow(clippy::too_many_arguments)]
     pub fn follow(
         &self,
         cfg: &PoseConfig,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
+        (rgb, size, k): super::Photo,
         passes: usize,
         centre: [f64; 3],
         device: &Device,
@@ -381,15 +358,7 @@ impl PoseCpu {
     }
 
     /// [`PoseNet::estimate`] with this network: the same windows, passes and decoding.
-    pub fn estimate(
-        &self,
-        cfg: &PoseConfig,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
-        passes: usize,
-        device: &Device,
-    ) -> Pose {
+    pub fn estimate(&self, cfg: &PoseConfig, (rgb, size, k): super::Photo, passes: usize, device: &Device) -> Pose {
         super::estimate_with(cfg, rgb, size, k, passes, |x| self.run(cfg, x, device))
     }
 }
@@ -397,29 +366,12 @@ impl PoseCpu {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pose::{MbStage, RotationRepr};
+    use crate::pose::MbStage;
 
     fn small() -> PoseConfig {
         let s = |expand, kernel, stride, channels, repeats| MbStage { expand, kernel, stride, channels, repeats };
-        PoseConfig {
-            input: [64, 64],
-            stem: 8,
-            stages: vec![s(1, 3, 1, 8, 1), s(4, 3, 2, 8, 1), s(4, 5, 2, 16, 1), s(4, 3, 2, 16, 2), s(4, 5, 2, 24, 1)],
-            bifpn_width: 16,
-            bifpn_depth: 2,
-            head_depth: 2,
-            refine: 1,
-            passes: 2,
-            depth_pass: None,
-            rotation: RotationRepr::SixD,
-            keypoints: true,
-            keypoints_mm: Vec::new(),
-            object: crate::pose::ObjectFrame {
-                centre_mm: [0.0, 0.0, 75.0],
-                size_mm: [26.0, 26.0, 150.0],
-                focal_ref: 60.0,
-            },
-        }
+        let stages = vec![s(1, 3, 1, 8, 1), s(4, 3, 2, 8, 1), s(4, 5, 2, 16, 1), s(4, 3, 2, 16, 2), s(4, 5, 2, 24, 1)];
+        PoseConfig::small(64, stages, (16, 2), 60.0)
     }
 
     fn max_diff(a: &Tensor<4>, b: &Tensor<4>) -> f32 {
@@ -440,10 +392,10 @@ mod tests {
         let frame: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 253) as u8).collect();
         let k = [140.0, 140.0, 80.0, 60.0];
         let image = |c: &[f64; 3]| [k[0] * c[0] / c[2] + k[2], k[1] * c[1] / c[2] + k[3]];
-        let one = cpu.first_pass(&cfg, &frame, (w, h), k, super::super::Starts::ONE, &device);
+        let one = cpu.first_pass(&cfg, (&frame, (w, h), k), super::super::Starts::ONE, &device);
         assert_eq!(one.starts.len(), 1);
         let starts = super::super::Starts { n: 5, sep_px: 12.0 };
-        let many = cpu.first_pass(&cfg, &frame, (w, h), k, starts, &device);
+        let many = cpu.first_pass(&cfg, (&frame, (w, h), k), starts, &device);
         assert!((1..=5).contains(&many.starts.len()));
         assert_eq!(many.starts[0], one.starts[0], "the best cell first");
         assert_eq!(many.pose, one.pose);
@@ -454,15 +406,15 @@ mod tests {
             }
         }
         // With so small a separation every start the cells give is taken.
-        let dense = cpu.first_pass(&cfg, &frame, (w, h), k, super::super::Starts { n: 5, sep_px: 1e-9 }, &device);
+        let dense = cpu.first_pass(&cfg, (&frame, (w, h), k), super::super::Starts { n: 5, sep_px: 1e-9 }, &device);
         assert_eq!(dense.starts.len(), 5);
         // The later passes from the best start are the estimate, bit for bit; one pass
         // is the first pass's own pose.
         for passes in [2, 3] {
-            let followed = cpu.follow(&cfg, &frame, (w, h), k, passes, one.starts[0], &device);
-            assert_eq!(followed, cpu.estimate(&cfg, &frame, (w, h), k, passes, &device), "{passes} passes");
+            let followed = cpu.follow(&cfg, (&frame, (w, h), k), passes, one.starts[0], &device);
+            assert_eq!(followed, cpu.estimate(&cfg, (&frame, (w, h), k), passes, &device), "{passes} passes");
         }
-        assert_eq!(one.pose, cpu.estimate(&cfg, &frame, (w, h), k, 1, &device));
+        assert_eq!(one.pose, cpu.estimate(&cfg, (&frame, (w, h), k), 1, &device));
     }
 
     #[test]
@@ -491,8 +443,8 @@ mod tests {
         // And the whole estimate, windows and decoding included, on a frame.
         let frame: Vec<u8> = (0..80 * 60 * 3).map(|i| ((i * 31) % 251) as u8).collect();
         let k = [70.0, 70.0, 40.0, 30.0];
-        let a = net.estimate(&cfg, &frame, (80, 60), k, 2, &device);
-        let b = cpu.estimate(&cfg, &frame, (80, 60), k, 2, &device);
+        let a = net.estimate(&cfg, (&frame, (80, 60), k), 2, &device);
+        let b = cpu.estimate(&cfg, (&frame, (80, 60), k), 2, &device);
         assert!(a.t.iter().all(|v| v.is_finite()), "{:?}", a.t);
         for i in 0..3 {
             assert!((a.t[i] - b.t[i]).abs() < 1e-3 * a.t[i].abs().max(1.0), "t {:?} against {:?}", a.t, b.t);

@@ -98,21 +98,14 @@ pub fn pin_on_foreground(pose: Pose, fg: &geom::mask::Mask, k: [f64; 4], at: &na
 /// ([`geom::silhouette::refine_pose`] on [`TOOL_LATHE`], placing the axis point 50 mm
 /// along it): the depth, the position along the axis and the tilt out of the image
 /// from the widths of the handle's image, the roll kept; the score kept. The pose as it
-/// was where no handle is found along it (end-on, hidden, too small). `rgb` is the
-/// interleaved frame of `w x h` pixels, `k = [fx, fy, cx, cy]`.
-pub fn refine_on_silhouette(pose: Pose, rgb: &[u8], size: (usize, usize), k: [f64; 4]) -> Pose {
-    refine_on_silhouette_tilted(pose, rgb, size, k, geom::silhouette::Tilt::Either)
+/// was where no handle is found along it (end-on, hidden, too small).
+pub fn refine_on_silhouette(pose: Pose, photo: super::Photo) -> Pose {
+    refine_on_silhouette_tilted(pose, photo, geom::silhouette::Tilt::Either)
 }
 
 /// [`refine_on_silhouette`] with the tilt's sign given ([`geom::silhouette::Tilt`]).
-pub fn refine_on_silhouette_tilted(
-    pose: Pose,
-    rgb: &[u8],
-    (w, h): (usize, usize),
-    k: [f64; 4],
-    tilt: geom::silhouette::Tilt,
-) -> Pose {
-    refine_on_silhouette_fit(pose, rgb, (w, h), k, tilt).0
+pub fn refine_on_silhouette_tilted(pose: Pose, photo: super::Photo, tilt: geom::silhouette::Tilt) -> Pose {
+    refine_on_silhouette_fit(pose, photo, tilt).0
 }
 
 /// [`refine_on_silhouette_tilted`] with what the fit found (how many stations saw the
@@ -120,9 +113,7 @@ pub fn refine_on_silhouette_tilted(
 /// `None` where it refined nothing.
 pub fn refine_on_silhouette_fit(
     pose: Pose,
-    rgb: &[u8],
-    (w, h): (usize, usize),
-    k: [f64; 4],
+    (rgb, (w, h), k): super::Photo,
     tilt: geom::silhouette::Tilt,
 ) -> (Pose, Option<geom::silhouette::Refined>) {
     let frame = geom::silhouette::Frame { rgb, width: w, height: h };

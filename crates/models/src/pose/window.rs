@@ -176,15 +176,7 @@ impl PoseNet {
     /// `[fx, fy, cx, cy]`: the network on the whole frame, then `passes - 1` times on
     /// the window on the centre the last pass found (see the module notes). The same as
     /// [`PoseCpu::estimate`], which the commands use (faster for one frame on a CPU).
-    pub fn estimate(
-        &self,
-        cfg: &PoseConfig,
-        rgb: &[u8],
-        size: (usize, usize),
-        k: [f64; 4],
-        passes: usize,
-        device: &Device,
-    ) -> Pose {
+    pub fn estimate(&self, cfg: &PoseConfig, (rgb, size, k): super::Photo, passes: usize, device: &Device) -> Pose {
         let s = cfg.input[0];
         estimate_with(cfg, rgb, size, k, passes, |x| {
             self.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, s, s]), device))

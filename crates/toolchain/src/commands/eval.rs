@@ -56,16 +56,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                     Some(c) => c.clone(),
                     None => planner::checkpoints::Checkpoints::resolve(a.checkpoints.as_deref())?.model("pose")?,
                 };
-                let tilt = super::predict_pose::tilt_dir(&ckpt, a.chain.tilt.as_deref());
-                let verify = super::predict_pose::verify_dir(&ckpt, a.chain.verify.as_deref());
-                let after = super::predict_pose::After { tilt: tilt.as_deref(), verify: verify.as_deref() };
-                let results = super::predict_pose::predict(
-                    &ckpt,
-                    &data,
-                    (&a.split, None),
-                    (a.chain.refine, after, a.chain.starts),
-                    false,
-                )?;
+                let chain = a.chain.resolve(&ckpt);
+                let results = crate::poses::predict(&ckpt, &data, (&a.split, None), &chain, (false, false))?;
                 let poses: Vec<_> = results.iter().map(|r| r.0.clone()).collect();
                 let mut report = eval::add_s_of(&data, &a.split, &poses, a.visib_gt_min).with_context(|| {
                     format!("evaluating add-s of {} on {} ({})", ckpt.display(), data.display(), a.split)
@@ -75,8 +67,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
                 report.by["checkpoint"] = serde_json::json!(ckpt.display().to_string());
                 let refine = clap::ValueEnum::to_possible_value(&a.chain.refine).map(|v| v.get_name().to_owned());
                 report.by["refine"] = serde_json::json!(refine);
-                report.by["tilt"] = serde_json::json!(tilt.map(|d| d.display().to_string()));
-                report.by["verify"] = serde_json::json!(verify.map(|d| d.display().to_string()));
+                report.by["tilt"] = serde_json::json!(chain.tilt.map(|d| d.display().to_string()));
+                report.by["verify"] = serde_json::json!(chain.verify.map(|d| d.display().to_string()));
                 report.by["starts"] = serde_json::json!(a.chain.starts);
                 report
             }

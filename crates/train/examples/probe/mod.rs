@@ -176,3 +176,27 @@ pub fn targets(
         (im, rgb, size, nalgebra::Matrix3::from_fn(|i, j| r[i][j]), nalgebra::Vector3::from(t))
     })
 }
+
+/// Image `im` of a BOP split through a training window: the window on the tool's centre
+/// at a factor drawn from 1-1.6, moved up to a tenth of its side each way (as `rng`
+/// draws), resampled to `size`; with the window and the true pose (model to camera, mm).
+pub fn jittered_window(
+    im: &formats::bop::SplitImage,
+    cfg: &PoseConfig,
+    size: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (Vec<f32>, models::pose::Window, [[f64; 3]; 3], [f64; 3]) {
+    use rand::RngExt;
+    let img = formats::image::read_png(&im.rgb).expect("png");
+    let (w0, h0) = (img.width as usize, img.height as usize);
+    let m = &im.gt[0].cam_r_m2c;
+    let r = [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]];
+    let t = im.gt[0].cam_t_m2c;
+    let cm = cfg.object.centre_mm.map(f64::from);
+    let c: [f64; 3] = std::array::from_fn(|q| t[q] + (0..3).map(|j| r[q][j] * cm[j]).sum::<f64>());
+    let mut win = models::pose::Window::on_centre(c, cfg.object.extent(), im.k, rng.random_range(1.0..1.6));
+    win.x0 += rng.random_range(-0.1..0.1) * win.side;
+    win.y0 += rng.random_range(-0.1..0.1) * win.side;
+    let x = models::pose::warp_frame(&img.into_rgb(), (w0, h0), win, size, (im.k[2], im.k[3]), 0.0);
+    (x, win, r, t)
+}

@@ -11,7 +11,8 @@
 //! ([`polygon`]), minimum-area rectangles ([`rect`]), similarity transforms
 //! ([`transform`]), distances to polylines ([`distance`]), thresholds ([`threshold`]), the
 //! watershed edge refinement of a thresholded mask ([`watershed`]) and the pinhole camera
-//! over the working plane ([`camera`]).
+//! over the working plane ([`camera`]); for the tool, its geometry and the refinements of
+//! its pose on a frame ([`tool`]) and PnP ([`pnp`]).
 
 pub mod camera;
 pub mod colour_band;
@@ -27,10 +28,9 @@ pub mod polygon;
 pub mod quality;
 pub mod raster;
 pub mod rect;
-pub mod roll;
 pub mod shadow;
-pub mod silhouette;
 pub mod threshold;
+pub mod tool;
 pub mod transform;
 pub mod types;
 pub mod watershed;

@@ -20,9 +20,8 @@
 //! mask) are part of the model: they cast their shadow with the sole, their own bright
 //! pixels are left out of the fitted ring, and a sole pixel whose partner `d` away lies
 //! under a clamp stays in the trimmed mask. Blind to them, the fit took a clamp's disc
-//! and its shadow for shade (it found no band on three clamped masks of the tuning split
-//! at IoU 0.947-0.975, now 0.986-0.992), and a trim bit a strip of sole off the side of
-//! each bite.
+//! and its shadow for shade, and a trim bit a strip of sole off the side of each bite
+//! (docs/experiments.md, "geom::shadow::clamp_discs").
 //!
 //! The search is coarse to fine (eight directions at three reaches, then each model's
 //! best at every radius, then the best neighbouring vector of each while one is better),
@@ -38,11 +37,8 @@ pub const MAX_OFFSET_PX: i64 = 10;
 const RADII: std::ops::RangeInclusive<i64> = 2..=5;
 /// The radius of the coarse search.
 const COARSE_RADIUS: i64 = 4;
-/// At most this many steps of the fine search to a better neighbouring vector. One step
-/// alone (the search before clamps were modelled) stopped short: on the tuning split
-/// (below) climbing until no neighbour is better raised 6 masks by 0.001-0.006 of IoU
-/// (3 of them over 0.99) and lowered one by 0.007 (0.982 -> 0.975): mask AP@0.975
-/// 98.99 % both ways, AP@0.99 94.42 -> 94.72 %.
+/// At most this many steps of the fine search to a better neighbouring vector: one step
+/// alone stopped short of the best (docs/experiments.md, "geom::shadow::CLIMB_STEPS").
 const CLIMB_STEPS: usize = 8;
 /// Angular sectors around the mask's centroid, each with its own plane and sole level.
 pub(crate) const SECTORS: usize = 16;

@@ -18,61 +18,41 @@
 //!   refined the same way. Tx and Ty follow from the intrinsics:
 //!   `Tx = (x - cx) Tz / fx`, `Ty = (y - cy) Tz / fy` ([`decode_translation`]).
 //!
-//! Where it departs, and why:
-//! - One object: the classification head shrinks to one objectness logit a cell, and one
-//!   anchor a cell instead of nine (there is no box to regress: the pose is the output).
-//!   A frame's pose is read at the cell with the highest objectness over all levels.
+//! Where it departs, and why (the measurements behind each: docs/experiments.md,
+//! "models::pose"):
+//! - One object: one objectness logit and one anchor a cell (no box to regress: the pose
+//!   is the output); a frame's pose is read at the cell with the highest objectness.
 //! - GroupNorm instead of BatchNorm in the backbone and the BiFPN too: CPU batches are a
 //!   few frames, and the network must behave the same in training and at inference.
-//! - The "centre" is the middle of the model's bounding box (`centre_mm`, model frame),
-//!   not the model's origin, which for the tool is the end of the handle: the middle
-//!   lies on the tool and in the image more often. `t = c - R centre_mm`.
+//! - The "centre" is the middle of the model's bounding box (`centre_mm`), not the
+//!   model's origin at the end of the handle: the middle lies on the tool and in the
+//!   image more often. `t = c - R centre_mm`.
 //! - The network reads a square window of the frame resampled to `input`, with the
-//!   window's own intrinsics, and runs twice ([`PoseNet::estimate`]): on the whole frame
-//!   (a square round it, padded black) to find the tool, then on a window on the centre
-//!   the first pass's translation head puts it at, sized by the depth it reads
-//!   ([`Window::on_centre`]), so that the tool fills the input whatever the first
-//!   rotation. [`PoseCpu::first_pass`] also offers the first pass's next best cells
-//!   apart ([`Starts`]) for [`PoseCpu::follow`] to start the later passes from (the
-//!   commands try them where the refinement fits the best cell's pose poorly:
-//!   `planner::pose::MultiStart`). On 2 cores a network
-//!   reading every pixel of a 640 x 480 frame is too slow to train (4.2 s a step of 8 at
-//!   320 x 240 with the CPU preset, against 1.0 s at 128 x 128), and a tool 140 mm long
-//!   seen from 600 mm is only 35 px long in a 160 x 120 resize of the frame, where depth
-//!   cannot be read to the 2 % the ADD threshold asks for.
-//! - Since a window's focal length varies with its size, Tz is predicted as a virtual
-//!   depth at the reference focal length `focal_ref` (the whole-frame window's):
-//!   `Tz = 400 exp(z) fx / focal_ref` mm (the reference predicts `Tz / 1000` m directly
-//!   from frames of one focal length).
+//!   window's own intrinsics, in passes ([`PoseNet::estimate`]): the whole frame (a
+//!   square round it, padded black) to find the tool, then windows on the centre the
+//!   last pass's translation head found, sized by its depth ([`Window::on_centre`]), so
+//!   that the tool fills the input whatever its pose. [`PoseCpu::first_pass`] also
+//!   offers the first pass's next best cells ([`Starts`]) for [`PoseCpu::follow`] to
+//!   start from (`planner::pose::MultiStart`). A whole 640 x 480 frame at full
+//!   resolution is too slow to train on 2 cores, and too coarse resized.
+//! - Tz is predicted as a virtual depth at the reference focal length `focal_ref` (the
+//!   whole-frame window's), since a window's focal length varies with its size:
+//!   `Tz = 400 exp(z) fx / focal_ref` mm.
 //! - An optional keypoint head (`keypoints`, the CPU recipe's): heatmaps at stride 4 of
-//!   seven points (`keypoints_mm`, or the object's box: [`ObjectFrame::keypoints`])
-//!   from P3 upsampled and the backbone's stride-4 features, the rotation from them by
-//!   PnP ([`PoseNet::decode_keypoints`], `geom::pnp`), the centre from the translation
-//!   head: on held-out renders its centre is several times closer than PnP's, whose
-//!   depth a few pixels of error along a nearly straight tool throw far off. Measured here, direct regression of
-//!   the rotation from scratch learns nothing on 2 cores in the time there is (neither
-//!   this network nor a plain CNN, not even the image-plane direction of the handle:
-//!   `train` examples `pose_general`), while dense heatmaps of keypoints do
-//!   (`pose_kp`); the heads of the reference stay, and give the pose where PnP fails.
-//! - With [`PoseConfig::depth_pass`] (measured, not used by the shipped recipes), one
-//!   more pass on a closer window round the centre found (0.65 times the extent instead of
-//!   [`WINDOW_FACTOR`]'s 1.3: the handle twice as many pixels wide) gives the centre,
-//!   its depth above all; the rotation stays the previous pass's, since a window that
-//!   shows only the handle shows little of the blade. Its training windows come from
-//!   `augment.window_factors`, and an object larger than the window is assigned to the
-//!   level whose anchor is the window's side. Measured on the base checkpoint
-//!   (`train` example `pose_oracle`): the true depth alone would take held-out ADD-S
-//!   from 22 to 55 %, the true rotation alone to 32 %; but 3000 steps of fine-tuning
-//!   with windows of 0.5-1.6 left the closer pass's centre 33 mm off against 27 mm
-//!   without it (validation renders), so the CPU recipe reads three passes instead.
+//!   seven points (`keypoints_mm`, or the object's box: [`ObjectFrame::keypoints`]), the
+//!   rotation from them by PnP ([`PoseNet::decode_keypoints`], `geom::pnp`), the centre
+//!   from the translation head. On 2 cores direct regression of the rotation learns
+//!   nothing in the time there is, heatmaps of keypoints do; the reference's heads stay
+//!   and give the pose where PnP fails.
+//! - [`PoseConfig::depth_pass`] (not used by the shipped recipes): one more pass on a
+//!   closer window for the centre's depth, the rotation kept from the pass before.
 //! - After the network, [`refine_on_silhouette`] (the default of `predict-pose`, `eval
 //!   --metric add-s` and `learn-orientation`) refines the pose on the full frame's edges
 //!   of the handle and shaft, a body of revolution of known profile ([`TOOL_LATHE`],
-//!   `geom::silhouette`): their widths give the depth the 128 px windows cannot, the
+//!   `geom::tool::silhouette`): their widths give the depth the small windows cannot, the
 //!   profile's ends the position along the axis, the foreshortening and perspective the
-//!   tilt; the roll stays the network's. Held out: ADD-S 24.2 -> 65.8 %. Then the tilt
-//!   reader (`crate::tilt`, a small CNN on a strip along the refined axis) corrects the
-//!   tilt's sign and size, which the silhouette reads worst: 65.8 -> 72.7 %.
+//!   tilt; the roll stays the network's. The tilt reader (`crate::tilt`) then corrects
+//!   the tilt's sign and size, which the silhouette reads worst.
 //! - Rotations are predicted relative to the ray through the window's middle
 //!   ([`window_ray`], allocentric as in CDPN and GDR-Net): a window does not show where
 //!   in the frame it was cut, so an egocentric rotation could not be read from it.

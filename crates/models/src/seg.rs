@@ -28,9 +28,8 @@
 //! - The shipped CPU checkpoint reads the photo at half resolution
 //!   ([`SegConfig::input_downsample`]): once the planner's watershed refinement moves the
 //!   outline to the photo's strongest edge, the network's own boundary precision buys
-//!   little (Table II on 100 validation images: 99.07 % at full resolution, 99.09 % at
-//!   half), and a quarter of the pixels costs a quarter of the time (about 30 ms instead
-//!   of 120 on one core).
+//!   little, and a quarter of the pixels costs a quarter of the time
+//!   (docs/experiments.md, "models::seg::SegConfig::input_downsample").
 //! - The keypoints are read at the peaks of their heatmaps ([`SegConfig::keypoint_peak`]):
 //!   a soft-argmax trained with L1 learnt the centre (2 px) but never the tip (101 px: the
 //!   average of toe and heel while the two cannot be told apart); cross-entropy against

@@ -1,14 +1,12 @@
 //! The tilt reader: a small CNN that reads how far, and which way, the tool's handle
 //! tilts out of the image, from a strip of the frame cut along a pose's projected axis.
 //!
-//! Why it exists: the silhouette refinement (`geom::silhouette`, after the pose network)
+//! Why it exists: the silhouette refinement (`geom::tool::silhouette`, after the pose network)
 //! gets the handle's image position and direction within a couple of degrees and its
 //! depth within 5 mm, but the tilt only from the foreshortening (poor near the image
 //! plane, where the cosine is flat) and its sign only from perspective (the nearer end a
-//! few per cent wider). On the 447 held-out frames (`render-tool --seed 1042`, the
-//! `train` example `pose_width`) the sign was wrong on 61 of the 361 tilted more than 10
-//! degrees, and of the 153 failures of ADD-S 53 had the sign wrong and 70 the size more
-//! than 8 degrees off. The strip shows more than the outline: the shading and the
+//! few per cent wider): the sign and the size of the tilt are most of its failures
+//! (docs/experiments.md, "models::tilt"). The strip shows more than the outline: the shading and the
 //! self-occlusion of the handle's rounded ends and of its neck, which differ with the
 //! sign, and the shape of the hook. The pose network sees the same pixels but is never
 //! taught the sign directly (its rotation comes from keypoints of the tool's box by PnP,
@@ -35,7 +33,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
-use geom::silhouette::Frame;
+use geom::tool::silhouette::Frame;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -193,21 +191,10 @@ pub struct TiltRule {
 }
 
 impl Default for TiltRule {
-    /// The rule measured best on the tool renders' own test split (`render-tool --seed
-    /// 42`, not the held-out split docs/results/pose.md reports; `train` example `tilt_rules`):
-    /// the reader's sign whatever its margin, and three quarters of its size. There, of
-    /// 925 frames, ADD-S @ 0.1 d 69.0 % refined, 74.9 % with the first reader's sign,
-    /// 77.9 % with the size blended too (77.7 % with the reader's size alone, 77.7 %
-    /// halfway; margins of 1, 2, 3: 77.8, 77.3, 76.6 %); with the shipped reader 75.2 and
-    /// 78.6 % (78.6 % with its size alone). Refitting the depth and the position
-    /// along the axis round the blended tilt gave less (77.4 %), as did reading again on
-    /// the corrected pose (no change). The depth (the third reader, on the 913 frames of
-    /// that split that are targets since render-tool counts the whole silhouette; `train`
-    /// example `pose_fails`): moved on the first reading where it is past 0.05, 80.2 %
-    /// (79.5 % without; past 0.03 / 0.1 / 0.2: 79.8 / 80.0 / 79.6 %; half the reading
-    /// 80.2 %); read on the tilt-corrected pose instead, once / up to twice / three times,
-    /// 80.0 / 80.7 / 80.5 %: twice is taken, now that a reading costs a few ms (the
-    /// plain-Rust [`TiltCpu`]).
+    /// The reader's sign whatever its margin, three quarters of its size, and its depth
+    /// read twice on the tilt-corrected pose, moving it past 0.05: the rule chosen on the
+    /// tool renders' own test split, not on the held-out one (the sweep:
+    /// docs/experiments.md, "models::tilt::TiltRule").
     fn default() -> Self {
         Self { margin: 0.0, blend: 0.75, depth_min: 0.05, depth_blend: 1.0, depth_reads: 2 }
     }
@@ -233,7 +220,8 @@ pub fn correct_with(
     };
     let depth_to = if rule.depth_reads == 0 { moved(read.depth, &r, &t) } else { None };
     let pose = if (read.logit > 0.0) != (own > 0.0) && read.logit.abs() > rule.margin {
-        let tilt = if read.logit > 0.0 { geom::silhouette::Tilt::Away } else { geom::silhouette::Tilt::Toward };
+        let tilt =
+            if read.logit > 0.0 { geom::tool::silhouette::Tilt::Away } else { geom::tool::silhouette::Tilt::Toward };
         crate::pose::refine_on_silhouette_tilted(pose, (rgb, (w, h), k), tilt)
     } else {
         pose
@@ -241,7 +229,7 @@ pub fn correct_with(
     let (r, t) = pose.rt();
     let own = tilt_of(cfg, &r, &t);
     let size = rule.blend * read.tilt.abs() + (1.0 - rule.blend) * own.abs();
-    let (r, t) = geom::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
+    let (r, t) = geom::tool::silhouette::with_tilt(&r, &t, cfg.centre_z_mm, size * own.signum()).unwrap_or((r, t));
     let mut t = depth_to.map_or(t, |z| at_depth(cfg, &r, &t, z));
     for _ in 0..rule.depth_reads {
         let Some(z) = moved(read_on(&frame, &r, &t).and_then(|x| x.depth), &r, &t) else { break };

@@ -29,12 +29,9 @@ pub enum Refine {
 /// tool, or a neighbouring start converges better, nothing after it recovers. So where
 /// the silhouette refinement of the first start fits poorly ([`fit_score`] under
 /// `accept`), the later passes and the refinement also run from the next best cells
-/// `starts.sep_px` apart, and the best fit is kept (then the tilt reader reads it).
-/// Measured with the `train` example `pose_hyp` (chosen on the seed-42 test split, 913
-/// frames): ADD-S 80.7 % with one start, 83.0 % with four always, 82.9 % with four
-/// where the first scores under 1 (a third of the frames), 83.5 % voting among the
-/// four readers' poses (a reading per start, not kept for its cost), 88.2 % if the
-/// right one of six were known. With a verifier ([`PoseModel::with_verifier`]) its
+/// `starts.sep_px` apart, and the best fit is kept (then the tilt reader reads it;
+/// chosen on the tool renders' own test split: docs/experiments.md,
+/// "planner::pose::MultiStart"). With a verifier ([`PoseModel::with_verifier`]) its
 /// logit on each start's refined pose joins the fit score ([`Verified`]), and six starts
 /// are tried ([`STARTS`]). [`Refine::Silhouette`] only.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,10 +47,8 @@ pub struct MultiStart {
 }
 
 /// [`MultiStart::verified`]: each start's refined pose scored `fit_score + weight *
-/// logit`, the first kept alone where that is at least `accept`. Chosen on the seed-42
-/// test split (`pose_hyp`, VERIFY_ON=refined, four starts): 84.2 % with weight 1 and
-/// accept 2, the other starts run on 28.6 % of the frames (the fit score alone: 82.9 % on
-/// 31.1 %); with six starts 84.4 %.
+/// logit`, the first kept alone where that is at least `accept` (chosen as
+/// [`MultiStart`]'s settings are).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Verified {
     /// The logit's weight.
@@ -72,18 +67,15 @@ impl Default for MultiStart {
     }
 }
 
-/// How many starts [`MultiStart::default`] tries (`--starts`' default): six, chosen with
-/// the verifier on the seed-42 test split (84.4 % against 84.2 % with four; without the
-/// verifier six scored 82.8 % against 82.9 %).
+/// How many starts [`MultiStart::default`] tries (`--starts`' default), chosen with the
+/// verifier as [`MultiStart`]'s settings are.
 pub const STARTS: u32 = 6;
 
 /// How well a refined pose fits the frame, to choose among starts: the stations that
 /// found a pair of edges over 20, less twice their mean misfit in pixels (at most 9), plus
-/// the network's objectness at the last pass; minus infinity where nothing was refined.
-/// (On the seed-42 split, against 83.0 % with four starts always: 82.7 % without the
-/// objectness, 82.4 % with the station count weighted twice, 81.2 % with the misfit
-/// alone, 80.9 % with the objectness alone.)
-pub fn fit_score(score: f32, fit: Option<&geom::silhouette::Refined>) -> f64 {
+/// the network's objectness at the last pass; minus infinity where nothing was refined
+/// (its terms chosen as [`MultiStart`]'s settings are).
+pub fn fit_score(score: f32, fit: Option<&geom::tool::silhouette::Refined>) -> f64 {
     fit.map_or(f64::NEG_INFINITY, |f| f.measured as f64 / 20.0 - 2.0 * f.misfit.min(9.0) + f64::from(score))
 }
 
@@ -107,7 +99,7 @@ pub type Verifier = (TiltConfig, TiltCpu);
 
 /// The `verifier`'s logit that `pose` is right in `frame` (intrinsics `k`); 0 where it
 /// cannot cut a strip on it (seen end-on), so that the fit score alone decides.
-pub fn verdict((cfg, net): &Verifier, frame: &geom::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
+pub fn verdict((cfg, net): &Verifier, frame: &geom::tool::silhouette::Frame, k: [f64; 4], pose: &Pose) -> f64 {
     let (r, t) = pose.rt();
     net.read(cfg, (frame, k), (&r, &t)).and_then(|x| x.verify).unwrap_or(0.0)
 }
@@ -158,8 +150,8 @@ fn refine_start(
     device: &Device,
 ) -> (f64, Pose, Pose) {
     let p = net.follow(cfg, (rgb, size, k), cfg.passes, c, device);
-    let (a, f) = models::pose::refine_on_silhouette_fit(p, (rgb, size, k), geom::silhouette::Tilt::Either);
-    let frame = geom::silhouette::Frame { rgb, width: size.0, height: size.1 };
+    let (a, f) = models::pose::refine_on_silhouette_fit(p, (rgb, size, k), geom::tool::silhouette::Tilt::Either);
+    let frame = geom::tool::silhouette::Frame { rgb, width: size.0, height: size.1 };
     let logit = judge.map_or(0.0, |(v, weight)| weight * verdict(v, &frame, k, &a));
     (fit_score(a.score, f.as_ref()) + logit, p, a)
 }
@@ -329,9 +321,11 @@ impl PoseModel {
                     None => pose,
                 }
             }
-            Refine::SilhouetteDown => {
-                models::pose::refine_on_silhouette_tilted(estimate(), (rgb, (w, h), k), geom::silhouette::Tilt::Away)
-            }
+            Refine::SilhouetteDown => models::pose::refine_on_silhouette_tilted(
+                estimate(),
+                (rgb, (w, h), k),
+                geom::tool::silhouette::Tilt::Away,
+            ),
             Refine::None => estimate(),
         })
     }
@@ -446,7 +440,7 @@ mod tests {
 
     #[test]
     fn a_fit_scores_higher_with_more_stations_a_smaller_misfit_and_a_surer_network() {
-        let fit = |measured: usize, misfit: f64| geom::silhouette::Refined {
+        let fit = |measured: usize, misfit: f64| geom::tool::silhouette::Refined {
             r: nalgebra::Matrix3::identity(),
             t: nalgebra::Vector3::new(0.0, 0.0, 400.0),
             ratio: 1.0,

@@ -38,21 +38,10 @@ pub fn tool_model() -> ToolModel {
     let mut faces: Vec<[u32; 3]> = Vec::new();
     let mut parts = Vec::new();
     // Lathe profile (z, r): rounded handle, a collar, the shaft.
-    let profile: [(f64, f64, Part); 13] = [
-        (0.5, 5.0, Part::Handle),
-        (2.0, 9.0, Part::Handle),
-        (5.0, 11.0, Part::Handle),
-        (30.0, 12.5, Part::Handle),
-        (60.0, 13.0, Part::Handle),
-        (85.0, 11.5, Part::Handle),
-        (96.0, 8.0, Part::Handle),
-        (100.0, 5.0, Part::Handle),
-        (100.5, 2.4, Part::Shaft),
-        (120.0, 2.2, Part::Shaft),
-        (134.0, 2.0, Part::Shaft),
-        (137.0, 1.6, Part::Shaft),
-        (138.0, 1.2, Part::Shaft),
-    ];
+    let profile: [(f64, f64, Part); 13] = std::array::from_fn(|k| {
+        let (z, r) = geom::tool::PROFILE[k];
+        (z, r, if k < geom::tool::SHAFT_FROM { Part::Handle } else { Part::Shaft })
+    });
     // Pole at the handle's end.
     v.push([0.0, 0.0, 0.0]);
     n.push([0.0, 0.0, -1.0]);

@@ -182,7 +182,7 @@ pub struct Common {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum PoseRefine {
     /// The pose refined on the silhouette of the tool's handle and shaft (its depth,
-    /// position along the axis and tilt; `geom::silhouette`).
+    /// position along the axis and tilt; `geom::tool::silhouette`).
     #[default]
     Silhouette,
     /// The same with the tool pointing away from the camera, its tip below its handle (a
@@ -206,7 +206,7 @@ impl From<PoseRefine> for planner::pose::Refine {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum RollFrom {
     /// The hook's shape on the frame's foreground against the video's `sole.png` (the
-    /// still camera's view without the tool; `geom::roll`).
+    /// still camera's view without the tool; `geom::tool::roll`).
     #[default]
     Foreground,
     /// The pose model's own roll.
@@ -218,7 +218,7 @@ pub enum RollFrom {
 pub enum PinTip {
     /// On the sole: where the camera ray through the tip's image meets the plane of the
     /// waypoints (the expert is cutting the burr), the tool then turned about it to fit
-    /// the whole handle to the foreground (`geom::roll::pin`; needs `--roll foreground`).
+    /// the whole handle to the foreground (`geom::tool::roll::pin`; needs `--roll foreground`).
     #[default]
     Plane,
     /// Where the pose model (and its refinements) put it.

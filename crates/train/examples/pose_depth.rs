@@ -36,7 +36,7 @@ fn main() {
         }
         let (rgb, size, r, t) = train::pose::read_frame(im).expect("frame");
         let (r, t) = (Matrix3::from_fn(|i, j| r[i][j]), Vector3::from(t));
-        let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+        let frame = geom::tool::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
         let (net, a) =
             planner::pose::judge_starts(&pnet, &pcfg, (&rgb, size, im.k), starts, verifier.as_ref(), &device);
         let (ra, ta) = a.rt();
@@ -70,7 +70,8 @@ fn main() {
         let (rn, tn) = net.rt();
         let nc = tnet.correct(&tcfg, net, (&rgb, size, im.k), models::tilt::TiltRule::default());
         let (rnc, tnc) = nc.rt();
-        let (_, fit) = models::pose::refine_on_silhouette_fit(net, (&rgb, size, im.k), geom::silhouette::Tilt::Either);
+        let (_, fit) =
+            models::pose::refine_on_silhouette_fit(net, (&rgb, size, im.k), geom::tool::silhouette::Tilt::Either);
         let fit = fit.map_or("nan,nan,nan,nan".to_string(), |f| {
             format!("{},{:.3},{:.4},{:.4}", f.measured, f.misfit, f.ratio, f.stretch)
         });

@@ -68,7 +68,7 @@ fn main() {
         let (rp, tp) = p.rt();
         // The reading averaged with the one on the strip mirrored across the axis (the
         // tilt unchanged; the reader trained with such mirrors).
-        let both = |frame: &geom::silhouette::Frame, rr: &Matrix3<f64>, tt: &Vector3<f64>| {
+        let both = |frame: &geom::tool::silhouette::Frame, rr: &Matrix3<f64>, tt: &Vector3<f64>| {
             let mut s = models::tilt::strip(&tcfg, frame, im.k, rr, tt, models::tilt::Jitter::default())?;
             let a = tnet.forward(&s, tcfg.strip)?;
             let [w, h] = tcfg.strip;
@@ -91,14 +91,14 @@ fn main() {
         let (c_true, c_p) = (r * m + t, rp * m + tp);
         let truth_tilt = models::tilt::tilt_of(&tcfg, &r, &t);
         let own_tilt = models::tilt::tilt_of(&tcfg, &rp, &tp);
-        let tt = geom::silhouette::with_tilt(&rp, &tp, tcfg.centre_z_mm, truth_tilt).unwrap_or((rp, tp));
+        let tt = geom::tool::silhouette::with_tilt(&rp, &tp, tcfg.centre_z_mm, truth_tilt).unwrap_or((rp, tp));
         let c_tt = tt.0 * m + tt.1;
         let c_depth = c_p * (c_true.z / c_p.z);
         let ctt_depth = c_tt * (c_true.z / c_tt.z);
         let az: Vector3<f64> = r.column(2).into();
-        let r_axis = geom::silhouette::with_axis(&rp, &az);
+        let r_axis = geom::tool::silhouette::with_axis(&rp, &az);
         // The true axis's image direction with the pose's own tilt kept.
-        let r_img = geom::silhouette::with_tilt(&r_axis, &tp, tcfg.centre_z_mm, own_tilt).map_or(r_axis, |x| x.0);
+        let r_img = geom::tool::silhouette::with_tilt(&r_axis, &tp, tcfg.centre_z_mm, own_tilt).map_or(r_axis, |x| x.0);
         let res = [
             good(&rp, &c_p),
             good(&tt.0, &c_tt),
@@ -117,7 +117,7 @@ fn main() {
             }
         }
         if tcfg.depth {
-            let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+            let frame = geom::tool::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
             let rule = models::tilt::TiltRule { depth_min: f64::INFINITY, depth_reads: 0, ..Default::default() };
             let q0 = tnet.correct(&tcfg, a, (&rgb, size, im.k), rule);
             for (j, &n_it) in iters.iter().enumerate() {
@@ -136,9 +136,9 @@ fn main() {
                 // And the silhouette refinement again from there, with the pose's sign.
                 let moved = models::pose::Pose::from_rt(q0.score, &rq, &tq);
                 let sign = if models::tilt::tilt_of(&tcfg, &rq, &tq) > 0.0 {
-                    geom::silhouette::Tilt::Away
+                    geom::tool::silhouette::Tilt::Away
                 } else {
-                    geom::silhouette::Tilt::Toward
+                    geom::tool::silhouette::Tilt::Toward
                 };
                 let f = models::pose::refine_on_silhouette_tilted(moved, (&rgb, size, im.k), sign);
                 let (rf, tf) = f.rt();
@@ -189,7 +189,7 @@ fn main() {
             };
             fails[why] += 1;
             if std::env::var("VERBOSE").is_ok() {
-                let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+                let frame = geom::tool::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
                 let (ra, ta) = a.rt();
                 let axis = |r: &Matrix3<f64>, t: &Vector3<f64>| models::tilt::axis_point(&tcfg, r, t).z;
                 let d_true = (axis(&r, &t) / axis(&ra, &ta)).ln();

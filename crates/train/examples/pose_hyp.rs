@@ -71,7 +71,8 @@ fn main() {
             let centre = rp * m + tp;
             for f in std::iter::once(1.0).chain(depths.iter().copied()) {
                 let p = models::pose::Pose::from_rt(p.score, &rp, &(centre * f - rp * m));
-                let (a, f) = models::pose::refine_on_silhouette_fit(p, (&rgb, size, k), geom::silhouette::Tilt::Either);
+                let (a, f) =
+                    models::pose::refine_on_silhouette_fit(p, (&rgb, size, k), geom::tool::silhouette::Tilt::Either);
                 fins.push(tnet.correct(&tcfg, a, (&rgb, size, k), models::tilt::TiltRule::default()));
                 refined.push(a);
                 fits.push((planner::pose::fit_score(a.score, f.as_ref()), a.score, f));
@@ -95,7 +96,7 @@ fn main() {
         by_fit += usize::from(ok[best(&|i| (fits[i].0, 0.0))]);
         let verdicts: Vec<f64> = match &verifier {
             Some(v) => {
-                let frame = geom::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
+                let frame = geom::tool::silhouette::Frame { rgb: &rgb, width: size.0, height: size.1 };
                 let judged = if on_refined { &refined } else { &fins };
                 judged.iter().map(|p| planner::pose::verdict(v, &frame, k, p)).collect()
             }

@@ -1,11 +1,11 @@
-//! Probe: the network's pose refined on the handle's silhouette (`geom::silhouette`),
+//! Probe: the network's pose refined on the handle's silhouette (`geom::tool::silhouette`),
 //! against the network alone, and with parts of the truth put in (the depth, the axis).
 //! Prints ADD-S @ 0.1 d and where the error is.
 //!   cargo run --release -p train --example pose_width -- RECIPE WEIGHTS.bpk BOP_DIR [N [SPLIT]]
 mod probe;
 
 use burn::tensor::Device;
-use geom::silhouette::{Frame, Lathe};
+use geom::tool::silhouette::{Frame, Lathe};
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 fn main() {
@@ -15,7 +15,7 @@ fn main() {
     let items = formats::bop::read_split(dir, split).expect("split");
     let verts = obj.scoring_vertices();
     let m = Vector3::from(cfg.object.centre_mm.map(f64::from));
-    let lathe = Lathe { profile: &models::pose::TOOL_LATHE, beyond_mm: models::pose::TOOL_BEYOND_MM };
+    let lathe = Lathe { profile: models::pose::TOOL_LATHE, beyond_mm: models::pose::TOOL_BEYOND_MM };
     let names = ["network", "refined", "network, true depth", "refined, true axis", "refined, true rotation"];
     let (mut count, mut ok, mut refused) = (0usize, [0usize; 5], 0usize);
     let (mut dz0, mut dz1, mut ax0, mut ax1, mut tilt, mut inimg, mut ms) =
@@ -36,18 +36,25 @@ fn main() {
         let tp = Vector3::from(p.t);
         let frame = Frame { rgb: &rgb, width: size.0, height: size.1 };
         let t1 = std::time::Instant::now();
-        let mut fit =
-            geom::silhouette::refine_pose(&frame, &lathe, &rp, &tp, im.k, 50.0, geom::silhouette::Tilt::Either);
+        let mut fit = geom::tool::silhouette::refine_pose(
+            &frame,
+            &lathe,
+            &rp,
+            &tp,
+            im.k,
+            50.0,
+            geom::tool::silhouette::Tilt::Either,
+        );
         for _ in 1..std::env::var("ITERS").ok().and_then(|s| s.parse().ok()).unwrap_or(1) {
             if let Some(f) = fit {
-                fit = geom::silhouette::refine_pose(
+                fit = geom::tool::silhouette::refine_pose(
                     &frame,
                     &lathe,
                     &f.r,
                     &f.t,
                     im.k,
                     50.0,
-                    geom::silhouette::Tilt::Either,
+                    geom::tool::silhouette::Tilt::Either,
                 )
                 .or(Some(f));
             }
@@ -97,7 +104,7 @@ fn main() {
         }
         mag.push((t1.abs() - t0.abs()).to_degrees().abs());
         let c_depth = c_pred * (c_true.z / c_pred.z);
-        let r_axis = geom::silhouette::with_axis(&rn, &az);
+        let r_axis = geom::tool::silhouette::with_axis(&rn, &az);
         let cands = [(rp, c_pred), (rn, c_new), (rp, c_depth), (r_axis, c_new), (r, c_new)];
         for (j, (rr, c)) in cands.iter().enumerate() {
             let (_, adds) = geom::frames::add_errors(&verts, (&r, &t), (rr, &(c - rr * m)));

@@ -4,7 +4,7 @@
 //! its size (the tilt set to a blend of the reader's and the refinement's).
 //!   cargo run --release -p train --example tilt_rules -- POSE_DIR TILT_DIR BOP_DIR [SPLIT [N]]
 use burn::tensor::Device;
-use geom::silhouette::{Frame, Tilt};
+use geom::tool::silhouette::{Frame, Tilt};
 use models::pose::Pose;
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
@@ -92,7 +92,7 @@ fn main() {
             let tb_tilt = models::tilt::tilt_of(&tcfg, &rb, &tb);
             for (ai, &al) in alphas.iter().enumerate() {
                 let mag = al * read.tilt.abs() + (1.0 - al) * tb_tilt.abs();
-                let p = geom::silhouette::with_tilt(&rb, &tb, tcfg.centre_z_mm, mag * tb_tilt.signum())
+                let p = geom::tool::silhouette::with_tilt(&rb, &tb, tcfg.centre_z_mm, mag * tb_tilt.signum())
                     .map_or(b, |(rr, tt)| Pose::from_rt(b.score, &rr, &tt));
                 ok_blend[mi][ai] += ok(&p);
             }

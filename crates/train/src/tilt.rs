@@ -34,7 +34,7 @@ use burn::module::Module;
 use burn::tensor::activation::log_sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 use formats::bop::SplitImage;
-use geom::silhouette::Frame;
+use geom::tool::silhouette::Frame;
 use models::tilt::{Jitter, TiltConfig, TiltNet};
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 use rand::RngExt;

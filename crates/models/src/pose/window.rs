@@ -225,9 +225,8 @@ pub(super) fn run_window(
 
 /// What one pass reads: the pose (the keypoints' rotation, where there is a keypoint head,
 /// on the translation head's centre) and the centre (camera frame, mm) the next window
-/// sits on. That is the translation head's: measured on held-out renders it is several
-/// times closer than the PnP centre, whose depth a few pixels of keypoint error along a
-/// nearly straight tool throw far off.
+/// sits on. That is the translation head's: closer than the PnP centre, whose depth a few
+/// pixels of keypoint error along a nearly straight tool throw far off.
 pub(super) fn read_pass(cfg: &PoseConfig, out: &PoseOutput, kw: [f32; 4]) -> (Pose, [f64; 3]) {
     let heads = PoseNet::decode(out, 0, kw, cfg.input[0], &cfg.object);
     let centre = heads.centre(&cfg.object);

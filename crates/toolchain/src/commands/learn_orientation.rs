@@ -81,9 +81,8 @@ fn frame_files(dir: &Path, truth: Option<&DemoTruth>, scratch: &Path) -> anyhow:
 }
 
 /// A pixel is the tool's (or the hand's) where a channel differs from `sole.png` by more
-/// than this: 90 % of the differences over whole frames of `gen-demos --seed 42` are 9 or
-/// less (the sensor's noise); at 25 the hook lost pixels where it crosses the light table
-/// and its roll flipped in more frames (seeds 7 and 8, see docs/results/pose.md).
+/// than this: just above the sensor's noise, below where the hook loses pixels over the
+/// light table (docs/experiments.md, "learn-orientation's FOREGROUND_THRESHOLD").
 const FOREGROUND_THRESHOLD: u8 = 12;
 
 /// The vision module that plans each video's sole: the bundled templates, the

@@ -22,8 +22,7 @@
 //! end (`RadiusTable::slanted`, at the start's slant and at each sign's).
 //!
 //! Model-based trackers read edges along the normals of a projected model the same way
-//! (RAPiD and its successors). Measured on the tool renders' validation split with the
-//! network's poses (crates/train/examples/pose_width.rs): see `models::pose`.
+//! (RAPiD and its successors).
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector2, Vector3};
 
@@ -78,8 +77,8 @@ const BEYOND_MM: f64 = 20.0;
 const CAP_PX: f64 = 3.0;
 /// What a station costs with no pair of edges where the body is (hidden, or its edges
 /// too faint), pixels: less than a wrong width, or the fit would shrink the body to the
-/// stations that found it and tilt it too steeply (measured on the validation renders:
-/// with half the cap for both kinds of miss, ADD-S 59.9 % against 63.3 % with these).
+/// stations that found it and tilt it too steeply (docs/experiments.md,
+/// "geom::tool::silhouette::MISSED_PX").
 const MISSED_PX: f64 = CAP_PX / 3.0;
 /// Least stations with a pair of edges for a fit.
 const MIN_MEASURED: usize = 6;

@@ -618,7 +618,8 @@ fn a_config_file_sets_the_stages_and_the_flags_override_it() {
 /// values named (so the test holds whatever the defaults are), on Otsu's mask (so it
 /// holds whatever the shipped network is). On the seed-100 test split (`gen-soles --n
 /// 1000 --seed 100`), photo 2807 (scene 935, brighter light; 2 burrs in the truth) keeps
-/// a band of shadow beside the sole: 3 burrs with neither band, 1 with either trim.
+/// a band of shadow beside the sole: 3 burrs with neither band, 1 with either trim; the
+/// burr filters' flags change the count too.
 #[test]
 fn each_mask_stage_flag_changes_the_plan_of_a_named_photo() {
     let dir = tempfile::tempdir().unwrap();
@@ -638,6 +639,11 @@ fn each_mask_stage_flag_changes_the_plan_of_a_named_photo() {
     assert_ne!(burrs("keep", "trim"), neither, "--colour-band trim");
     // The watershed moves the outline on every photo: the template's fit changes.
     assert_ne!(plan_of(&["--edges", "none"]).poa, plan_of(&["--edges", "watershed"]).poa);
+    // Of its three burrs (with neither band) two are under 6 px high, and none has a rim
+    // 20 times the background's gradient.
+    let count = |flag: &str, value: &str| plan_of(&[flag, value]).burrs.len();
+    assert_eq!((count("--min-burr-px", "2"), count("--min-burr-px", "6")), (3, 1), "--min-burr-px");
+    assert_eq!((count("--rim-evidence", "2"), count("--rim-evidence", "20")), (3, 0), "--rim-evidence");
 }
 
 /// Issue 41: the default pipeline's plans of eight fixed photos (gen-soles seed 100,

@@ -14,7 +14,7 @@ use formats::io::read_json;
 use formats::truth::Truth;
 use geom::{Mask, Point, distance, raster};
 use nalgebra::Vector3;
-use planner::pipeline::{Plan, Planner, Waypoint};
+use planner::pipeline::{Plan, Planner, Segmentation, Waypoint};
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{Value, json};
@@ -146,9 +146,11 @@ pub(crate) fn rgb(path: &Path) -> Result<(Vec<u8>, u32, u32), EvalError> {
 /// mask.
 fn segment(planner: &Planner, path: &Path) -> Result<Mask, EvalError> {
     let (c, w, h) = rgb(path)?;
-    let raw = match &planner.model {
-        Some(m) => m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw,
-        None => planner.segmenter.raw(&geom::threshold::rgb_to_grey(&c), w, h),
+    let raw = match &planner.segmentation {
+        Segmentation::Learned(m) => {
+            m.predict(&c, w, h).map_err(|e| EvalError::Invalid(format!("{}: {e}", path.display())))?.raw
+        }
+        Segmentation::Classic(s) => s.raw(&geom::threshold::rgb_to_grey(&c), w, h),
     };
     Ok(planner.sole_mask(&raw, &c, 3).unwrap_or_else(|_| planner::segment::clean_up(&raw)))
 }

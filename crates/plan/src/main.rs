@@ -348,7 +348,9 @@ fn setup(cli: &Setup, camera: geom::Camera) -> anyhow::Result<Planner> {
 
     let mut planner = Planner::new(templates, camera);
     cfg.apply(&mut planner);
-    planner.model = seg;
+    if let Some(m) = seg {
+        planner.segmentation = planner::pipeline::Segmentation::Learned(m);
+    }
     if let Some(m) = p2p {
         planner.reconstruct = planner::pipeline::Reconstruct::Pix2pix(m);
     }

@@ -109,7 +109,7 @@ async fn shutdown() {
 async fn health(State(s): State<Arc<Service>>) -> Response {
     let body = serde_json::json!({
         "status": "ok",
-        "model": s.planner.model.is_some(),
+        "model": matches!(s.planner.segmentation, planner::pipeline::Segmentation::Learned(_)),
         "templates": s.planner.library.templates.len(),
         "camera": [s.planner.camera.width, s.planner.camera.height],
         "load_ms": s.load_ms,

@@ -35,7 +35,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         } else {
             let rgb = formats::image::read_png(&data.join("images/test").join(&img.file_name))?.into_rgb();
             let grey = geom::threshold::rgb_to_grey(&rgb);
-            let raw = planner.segmenter.raw(&grey, img.width, img.height);
+            let raw = match &planner.segmentation {
+                planner::pipeline::Segmentation::Classic(s) => s.raw(&grey, img.width, img.height),
+                planner::pipeline::Segmentation::Learned(_) => unreachable!("the example plans classically"),
+            };
             planner.sole_mask(&raw, &rgb, 3)?
         };
         let mask = planner.reconstruct(seen)?;

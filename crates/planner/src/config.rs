@@ -128,10 +128,13 @@ impl PlannerConfig {
         Segmenter::from_name(name).unwrap_or(Segmenter::Otsu)
     }
 
-    /// Sets `planner`'s stages and thresholds from this configuration. The models
-    /// (`planner.model`, a Pix2Pix `planner.reconstruct`) are the caller's to load.
+    /// Sets `planner`'s stages and thresholds from this configuration. The models (a
+    /// learned `planner.segmentation`, a Pix2Pix `planner.reconstruct`) are the caller's
+    /// to load.
     pub fn apply(&self, planner: &mut Planner) {
-        planner.segmenter = self.classic_segmenter();
+        if self.segmenter != SegmenterKind::Model {
+            planner.segmentation = crate::pipeline::Segmentation::Classic(self.classic_segmenter());
+        }
         match self.reconstruct {
             ReconstructKind::None => planner.reconstruct = Reconstruct::None,
             ReconstructKind::Closing | ReconstructKind::Pix2pix => {}

@@ -82,6 +82,19 @@ pub const EDGE_BAND: geom::watershed::Band = geom::watershed::Band { inside_px: 
 /// over 400 mm, pixels a millimetre on the working plane.
 pub const REFERENCE_PX_PER_MM: f64 = 615.0 / 400.0;
 
+/// The class probability at which the network's class alone picks the template; below
+/// it every template is tried, as without a network.
+pub const CLASS_CONFIDENCE: f64 = 0.9;
+
+/// The material check's share: a burr's median grey must lie within this share of the way
+/// from the sole's median grey to the background's (a shadow or a screw head lies
+/// farther).
+pub const MATERIAL_SHARE: f64 = 0.4;
+
+/// Nominal spacing of the outline points the NURBS interpolates, pixels (every third
+/// pixel of the traced outline: a smooth curve through the sub-pixel wobble).
+pub const FIT_SPACING_PX: f64 = 3.0;
+
 /// [`EDGE_BAND`] in pixels of `camera`: the same millimetres on the working plane
 /// (exactly [`EDGE_BAND`] on the default camera).
 pub fn edge_band_of(camera: &Camera) -> geom::watershed::Band {
@@ -100,10 +113,8 @@ pub struct Planner {
     /// is warped to the ideal pinhole's image first, so the templates, the network and
     /// the millimetres see pinhole geometry; a plan's pixels are then the ideal image's.
     pub lens: Option<std::sync::Arc<geom::lens::Lens>>,
-    /// Classic segmentation (used when `model` is `None`).
-    pub segmenter: Segmenter,
-    /// The learned segmenter: mask, class (which then chooses the template), KP1, KP2.
-    pub model: Option<std::sync::Arc<SegModel>>,
+    /// How the photo is segmented.
+    pub segmentation: Segmentation,
     /// The class probability above which the model's class alone picks the template.
     pub class_confidence: f64,
     /// Occluded-profile reconstruction.
@@ -150,23 +161,31 @@ impl Planner {
             library: Library::new(templates),
             camera: camera.ideal(),
             lens,
-            segmenter: Segmenter::Otsu,
-            model: None,
-            class_confidence: 0.9,
+            segmentation: Segmentation::Classic(Segmenter::Otsu),
+            class_confidence: CLASS_CONFIDENCE,
             reconstruct: Reconstruct::Closing(closing_px),
             matching: MatchConfig::default(),
             burrs: BurrConfig::default(),
             step_mm: 1.0,
             order: Order::Contour,
-            fit_spacing_px: 3.0,
+            fit_spacing_px: FIT_SPACING_PX,
             tool_rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
-            material_check: Some(0.4),
+            material_check: Some(MATERIAL_SHARE),
             shadow_check: true,
             rim_evidence: Some(RIM_EVIDENCE),
             mask_stages: MaskStage::DEFAULT.to_vec(),
             pix2pix_min_fill_mm2: PIX2PIX_MIN_FILL_MM2,
         }
     }
+}
+
+/// How the planner segments a photo.
+#[derive(Debug, Clone)]
+pub enum Segmentation {
+    /// A classic threshold of the grey image: a mask, no class.
+    Classic(Segmenter),
+    /// The learned segmenter: mask, class (which then chooses the template), KP1, KP2.
+    Learned(std::sync::Arc<SegModel>),
 }
 
 /// A refinement of the segmented mask ([`Planner::sole_mask`] runs them in the order
@@ -475,24 +494,28 @@ impl Planner {
         Ok(std::borrow::Cow::Owned(lens.image(image, channels)))
     }
 
-    /// Plans from a grey image.
+    /// Plans from a grey image (the learned segmenter reads it as a colour photo of three
+    /// equal channels).
     pub fn plan_grey(&self, grey: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
+        let Segmentation::Classic(segmenter) = &self.segmentation else {
+            let rgb: Vec<u8> = grey.iter().flat_map(|&g| [g, g, g]).collect();
+            return self.plan_rgb(&rgb, width, height);
+        };
         let grey = self.undistort(grey, 1, (width, height))?;
-        self.plan_classic(&grey, &grey, 1, width, height)
+        self.plan_classic(segmenter, &grey, (&grey, 1), (width, height))
     }
 
-    /// Classic segmentation of `grey`, the edges refined on `image` (`channels` values a
-    /// pixel: the grey image itself or the colour one).
+    /// `segmenter`'s segmentation of `grey`, the edges refined on `image` (its values and
+    /// how many a pixel: the grey image itself or the colour one).
     fn plan_classic(
         &self,
+        segmenter: &Segmenter,
         grey: &[u8],
-        image: &[u8],
-        channels: usize,
-        width: u32,
-        height: u32,
+        (image, channels): (&[u8], usize),
+        (width, height): (u32, u32),
     ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
-        let mask = self.sole_mask(&self.segmenter.raw(grey, width, height), image, channels)?;
+        let mask = self.sole_mask(&segmenter.raw(grey, width, height), image, channels)?;
         self.plan_segmented(mask, None, None, grey, (image, channels), t0)
     }
 
@@ -534,14 +557,16 @@ impl Planner {
         Ok(plan)
     }
 
-    /// Plans from an interleaved RGB image: with the learned segmenter when there is
-    /// one (its class picks the template where the library has it), else classically
-    /// from the grey image.
+    /// Plans from an interleaved RGB image: with the learned segmenter (its class picks the
+    /// template where the library has it), or classically from the grey image.
     pub fn plan_rgb(&self, rgb: &[u8], width: u32, height: u32) -> Result<Plan, PlanError> {
         let rgb = &*self.undistort(rgb, 3, (width, height))?;
         let grey = geom::threshold::rgb_to_grey(rgb);
         check_contrast(&grey)?;
-        let Some(model) = &self.model else { return self.plan_classic(&grey, rgb, 3, width, height) };
+        let model = match &self.segmentation {
+            Segmentation::Learned(model) => model,
+            Segmentation::Classic(s) => return self.plan_classic(s, &grey, (rgb, 3), (width, height)),
+        };
         let t0 = Instant::now();
         let pred = model.predict(rgb, width, height)?;
         let mask = self.sole_mask(&pred.raw, rgb, 3)?;

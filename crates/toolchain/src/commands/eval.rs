@@ -113,7 +113,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let camera = formats::camera::read_camera(&data.join("camera.json"), None)?;
     let mut planner = Planner::new(templates, camera);
     cfg.apply(&mut planner);
-    planner.model = model.clone();
+    if let Some(m) = &model {
+        planner.segmentation = planner::pipeline::Segmentation::Learned(m.clone());
+    }
     if cfg.reconstruct == ReconstructKind::Pix2pix {
         let p2p = folder("pix2pix")?;
         planner.reconstruct = Reconstruct::Pix2pix(std::sync::Arc::new(

@@ -94,7 +94,7 @@ fn vision_module(flag: Option<&Path>, camera: geom::Camera) -> anyhow::Result<Pl
     let seg = checkpoints.model("seg")?;
     let m = planner::model::SegModel::load(&seg)
         .with_context(|| format!("loading the segmentation model from {}", seg.display()))?;
-    planner.model = Some(std::sync::Arc::new(m));
+    planner.segmentation = planner::pipeline::Segmentation::Learned(std::sync::Arc::new(m));
     let p2p = checkpoints.model("pix2pix")?;
     let m = planner::reconstruct::Pix2pixModel::load(&p2p)
         .with_context(|| format!("loading the pix2pix model from {}", p2p.display()))?;

@@ -89,6 +89,26 @@ pub use geom::frames::{frame, quaternion_wxyz};
 mod tests {
     use super::*;
 
+    /// Alg. 2 orders by the coordinate of the larger variance, increasing for a burr above
+    /// the rectangle's centre line and decreasing below it, whatever order the points
+    /// came in.
+    #[test]
+    fn alg2_sorts_by_the_wider_coordinate_in_the_burrs_direction() {
+        let bb = RotatedRect { center: Point::new(100.0, 100.0), length: 200.0, width: 80.0, angle: 0.0 };
+        // Points along x (spread 0-9 mm), shuffled.
+        let xs = [3.0, 0.0, 7.0, 1.0, 9.0, 5.0];
+        let pts: Vec<Vector3<f64>> = xs.iter().map(|&x| Vector3::new(x, 0.1 * x, 0.0)).collect();
+        let sorted = |order: Vec<usize>| order.iter().map(|&i| xs[i]).collect::<Vec<_>>();
+        // Above the centre line (image v smaller than the line's): increasing x.
+        let above = [Point::new(100.0, 50.0), Point::new(104.0, 52.0)];
+        assert_eq!(sorted(alg2_permutation(&pts, &bb, &above)), vec![0.0, 1.0, 3.0, 5.0, 7.0, 9.0]);
+        let below = [Point::new(100.0, 150.0), Point::new(104.0, 152.0)];
+        assert_eq!(sorted(alg2_permutation(&pts, &bb, &below)), vec![9.0, 7.0, 5.0, 3.0, 1.0, 0.0]);
+        // Spread along y instead: sorted by y.
+        let tall: Vec<Vector3<f64>> = xs.iter().map(|&y| Vector3::new(0.1 * y, y, 0.0)).collect();
+        assert_eq!(sorted(alg2_permutation(&tall, &bb, &above)), vec![0.0, 1.0, 3.0, 5.0, 7.0, 9.0]);
+    }
+
     #[test]
     fn frames_are_right_handed_and_point_out() {
         let up = Vector3::z();

@@ -28,6 +28,7 @@
 //! It takes about 3 ms a photo on one core (measurements: `docs/experiments.md`). The
 //! stage assumes a shadow keeps the plane's hue, which a coloured ambient breaks.
 
+use crate::integral::SummedArea;
 use crate::mask::Mask;
 use crate::shadow::{Disc, SECTORS};
 
@@ -198,8 +199,7 @@ fn sole_share_row(sole: &[usize], plane: &[usize], rgb: &impl Fn(usize) -> [f64;
 fn median2(v: &[[f64; 2]]) -> [f64; 2] {
     [0, 1].map(|i| {
         let mut c: Vec<f64> = v.iter().map(|x| x[i]).collect();
-        let mid = c.len() / 2;
-        *c.select_nth_unstable_by(mid, f64::total_cmp).1
+        crate::median::upper_median(&mut c, f64::total_cmp).unwrap_or(f64::NAN)
     })
 }
 
@@ -265,49 +265,41 @@ fn city_block(a: &[bool], w: usize, h: usize, beyond_set: bool) -> Vec<u16> {
     d
 }
 
-/// Sums and counts of the values a window's pixels have (some have none), by integral
-/// images.
+/// Sums and counts of the values a window's pixels have (some have none), by
+/// summed-area tables.
 struct Integral {
     w: usize,
-    h: usize,
-    sum: Vec<f64>,
-    count: Vec<u32>,
+    sum: SummedArea<f64>,
+    count: SummedArea<u32>,
 }
 
 impl Integral {
     fn new(w: usize, h: usize) -> Self {
-        Self { w, h, sum: vec![0.0; (w + 1) * (h + 1)], count: vec![0; (w + 1) * (h + 1)] }
+        Self { w, sum: SummedArea::new(w, h), count: SummedArea::new(w, h) }
     }
 
     /// Fills the integrals of the values `value(k)` of the window's pixels `k`.
     fn fill(&mut self, value: impl Fn(usize) -> Option<f64>) {
-        let w1 = self.w + 1;
-        for y in 0..self.h {
-            let (mut run, mut n) = (0.0, 0);
-            for x in 0..self.w {
-                if let Some(v) = value(y * self.w + x) {
-                    run += v;
-                    n += 1;
-                }
-                let i = (y + 1) * w1 + x + 1;
-                self.sum[i] = self.sum[i - w1] + run;
-                self.count[i] = self.count[i - w1] + n;
+        let w = self.w;
+        self.sum.fill_rows(|y, row| {
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = value(y * w + x).unwrap_or(0.0);
             }
-        }
+        });
+        self.count.fill_rows(|y, row| {
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = u32::from(value(y * w + x).is_some());
+            }
+        });
     }
 
     /// The mean of the values in the (2 r + 1) square round `(x, y)`, clipped to the
     /// window; `None` where it holds none.
     fn mean(&self, x: usize, y: usize, r: usize) -> Option<f64> {
-        let (xa, ya) = (x.saturating_sub(r), y.saturating_sub(r));
-        let (xb, yb) = ((x + r + 1).min(self.w), (y + r + 1).min(self.h));
-        let w1 = self.w + 1;
-        let n =
-            self.count[yb * w1 + xb] + self.count[ya * w1 + xa] - self.count[ya * w1 + xb] - self.count[yb * w1 + xa];
-        (n > 0).then(|| {
-            (self.sum[yb * w1 + xb] + self.sum[ya * w1 + xa] - self.sum[ya * w1 + xb] - self.sum[yb * w1 + xa])
-                / f64::from(n)
-        })
+        let (x, y, r) = (x as i64, y as i64, r as i64);
+        let (a, b) = ((x - r, y - r), (x + r + 1, y + r + 1));
+        let n = self.count.sum(a, b);
+        (n > 0).then(|| self.sum.sum(a, b) / f64::from(n))
     }
 }
 

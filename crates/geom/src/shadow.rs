@@ -28,6 +28,7 @@
 //! over an integral image of each candidate sole: 14 ms a photo median on one core (20 ms
 //! p90), the search for clamps 3 ms of it.
 
+use crate::integral::SummedArea;
 use crate::mask::Mask;
 use crate::morph;
 
@@ -109,42 +110,10 @@ pub struct Band {
     pub ratio: f64,
 }
 
-/// Counts of a box of a binary window, by an integral image.
-struct Integral {
-    w: usize,
-    h: usize,
-    sum: Vec<u32>,
-}
-
-impl Integral {
-    fn new(w: usize, h: usize) -> Self {
-        Self { w, h, sum: vec![0; (w + 1) * (h + 1)] }
-    }
-
-    /// Fills the sums of a window whose row `y` is `row(y, out)`.
-    fn fill(&mut self, mut row_of: impl FnMut(usize, &mut [bool])) {
-        let w1 = self.w + 1;
-        let mut row = vec![false; self.w];
-        for y in 0..self.h {
-            row_of(y, &mut row);
-            let mut run = 0;
-            for (x, &v) in row.iter().enumerate() {
-                run += u32::from(v);
-                self.sum[(y + 1) * w1 + x + 1] = self.sum[y * w1 + x + 1] + run;
-            }
-        }
-    }
-
-    /// The share of the box of radius `r` about `(x, y)` that is set; outside the window
-    /// counts as unset.
-    fn share(&self, x: i64, y: i64, r: i64) -> f64 {
-        let c = |v: i64, n: usize| v.clamp(0, n as i64) as usize;
-        let (x0, x1) = (c(x - r, self.w), c(x + r + 1, self.w));
-        let (y0, y1) = (c(y - r, self.h), c(y + r + 1, self.h));
-        let w1 = self.w + 1;
-        let s = self.sum[y1 * w1 + x1] + self.sum[y0 * w1 + x0] - self.sum[y0 * w1 + x1] - self.sum[y1 * w1 + x0];
-        f64::from(s) / ((2 * r + 1) * (2 * r + 1)) as f64
-    }
+/// The share of the box of radius `r` about `(x, y)` of a binary window (its table `t`)
+/// that is set; outside the window counts as unset.
+fn box_share_at(t: &SummedArea<u32>, x: i64, y: i64, r: i64) -> f64 {
+    f64::from(t.sum((x - r, y - r), (x + r + 1, y + r + 1))) / ((2 * r + 1) * (2 * r + 1)) as f64
 }
 
 /// One ring pixel: window position and index, brightness (the channels' sum), sector.
@@ -231,10 +200,10 @@ impl Ring {
         Some(Self { w, h, a, k: clamped, px })
     }
 
-    /// Row `y` of the trimmed mask in the window: a pixel of A stays where the pixel `d`
-    /// from it is in A or under a clamp.
-    fn trimmed_row(&self, d: [i64; 2], y: usize, out: &mut [bool]) {
-        out.fill(false);
+    /// Row `y` of the trimmed mask in the window (1 in, 0 out): a pixel of A stays where
+    /// the pixel `d` from it is in A or under a clamp.
+    fn trimmed_row(&self, d: [i64; 2], y: usize, out: &mut [u32]) {
+        out.fill(0);
         let py = y as i64 + d[1];
         if !(0..self.h as i64).contains(&py) || d[0].unsigned_abs() as usize >= self.w {
             return;
@@ -249,7 +218,7 @@ impl Ring {
             (&mut out[s..], &row[s..], &pa[..self.w - s], &pk[..self.w - s])
         };
         for (((o, &a), &b), &k) in out.iter_mut().zip(row).zip(pa).zip(pk) {
-            *o = a && (b || k);
+            *o = u32::from(a && (b || k));
         }
     }
 
@@ -263,7 +232,7 @@ impl Ring {
     }
 
     /// The model's residual for sole `s` (its integral `si`), shadow vector `d`, radius `r`.
-    fn residual(&self, trimmed: bool, si: &Integral, d: [i64; 2], r: i64) -> f64 {
+    fn residual(&self, trimmed: bool, si: &SummedArea<u32>, d: [i64; 2], r: i64) -> f64 {
         let mut sums = [Sums::default(); SECTORS];
         for p in &self.px {
             let t = &mut sums[p.sector];
@@ -273,7 +242,7 @@ impl Ring {
                 t.sole_v += p.v;
                 t.sole_vv += p.v * p.v;
             } else {
-                let g = si.share(p.x - d[0], p.y - d[1], r);
+                let g = box_share_at(si, p.x - d[0], p.y - d[1], r);
                 t.n += 1.0;
                 t.v += p.v;
                 t.g += g;
@@ -408,19 +377,21 @@ fn find_band_among(image: &[u8], channels: usize, mask: &Mask, discs: &[Disc]) -
     if ring.px.len() < MIN_RING_PX {
         return None;
     }
-    let with_clamps = |y: usize, row: &mut [bool]| {
+    let with_clamps = |y: usize, row: &mut [u32]| {
         for (o, &k) in row.iter_mut().zip(&ring.k[y * ring.w..(y + 1) * ring.w]) {
-            *o |= k;
+            *o |= u32::from(k);
         }
     };
-    let mut ai = Integral::new(ring.w, ring.h);
-    ai.fill(|y, row| {
-        row.copy_from_slice(&ring.a[y * ring.w..(y + 1) * ring.w]);
+    let mut ai = SummedArea::new(ring.w, ring.h);
+    ai.fill_rows(|y, row| {
+        for (o, &a) in row.iter_mut().zip(&ring.a[y * ring.w..(y + 1) * ring.w]) {
+            *o = u32::from(a);
+        }
         with_clamps(y, row);
     });
-    let mut ti = Integral::new(ring.w, ring.h);
+    let mut ti = SummedArea::new(ring.w, ring.h);
     let mut trimmed_residual = |d: [i64; 2], radii: std::ops::RangeInclusive<i64>| {
-        ti.fill(|y, row| {
+        ti.fill_rows(|y, row| {
             ring.trimmed_row(d, y, row);
             with_clamps(y, row);
         });
@@ -774,12 +745,12 @@ pub(crate) mod tests {
         let ring = Ring::new(&img, 3, &m, &[]).expect("a ring");
         let (x0, y0, _, _) = crate::watershed::window(&m, WINDOW_PAD).expect("a window");
         let (x0, y0) = (x0 as i64, y0 as i64);
-        let mut row = vec![false; ring.w];
+        let mut row = vec![0; ring.w];
         for d in [[0, 0], [4, 2], [-3, 5], [-6, -6], [10, 0], [0, -10]] {
             let whole = trim(&m, d);
             for y in 0..ring.h {
                 ring.trimmed_row(d, y, &mut row);
-                for (x, &v) in row.iter().enumerate() {
+                for (x, v) in row.iter().map(|&v| v == 1).enumerate() {
                     assert_eq!(v, whole.get(x as i64 + x0, y as i64 + y0), "{d:?} at {x} {y}");
                     assert_eq!(v, ring.in_trimmed(d, x as i64, y as i64, y * ring.w + x));
                 }

@@ -55,6 +55,21 @@ where
     (gx, gy)
 }
 
+/// The Sobel gradient's magnitude of `image` (`w` x `h`, `channels` interleaved values a
+/// pixel; the root of the summed squares over the channels) at `(x, y)`; `None` on the
+/// border.
+pub fn gradient_at(image: &[u8], (w, h): (usize, usize), channels: usize, x: usize, y: usize) -> Option<f64> {
+    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+        return None;
+    }
+    let mut sq = 0.0;
+    for c in 0..channels {
+        let (gx, gy) = sobel(|a, b| f64::from(image[(b * w + a) * channels + c]), x, y);
+        sq += gx * gx + gy * gy;
+    }
+    Some(sq.sqrt())
+}
+
 /// The mask's bounding box grown by `pad` on every side and clipped to the mask, as
 /// `(x0, y0, width, height)`; `None` for an empty mask or a window under 3 x 3 (no
 /// pixel with all its neighbours inside).

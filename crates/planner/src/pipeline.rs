@@ -286,12 +286,7 @@ pub struct Plan {
 
 /// Median of sampled grey values (0 for none).
 fn median(mut v: Vec<u8>) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let k = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable(k);
-    f64::from(*m)
+    geom::median::upper_median(&mut v, u8::cmp).map_or(0.0, f64::from)
 }
 
 /// Drops burrs whose grey is not the sole's (see [`Planner::material_check`]) and, in a
@@ -337,28 +332,8 @@ fn keep_seen_rims(plan: &mut Plan, image: &[u8], channels: usize, evidence: f64,
     });
 }
 
-/// The Sobel gradient's magnitude of `image` (`w` x `h`, `channels` interleaved values a
-/// pixel; the root of the summed squares over the channels) at `(x, y)`; `None` on the
-/// border.
-fn sobel_at(image: &[u8], (w, h): (usize, usize), channels: usize, x: usize, y: usize) -> Option<f64> {
-    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
-        return None;
-    }
-    let mut sq = 0.0;
-    for c in 0..channels {
-        let (gx, gy) = geom::watershed::sobel(|a, b| f64::from(image[(b * w + a) * channels + c]), x, y);
-        sq += gx * gx + gy * gy;
-    }
-    Some(sq.sqrt())
-}
-
 fn median_f64(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let k = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
-    Some(*m)
+    geom::median::upper_median(&mut v, f64::total_cmp)
 }
 
 /// The background the material checks compare with: every seventh pixel (row-major
@@ -378,7 +353,7 @@ fn background_gradient(bg: &[usize], size: (usize, usize), image: &[u8], channel
         return None;
     }
     let g = bg.iter().step_by(4).filter(|&&i| i < w * h);
-    median_f64(g.filter_map(|&i| sobel_at(image, (w, h), channels, i % w, i / w)).collect())
+    median_f64(g.filter_map(|&i| geom::watershed::gradient_at(image, (w, h), channels, i % w, i / w)).collect())
 }
 
 /// The edge strength at each rim pixel of a region of `mask`: a pixel of `pixels` with a
@@ -390,7 +365,7 @@ fn rim_strengths(mask: &Mask, pixels: &[(u32, u32)], image: &[u8], channels: usi
     if channels == 0 || image.len() != w * h * channels {
         return Vec::new();
     }
-    let grad = |x: usize, y: usize| sobel_at(image, (w, h), channels, x, y).unwrap_or(0.0);
+    let grad = |x: usize, y: usize| geom::watershed::gradient_at(image, (w, h), channels, x, y).unwrap_or(0.0);
     pixels
         .iter()
         .filter_map(|&(x, y)| {

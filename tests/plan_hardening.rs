@@ -2,7 +2,6 @@
 //! failed on the main the issue was filed against.
 
 use super::{fails_with, plan, run_ok};
-use burn::module::Module;
 use formats::image::{Channels, write_png};
 use formats::plan::PlanFile;
 use std::path::{Path, PathBuf};
@@ -163,6 +162,47 @@ fn random_or_non_finite_weights_are_refused() {
             .arg(sample()),
         "non-finite",
     );
+}
+
+/// Item 5: `--out` follows a symlink and writes a FIFO or device straight through; a full
+/// disk is an error on `--out` and on standard output; a reader that closes early is not.
+#[cfg(unix)]
+#[test]
+fn out_never_replaces_a_link_a_fifo_or_a_device() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let classic = ["--segmenter", "otsu", "--reconstruct", "closing", "--orientation", "fixed", "--quiet", "--image"];
+    let target = dir.path().join("target.json");
+    let link = dir.path().join("link.json");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    run_ok(plan().args(classic).arg(sample()).arg("--out").arg(&link));
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link stays a link");
+    let _: PlanFile = formats::io::read_json(&target).unwrap();
+    // A FIFO: the plan goes through it to its reader.
+    let fifo = dir.path().join("plan.fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    run_ok(plan().args(classic).arg(sample()).arg("--out").arg(&fifo));
+    let text = reader.join().unwrap();
+    let _: PlanFile = serde_json::from_str(&text).unwrap();
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    if Path::new("/dev/full").exists() {
+        fails_with(plan().args(classic).arg(sample()).args(["--out", "/dev/full"]), "/dev/full");
+        assert!(std::fs::metadata("/dev/full").unwrap().file_type().is_char_device());
+        let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
+        fails_with(plan().args(classic).arg(sample()).stdout(Stdio::from(full)), "writing the plan to standard output");
+    }
+    // /dev/stdout, a link the kernel resolves to the pipe: written through it.
+    let piped = run_ok(plan().args(classic).arg(sample()).args(["--out", "/dev/stdout"]));
+    let _: PlanFile = serde_json::from_str(&piped).unwrap();
+    // A reader that is gone before the plan is written: not an error.
+    let mut child = plan().args(classic).arg(sample()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// Item 6: finite but absurd cameras and poses are refused; a flange-pose file takes no

@@ -124,6 +124,9 @@ impl SegConfig {
 
     /// The sizes' constraints a config file may break: `input_downsample` is 1 to 4.
     pub fn check(&self) -> Result<(), String> {
+        if self.classes.is_empty() {
+            return Err("classes: none (a checkpoint's config.json names its network's classes)".into());
+        }
         if !(1..=4).contains(&self.input_downsample) {
             return Err(format!("input_downsample must be 1 to 4, not {}", self.input_downsample));
         }

@@ -32,7 +32,10 @@ fn device(name: &str) -> anyhow::Result<Device> {
         "cuda" => Device::cuda(0usize),
         #[cfg(feature = "wgpu")]
         "wgpu" => Device::wgpu(Default::default()),
+        // libtorch's CPU build (scripts/setup-tch.sh); burn-tch is deprecated upstream, kept
+        // as it trains the seg network 3x faster than flex here (scripts/bench-train.sh).
         #[cfg(feature = "tch")]
+        #[allow(deprecated)]
         "tch" => Device::libtorch(),
         other => anyhow::bail!(
             "--device {other}: not in this build (flex always is; cuda, wgpu and tch come with the cargo features of the same names)"

@@ -269,26 +269,32 @@ fn city_block(a: &[bool], w: usize, h: usize, beyond_set: bool) -> Vec<u16> {
 /// summed-area tables.
 struct Integral {
     w: usize,
+    h: usize,
     sum: SummedArea<f64>,
     count: SummedArea<u32>,
+    /// The values of the last fill, each pixel's read once for both tables.
+    values: Vec<Option<f64>>,
 }
 
 impl Integral {
     fn new(w: usize, h: usize) -> Self {
-        Self { w, sum: SummedArea::new(w, h), count: SummedArea::new(w, h) }
+        Self { w, h, sum: SummedArea::new(w, h), count: SummedArea::new(w, h), values: Vec::with_capacity(w * h) }
     }
 
     /// Fills the integrals of the values `value(k)` of the window's pixels `k`.
     fn fill(&mut self, value: impl Fn(usize) -> Option<f64>) {
-        let w = self.w;
+        let (w, n) = (self.w, self.w * self.h);
+        self.values.clear();
+        self.values.extend((0..n).map(value));
+        let values = &self.values;
         self.sum.fill_rows(|y, row| {
-            for (x, o) in row.iter_mut().enumerate() {
-                *o = value(y * w + x).unwrap_or(0.0);
+            for (o, v) in row.iter_mut().zip(&values[y * w..]) {
+                *o = v.unwrap_or(0.0);
             }
         });
         self.count.fill_rows(|y, row| {
-            for (x, o) in row.iter_mut().enumerate() {
-                *o = u32::from(value(y * w + x).is_some());
+            for (o, v) in row.iter_mut().zip(&values[y * w..]) {
+                *o = u32::from(v.is_some());
             }
         });
     }

@@ -17,7 +17,15 @@ dest=target/libtorch
 if [ ! -e "$dest/lib/libtorch_cpu.so" ]; then
   wheels=target/libtorch-wheels
   mkdir -p "$wheels"
-  python3 -m pip download --quiet --disable-pip-version-check --no-deps -d "$wheels" \
+  py=python3
+  if ! "$py" -m pip --version > /dev/null 2>&1; then  # a Python without pip: a venv has it
+    python3 -m venv target/tch-venv && py=target/tch-venv/bin/python
+  fi
+  # The Linux x86-64 wheels for CPython 3.11, whatever Python runs pip (only libraries are
+  # taken from them).
+  "$py" -m pip download --quiet --disable-pip-version-check --no-deps -d "$wheels" \
+    --only-binary=:all: --python-version 3.11 --implementation cp \
+    --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 \
     "torch==$torch" "nvidia-cuda-runtime-cu12==$cuda" "nvidia-cuda-cupti-cu12==$cuda"
   rm -rf "$dest.partial" && mkdir -p "$dest.partial/lib"
   python3 - "$wheels" "$dest.partial" <<'PY'

@@ -182,6 +182,11 @@ fn bad_recipes_and_data_are_named() {
     fails_with(&mut cmd(&data), "a checkpoint of pix2pix");
     std::fs::write(&recipe, RECIPE.replace("seed = 5\n", &init("checkpoints/seg"))).unwrap();
     fails_with(&mut cmd(&data), "holds another network than this recipe's");
+    // A backend the build lacks (tch comes with scripts/setup-tch.sh's build) is an error,
+    // never flex in its place.
+    std::fs::write(&recipe, RECIPE).unwrap();
+    let mut tch = util::train_in("seg", dir.path(), &data, &recipe, ("runs", "ck"), &["--device", "tch"]);
+    fails_with(&mut tch, "--device tch: not in this build");
     assert!(!dir.path().join("ck").exists());
 }
 

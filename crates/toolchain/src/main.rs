@@ -10,6 +10,11 @@ mod progress;
 use clap::Parser;
 use std::process::ExitCode;
 
+/// mimalloc keeps freed frame-sized buffers for the next image instead of unmapping them:
+/// `gen-soles --world recipes/world-random.toml` 12-30 % faster (docs/results/speed.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     match commands::run(args) {

@@ -122,7 +122,7 @@ impl SegConfig {
         }
     }
 
-    /// The sizes' constraints a config file may break: `input_downsample` is 1 to 4.
+    /// What a config file may get wrong: no classes named, `input_downsample` outside 1 to 4.
     pub fn check(&self) -> Result<(), String> {
         if self.classes.is_empty() {
             return Err("classes: none (a checkpoint's config.json names its network's classes)".into());

@@ -44,8 +44,8 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::{relu, softmax};
-use burn::tensor::module::{adaptive_avg_pool2d, interpolate};
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::module::{adaptive_avg_pool2d, avg_pool2d, interpolate};
+use burn::tensor::ops::{AvgPoolOptions, InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -89,6 +89,19 @@ pub struct SegConfig {
     /// cannot yet tell apart into the middle, so an L1 loss on it never learns the tip.
     #[serde(default)]
     pub keypoint_peak: bool,
+    /// Channels of a second refinement head that gives the mask at the photo's own
+    /// resolution when the network reads it downsampled (0: none, the mask comes back at
+    /// the network's resolution). The network then takes the full-resolution photo
+    /// ([`SegConfig::prepare_rgb`]), averages it to `input_downsample` itself, and the
+    /// head reads each photo pixel (space-to-depth) beside the first head's features and
+    /// logits, so the outline is learnt on the photo's pixels rather than left to the
+    /// planner's edge refinement.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub full_head: usize,
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
 }
 
 fn one() -> usize {
@@ -119,16 +132,54 @@ impl SegConfig {
             max_pool: true,
             input_downsample: 2,
             keypoint_peak: true,
+            full_head: 0,
         }
     }
 
-    /// What a config file may get wrong: no classes named, `input_downsample` outside 1 to 4.
+    /// How many photo pixels a side one pixel of the network's input and mask covers:
+    /// `input_downsample`, or 1 with a [`SegConfig::full_head`] (the network then takes
+    /// and returns the photo's own resolution).
+    pub fn io_scale(&self) -> usize {
+        if self.full_head > 0 { 1 } else { self.input_downsample.max(1) }
+    }
+
+    /// The network's input size for a `w x h` photo: [`net_size`], scaled back to the
+    /// photo's resolution with a [`SegConfig::full_head`] (so its own averaging gives a
+    /// multiple of [`SegConfig::STRIDE`]).
+    pub fn input_size(&self, w: usize, h: usize) -> (usize, usize) {
+        let (pw, ph) = net_size(w, h, self.input_downsample);
+        let k = self.input_downsample.max(1) / self.io_scale();
+        (pw * k, ph * k)
+    }
+
+    /// The network's input from planar channels `[c, h, w]` ([`prepare`], or with a
+    /// [`SegConfig::full_head`] the photo itself padded to [`SegConfig::input_size`]).
+    pub fn prepare(&self, planar: &[f32], c: usize, w: usize, h: usize) -> (Vec<f32>, usize, usize) {
+        let size = self.input_size(w, h);
+        block_means(c, w, h, self.io_scale(), size, |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+    }
+
+    /// [`SegConfig::prepare`] of interleaved RGB bytes, as [`prepare_rgb`].
+    pub fn prepare_rgb(&self, rgb: &[u8], w: usize, h: usize) -> (Vec<f32>, usize, usize) {
+        let (pw, ph) = self.input_size(w, h);
+        if rgb.len() != w * h * 3 {
+            return (vec![0.0; 3 * pw * ph], pw, ph);
+        }
+        let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
+        block_means(3, w, h, self.io_scale(), (pw, ph), |ch, i| level[usize::from(rgb[i * 3 + ch])])
+    }
+
+    /// What a config file may get wrong: no classes named, `input_downsample` outside 1
+    /// to 4, a `full_head` without a downsampled input.
     pub fn check(&self) -> Result<(), String> {
         if self.classes.is_empty() {
             return Err("classes: none (a checkpoint's config.json names its network's classes)".into());
         }
         if !(1..=4).contains(&self.input_downsample) {
             return Err(format!("input_downsample must be 1 to 4, not {}", self.input_downsample));
+        }
+        if self.full_head > 0 && self.input_downsample < 2 {
+            return Err("full_head: the network reads the photo at its own resolution already (input_downsample 1)".into());
         }
         Ok(())
     }
@@ -156,10 +207,51 @@ impl SegConfig {
             ),
             refine2: conv(self.refine, 4, 3, device),
             class_head: LinearConfig::new(if self.max_pool { 2 * w[4] } else { w[4] }, self.classes.len()).init(device),
+            full: (self.full_head > 0).then(|| self.init_full_head(device, false)),
             input_skip: self.input_skip,
             max_pool: self.max_pool,
+            pool: if self.full_head > 0 { self.input_downsample.max(1) } else { 1 },
         }
     }
+
+    /// A fresh [`SegConfig::full_head`]: at the first head's cells (1/2 of the network's
+    /// input), its hidden features, its four logits and the `(2 ds)^2` photo pixels of
+    /// each cell in, `(2 ds)^2` sub-pixel logits out (1x1, then two 3x3 convolutions:
+    /// the photo's pixels mixed within a cell first, then across neighbours). With `zero`
+    /// its last layer is zero, so that it adds nothing until trained.
+    fn init_full_head(&self, device: &Device, zero: bool) -> FullHead {
+        let r = 2 * self.input_downsample.max(1);
+        let c = self.full_head;
+        FullHead {
+            mix: conv(self.refine + 4 + 3 * r * r, c, 1, device),
+            conv1: conv(c, c, 3, device),
+            conv2: if zero {
+                Conv2dConfig::new([c, r * r], [3, 3])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .with_initializer(burn::nn::Initializer::Zeros)
+                    .init(device)
+            } else {
+                conv(c, r * r, 3, device)
+            },
+        }
+    }
+
+    /// `net` (a network of this config without its [`SegConfig::full_head`]) with a fresh
+    /// one whose output starts at zero, so the network first predicts what it did
+    /// (upsampled): fine-tuning a trained network to the photo's resolution.
+    pub fn with_full_head(&self, mut net: SegNet, device: &Device) -> SegNet {
+        net.full = (self.full_head > 0).then(|| self.init_full_head(device, true));
+        net.pool = if self.full_head > 0 { self.input_downsample.max(1) } else { 1 };
+        net
+    }
+}
+
+/// The full-resolution refinement head ([`SegConfig::full_head`]).
+#[derive(Module, Debug)]
+pub struct FullHead {
+    mix: Conv2d,
+    conv1: Conv2d,
+    conv2: Conv2d,
 }
 
 fn conv(cin: usize, cout: usize, k: usize, device: &Device) -> Conv2d {
@@ -210,10 +302,14 @@ pub struct SegNet {
     refine1: Conv2d,
     refine2: Conv2d,
     class_head: Linear,
+    full: Option<FullHead>,
     #[module(skip)]
     input_skip: bool,
     #[module(skip)]
     max_pool: bool,
+    /// The averaging of a full-resolution input ([`SegConfig::full_head`]; 1 without).
+    #[module(skip)]
+    pool: usize,
 }
 
 /// What the network predicts for a batch.
@@ -242,7 +338,15 @@ impl SegNet {
         let [b, _, h, w] = x.dims();
         let device = x.device();
         // Centre the input: the plane is bright, the sole dark, whatever the light.
-        let xin = x.clone().sub_scalar(0.5).mul_scalar(4.0);
+        let xfull = x.sub_scalar(0.5).mul_scalar(4.0);
+        let xin = if self.pool > 1 {
+            let k = [self.pool, self.pool];
+            avg_pool2d(xfull.clone(), AvgPoolOptions::new(k).with_stride(k))
+        } else {
+            xfull.clone()
+        };
+        let [_, _, hn, wn] = xin.dims();
+        debug_assert!(hn * self.pool == h && wn * self.pool == w);
         let xin_skip = xin.clone();
         let mut feats = Vec::with_capacity(5);
         let mut y = xin;
@@ -269,16 +373,23 @@ impl SegNet {
         let up2_feat = resize(feat, [h2, w2], InterpolateMode::Bilinear);
         let mut parts = vec![feats[0].clone(), up2, up2_feat];
         if self.input_skip {
-            parts.push(space_to_depth(xin_skip));
+            parts.push(space_to_depth(xin_skip, 2));
         }
         let r = relu(self.refine1.forward(Tensor::cat(parts, 1)));
-        let sub = depth_to_space(self.refine2.forward(r));
-        let mask = resize(coarse.clone(), [h, w], InterpolateMode::Bilinear) + sub;
+        let sub = depth_to_space(self.refine2.forward(r.clone()), 2);
+        let mut mask = resize(coarse.clone(), [hn, wn], InterpolateMode::Bilinear) + sub;
+        if let Some(f) = &self.full {
+            let k = 2 * self.pool;
+            let cells = vec![r, space_to_depth(mask.clone(), 2), space_to_depth(xfull, k)];
+            let y = relu(f.mix.forward(Tensor::cat(cells, 1)));
+            let y = f.conv2.forward(relu(f.conv1.forward(y)));
+            mask = resize(mask, [h, w], InterpolateMode::Bilinear) + depth_to_space(y, k);
+        }
 
-        let c4 = feats[4].dims()[1];
+        let [_, c4, h4, w4] = feats[4].dims();
         let mut pooled = adaptive_avg_pool2d(feats[4].clone(), [1, 1]).reshape([b, c4]);
         if self.max_pool {
-            let max = feats[4].clone().reshape([b, c4, (h / 32) * (w / 32)]).max_dim(2).reshape([b, c4]);
+            let max = feats[4].clone().reshape([b, c4, h4 * w4]).max_dim(2).reshape([b, c4]);
             pooled = Tensor::cat(vec![pooled, max], 1);
         }
         let class = self.class_head.forward(pooled);
@@ -302,8 +413,10 @@ pub struct SegCpu {
     refine1: cpu::Conv,
     refine2: cpu::Conv,
     class_head: cpu::Linear,
+    full: Option<(cpu::Pointwise, cpu::Conv, cpu::Conv)>,
     input_skip: bool,
     max_pool: bool,
+    pool: usize,
 }
 
 /// What [`SegCpu`] predicts for one image (the batch-1 fields of [`SegOutput`]).
@@ -337,8 +450,17 @@ impl SegNet {
             refine1: cpu::Conv::from_burn(&self.refine1)?,
             refine2: cpu::Conv::from_burn(&self.refine2)?,
             class_head: cpu::Linear::from_burn(&self.class_head)?,
+            full: match &self.full {
+                Some(f) => Some((
+                    cpu::Pointwise::from_burn(&f.mix)?,
+                    cpu::Conv::from_burn(&f.conv1)?,
+                    cpu::Conv::from_burn(&f.conv2)?,
+                )),
+                None => None,
+            },
             input_skip: self.input_skip,
             max_pool: self.max_pool,
+            pool: self.pool,
         })
     }
 }
@@ -348,10 +470,15 @@ impl SegCpu {
     /// 32, as [`prepare`] pads them).
     pub fn forward(&self, x: cpu::Planes) -> SegCpuOutput {
         let (h, w) = (x.h, x.w);
-        let mut xin = x;
-        for v in &mut xin.data {
+        let mut xfull = x;
+        for v in &mut xfull.data {
             *v = (*v - 0.5) * 4.0;
         }
+        let (xin, xfull) = match (self.pool > 1, self.full.is_some()) {
+            (true, _) => (pool_planes(&xfull, self.pool), Some(xfull)),
+            (false, true) => (xfull.clone(), Some(xfull)),
+            (false, false) => (xfull, None),
+        };
         let mut feats: Vec<cpu::Planes> = Vec::with_capacity(5);
         for [(down, n1), (conv, n2)] in &self.stages {
             let y = n1.forward(down.forward(feats.last().unwrap_or(&xin)), true);
@@ -371,12 +498,18 @@ impl SegCpu {
         let (h2, w2) = (feats[0].h, feats[0].w);
         let up2 = cpu::resize_bilinear(&coarse, h2, w2);
         let up2_feat = cpu::resize_bilinear(&feat, h2, w2);
-        let skip = if self.input_skip { Some(space_to_depth_planes(&xin)) } else { None };
+        let skip = if self.input_skip { Some(space_to_depth_planes(&xin, 2)) } else { None };
         let mut parts = vec![&feats[0], &up2, &up2_feat];
         parts.extend(skip.as_ref());
         let r = self.refine1.forward(&cpu::Planes::cat(&parts)).relu();
-        let sub = depth_to_space_planes(&self.refine2.forward(&r));
-        let mask = cpu::resize_bilinear(&coarse, h, w).plus(&sub);
+        let sub = depth_to_space_planes(&self.refine2.forward(&r), 2);
+        let mut mask = cpu::resize_bilinear(&coarse, xin.h, xin.w).plus(&sub);
+        if let (Some((mix, conv1, conv2)), Some(xfull)) = (&self.full, &xfull) {
+            let k = 2 * self.pool;
+            let cells = cpu::Planes::cat(&[&r, &space_to_depth_planes(&mask, 2), &space_to_depth_planes(xfull, k)]);
+            let y = conv2.forward(&conv1.forward(&mix.forward(&cells).relu()).relu());
+            mask = cpu::resize_bilinear(&mask, h, w).plus(&depth_to_space_planes(&y, k));
+        }
 
         let deep = &feats[4];
         let plane = deep.h * deep.w;
@@ -418,37 +551,37 @@ impl SegCpuOutput {
     }
 }
 
-/// [`space_to_depth`] of one image: channel `4c + 2 dy + dx` of cell (i, j) is pixel
-/// (2i + dy, 2j + dx) of channel c.
-fn space_to_depth_planes(x: &cpu::Planes) -> cpu::Planes {
-    let (h, w) = (x.h / 2, x.w / 2);
-    let mut data = Vec::with_capacity(x.c * 4 * h * w);
+/// [`space_to_depth`] of one image: channel `r^2 c + r dy + dx` of cell (i, j) is pixel
+/// (r i + dy, r j + dx) of channel c.
+fn space_to_depth_planes(x: &cpu::Planes, r: usize) -> cpu::Planes {
+    let (h, w) = (x.h / r, x.w / r);
+    let mut data = Vec::with_capacity(x.c * r * r * h * w);
     for c in 0..x.c {
         let plane = x.plane(c);
-        for dy in 0..2 {
-            for dx in 0..2 {
+        for dy in 0..r {
+            for dx in 0..r {
                 for i in 0..h {
-                    let row = &plane[(2 * i + dy) * x.w..];
-                    data.extend((0..w).map(|j| row[2 * j + dx]));
+                    let row = &plane[(r * i + dy) * x.w..];
+                    data.extend((0..w).map(|j| row[r * j + dx]));
                 }
             }
         }
     }
-    cpu::Planes { c: 4 * x.c, h, w, data }
+    cpu::Planes { c: r * r * x.c, h, w, data }
 }
 
-/// [`depth_to_space`] of one image: channel `2 dy + dx` of cell (i, j) becomes pixel
-/// (2i + dy, 2j + dx).
-fn depth_to_space_planes(x: &cpu::Planes) -> cpu::Planes {
-    let (h, w) = (2 * x.h, 2 * x.w);
+/// [`depth_to_space`] of one image: channel `r dy + dx` of cell (i, j) becomes pixel
+/// (r i + dy, r j + dx).
+fn depth_to_space_planes(x: &cpu::Planes, r: usize) -> cpu::Planes {
+    let (h, w) = (r * x.h, r * x.w);
     let mut data = vec![0f32; h * w];
-    for dy in 0..2 {
-        for dx in 0..2 {
-            let plane = x.plane(2 * dy + dx);
+    for dy in 0..r {
+        for dx in 0..r {
+            let plane = x.plane(r * dy + dx);
             for i in 0..x.h {
-                let row = &mut data[(2 * i + dy) * w..(2 * i + dy + 1) * w];
+                let row = &mut data[(r * i + dy) * w..(r * i + dy + 1) * w];
                 for j in 0..x.w {
-                    row[2 * j + dx] = plane[i * x.w + j];
+                    row[r * j + dx] = plane[i * x.w + j];
                 }
             }
         }
@@ -456,18 +589,39 @@ fn depth_to_space_planes(x: &cpu::Planes) -> cpu::Planes {
     cpu::Planes { c: 1, h, w, data }
 }
 
-/// `[B, 4, h, w]` to `[B, 1, 2h, 2w]`: channel `2 dy + dx` of cell (i, j) becomes pixel
-/// (2i + dy, 2j + dx).
-fn depth_to_space(x: Tensor<4>) -> Tensor<4> {
-    let [b, _, h, w] = x.dims();
-    x.reshape([b, 2, 2, h, w]).permute([0, 3, 1, 4, 2]).reshape([b, 1, 2 * h, 2 * w])
+/// The means of `r x r` blocks of each plane (`x`'s sides multiples of `r`), as Burn's
+/// `avg_pool2d` with kernel and stride `r`.
+fn pool_planes(x: &cpu::Planes, r: usize) -> cpu::Planes {
+    let (h, w) = (x.h / r, x.w / r);
+    let mut data = vec![0f32; x.c * h * w];
+    let inv = 1.0 / (r * r) as f32;
+    for (c, dst) in data.chunks_exact_mut(h * w).enumerate() {
+        let plane = x.plane(c);
+        for (i, row) in dst.chunks_exact_mut(w).enumerate() {
+            for (j, out) in row.iter_mut().enumerate() {
+                let mut sum = 0f32;
+                for dy in 0..r {
+                    sum += plane[(r * i + dy) * x.w + r * j..][..r].iter().sum::<f32>();
+                }
+                *out = sum * inv;
+            }
+        }
+    }
+    cpu::Planes { c: x.c, h, w, data }
 }
 
-/// `[B, C, 2h, 2w]` to `[B, 4C, h, w]`, the inverse arrangement of [`depth_to_space`]:
-/// channel `4c + 2 dy + dx` of cell (i, j) is pixel (2i + dy, 2j + dx) of channel c.
-fn space_to_depth(x: Tensor<4>) -> Tensor<4> {
+/// `[B, r^2, h, w]` to `[B, 1, r h, r w]`: channel `r dy + dx` of cell (i, j) becomes
+/// pixel (r i + dy, r j + dx).
+fn depth_to_space(x: Tensor<4>, r: usize) -> Tensor<4> {
+    let [b, _, h, w] = x.dims();
+    x.reshape([b, r, r, h, w]).permute([0, 3, 1, 4, 2]).reshape([b, 1, r * h, r * w])
+}
+
+/// `[B, C, r h, r w]` to `[B, r^2 C, h, w]`, the inverse arrangement of [`depth_to_space`]:
+/// channel `r^2 c + r dy + dx` of cell (i, j) is pixel (r i + dy, r j + dx) of channel c.
+fn space_to_depth(x: Tensor<4>, r: usize) -> Tensor<4> {
     let [b, c, h, w] = x.dims();
-    x.reshape([b, c, h / 2, 2, w / 2, 2]).permute([0, 1, 3, 5, 2, 4]).reshape([b, 4 * c, h / 2, w / 2])
+    x.reshape([b, c, h / r, r, w / r, r]).permute([0, 1, 3, 5, 2, 4]).reshape([b, r * r * c, h / r, w / r])
 }
 
 /// Expected (u, v) of each heatmap channel under its softmax, in input pixels (a
@@ -527,7 +681,7 @@ pub fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
 /// and height.
 pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
     // A short buffer reads as zeros past its end.
-    block_means(c, w, h, ds, |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+    block_means(c, w, h, ds, net_size(w, h, ds), |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
 }
 
 /// [`prepare`] of [`planar_rgb`] of interleaved RGB bytes, with no planar copy (the same
@@ -539,21 +693,23 @@ pub fn prepare_rgb(rgb: &[u8], w: usize, h: usize, ds: usize) -> (Vec<f32>, usiz
         return (vec![0.0; 3 * pw * ph], pw, ph);
     }
     let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
-    block_means(3, w, h, ds, |ch, i| level[usize::from(rgb[i * 3 + ch])])
+    block_means(3, w, h, ds, net_size(w, h, ds), |ch, i| level[usize::from(rgb[i * 3 + ch])])
 }
 
-/// [`prepare`] of the `c` channels `value(channel, row-major pixel index)` gives: each
-/// block's mean is the sum of its rows' sums, each from -0.0 (as `Iterator::sum` does).
+/// [`prepare`] of the `c` channels `value(channel, row-major pixel index)` gives, padded
+/// to `pw x ph` (at least the blocks): each block's mean is the sum of its rows' sums,
+/// each from -0.0 (as `Iterator::sum` does).
 fn block_means(
     c: usize,
     w: usize,
     h: usize,
     ds: usize,
+    (pw, ph): (usize, usize),
     value: impl Fn(usize, usize) -> f32,
 ) -> (Vec<f32>, usize, usize) {
     let ds = ds.max(1);
     let (dw, dh) = (w.div_ceil(ds), h.div_ceil(ds));
-    let (pw, ph) = net_size(w, h, ds);
+    let (pw, ph) = (pw.max(dw), ph.max(dh));
     let mut out = vec![0f32; c * pw * ph];
     if w == 0 || h == 0 {
         return (out, pw, ph);
@@ -642,7 +798,57 @@ mod tests {
             max_pool: true,
             input_downsample: 1,
             keypoint_peak: false,
+            full_head: 0,
         }
+    }
+
+    /// [`tiny`] reading a photo at half resolution, its mask back at full resolution.
+    fn tiny_full() -> SegConfig {
+        SegConfig { input_downsample: 2, full_head: 4, ..tiny() }
+    }
+
+    #[test]
+    fn the_full_head_is_the_same_network_in_plain_rust_at_the_photo_s_resolution() {
+        let device = Device::flex();
+        let cfg = tiny_full();
+        let (w, h) = (100, 60);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919 + i / 3 * 31) % 256) as u8).collect();
+        let (x, pw, ph) = cfg.prepare_rgb(&rgb, w, h);
+        assert_eq!((pw, ph, cfg.io_scale()), (128, 64, 1), "the photo padded so that its half is 64 x 32");
+        let (planar, _, _) = cfg.prepare(&planar_rgb(&rgb), 3, w, h);
+        assert!(planar.iter().zip(&x).all(|(a, b)| a.to_bits() == b.to_bits()));
+        let net = cfg.init(&device);
+        let want = net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
+        assert_eq!(want.mask.dims(), [1, 1, ph, pw]);
+        assert_eq!(want.coarse.dims(), [1, 1, ph / 8, pw / 8]);
+        let got = net.to_cpu().expect("cpu layers").forward(cpu::Planes::new(3, ph, pw, x).expect("shape"));
+        let mask = want.mask.into_data().try_to_vec::<f32>().expect("f32");
+        let err = mask.iter().zip(&got.mask.data).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(err < 1e-4, "mask logits differ by {err}");
+        assert_eq!((got.heat.h, got.heat.w), (ph / 8, pw / 8));
+    }
+
+    #[test]
+    fn a_full_head_added_to_a_trained_network_keeps_what_it_had() {
+        let device = Device::flex();
+        let base = SegConfig { input_downsample: 2, ..tiny() };
+        let (w, h) = (64, 64);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 31 + i / 3 * 7) % 256) as u8).collect();
+        let net = base.init(&device);
+        let (xs, sw, sh) = base.prepare_rgb(&rgb, w, h);
+        let small = net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(xs, [1, 3, sh, sw]), &device));
+        let full = tiny_full().with_full_head(net, &device);
+        let (xf, fw, fh) = tiny_full().prepare_rgb(&rgb, w, h);
+        let out = full.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(xf, [1, 3, fh, fw]), &device));
+        assert_eq!(out.mask.dims(), [1, 1, 64, 64]);
+        let up = resize(small.mask, [64, 64], InterpolateMode::Bilinear).into_data().try_to_vec::<f32>().expect("f32");
+        let mask = out.mask.into_data().try_to_vec::<f32>().expect("f32");
+        assert!(up.iter().zip(&mask).all(|(p, q)| (p - q).abs() < 1e-4), "the fresh head adds nothing yet");
+        let f32s = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32");
+        let (a, b) = (f32s(small.class), f32s(out.class));
+        assert!(a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-4), "the encoder reads the same averaged photo");
+        assert!(tiny_full().check().is_ok());
+        assert!(SegConfig { input_downsample: 1, ..tiny_full() }.check().unwrap_err().contains("full_head"));
     }
 
     #[test]
@@ -748,8 +954,16 @@ mod tests {
         let device = Device::flex();
         let v: Vec<f32> = (0..4 * 6).map(|i| i as f32).collect();
         let x = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 4, 2, 3]);
-        let back = space_to_depth(depth_to_space(x)).into_data().try_to_vec::<f32>().expect("f32");
+        let back = space_to_depth(depth_to_space(x, 2), 2).into_data().try_to_vec::<f32>().expect("f32");
         assert_eq!(back, v);
+        let v: Vec<f32> = (0..16 * 6).map(|i| i as f32).collect();
+        let x = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 16, 2, 3]);
+        let y = depth_to_space(x.clone(), 4);
+        assert_eq!(y.dims(), [1, 1, 8, 12]);
+        let back = space_to_depth(y, 4).into_data().try_to_vec::<f32>().expect("f32");
+        assert_eq!(back, v);
+        let planes = cpu::Planes::new(16, 2, 3, v.clone()).expect("shape");
+        assert_eq!(space_to_depth_planes(&depth_to_space_planes(&planes, 4), 4).data, v);
     }
 
     #[test]
@@ -758,7 +972,7 @@ mod tests {
         // Channels 0..4 of a 1x2 grid: values 10 c + j.
         let v: Vec<f32> = (0..4).flat_map(|c| (0..2).map(move |j| (10 * c + j) as f32)).collect();
         let x = Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 4, 1, 2]);
-        let y = depth_to_space(x).into_data().try_to_vec::<f32>().expect("f32");
+        let y = depth_to_space(x, 2).into_data().try_to_vec::<f32>().expect("f32");
         // Row 0: (c0,j0) (c1,j0) (c0,j1) (c1,j1); row 1 the same with c2, c3.
         assert_eq!(y, vec![0.0, 10.0, 1.0, 11.0, 20.0, 30.0, 21.0, 31.0]);
     }

@@ -92,8 +92,8 @@ impl SegModel {
         if rgb.len() != w * h * 3 || w == 0 || h == 0 {
             return Err(PlanError::File(format!("an RGB image of {width}x{height} needs {} bytes", w * h * 3)));
         }
-        let ds = self.config.input_downsample;
-        let (x, pw, ph) = models::seg::prepare_rgb(rgb, w, h, ds);
+        let ds = self.config.io_scale();
+        let (x, pw, ph) = self.config.prepare_rgb(rgb, w, h);
         let input = Planes::new(3, ph, pw, x).ok_or_else(|| PlanError::File("segmentation input size".into()))?;
         let out = self.net.forward(input);
         let kp = out.keypoints(&self.config);
@@ -220,7 +220,7 @@ mod cpu_tests {
         let (config, net) = models::checkpoint::load_seg(&dir, &device).expect("checkpoint");
         let img = formats::image::decode_png(Path::new("scene.png"), crate::bundled::DEMO_SCENE).expect("demo scene");
         let (w, h) = (img.width as usize, img.height as usize);
-        let (x, pw, ph) = models::seg::prepare_rgb(&img.into_rgb(), w, h, config.input_downsample);
+        let (x, pw, ph) = config.prepare_rgb(&img.into_rgb(), w, h);
         let want = net.forward(Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
         let got = net.to_cpu().expect("cpu").forward(models::cpu::Planes::new(3, ph, pw, x).expect("shape"));
         let mask = want.mask.into_data().try_to_vec::<f32>().expect("f32");

@@ -1,6 +1,8 @@
 //! Times the segmentation network: inference with Burn and as the planner runs it
 //! (`SegNet::to_cpu`, direct convolutions), and a training step (forward, backward,
-//! Adam) at a batch size, for the CPU preset or a config file's `[model]` (a recipe).
+//! Adam) at a batch size, for the CPU preset or a config file's `[model]` (a recipe;
+//! the size is the network's input: 256 x 320 for a half-resolution network, the photo's
+//! 512 x 640 padded with a `full_head`).
 //! `cargo run --release -p train --example seg_speed -- [batch] [height] [width]
 //! [recipe.toml]`.
 use burn::optim::{AdamConfig, GradientsParams};
@@ -30,12 +32,14 @@ fn main() {
                 widths: widths.try_into().expect("five widths"),
                 fpn: int("fpn"),
                 refine: int("refine"),
+                input_downsample: m.get("input_downsample").map_or(1, |v| v.as_integer().expect("an integer") as usize),
+                full_head: m.get("full_head").map_or(0, |v| v.as_integer().expect("an integer") as usize),
                 ..SegConfig::cpu(classes)
             }
         }
         None => SegConfig::cpu(classes),
     };
-    println!("widths {:?}, fpn {}, refine {}", cfg.widths, cfg.fpn, cfg.refine);
+    println!("widths {:?}, fpn {}, refine {}, full_head {}", cfg.widths, cfg.fpn, cfg.refine, cfg.full_head);
     let device = Device::flex();
     let net = cfg.init(&device);
     let x = Tensor::<4>::zeros([1, 3, h, w], &device);

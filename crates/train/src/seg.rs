@@ -10,7 +10,8 @@
 //!
 //! With `input_downsample`, images and masks are augmented at full resolution and then
 //! averaged to the network's resolution ([`models::seg::prepare`]): the mask target is
-//! the share of each block that is sole.
+//! the share of each block that is sole. With a `full_head` too, the network takes the
+//! photo and the mask target at full resolution (it averages its input itself).
 
 use crate::data::{index_of, prefetch, sample_rng};
 use crate::recipe::{DataSpec, Optim, Schedule};
@@ -21,7 +22,7 @@ use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use formats::coco::Coco;
-use models::seg::{SegConfig, SegNet, SegOutput, net_size};
+use models::seg::{SegConfig, SegNet, SegOutput};
 use rand::RngExt;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -186,7 +187,7 @@ type Decoded = (Vec<f32>, Vec<f32>, [f32; 4]);
 fn load_item(
     it: &Item,
     (w, h): (usize, usize),
-    ds: usize,
+    cfg: &SegConfig,
     aug: Option<(&Augment, &mut rand_chacha::ChaCha8Rng)>,
 ) -> Result<Decoded, TrainError> {
     let img = formats::image::read_png(&it.path)?;
@@ -225,13 +226,14 @@ fn load_item(
             }
         }
     }
-    if ds == 1 && w.is_multiple_of(SegConfig::STRIDE) && h.is_multiple_of(SegConfig::STRIDE) {
+    let s = cfg.io_scale();
+    if s == 1 && cfg.input_size(w, h) == (w, h) {
         return Ok((x, m, kp));
     }
-    let (x, _, _) = models::seg::prepare(&x, 3, w, h, ds);
-    let (m, _, _) = models::seg::prepare(&m, 1, w, h, ds);
-    // Pixel centres: full-resolution u lies at (u + 0.5) / ds - 0.5 in the blocks.
-    let kp = kp.map(|u| (u + 0.5) / ds as f32 - 0.5);
+    let (x, _, _) = cfg.prepare(&x, 3, w, h);
+    let (m, _, _) = cfg.prepare(&m, 1, w, h);
+    // Pixel centres: full-resolution u lies at (u + 0.5) / s - 0.5 in the blocks.
+    let kp = kp.map(|u| (u + 0.5) / s as f32 - 0.5);
     Ok((x, m, kp))
 }
 
@@ -347,8 +349,9 @@ fn make_batch(
     aug: &Augment,
 ) -> Result<Batch, TrainError> {
     let (w, h) = (idx.width, idx.height);
-    let ds = model.input_downsample;
-    let (nw, nh) = net_size(w, h, ds);
+    let (nw, nh) = model.input_size(w, h);
+    // The heatmaps lie at a quarter of the encoder's input, in the network's input pixels.
+    let stride = 4 * model.input_downsample.max(1) / model.io_scale();
     let n = idx.items.len();
     let parts: Vec<_> = (0..batch)
         .into_par_iter()
@@ -356,8 +359,8 @@ fn make_batch(
             let p = (step * batch + j) as u64;
             let it = &idx.items[index_of(seed, n, p)];
             let mut rng = sample_rng(seed, p);
-            let (x, m, kp) = load_item(it, (w, h), ds, Some((aug, &mut rng)))?;
-            let labels = model.keypoint_peak.then(|| soft_labels(&kp, nh / 4, nw / 4, 4.0));
+            let (x, m, kp) = load_item(it, (w, h), model, Some((aug, &mut rng)))?;
+            let labels = model.keypoint_peak.then(|| soft_labels(&kp, nh / stride, nw / stride, stride as f32));
             Ok((x, m, kp, labels, it.class))
         })
         .collect::<Result<_, TrainError>>()?;
@@ -397,7 +400,8 @@ fn losses(
 ) -> (Tensor<1>, Vec<(&'static str, Tensor<1>)>) {
     let n = b.n;
     let target = Tensor::<4>::from_data(TensorData::new(b.masks.clone(), [n, 1, h, w]), device);
-    let coarse_t = avg_pool2d(target.clone(), AvgPoolOptions::new([4, 4]).with_stride([4, 4]));
+    let k = h / out.coarse.dims()[2];
+    let coarse_t = avg_pool2d(target.clone(), AvgPoolOptions::new([k, k]).with_stride([k, k]));
     let l_mask = bce(out.mask.clone(), target.clone());
     let l_coarse = bce(out.coarse, coarse_t);
     let p = sigmoid(out.mask).reshape([n, h * w]);
@@ -455,7 +459,7 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
     }
     let cfg = SegConfig { classes: idx.classes.clone(), ..recipe.model.clone() };
     cfg.check().map_err(|e| TrainError::Invalid(format!("{}: model.{e}", job.recipe_path.display())))?;
-    let (w, h) = net_size(idx.width, idx.height, cfg.input_downsample);
+    let (w, h) = cfg.input_size(idx.width, idx.height);
     let (ad, mut model, mut trainer) = crate::run::Trainer::begin(job, &recipe, &cfg, device, progress)?;
     let (start, end, total) = (trainer.start, trainer.end, trainer.total);
     let sched = recipe.schedule.clone();
@@ -486,11 +490,16 @@ pub fn train(job: &Job, device: &Device, progress: &dyn Progress) -> Result<Summ
 }
 
 /// The weights of the seg checkpoint in `dir` for a run of `cfg`: an error naming the
-/// folder when it is not a seg checkpoint or its network (classes included) differs.
+/// folder when it is not a seg checkpoint or its network (classes included) differs. A
+/// network without the recipe's `full_head` but otherwise its own gets a fresh one.
 fn init_from(dir: &Path, cfg: &SegConfig, device: &Device) -> Result<SegNet, String> {
     let meta: models::checkpoint::Meta<SegConfig> =
         models::checkpoint::read_meta(dir, "seg").map_err(|e| format!("init: {e}"))?;
     let have = SegConfig { threshold: cfg.threshold, ..meta.config };
+    let base = SegConfig { full_head: 0, ..cfg.clone() };
+    if have == base && cfg.full_head > 0 {
+        return Ok(cfg.with_full_head(crate::run::init_weights(base.init(device), dir)?, device));
+    }
     if have != *cfg {
         return Err(format!(
             "init: {} holds another network than this recipe's ({have:?} against {cfg:?})",
@@ -509,14 +518,13 @@ fn validate(
     n: usize,
     device: &Device,
 ) -> Result<serde_json::Map<String, serde_json::Value>, TrainError> {
-    let ds = cfg.input_downsample;
-    let (w, h) = net_size(val.width, val.height, ds);
+    let (w, h) = cfg.input_size(val.width, val.height);
     let mut iou = 0.0;
     let mut right = 0usize;
     let mut kp_err = 0.0;
     let n = n.min(val.items.len());
     for it in val.items.iter().take(n) {
-        let (x, m, kp) = load_item(it, (val.width, val.height), ds, None)?;
+        let (x, m, kp) = load_item(it, (val.width, val.height), cfg, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let k = out.read_keypoints(cfg).unwrap_or_default();
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
@@ -526,7 +534,7 @@ fn validate(
         right += usize::from(best == it.class);
         for j in 0..2 {
             let d = ((k[2 * j] - kp[2 * j]).powi(2) + (k[2 * j + 1] - kp[2 * j + 1]).powi(2)).sqrt();
-            kp_err += f64::from(d) * ds as f64;
+            kp_err += f64::from(d) * cfg.io_scale() as f64;
         }
     }
     let mut m = serde_json::Map::new();
@@ -552,12 +560,11 @@ fn iou_at(logits: &[f32], target: &[f32], t: f32) -> f64 {
 /// to 1 in steps of 0.25 (0 is p = 0.5; a lower level takes in more of the partly
 /// covered boundary pixels the centre-rule truth counts as sole).
 fn calibrate(model: &SegNet, cfg: &SegConfig, val: &Index, device: &Device) -> Result<f32, TrainError> {
-    let ds = cfg.input_downsample;
-    let (w, h) = net_size(val.width, val.height, ds);
+    let (w, h) = cfg.input_size(val.width, val.height);
     let levels: Vec<f32> = (0..=16).map(|i| -3.0 + 0.25 * i as f32).collect();
     let mut sums = vec![0.0f64; levels.len()];
     for it in &val.items {
-        let (x, m, _) = load_item(it, (val.width, val.height), ds, None)?;
+        let (x, m, _) = load_item(it, (val.width, val.height), cfg, None)?;
         let out = model.forward(Tensor::<4>::from_data(TensorData::new(x, [1, 3, h, w]), device));
         let logits = out.mask.into_data().try_to_vec::<f32>().unwrap_or_default();
         for (k, &t) in levels.iter().enumerate() {
@@ -626,10 +633,11 @@ mod tests {
         let it = Item { path, rle: formats::rle::encode(&mask), class: 0, keypoints: [30.0, 16.0, 36.0, 16.0] };
         let quiet = Augment { photometric: Photometric::NONE, flip: false, shift: 0.0 };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let (x0, m0, k0) = load_item(&it, (w, h), 1, Some((&quiet, &mut rng))).unwrap();
+        let one = SegConfig { input_downsample: 1, ..SegConfig::cpu(vec!["a".into()]) };
+        let (x0, m0, k0) = load_item(&it, (w, h), &one, Some((&quiet, &mut rng))).unwrap();
         assert_eq!(k0, it.keypoints, "shift 0 leaves the photo alone");
-        let shifting = Augment { shift: 1.0, ..quiet };
-        let (x1, m1, k1) = load_item(&it, (w, h), 1, Some((&shifting, &mut rng))).unwrap();
+        let shifting = Augment { shift: 1.0, ..quiet.clone() };
+        let (x1, m1, k1) = load_item(&it, (w, h), &one, Some((&shifting, &mut rng))).unwrap();
         let (dx, dy) = (k1[0] - k0[0], k1[1] - k0[1]);
         assert!(dx != 0.0 || dy != 0.0, "shift 1 moves every photo");
         assert_eq!((k1[2] - k0[2], k1[3] - k0[3]), (dx, dy));
@@ -638,6 +646,15 @@ mod tests {
         assert_eq!(at(&m1, k1[0], k1[1]), at(&m0, k0[0], k0[1]));
         assert_eq!(at(&x1, k1[0], k1[1]), at(&x0, k0[0], k0[1]));
         assert_ne!(m1, m0);
+        // A network with a full-resolution head takes the photo and its 0/1 mask at full
+        // resolution (padded so that their half is a multiple of 32), the keypoints as they are.
+        let full = SegConfig { input_downsample: 2, full_head: 4, ..one.clone() };
+        let (xf, mf, kf) = load_item(&it, (w, h), &full, Some((&quiet, &mut rng))).unwrap();
+        assert_eq!((xf.len(), mf.len(), kf), (3 * 64 * 64, 64 * 64, it.keypoints));
+        assert_eq!(&mf[..w * h], &m0[..], "the mask's own rows, unaveraged");
+        let half = SegConfig { full_head: 0, ..full };
+        let (_, mh, kh) = load_item(&it, (w, h), &half, Some((&quiet, &mut rng))).unwrap();
+        assert_eq!((mh.len(), kh[0]), (32 * 32, (30.0 + 0.5) / 2.0 - 0.5));
     }
 
     #[test]
@@ -659,9 +676,13 @@ mod tests {
 
     #[test]
     fn net_size_pads_the_downsampled_photo_to_the_stride() {
+        use models::seg::net_size;
         assert_eq!(net_size(640, 480, 1), (640, 480));
         assert_eq!(net_size(640, 480, 2), (320, 256));
         assert_eq!(net_size(100, 30, 1), (128, 32));
+        // With a full-resolution head the network takes the photo, padded so its half is that.
+        let full = SegConfig { full_head: 8, ..SegConfig::cpu(vec!["a".into()]) };
+        assert_eq!((full.input_size(640, 480), full.io_scale()), ((640, 512), 1));
     }
 
     #[test]

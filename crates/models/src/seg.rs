@@ -30,6 +30,10 @@
 //!   outline to the photo's strongest edge, the network's own boundary precision buys
 //!   little, and a quarter of the pixels costs a quarter of the time
 //!   (docs/experiments.md, "models::seg::SegConfig::input_downsample").
+//! - An optional second head ([`SegConfig::full_head`]) gives the mask back at the photo's
+//!   own resolution from a half-resolution encoder: at the first head's cells it reads
+//!   the 4x4 photo pixels of each (space-to-depth) beside that head's features and
+//!   logits, and predicts 16 sub-pixel logits a cell, a residual on the upsampled mask.
 //! - The keypoints are read at the peaks of their heatmaps ([`SegConfig::keypoint_peak`]):
 //!   a soft-argmax trained with L1 learnt the centre (2 px) but never the tip (101 px: the
 //!   average of toe and heel while the two cannot be told apart); cross-entropy against

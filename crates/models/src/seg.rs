@@ -337,7 +337,8 @@ fn resize(x: Tensor<4>, size: [usize; 2], mode: InterpolateMode) -> Tensor<4> {
 }
 
 impl SegNet {
-    /// Runs the network on `[B, 3, H, W]` RGB in [0, 1], H and W multiples of 32.
+    /// Runs the network on `[B, 3, H, W]` RGB in [0, 1], H and W multiples of 32 (of 32
+    /// `input_downsample` with a [`SegConfig::full_head`], as [`SegConfig::prepare`] pads them).
     pub fn forward(&self, x: Tensor<4>) -> SegOutput {
         let [b, _, h, w] = x.dims();
         let device = x.device();
@@ -470,8 +471,8 @@ impl SegNet {
 }
 
 impl SegCpu {
-    /// [`SegNet::forward`] of one `[3, H, W]` RGB image in [0, 1] (H and W multiples of
-    /// 32, as [`prepare`] pads them).
+    /// [`SegNet::forward`] of one `[3, H, W]` RGB image in [0, 1] (sized as
+    /// [`SegConfig::prepare`] pads it).
     pub fn forward(&self, x: cpu::Planes) -> SegCpuOutput {
         let (h, w) = (x.h, x.w);
         let mut xfull = x;

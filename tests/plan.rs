@@ -73,6 +73,35 @@ fn scene(dir: &Path, cfg: &GenSoles, i: u64) -> (std::path::PathBuf, formats::tr
     (path, truth_of(cfg, &s, img).unwrap())
 }
 
+/// `--order alg2` (the paper's Alg. 2) visits each burr's waypoints in another order
+/// than along the contour on some photo, always the same points.
+#[test]
+fn the_alg2_order_reorders_the_same_waypoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = GenSoles { n: 400, seed: 8, camera: Camera::default(), world: Default::default() };
+    let points = |b: &formats::plan::BurrPlan| {
+        b.waypoints.iter().map(|w| w.p_mm.map(|v| (v * 1e6).round() as i64)).collect::<Vec<_>>()
+    };
+    let mut reordered = 0;
+    for i in 1..=8 {
+        let (path, _) = scene(dir.path(), &cfg, i);
+        let run = |order: &str| -> PlanFile {
+            serde_json::from_str(&run_ok(plan().args(["--order", order, "--image"]).arg(&path))).unwrap()
+        };
+        let (c, a) = (run("contour"), run("alg2"));
+        assert_eq!(c.burrs.len(), a.burrs.len(), "scene {i}");
+        for (x, y) in c.burrs.iter().zip(&a.burrs) {
+            let (px, py) = (points(x), points(y));
+            let (mut sx, mut sy) = (px.clone(), py.clone());
+            sx.sort_unstable();
+            sy.sort_unstable();
+            assert_eq!(sx, sy, "scene {i}: the same waypoints");
+            reordered += usize::from(px != py);
+        }
+    }
+    assert!(reordered > 0, "--order alg2 reorders some burr's waypoints");
+}
+
 #[test]
 fn plans_agree_with_the_truth() {
     let dir = tempfile::tempdir().unwrap();

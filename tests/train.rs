@@ -230,9 +230,13 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     // and plans; a full head on a photo read at full resolution is refused by name.
     let full = dir.path().join("full.toml");
     let init = format!("seed = 5\ninit = {:?}\n", ck.display().to_string());
-    let with_head = |t: &str| t.replace("seed = 5\n", &init).replace("keypoint_peak = true", "keypoint_peak = true\nfull_head = 4");
-    std::fs::write(&full, with_head(&RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 2\nkeypoint_peak = true")))
-        .unwrap();
+    let with_head =
+        |t: &str| t.replace("seed = 5\n", &init).replace("keypoint_peak = true", "keypoint_peak = true\nfull_head = 4");
+    std::fs::write(
+        &full,
+        with_head(&RECIPE.replace("refine = 4", "refine = 4\ninput_downsample = 2\nkeypoint_peak = true")),
+    )
+    .unwrap();
     train_seg(&data, &full, dir.path(), ("runs-full", "ck-full"), &[]);
     let fck = dir.path().join("ck-full");
     assert_eq!(util::json(&fck.join("config.json"))["config"]["full_head"].as_u64(), Some(4));
@@ -241,6 +245,7 @@ fn a_half_resolution_heatmap_network_trains_evaluates_and_plans() {
     let v = eval_with(&data, &fck, &["--metric", "segm-iou", "--edges", "none"], &dir.path().join("fi.json"));
     assert!(v["value"].as_f64().is_some_and(|i| (0.0..=1.0).contains(&i)), "{v}");
     std::fs::write(&full, with_head(&RECIPE.replace("refine = 4", "refine = 4\nkeypoint_peak = true"))).unwrap();
-    let mut bad = util::train_command("seg", &data, &full, (&dir.path().join("runs-bad"), &dir.path().join("ck-bad")), &[]);
+    let mut bad =
+        util::train_command("seg", &data, &full, (&dir.path().join("runs-bad"), &dir.path().join("ck-bad")), &[]);
     fails_with(&mut bad, "full_head");
 }

@@ -183,7 +183,9 @@ impl SegConfig {
             return Err(format!("input_downsample must be 1 to 4, not {}", self.input_downsample));
         }
         if self.full_head > 0 && self.input_downsample < 2 {
-            return Err("full_head: the network reads the photo at its own resolution already (input_downsample 1)".into());
+            return Err(
+                "full_head: the network reads the photo at its own resolution already (input_downsample 1)".into()
+            );
         }
         Ok(())
     }
@@ -823,7 +825,8 @@ mod tests {
         let (planar, _, _) = cfg.prepare(&planar_rgb(&rgb), 3, w, h);
         assert!(planar.iter().zip(&x).all(|(a, b)| a.to_bits() == b.to_bits()));
         let net = cfg.init(&device);
-        let want = net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
+        let want =
+            net.forward(Tensor::<4>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, ph, pw]), &device));
         assert_eq!(want.mask.dims(), [1, 1, ph, pw]);
         assert_eq!(want.coarse.dims(), [1, 1, ph / 8, pw / 8]);
         let got = net.to_cpu().expect("cpu layers").forward(cpu::Planes::new(3, ph, pw, x).expect("shape"));

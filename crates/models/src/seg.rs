@@ -159,18 +159,12 @@ impl SegConfig {
     /// The network's input from planar channels `[c, h, w]` ([`prepare`], or with a
     /// [`SegConfig::full_head`] the photo itself padded to [`SegConfig::input_size`]).
     pub fn prepare(&self, planar: &[f32], c: usize, w: usize, h: usize) -> (Vec<f32>, usize, usize) {
-        let size = self.input_size(w, h);
-        block_means(c, w, h, self.io_scale(), size, |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+        planar_means(planar, c, (w, h), self.io_scale(), self.input_size(w, h))
     }
 
     /// [`SegConfig::prepare`] of interleaved RGB bytes, as [`prepare_rgb`].
     pub fn prepare_rgb(&self, rgb: &[u8], w: usize, h: usize) -> (Vec<f32>, usize, usize) {
-        let (pw, ph) = self.input_size(w, h);
-        if rgb.len() != w * h * 3 {
-            return (vec![0.0; 3 * pw * ph], pw, ph);
-        }
-        let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
-        block_means(3, w, h, self.io_scale(), (pw, ph), |ch, i| level[usize::from(rgb[i * 3 + ch])])
+        rgb_means(rgb, (w, h), self.io_scale(), self.input_size(w, h))
     }
 
     /// What a config file may get wrong: no classes named, `input_downsample` outside 1
@@ -687,20 +681,36 @@ pub fn net_size(w: usize, h: usize, ds: usize) -> (usize, usize) {
 /// [`net_size`] by repeating the last row and column. Returns the planes and their width
 /// and height.
 pub fn prepare(planar: &[f32], c: usize, w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
-    // A short buffer reads as zeros past its end.
-    block_means(c, w, h, ds, net_size(w, h, ds), |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+    planar_means(planar, c, (w, h), ds, net_size(w, h, ds))
 }
 
 /// [`prepare`] of [`planar_rgb`] of interleaved RGB bytes, with no planar copy (the same
 /// sums in the same order, so the same values bit for bit): what the planner feeds the
 /// network for a photo. An image of another size than `w x h` gives zeros.
 pub fn prepare_rgb(rgb: &[u8], w: usize, h: usize, ds: usize) -> (Vec<f32>, usize, usize) {
+    rgb_means(rgb, (w, h), ds, net_size(w, h, ds))
+}
+
+/// The `ds` block means of planar channels, padded to `size` (a short buffer reads as
+/// zeros past its end).
+fn planar_means(
+    planar: &[f32],
+    c: usize,
+    (w, h): (usize, usize),
+    ds: usize,
+    size: (usize, usize),
+) -> (Vec<f32>, usize, usize) {
+    block_means(c, w, h, ds, size, |ch, i| planar.get(ch * w * h + i).copied().unwrap_or(0.0))
+}
+
+/// The `ds` block means of interleaved RGB bytes in [0, 1], padded to `size`; zeros for
+/// an image of another size than `w x h`.
+fn rgb_means(rgb: &[u8], (w, h): (usize, usize), ds: usize, (pw, ph): (usize, usize)) -> (Vec<f32>, usize, usize) {
     if rgb.len() != w * h * 3 {
-        let (pw, ph) = net_size(w, h, ds);
         return (vec![0.0; 3 * pw * ph], pw, ph);
     }
     let level: [f32; 256] = std::array::from_fn(|b| f32::from(b as u8) / 255.0);
-    block_means(3, w, h, ds, net_size(w, h, ds), |ch, i| level[usize::from(rgb[i * 3 + ch])])
+    block_means(3, w, h, ds, (pw, ph), |ch, i| level[usize::from(rgb[i * 3 + ch])])
 }
 
 /// [`prepare`] of the `c` channels `value(channel, row-major pixel index)` gives, padded
